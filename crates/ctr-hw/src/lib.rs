@@ -1,0 +1,1 @@
+//! Hardware layer (placeholder, being written).

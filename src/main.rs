@@ -1,0 +1,2 @@
+//! ctr-control placeholder.
+fn main() {}
