@@ -1,0 +1,1 @@
+//! UDP tip positions.
