@@ -484,6 +484,7 @@ pub struct Robot<T: CanTransport> {
     tpdo: PdoMapping,
     stop: Option<StopEvent>,
     running: bool,
+    enabling: bool,
     max_missed: u32,
 }
 
@@ -541,6 +542,7 @@ impl<T: CanTransport> Robot<T> {
             fb,
             stop: None,
             running: false,
+            enabling: false,
             max_missed: 3,
         })
     }
@@ -726,6 +728,13 @@ impl<T: CanTransport> Robot<T> {
 
     /// Runs PDO cycles until every axis is in Operation enabled (all together), up to the bring-up timeout.
     pub fn enable_all(&mut self) -> Result<(), HwError> {
+        self.enabling = true;
+        let r = self.enable_inner();
+        self.enabling = false;
+        r
+    }
+
+    fn enable_inner(&mut self) -> Result<(), HwError> {
         let timeout = Duration::from_millis(u64::from(self.cfg.bringup_timeout_ms));
         let end = self.m.now() + timeout;
         loop {
@@ -938,7 +947,7 @@ impl<T: CanTransport> Robot<T> {
             if self.fb[i].fresh {
                 self.axes[i].missed = 0;
                 let st = self.fb[i].state;
-                if st.is_fault() && self.running {
+                if st.is_fault() && self.running && !self.enabling {
                     let sw = self.fb[i].statusword;
                     self.set_stop(i, StopCause::Fault { statusword: sw }, now);
                 }
@@ -1006,6 +1015,18 @@ impl<T: CanTransport> Robot<T> {
         loop {
             let s = self.cycle()?;
             if matches!(s, CycleStatus::Stopped(_)) || self.m.now() >= end {
+                return Ok(s);
+            }
+        }
+    }
+
+    /// Runs cycles for `duration` whatever happens (e.g. to let the quick-stop ramps finish); returns the final
+    /// status. Transport errors end it early.
+    pub fn hold_for(&mut self, duration: Duration) -> Result<CycleStatus, HwError> {
+        let end = self.m.now() + duration;
+        loop {
+            let s = self.cycle()?;
+            if self.m.now() >= end {
                 return Ok(s);
             }
         }

@@ -92,6 +92,8 @@ pub struct SimDrive {
     /// Fault injection: the mechanics are blocked (actual position frozen).
     pub stalled: bool,
     scratch: Vec<u8>,
+    defer_cw: bool,
+    deferred_cw: Option<u16>,
 }
 
 const DEVICE_NAME_STR: &[u8] = b"EPOS4 Module 24/1.5 (simulated)";
@@ -237,6 +239,8 @@ impl SimDrive {
             powered: true,
             stalled: false,
             scratch: Vec::with_capacity(64),
+            defer_cw: false,
+            deferred_cw: None,
             cfg,
         };
         d.update_od();
@@ -266,6 +270,10 @@ impl SimDrive {
     /// The last error code (0x603F).
     pub fn error_code(&self) -> u16 {
         self.od.value(ERROR_CODE, 0) as u16
+    }
+    /// Fault injection: sets an object's value internally (e.g. 0x1017 = 0 silences the heartbeat).
+    pub fn set_object(&mut self, index: u16, sub: u8, value: i64) {
+        self.od.set(index, sub, value);
     }
     /// The object dictionary.
     pub fn od(&self) -> &ObjectDictionary {
@@ -419,12 +427,19 @@ impl SimDrive {
         }
         let d = f.data8();
         let mut off = 0;
+        // The whole PDO is written first, the controlword acts last (the target travels with it).
+        self.defer_cw = true;
         for e in &map[..k] {
             let n = usize::from(e.bits / 8);
             let mut b = [0u8; 4];
             b[..n].copy_from_slice(&d[off..off + n]);
             off += n;
             let _ = self.write_object(e.index, e.sub, &b[..n]);
+        }
+        self.defer_cw = false;
+        if let Some(cw) = self.deferred_cw.take() {
+            self.on_controlword(cw);
+            self.update_od();
         }
     }
 
@@ -532,6 +547,7 @@ impl SimDrive {
         }
         self.od.store(index, sub, v, data);
         match index {
+            CONTROLWORD if self.defer_cw => self.deferred_cw = Some(v as u16),
             CONTROLWORD => self.on_controlword(v as u16),
             MODES_OF_OPERATION => {
                 self.od.set(MODES_DISPLAY, 0, v);

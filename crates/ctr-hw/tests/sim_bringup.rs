@@ -1,0 +1,126 @@
+//! Full bring-up of six simulated EPOS4 drives, PPM and CSP motion, homing, read-back.
+
+use ctr_hw::canopen::cia402::State402;
+use ctr_hw::driver::CycleStatus;
+use ctr_hw::epos4::od::OperationMode;
+use ctr_hw::{CanTransport, HardwareConfig, InterfaceConfig, Robot, SimNetwork};
+use std::time::Duration;
+
+fn robot(mode: OperationMode) -> Robot<SimNetwork> {
+    let mut cfg = HardwareConfig::six_axis_example(InterfaceConfig::Sim);
+    cfg.mode = mode;
+    let sim = SimNetwork::from_config(&cfg).unwrap();
+    Robot::new(cfg, sim).unwrap()
+}
+
+#[test]
+fn six_drives_bring_up_together() {
+    let mut r = robot(OperationMode::Ppm);
+    r.bus_mut().set_capture(true);
+    r.bring_up().unwrap();
+    for d in r.bus().drives() {
+        assert_eq!(d.state(), State402::OperationEnabled, "node {}", d.node());
+        assert_eq!(d.nmt_state(), ctr_hw::canopen::nmt::NmtState::Operational);
+        assert_eq!(d.od().value(0x1017, 0), 100);
+        assert_eq!(d.od().value(0x1016, 1), (127 << 16) | 250);
+        assert!(d.od().value(0x607D, 1) < d.od().value(0x607D, 2));
+        assert_eq!(d.od().value(0x1A00, 1), 0x6041_0010);
+        assert_eq!(d.od().value(0x1600, 2), 0x607A_0020);
+    }
+    // The enable happened together: all axes reach operation enabled within a few SYNCs of each other.
+    let frames = r.bus().captured();
+    let resets = frames.iter().filter(|(_, f)| f.id() == 0 && f.data()[0] == 0x82).count();
+    assert_eq!(resets, 6);
+    let boot_ups = frames.iter().filter(|(_, f)| (0x701..=0x706).contains(&f.id()) && f.data() == [0]).count();
+    assert_eq!(boot_ups, 6);
+    assert!(r.feedback().iter().all(|f| f.state == State402::OperationEnabled));
+    // Steady running: no stop for a second, heartbeats flowing both ways.
+    assert_eq!(r.run_for(Duration::from_secs(1)).unwrap(), CycleStatus::Running);
+}
+
+#[test]
+fn ppm_moves_every_axis_to_its_target() {
+    let mut r = robot(OperationMode::Ppm);
+    r.bring_up().unwrap();
+    let targets = [0.5, 0.004, -0.3, 0.002, 1.0, 0.006];
+    r.command_positions(&targets).unwrap();
+    assert_eq!(r.run_for(Duration::from_secs(3)).unwrap(), CycleStatus::Running);
+    for (i, (&t, f)) in targets.iter().zip(r.feedback()).enumerate() {
+        let tol = 2.0 / r.scale(i).unwrap().inc_per_unit();
+        assert!((f.position - t).abs() <= tol, "axis {i}: {} vs {t}", f.position);
+        assert!(f.target_reached(), "axis {i}");
+    }
+    // Change set immediately: a new target during a move is taken at once.
+    r.command_position(0, 1.5).unwrap();
+    r.run_for(Duration::from_millis(300)).unwrap();
+    r.command_position(0, -0.5).unwrap();
+    r.run_for(Duration::from_secs(4)).unwrap();
+    assert!((r.feedback()[0].position + 0.5).abs() < 1e-3, "{}", r.feedback()[0].position);
+    // Read back by SDO agrees with the PDO feedback.
+    let p = r.read_position(0).unwrap();
+    assert!((p - r.feedback()[0].position).abs() < 1e-3);
+    let sw = r.read_statusword(0).unwrap();
+    assert_eq!(State402::from_statusword(sw), State402::OperationEnabled);
+}
+
+#[test]
+fn invalid_commands_are_rejected() {
+    let mut r = robot(OperationMode::Ppm);
+    r.bring_up().unwrap();
+    assert!(r.command_position(0, f64::NAN).is_err());
+    assert!(r.command_position(1, f64::INFINITY).is_err());
+    assert!(r.command_position(1, 1.0).is_err(), "outside the translation limits");
+    assert!(r.command_position(9, 0.0).is_err());
+    assert!(r.command_positions(&[0.0, 0.0, 0.0, 0.0, 0.0, f64::NAN]).is_err());
+    assert!(r.push_waypoint(0, Duration::ZERO, f64::NAN).is_err());
+    r.run_for(Duration::from_millis(200)).unwrap();
+    assert!(r.feedback().iter().all(|f| f.position.abs() < 1e-9), "nothing moved");
+}
+
+#[test]
+fn csp_follows_the_interpolated_trajectory() {
+    let mut r = robot(OperationMode::Csp);
+    r.bring_up().unwrap();
+    for d in r.bus().drives() {
+        assert_eq!(d.od().value(0x60C2, 1), 10);
+        assert_eq!(d.od().value(0x6061, 0), 8);
+    }
+    // A 150 ms NMPC horizon: waypoints every 150 ms, streamed at 10 ms.
+    let t0 = r.bus().now();
+    for k in 0..=10u32 {
+        let t = t0 + Duration::from_millis(150 * u64::from(k));
+        r.push_waypoint(0, t, 0.05 * f64::from(k)).unwrap();
+        r.push_waypoint(1, t, 0.0005 * f64::from(k)).unwrap();
+    }
+    let mut max_err: f64 = 0.0;
+    for _ in 0..150 {
+        assert_eq!(r.cycle().unwrap(), CycleStatus::Running);
+        let t = (r.bus().now() - t0).as_secs_f64();
+        let expect: f64 = (0.05 * t / 0.15).min(0.5);
+        max_err = max_err.max((r.feedback()[0].position - expect).abs());
+    }
+    assert!(max_err < 0.01, "tracking error {max_err}");
+    r.run_for(Duration::from_millis(100)).unwrap();
+    assert!((r.feedback()[0].position - 0.5).abs() < 1e-3);
+    assert!((r.feedback()[1].position - 0.005).abs() < 1e-5);
+}
+
+#[test]
+fn define_home_and_current_threshold_homing() {
+    let mut r = robot(OperationMode::Ppm);
+    r.bring_up().unwrap();
+    r.command_position(0, 0.25).unwrap();
+    r.run_for(Duration::from_secs(1)).unwrap();
+    r.define_home(0, 1.0).unwrap();
+    r.run_for(Duration::from_millis(50)).unwrap();
+    assert!((r.feedback()[0].position - 1.0).abs() < 1e-3, "{}", r.feedback()[0].position);
+    assert!((r.read_position(0).unwrap() - 1.0).abs() < 1e-3);
+    // Translation axis: current-threshold homing against the negative hard stop.
+    r.home(1, -4, 0.0, Duration::from_secs(20)).unwrap();
+    assert!(r.feedback()[1].position.abs() < 1e-4);
+    assert_eq!(r.bus().drive(2).unwrap().od().value(0x6061, 0), 1, "back in PPM");
+    // Still running and movable afterwards.
+    r.command_position(1, 0.001).unwrap();
+    assert_eq!(r.run_for(Duration::from_secs(1)).unwrap(), CycleStatus::Running);
+    assert!((r.feedback()[1].position - 0.001).abs() < 1e-5);
+}
