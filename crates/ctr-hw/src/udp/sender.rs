@@ -1,0 +1,262 @@
+//! Tip sender and the CSV replay used by `ctr-control tip-send`.
+
+use super::{FLAG_COVARIANCE, FLAG_TRACKING_VALID, TipDatagram};
+use crate::error::HwError;
+use std::net::{SocketAddr, UdpSocket};
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+/// Sends CTRP v1 datagrams with a random session id and consecutive sequence numbers.
+pub struct TipSender {
+    socket: UdpSocket,
+    target: SocketAddr,
+    marker_id: u16,
+    session_id: u32,
+    sequence: u32,
+    origin: Instant,
+}
+
+impl TipSender {
+    /// A sender to `target` from an ephemeral port on the matching unspecified/loopback address.
+    pub fn new(target: SocketAddr, marker_id: u16) -> Result<Self, HwError> {
+        let local = if target.ip().is_loopback() {
+            if target.is_ipv4() { "127.0.0.1:0" } else { "[::1]:0" }
+        } else if target.is_ipv4() {
+            "0.0.0.0:0"
+        } else {
+            "[::]:0"
+        };
+        let socket = UdpSocket::bind(local).map_err(|e| HwError::io("binding the tip sender socket", e))?;
+        Ok(TipSender {
+            socket,
+            target,
+            marker_id,
+            session_id: rand::random(),
+            sequence: 0,
+            origin: Instant::now(),
+        })
+    }
+
+    /// The session id.
+    pub fn session_id(&self) -> u32 {
+        self.session_id
+    }
+
+    /// Nanoseconds on the sender's monotonic clock (the capture-time domain used by [`TipSender::send_now`]).
+    pub fn clock_ns(&self) -> u64 {
+        self.origin.elapsed().as_nanos() as u64
+    }
+
+    /// Builds the next datagram (increments the sequence). `position_m = None` sends "no measurement".
+    /// Errors for non-finite positions (never sent).
+    pub fn next_datagram(
+        &mut self,
+        capture_time_ns: u64,
+        position_m: Option<[f64; 3]>,
+        quality_m: f32,
+        covariance_m2: Option<[f32; 6]>,
+    ) -> Result<TipDatagram, HwError> {
+        if let Some(p) = position_m
+            && let Some(v) = p.iter().find(|v| !v.is_finite())
+        {
+            return Err(HwError::InvalidCommand {
+                axis: 0,
+                value: *v,
+                reason: "tip position is not finite",
+            });
+        }
+        let mut flags = 0;
+        if position_m.is_some() {
+            flags |= FLAG_TRACKING_VALID;
+        }
+        if covariance_m2.is_some() {
+            flags |= FLAG_COVARIANCE;
+        }
+        let d = TipDatagram {
+            flags,
+            marker_id: self.marker_id,
+            session_id: self.session_id,
+            sequence: self.sequence,
+            capture_time_ns,
+            position_m: position_m.unwrap_or([0.0; 3]),
+            quality_m,
+            covariance_m2: covariance_m2.unwrap_or([0.0; 6]),
+        };
+        self.sequence = self.sequence.wrapping_add(1);
+        Ok(d)
+    }
+
+    /// Sends raw bytes (e.g. a hand-made datagram) to the target.
+    pub fn send_bytes(&self, b: &[u8]) -> Result<(), HwError> {
+        self.socket
+            .send_to(b, self.target)
+            .map(|_| ())
+            .map_err(|e| HwError::io("sending a tip datagram", e))
+    }
+
+    /// Sends one sample captured now (quality unknown, no covariance).
+    pub fn send_now(&mut self, position_m: Option<[f64; 3]>) -> Result<(), HwError> {
+        let t = self.clock_ns();
+        let d = self.next_datagram(t, position_m, f32::NAN, None)?;
+        self.send_bytes(&d.encode())
+    }
+}
+
+/// Options of [`replay_csv`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReplayOptions {
+    /// Marker id to send.
+    pub marker_id: u16,
+    /// Time scale: 1.0 = real time, 2.0 = twice as slow, 0.0 = as fast as possible.
+    pub time_scale: f64,
+    /// How many times to play the file (at least 1).
+    pub repeat: u32,
+}
+
+impl Default for ReplayOptions {
+    fn default() -> Self {
+        ReplayOptions {
+            marker_id: 0,
+            time_scale: 1.0,
+            repeat: 1,
+        }
+    }
+}
+
+/// What [`replay_csv`] sent.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ReplayReport {
+    /// Datagrams sent.
+    pub sent: u64,
+    /// Of which "no measurement" rows.
+    pub no_measurement: u64,
+    /// Session id used.
+    pub session_id: u32,
+}
+
+/// One row: `time_s,x_m,y_m,z_m` (times from the start of the file, non-decreasing); an empty x/y/z or `nan`
+/// sends "no measurement".
+#[derive(Debug, Clone, Copy)]
+struct Row {
+    t: f64,
+    p: Option<[f64; 3]>,
+}
+
+fn read_rows(path: &Path) -> Result<Vec<Row>, HwError> {
+    let file = path.display().to_string();
+    let mut rd = csv::ReaderBuilder::new()
+        .has_headers(true)
+        .trim(csv::Trim::All)
+        .comment(Some(b'#'))
+        .from_path(path)
+        .map_err(|e| HwError::Csv {
+            file: file.clone(),
+            line: 0,
+            detail: e.to_string(),
+        })?;
+    let headers = rd
+        .headers()
+        .map_err(|e| HwError::Csv {
+            file: file.clone(),
+            line: 1,
+            detail: e.to_string(),
+        })?
+        .clone();
+    let want = ["time_s", "x_m", "y_m", "z_m"];
+    let cols: Vec<usize> = want
+        .iter()
+        .map(|w| {
+            headers.iter().position(|h| h == *w).ok_or(HwError::Csv {
+                file: file.clone(),
+                line: 1,
+                detail: format!("missing column {w} (need time_s,x_m,y_m,z_m)"),
+            })
+        })
+        .collect::<Result<_, _>>()?;
+    let mut rows = Vec::new();
+    let mut last_t = f64::NEG_INFINITY;
+    for rec in rd.records() {
+        let rec = rec.map_err(|e| HwError::Csv {
+            file: file.clone(),
+            line: e.position().map_or(0, |p| p.line() as usize),
+            detail: e.to_string(),
+        })?;
+        let line = rec.position().map_or(0, |p| p.line() as usize);
+        let field = |i: usize| rec.get(cols[i]).unwrap_or("");
+        let t: f64 = field(0).parse().map_err(|_| HwError::Csv {
+            file: file.clone(),
+            line,
+            detail: format!("time_s {:?} is not a number", field(0)),
+        })?;
+        if !t.is_finite() || t < last_t {
+            return Err(HwError::Csv {
+                file: file.clone(),
+                line,
+                detail: "time_s must be finite and non-decreasing".to_owned(),
+            });
+        }
+        last_t = t;
+        let mut p = [0.0f64; 3];
+        let mut valid = true;
+        for (k, slot) in p.iter_mut().enumerate() {
+            let s = field(k + 1);
+            if s.is_empty() || s.eq_ignore_ascii_case("nan") {
+                valid = false;
+                continue;
+            }
+            *slot = s.parse().map_err(|_| HwError::Csv {
+                file: file.clone(),
+                line,
+                detail: format!("{} {s:?} is not a number", want[k + 1]),
+            })?;
+            if !slot.is_finite() {
+                valid = false;
+            }
+        }
+        rows.push(Row { t, p: valid.then_some(p) });
+    }
+    Ok(rows)
+}
+
+/// Replays a CSV of timed tip positions (`time_s,x_m,y_m,z_m`, header required, `#` comments) to `target` as CTRP
+/// v1 datagrams, keeping the file's timing scaled by `opts.time_scale`. Capture times are the scheduled send
+/// times on the sender's monotonic clock. Blocks until done. Errors: CSV problems (file, line, detail) and
+/// socket errors. Allocates (reads the whole file).
+pub fn replay_csv(path: &Path, target: SocketAddr, opts: &ReplayOptions) -> Result<ReplayReport, HwError> {
+    if !(opts.time_scale.is_finite() && opts.time_scale >= 0.0) {
+        return Err(HwError::InvalidConfig {
+            field: "time_scale".to_owned(),
+            value: opts.time_scale.to_string(),
+            constraint: "finite and >= 0",
+        });
+    }
+    let rows = read_rows(path)?;
+    let mut tx = TipSender::new(target, opts.marker_id)?;
+    let mut rep = ReplayReport {
+        sent: 0,
+        no_measurement: 0,
+        session_id: tx.session_id(),
+    };
+    let t_first = rows.first().map_or(0.0, |r| r.t);
+    let t_span = rows.last().map_or(0.0, |r| r.t) - t_first;
+    let period = if rows.len() > 1 { t_span / (rows.len() - 1) as f64 } else { 0.0 };
+    let start = Instant::now();
+    for rep_i in 0..opts.repeat.max(1) {
+        let offset = f64::from(rep_i) * (t_span + period);
+        for r in &rows {
+            let due = Duration::from_secs_f64((r.t - t_first + offset) * opts.time_scale);
+            let now = start.elapsed();
+            if due > now {
+                std::thread::sleep(due - now);
+            }
+            let capture = (tx.origin.elapsed().as_nanos() as u64).max(due.as_nanos() as u64);
+            let d = tx.next_datagram(capture, r.p, f32::NAN, None)?;
+            tx.send_bytes(&d.encode())?;
+            rep.sent += 1;
+            if r.p.is_none() {
+                rep.no_measurement += 1;
+            }
+        }
+    }
+    Ok(rep)
+}
