@@ -533,6 +533,7 @@ impl<T: CanTransport> Robot<T> {
         ];
         let now = m.now();
         Ok(Robot {
+            max_missed: cfg.max_missed_feedback,
             sync: SyncProducer::new(ms(u64::from(cfg.sync_period_ms)), now),
             rpdo: PdoMapping::new(&[MapEntry::new(od::CONTROLWORD, 0, 16), MapEntry::new(od::TARGET_POSITION, 0, 32)])?,
             tpdo: PdoMapping::new(&[MapEntry::new(od::STATUSWORD, 0, 16), MapEntry::new(od::POSITION_ACTUAL, 0, 32)])?,
@@ -543,7 +544,6 @@ impl<T: CanTransport> Robot<T> {
             stop: None,
             running: false,
             enabling: false,
-            max_missed: 3,
         })
     }
 
@@ -930,7 +930,7 @@ impl<T: CanTransport> Robot<T> {
             f.fresh = false;
         }
         // Feedback.
-        let wait = (self.sync.period() / 2).min(Duration::from_millis(5));
+        let wait = Duration::from_millis(u64::from(self.cfg.feedback_wait_ms));
         let end = self.m.now() + wait;
         while !self.fb.iter().all(|f| f.fresh) {
             let now = self.m.now();

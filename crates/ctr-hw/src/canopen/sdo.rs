@@ -82,6 +82,8 @@ pub fn abort_name(code: u32) -> &'static str {
         0x0800_0020 => "data cannot be transferred or stored",
         0x0800_0021 => "data cannot be transferred or stored because of local control",
         0x0800_0022 => "data cannot be transferred or stored because of the present device state",
+        0x0800_0023 => "object dictionary dynamic generation failed or no object dictionary present",
+        0x0800_0024 => "no data available",
         0x0F00_FFBE => "EPOS4: password incorrect",
         0x0F00_FFBF => "EPOS4: illegal command",
         0x0F00_FFC0 => "EPOS4: wrong NMT state",

@@ -117,6 +117,10 @@ pub struct HardwareConfig {
     pub sdo_timeout_ms: u32,
     /// Time allowed for boot-up and for enabling, in ms. Default 2000.
     pub bringup_timeout_ms: u32,
+    /// How long a cycle waits for the TPDO feedback after SYNC, in ms (1..=sync_period_ms). Default 5.
+    pub feedback_wait_ms: u32,
+    /// Consecutive cycles without feedback from an axis before the robot is stopped, 1..=100. Default 3.
+    pub max_missed_feedback: u32,
     /// The axes (1..=16; six on the robot).
     pub axes: Vec<AxisConfig>,
 }
@@ -133,6 +137,8 @@ impl Default for HardwareConfig {
             heartbeat_timeout_ms: 250,
             sdo_timeout_ms: 200,
             bringup_timeout_ms: 2000,
+            feedback_wait_ms: 5,
+            max_missed_feedback: 3,
             axes: Vec::new(),
         }
     }
@@ -226,6 +232,12 @@ impl HardwareConfig {
         }
         if !(100..=60000).contains(&self.bringup_timeout_ms) {
             return Err(bad("bringup_timeout_ms", self.bringup_timeout_ms, "100..=60000"));
+        }
+        if !(1..=self.sync_period_ms).contains(&self.feedback_wait_ms) {
+            return Err(bad("feedback_wait_ms", self.feedback_wait_ms, "1..=sync_period_ms"));
+        }
+        if !(1..=100).contains(&self.max_missed_feedback) {
+            return Err(bad("max_missed_feedback", self.max_missed_feedback, "1..=100"));
         }
         if self.mode == OperationMode::Hmm {
             return Err(bad("mode", "hmm", "ppm or csp (homing is a separate operation)"));
