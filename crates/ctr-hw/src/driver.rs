@@ -4,13 +4,13 @@ use crate::canopen::cia402::{
     CW_CHANGE_IMMEDIATELY, CW_NEW_SETPOINT, Cia402Sequencer, SW_FOLLOWING_ERROR, SW_SETPOINT_ACK,
     SW_TARGET_REACHED, State402, Target402,
 };
+use crate::canopen::cob;
 use crate::canopen::emcy::Emcy;
 use crate::canopen::heartbeat::{HeartbeatConsumer, HeartbeatEvent, HeartbeatProducer};
 use crate::canopen::nmt::{NmtCommand, NmtState, nmt_frame};
 use crate::canopen::pdo::{MapEntry, PdoConfig, PdoKind, PdoMapping};
 use crate::canopen::sdo::{SdoClient, SdoStep};
 use crate::canopen::sync::SyncProducer;
-use crate::canopen::cob;
 use crate::epos4::config::HardwareConfig;
 use crate::epos4::od::{self, OperationMode};
 use crate::epos4::scale::AxisScale;
@@ -57,19 +57,24 @@ pub enum StopCause {
 impl fmt::Display for StopCause {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            StopCause::Fault { statusword } => write!(f, "drive fault (statusword 0x{statusword:04X})"),
+            StopCause::Fault { statusword } => {
+                write!(f, "drive fault (statusword 0x{statusword:04X})")
+            }
             StopCause::Emcy(e) => write!(f, "{e}"),
-            StopCause::HeartbeatLost { silent_for } => write!(f, "heartbeat lost (silent for {silent_for:?})"),
+            StopCause::HeartbeatLost { silent_for } => {
+                write!(f, "heartbeat lost (silent for {silent_for:?})")
+            }
             StopCause::UnexpectedBootUp => write!(f, "unexpected boot-up (drive rebooted)"),
             StopCause::UnexpectedNmtState(s) => write!(f, "unexpected NMT state {s:?}"),
-            StopCause::FeedbackLost { missed_cycles } => write!(f, "no PDO feedback for {missed_cycles} cycles"),
+            StopCause::FeedbackLost { missed_cycles } => {
+                write!(f, "no PDO feedback for {missed_cycles} cycles")
+            }
             StopCause::BusOff => write!(f, "CAN bus off"),
             StopCause::SdoFailure => write!(f, "SDO failure while running"),
             StopCause::Requested => write!(f, "stop requested"),
         }
     }
 }
-
 
 /// A background event seen by the [`Master`] while it received frames.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -103,7 +108,10 @@ impl<T: CanTransport> Master<T> {
     ) -> Self {
         let now = bus.now();
         Master {
-            sdo: nodes.iter().map(|&n| SdoClient::new(n, sdo_timeout)).collect(),
+            sdo: nodes
+                .iter()
+                .map(|&n| SdoClient::new(n, sdo_timeout))
+                .collect(),
             hb_prod: HeartbeatProducer::new(master_node, master_hb, now),
             hb: HeartbeatConsumer::new(nodes, hb_timeout),
             events: VecDeque::with_capacity(64),
@@ -297,7 +305,14 @@ impl<T: CanTransport> Master<T> {
     }
 
     /// Reads an integer object of `n` bytes (1, 2 or 4), sign-extended when `signed`.
-    pub fn read_int(&mut self, node: u8, index: u16, sub: u8, n: usize, signed: bool) -> Result<i64, HwError> {
+    pub fn read_int(
+        &mut self,
+        node: u8,
+        index: u16,
+        sub: u8,
+        n: usize,
+        signed: bool,
+    ) -> Result<i64, HwError> {
         let d = self.sdo_read(node, index, sub)?;
         if d.len() != n {
             return Err(HwError::SdoProtocol {
@@ -319,13 +334,28 @@ impl<T: CanTransport> Master<T> {
     }
 
     /// Writes the low `n` bytes (1, 2 or 4) of `v`.
-    pub fn write_int(&mut self, node: u8, index: u16, sub: u8, n: usize, v: i64) -> Result<(), HwError> {
+    pub fn write_int(
+        &mut self,
+        node: u8,
+        index: u16,
+        sub: u8,
+        n: usize,
+        v: i64,
+    ) -> Result<(), HwError> {
         let b = v.to_le_bytes();
         self.sdo_write(node, index, sub, &b[..n.clamp(1, 8)])
     }
 
     /// Writes then reads back an integer object; errors with [`HwError::ReadBackMismatch`].
-    pub fn write_verify(&mut self, node: u8, index: u16, sub: u8, n: usize, signed: bool, v: i64) -> Result<(), HwError> {
+    pub fn write_verify(
+        &mut self,
+        node: u8,
+        index: u16,
+        sub: u8,
+        n: usize,
+        signed: bool,
+        v: i64,
+    ) -> Result<(), HwError> {
         self.write_int(node, index, sub, n, v)?;
         let r = self.read_int(node, index, sub, n, signed)?;
         let mask = if n >= 8 { -1i64 } else { (1i64 << (8 * n)) - 1 };
@@ -490,6 +520,15 @@ pub struct Robot<T: CanTransport> {
 
 const ALL: usize = usize::MAX;
 
+impl Robot<Box<dyn CanTransport + Send>> {
+    /// Builds the driver on the transport named by `cfg.interface` (see [`crate::transport::open_transport`]).
+    /// Nothing is sent until [`Robot::bring_up`].
+    pub fn open(cfg: HardwareConfig) -> Result<Self, HwError> {
+        let bus = crate::transport::open_transport(&cfg)?;
+        Robot::new(cfg, bus)
+    }
+}
+
 impl<T: CanTransport> Robot<T> {
     /// Validates `cfg` and builds the driver on `bus` (no frames are sent yet).
     pub fn new(cfg: HardwareConfig, bus: T) -> Result<Self, HwError> {
@@ -535,8 +574,14 @@ impl<T: CanTransport> Robot<T> {
         Ok(Robot {
             max_missed: cfg.max_missed_feedback,
             sync: SyncProducer::new(ms(u64::from(cfg.sync_period_ms)), now),
-            rpdo: PdoMapping::new(&[MapEntry::new(od::CONTROLWORD, 0, 16), MapEntry::new(od::TARGET_POSITION, 0, 32)])?,
-            tpdo: PdoMapping::new(&[MapEntry::new(od::STATUSWORD, 0, 16), MapEntry::new(od::POSITION_ACTUAL, 0, 32)])?,
+            rpdo: PdoMapping::new(&[
+                MapEntry::new(od::CONTROLWORD, 0, 16),
+                MapEntry::new(od::TARGET_POSITION, 0, 32),
+            ])?,
+            tpdo: PdoMapping::new(&[
+                MapEntry::new(od::STATUSWORD, 0, 16),
+                MapEntry::new(od::POSITION_ACTUAL, 0, 32),
+            ])?,
             m,
             cfg,
             axes,
@@ -628,12 +673,41 @@ impl<T: CanTransport> Robot<T> {
                 read: res,
             });
         }
-        m.write_verify(n, od::PRODUCER_HEARTBEAT, 0, 2, false, i64::from(self.cfg.drive_heartbeat_ms))?;
-        let consumer = (i64::from(self.cfg.master_node_id) << 16) | i64::from(self.cfg.heartbeat_timeout_ms);
+        m.write_verify(
+            n,
+            od::PRODUCER_HEARTBEAT,
+            0,
+            2,
+            false,
+            i64::from(self.cfg.drive_heartbeat_ms),
+        )?;
+        let consumer =
+            (i64::from(self.cfg.master_node_id) << 16) | i64::from(self.cfg.heartbeat_timeout_ms);
         m.write_verify(n, od::CONSUMER_HEARTBEAT, 1, 4, false, consumer)?;
-        m.write_verify(n, od::SOFTWARE_LIMIT, 1, 4, true, i64::from(self.axes[i].min_inc))?;
-        m.write_verify(n, od::SOFTWARE_LIMIT, 2, 4, true, i64::from(self.axes[i].max_inc))?;
-        m.write_verify(n, od::FOLLOWING_ERROR_WINDOW, 0, 4, false, i64::from(s.following_error_inc(a.following_error_window)))?;
+        m.write_verify(
+            n,
+            od::SOFTWARE_LIMIT,
+            1,
+            4,
+            true,
+            i64::from(self.axes[i].min_inc),
+        )?;
+        m.write_verify(
+            n,
+            od::SOFTWARE_LIMIT,
+            2,
+            4,
+            true,
+            i64::from(self.axes[i].max_inc),
+        )?;
+        m.write_verify(
+            n,
+            od::FOLLOWING_ERROR_WINDOW,
+            0,
+            4,
+            false,
+            i64::from(s.following_error_inc(a.following_error_window)),
+        )?;
         let v = i64::from(s.to_rpm(i, a.max_speed)?);
         m.write_verify(n, od::MAX_PROFILE_VELOCITY, 0, 4, false, v)?;
         m.write_verify(n, od::PROFILE_VELOCITY, 0, 4, false, v)?;
@@ -657,12 +731,31 @@ impl<T: CanTransport> Robot<T> {
             });
         }
         if self.cfg.mode == OperationMode::Csp {
-            m.write_verify(n, od::INTERPOLATION_PERIOD, 1, 1, false, i64::from(self.cfg.sync_period_ms))?;
+            m.write_verify(
+                n,
+                od::INTERPOLATION_PERIOD,
+                1,
+                1,
+                false,
+                i64::from(self.cfg.sync_period_ms),
+            )?;
             m.write_verify(n, od::INTERPOLATION_PERIOD, 2, 1, true, -3)?;
         }
         for p in 1..4u16 {
-            m.write_int(n, 0x1400 + p, 1, 4, 0x8000_0000 | i64::from(cob::RPDO[p as usize] + u16::from(n)))?;
-            m.write_int(n, 0x1800 + p, 1, 4, 0xC000_0000 | i64::from(cob::TPDO[p as usize] + u16::from(n)))?;
+            m.write_int(
+                n,
+                0x1400 + p,
+                1,
+                4,
+                0x8000_0000 | i64::from(cob::RPDO[p as usize] + u16::from(n)),
+            )?;
+            m.write_int(
+                n,
+                0x1800 + p,
+                1,
+                4,
+                0xC000_0000 | i64::from(cob::TPDO[p as usize] + u16::from(n)),
+            )?;
         }
         for (kind, mapping) in [(PdoKind::Rpdo, self.rpdo), (PdoKind::Tpdo, self.tpdo)] {
             let pc = PdoConfig {
@@ -745,7 +838,11 @@ impl<T: CanTransport> Robot<T> {
                     cause: e.cause,
                 });
             }
-            if let Some(i) = self.fb.iter().position(|f| f.state != State402::OperationEnabled) {
+            if let Some(i) = self
+                .fb
+                .iter()
+                .position(|f| f.state != State402::OperationEnabled)
+            {
                 if self.m.now() >= end {
                     return Err(HwError::Timeout {
                         node: self.axes[i].node,
@@ -836,7 +933,12 @@ impl<T: CanTransport> Robot<T> {
 
     /// CSP: adds a timed waypoint (transport time `at`, position in rad or m) to the host-side interpolator of
     /// `axis`; waypoints at or after `at` are replaced. Errors for non-finite or out-of-limit values.
-    pub fn push_waypoint(&mut self, axis: usize, at: Duration, position: f64) -> Result<(), HwError> {
+    pub fn push_waypoint(
+        &mut self,
+        axis: usize,
+        at: Duration,
+        position: f64,
+    ) -> Result<(), HwError> {
         let inc = self.check_target(axis, position)?;
         self.axes[axis].csp.push(at, f64::from(inc));
         Ok(())
@@ -853,7 +955,11 @@ impl<T: CanTransport> Robot<T> {
             Ok(()) => Ok(self.stop.map_or(CycleStatus::Running, CycleStatus::Stopped)),
             Err(e) => {
                 let now = self.m.now();
-                let cause = if matches!(e, HwError::BusOff) { StopCause::BusOff } else { StopCause::SdoFailure };
+                let cause = if matches!(e, HwError::BusOff) {
+                    StopCause::BusOff
+                } else {
+                    StopCause::SdoFailure
+                };
                 self.set_stop(ALL, cause, now);
                 Err(e)
             }
@@ -920,7 +1026,10 @@ impl<T: CanTransport> Robot<T> {
                 a.cmd_inc = fb.position_inc;
             }
             let cw = a.seq.next(now, fb.state, target, bits);
-            let f = self.rpdo.pack(cob::RPDO[0] + u16::from(a.node), &[u32::from(cw), a.cmd_inc as u32])?;
+            let f = self.rpdo.pack(
+                cob::RPDO[0] + u16::from(a.node),
+                &[u32::from(cw), a.cmd_inc as u32],
+            )?;
             self.m.send(&f)?;
         }
         if let Some(s) = self.sync.poll(now) {
@@ -994,11 +1103,16 @@ impl<T: CanTransport> Robot<T> {
             let (node, cause) = match e {
                 MasterEvent::Emcy(e) if e.is_reset() => continue,
                 MasterEvent::Emcy(e) => (e.node, StopCause::Emcy(e)),
-                MasterEvent::Heartbeat(HeartbeatEvent::BootUp { node }) => (node, StopCause::UnexpectedBootUp),
+                MasterEvent::Heartbeat(HeartbeatEvent::BootUp { node }) => {
+                    (node, StopCause::UnexpectedBootUp)
+                }
                 MasterEvent::Heartbeat(HeartbeatEvent::Lost { node, silent_for }) => {
                     (node, StopCause::HeartbeatLost { silent_for })
                 }
-                MasterEvent::Heartbeat(HeartbeatEvent::State { state: NmtState::Operational, .. }) => continue,
+                MasterEvent::Heartbeat(HeartbeatEvent::State {
+                    state: NmtState::Operational,
+                    ..
+                }) => continue,
                 MasterEvent::Heartbeat(HeartbeatEvent::State { node, state }) => {
                     (node, StopCause::UnexpectedNmtState(state))
                 }
@@ -1036,7 +1150,13 @@ impl<T: CanTransport> Robot<T> {
     /// `home_position` (rad or m; written to 0x30B0). Switches to HMM by SDO, starts homing through the
     /// controlword, waits for "homing attained" (statusword bit 12) up to `timeout`, and switches back to the
     /// configured mode. The robot must be enabled and not stopped.
-    pub fn home(&mut self, axis: usize, method: i8, home_position: f64, timeout: Duration) -> Result<(), HwError> {
+    pub fn home(
+        &mut self,
+        axis: usize,
+        method: i8,
+        home_position: f64,
+        timeout: Duration,
+    ) -> Result<(), HwError> {
         let home_inc = self.axes.get(axis).ok_or(HwError::InvalidCommand {
             axis,
             value: home_position,
@@ -1054,8 +1174,15 @@ impl<T: CanTransport> Robot<T> {
         let m = &mut self.m;
         m.write_verify(node, od::HOMING_METHOD, 0, 1, true, i64::from(method))?;
         m.write_verify(node, od::HOME_POSITION, 0, 4, true, i64::from(home_inc))?;
-        m.write_int(node, od::MODES_OF_OPERATION, 0, 1, i64::from(OperationMode::Hmm.code()))?;
-        if m.read_int(node, od::MODES_DISPLAY, 0, 1, true)? != i64::from(OperationMode::Hmm.code()) {
+        m.write_int(
+            node,
+            od::MODES_OF_OPERATION,
+            0,
+            1,
+            i64::from(OperationMode::Hmm.code()),
+        )?;
+        if m.read_int(node, od::MODES_DISPLAY, 0, 1, true)? != i64::from(OperationMode::Hmm.code())
+        {
             return Err(HwError::WrongState {
                 axis,
                 node,
@@ -1126,11 +1253,15 @@ impl<T: CanTransport> Robot<T> {
 
     /// Reads the statusword of `axis` by SDO.
     pub fn read_statusword(&mut self, axis: usize) -> Result<u16, HwError> {
-        let node = self.axes.get(axis).map(|a| a.node).ok_or(HwError::InvalidCommand {
-            axis,
-            value: f64::NAN,
-            reason: "no such axis",
-        })?;
+        let node = self
+            .axes
+            .get(axis)
+            .map(|a| a.node)
+            .ok_or(HwError::InvalidCommand {
+                axis,
+                value: f64::NAN,
+                reason: "no such axis",
+            })?;
         Ok(self.m.read_int(node, od::STATUSWORD, 0, 2, false)? as u16)
     }
 }

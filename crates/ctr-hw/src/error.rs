@@ -9,13 +9,17 @@ use std::time::Duration;
 #[non_exhaustive]
 pub enum HwError {
     /// The named SocketCAN interface does not exist (ENODEV): plug in the adapter or fix the name.
-    #[error("CAN interface {interface:?} is missing (no such device); check the adapter and `ip link`")]
+    #[error(
+        "CAN interface {interface:?} is missing (no such device); check the adapter and `ip link`"
+    )]
     InterfaceMissing {
         /// Interface name, e.g. `can0`.
         interface: String,
     },
     /// The running kernel has no CAN support (EAFNOSUPPORT).
-    #[error("the kernel has no CAN support (AF_CAN unavailable) while opening {interface:?}; load the `can`/`can_raw` modules")]
+    #[error(
+        "the kernel has no CAN support (AF_CAN unavailable) while opening {interface:?}; load the `can`/`can_raw` modules"
+    )]
     KernelLacksCan {
         /// Interface name, e.g. `can0`.
         interface: String,
@@ -97,7 +101,9 @@ pub enum HwError {
         node: u8,
     },
     /// A value read back differs from the value written.
-    #[error("read-back mismatch on node {node} 0x{index:04X}:{sub:02X}: wrote {written}, read {read}")]
+    #[error(
+        "read-back mismatch on node {node} 0x{index:04X}:{sub:02X}: wrote {written}, read {read}"
+    )]
     ReadBackMismatch {
         /// Node id.
         node: u8,

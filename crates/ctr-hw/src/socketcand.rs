@@ -41,7 +41,11 @@ pub enum Message {
 
 /// Parses one `< ... >` message (the angle brackets included). Never panics.
 pub fn parse_message(msg: &str) -> Message {
-    let inner = msg.trim().trim_start_matches('<').trim_end_matches('>').trim();
+    let inner = msg
+        .trim()
+        .trim_start_matches('<')
+        .trim_end_matches('>')
+        .trim();
     let mut it = inner.split_ascii_whitespace();
     match it.next() {
         Some("hi") => Message::Hi,
@@ -56,7 +60,8 @@ pub fn parse_message(msg: &str) -> Message {
             if id.len() != 3 {
                 return Message::Other;
             }
-            let (Ok(id), Ok(len)) = (u16::from_str_radix(id, 16), usize::from_str_radix(len, 16)) else {
+            let (Ok(id), Ok(len)) = (u16::from_str_radix(id, 16), usize::from_str_radix(len, 16))
+            else {
                 return Message::Other;
             };
             let mut d = [0u8; 8];
@@ -87,12 +92,13 @@ pub fn parse_message(msg: &str) -> Message {
                 return Message::Other;
             };
             let hex = it.next().unwrap_or("");
-            if hex.len() % 2 != 0 || hex.len() > 16 || it.next().is_some() {
+            if !hex.len().is_multiple_of(2) || hex.len() > 16 || it.next().is_some() {
                 return Message::Other;
             }
             let mut d = [0u8; 8];
             for (i, slot) in d.iter_mut().enumerate().take(hex.len() / 2) {
-                let Some(Ok(v)) = hex.get(2 * i..2 * i + 2).map(|s| u8::from_str_radix(s, 16)) else {
+                let Some(Ok(v)) = hex.get(2 * i..2 * i + 2).map(|s| u8::from_str_radix(s, 16))
+                else {
                     return Message::Other;
                 };
                 *slot = v;
@@ -119,7 +125,13 @@ pub fn format_frame(f: &Frame, t: Duration) -> String {
     for b in f.data() {
         hex.push_str(&format!("{b:02X}"));
     }
-    format!("< frame {:03X} {}.{:06} {} >", f.id(), t.as_secs(), t.subsec_micros(), hex)
+    format!(
+        "< frame {:03X} {}.{:06} {} >",
+        f.id(),
+        t.as_secs(),
+        t.subsec_micros(),
+        hex
+    )
 }
 
 /// Splits complete `< ... >` messages off the front of `buf`.
@@ -158,8 +170,11 @@ pub struct SocketcandBus {
 impl SocketcandBus {
     /// Connects to `addr` and opens `channel` in raw mode; the handshake must finish within `timeout`.
     pub fn connect(addr: SocketAddr, channel: &str, timeout: Duration) -> Result<Self, HwError> {
-        let stream = TcpStream::connect_timeout(&addr, timeout).map_err(io("connecting to socketcand"))?;
-        stream.set_nodelay(true).map_err(io("setting TCP_NODELAY"))?;
+        let stream =
+            TcpStream::connect_timeout(&addr, timeout).map_err(io("connecting to socketcand"))?;
+        stream
+            .set_nodelay(true)
+            .map_err(io("setting TCP_NODELAY"))?;
         let mut bus = SocketcandBus {
             stream,
             buf: String::new(),
@@ -176,7 +191,9 @@ impl SocketcandBus {
     }
 
     fn write(&mut self, s: &str) -> Result<(), HwError> {
-        self.stream.write_all(s.as_bytes()).map_err(io("writing to socketcand"))
+        self.stream
+            .write_all(s.as_bytes())
+            .map_err(io("writing to socketcand"))
     }
 
     fn expect(&mut self, want: Message, timeout: Duration) -> Result<(), HwError> {
@@ -208,12 +225,10 @@ impl SocketcandBus {
                 return Ok(());
             }
             let left = end.saturating_duration_since(Instant::now());
-            if left.is_zero() || !self.fill(left)? {
-                if Instant::now() >= end {
-                    return Err(HwError::Socketcand {
-                        detail: format!("no {want:?} within {timeout:?}"),
-                    });
-                }
+            if (left.is_zero() || !self.fill(left)?) && Instant::now() >= end {
+                return Err(HwError::Socketcand {
+                    detail: format!("no {want:?} within {timeout:?}"),
+                });
             }
         }
     }
@@ -232,7 +247,14 @@ impl SocketcandBus {
                 self.buf.push_str(&String::from_utf8_lossy(&b[..n]));
                 Ok(true)
             }
-            Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => Ok(false),
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
+                Ok(false)
+            }
             Err(e) => Err(HwError::io("reading from socketcand", e)),
         }
     }
@@ -264,9 +286,13 @@ impl CanTransport for SocketcandBus {
             let left = end.saturating_duration_since(Instant::now());
             if left.is_zero() {
                 // One non-blocking look so that a zero timeout still drains the socket.
-                self.stream.set_nonblocking(true).map_err(io("socketcand nonblocking"))?;
+                self.stream
+                    .set_nonblocking(true)
+                    .map_err(io("socketcand nonblocking"))?;
                 let r = self.fill(Duration::ZERO);
-                self.stream.set_nonblocking(false).map_err(io("socketcand blocking"))?;
+                self.stream
+                    .set_nonblocking(false)
+                    .map_err(io("socketcand blocking"))?;
                 r?;
                 self.parse_pending();
                 return Ok(self.pending.pop_front());
@@ -307,7 +333,9 @@ impl SocketcandHub {
     /// Binds `bind` (must be a loopback address, e.g. `127.0.0.1:0`) and serves bus `channel`.
     pub fn bind(bind: &str, channel: &str) -> Result<Self, HwError> {
         let listener = TcpListener::bind(bind).map_err(io("binding the socketcand hub"))?;
-        let addr = listener.local_addr().map_err(io("socketcand hub address"))?;
+        let addr = listener
+            .local_addr()
+            .map_err(io("socketcand hub address"))?;
         if !addr.ip().is_loopback() {
             return Err(HwError::InvalidConfig {
                 field: "bind".to_owned(),
@@ -315,7 +343,9 @@ impl SocketcandHub {
                 constraint: "the hub only serves loopback addresses",
             });
         }
-        listener.set_nonblocking(true).map_err(io("socketcand hub nonblocking"))?;
+        listener
+            .set_nonblocking(true)
+            .map_err(io("socketcand hub nonblocking"))?;
         let stop = Arc::new(AtomicBool::new(false));
         let clients: Clients = Arc::new(Mutex::new(Vec::new()));
         let to_sim: Arc<Mutex<Option<mpsc::Sender<Frame>>>> = Arc::new(Mutex::new(None));
@@ -330,7 +360,12 @@ impl SocketcandHub {
                     Ok((stream, _)) => {
                         next_id += 1;
                         let id = next_id;
-                        let (st2, cl2, ts2, ch) = (Arc::clone(&st), Arc::clone(&cl), Arc::clone(&ts), channel.clone());
+                        let (st2, cl2, ts2, ch) = (
+                            Arc::clone(&st),
+                            Arc::clone(&cl),
+                            Arc::clone(&ts),
+                            channel.clone(),
+                        );
                         readers.push(std::thread::spawn(move || {
                             let _ = serve_client(id, stream, &ch, &st2, &cl2, &ts2, origin);
                         }));
@@ -366,7 +401,11 @@ impl SocketcandHub {
         if let Ok(mut g) = self.to_sim.lock() {
             *g = Some(tx);
         }
-        let (st, cl, s2) = (Arc::clone(&self.stop), Arc::clone(&self.clients), Arc::clone(&sim));
+        let (st, cl, s2) = (
+            Arc::clone(&self.stop),
+            Arc::clone(&self.clients),
+            Arc::clone(&sim),
+        );
         let origin = self.origin;
         self.threads.push(std::thread::spawn(move || {
             let start_virtual = s2.lock().map(|s| s.now()).unwrap_or_default();
@@ -413,12 +452,16 @@ fn serve_client(
     to_sim: &Mutex<Option<mpsc::Sender<Frame>>>,
     origin: Instant,
 ) -> Result<(), HwError> {
-    stream.set_nonblocking(false).map_err(io("client blocking"))?;
+    stream
+        .set_nonblocking(false)
+        .map_err(io("client blocking"))?;
     stream.set_nodelay(true).map_err(io("client nodelay"))?;
     stream
         .set_read_timeout(Some(Duration::from_millis(20)))
         .map_err(io("client read timeout"))?;
-    let mut w = stream.try_clone().map_err(io("cloning the client stream"))?;
+    let mut w = stream
+        .try_clone()
+        .map_err(io("cloning the client stream"))?;
     let mut r = stream;
     w.write_all(b"< hi >").map_err(io("greeting"))?;
     let mut buf = String::new();
@@ -430,7 +473,14 @@ fn serve_client(
         match r.read(&mut b) {
             Ok(0) => break,
             Ok(n) => buf.push_str(&String::from_utf8_lossy(&b[..n])),
-            Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => continue,
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
+                continue;
+            }
             Err(_) => break,
         }
         split_messages(&mut buf, &mut msgs);
@@ -441,15 +491,19 @@ fn serve_client(
                         opened = true;
                         w.write_all(b"< ok >").map_err(io("ok"))?;
                     } else {
-                        w.write_all(b"< error could not open bus >").map_err(io("error"))?;
+                        w.write_all(b"< error could not open bus >")
+                            .map_err(io("error"))?;
                     }
                 }
                 Message::RawMode if opened && !raw => {
+                    // Confirm and join the bus under the clients lock: no frame can overtake the `< ok >`
+                    // (python-can compares the reply exactly), and none sent after it is missed.
+                    let mut c = clients.lock().map_err(|_| HwError::Socketcand {
+                        detail: "hub state poisoned".to_owned(),
+                    })?;
                     w.write_all(b"< ok >").map_err(io("ok"))?;
+                    c.push((id, w.try_clone().map_err(io("cloning the client stream"))?));
                     raw = true;
-                    if let Ok(mut c) = clients.lock() {
-                        c.push((id, w.try_clone().map_err(io("cloning the client stream"))?));
-                    }
                 }
                 Message::Frame(f) if raw => {
                     broadcast(clients, Some(id), &f, origin.elapsed());
@@ -486,12 +540,27 @@ mod tests {
     fn golden_messages() {
         let f = Frame::new(0x601, &[0x40, 0x18, 0x10, 0x01, 0, 0, 0, 0]).unwrap();
         assert_eq!(format_send(&f), "< send 601 8 40 18 10 1 0 0 0 0 >");
-        assert_eq!(parse_message("< send 601 8 40 18 10 1 0 0 0 0 >"), Message::Frame(f));
-        assert_eq!(format_frame(&f, Duration::from_micros(1_000_002)), "< frame 601 1.000002 4018100100000000 >");
-        assert_eq!(parse_message("< frame 601 1.000002 4018100100000000 >"), Message::Frame(f));
+        assert_eq!(
+            parse_message("< send 601 8 40 18 10 1 0 0 0 0 >"),
+            Message::Frame(f)
+        );
+        assert_eq!(
+            format_frame(&f, Duration::from_micros(1_000_002)),
+            "< frame 601 1.000002 4018100100000000 >"
+        );
+        assert_eq!(
+            parse_message("< frame 601 1.000002 4018100100000000 >"),
+            Message::Frame(f)
+        );
         let sync = Frame::new(0x80, &[]).unwrap();
-        assert_eq!(format_frame(&sync, Duration::ZERO), "< frame 080 0.000000  >");
-        assert_eq!(parse_message("< frame 080 0.000000  >"), Message::Frame(sync));
+        assert_eq!(
+            format_frame(&sync, Duration::ZERO),
+            "< frame 080 0.000000  >"
+        );
+        assert_eq!(
+            parse_message("< frame 080 0.000000  >"),
+            Message::Frame(sync)
+        );
         assert_eq!(parse_message("< hi >"), Message::Hi);
         assert_eq!(parse_message("< ok >"), Message::Ok);
         assert_eq!(parse_message("< open can0 >"), Message::Open("can0".into()));
@@ -531,13 +600,18 @@ mod tests {
         let f = Frame::new(0x123, &[1, 2, 3]).unwrap();
         a.send(&f).unwrap();
         assert_eq!(b.recv(Duration::from_secs(2)).unwrap(), Some(f));
-        assert_eq!(a.recv(Duration::from_millis(50)).unwrap(), None, "no echo to the sender");
+        assert_eq!(
+            a.recv(Duration::from_millis(50)).unwrap(),
+            None,
+            "no echo to the sender"
+        );
         let cfg = crate::HardwareConfig::six_axis_example(crate::InterfaceConfig::Sim);
         hub.attach_sim(SimNetwork::from_config(&cfg).unwrap());
         // Drives boot after 5 ms of real time; then an SDO upload of 0x1018:01 over TCP.
         std::thread::sleep(Duration::from_millis(30));
         while a.recv(Duration::from_millis(10)).unwrap().is_some() {}
-        a.send(&crate::canopen::sdo::upload_request(2, 0x1018, 1)).unwrap();
+        a.send(&crate::canopen::sdo::upload_request(2, 0x1018, 1))
+            .unwrap();
         let end = Instant::now() + Duration::from_secs(2);
         loop {
             let r = a.recv(Duration::from_millis(100)).unwrap();

@@ -53,7 +53,9 @@ pub use linux::SocketCanBus;
 #[cfg(target_os = "linux")]
 mod linux {
     use super::*;
-    use socketcan::{CanFrame, CanSocket, EmbeddedFrame, Frame as _, Socket, SocketOptions, StandardId};
+    use socketcan::{
+        CanFrame, CanSocket, EmbeddedFrame, Frame as _, Socket, SocketOptions, StandardId,
+    };
     use std::time::Instant;
 
     /// SocketCAN transport (classic frames, error frames enabled so that bus-off is reported).
@@ -68,7 +70,8 @@ mod linux {
         /// Errors: [`HwError::InterfaceMissing`] (no such device), [`HwError::KernelLacksCan`] (no AF_CAN),
         /// [`HwError::InterfaceDown`], or [`HwError::Io`].
         pub fn open(interface: &str) -> Result<Self, HwError> {
-            let socket = CanSocket::open(interface).map_err(|e| classify_open_error(interface, e))?;
+            let socket =
+                CanSocket::open(interface).map_err(|e| classify_open_error(interface, e))?;
             socket
                 .set_error_filter_accept_all()
                 .map_err(|e| HwError::io("enabling CAN error frames", e))?;
@@ -127,6 +130,35 @@ mod linux {
         fn now(&self) -> Duration {
             self.origin.elapsed()
         }
+    }
+}
+
+/// Opens the transport named by `cfg.interface`: SocketCAN (Linux), a socketcand server (5 s connect timeout), or
+/// the in-process simulated network built from the axes. Errors as the chosen transport's `open`/`connect`.
+pub fn open_transport(
+    cfg: &crate::epos4::config::HardwareConfig,
+) -> Result<Box<dyn CanTransport + Send>, HwError> {
+    use crate::epos4::config::InterfaceConfig;
+    match &cfg.interface {
+        #[cfg(target_os = "linux")]
+        InterfaceConfig::Socketcan { name } => Ok(Box::new(SocketCanBus::open(name)?)),
+        #[cfg(not(target_os = "linux"))]
+        InterfaceConfig::Socketcan { name } => Err(HwError::KernelLacksCan {
+            interface: name.clone(),
+        }),
+        InterfaceConfig::Socketcand { address, channel } => {
+            let addr = address.parse().map_err(|_| HwError::InvalidConfig {
+                field: "interface.address".to_owned(),
+                value: address.clone(),
+                constraint: "an IP:port socket address",
+            })?;
+            Ok(Box::new(crate::socketcand::SocketcandBus::connect(
+                addr,
+                channel,
+                Duration::from_secs(5),
+            )?))
+        }
+        InterfaceConfig::Sim => Ok(Box::new(crate::sim::SimNetwork::from_config(cfg)?)),
     }
 }
 

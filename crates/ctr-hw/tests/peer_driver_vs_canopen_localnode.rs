@@ -15,7 +15,12 @@ use std::time::Duration;
 fn start(nodes: &str) -> (SocketcandHub, common::Peer) {
     common::require_python_packages();
     let hub = SocketcandHub::bind("127.0.0.1:0", "can0").unwrap();
-    let args = vec!["--port".to_owned(), hub.addr().port().to_string(), "--nodes".to_owned(), nodes.to_owned()];
+    let args = vec![
+        "--port".to_owned(),
+        hub.addr().port().to_string(),
+        "--nodes".to_owned(),
+        nodes.to_owned(),
+    ];
     let mut peer = common::Peer::start("epos4_standin.py", &args);
     peer.wait_line("READY", Duration::from_secs(30));
     (hub, peer)
@@ -51,7 +56,11 @@ fn sdo_nmt_and_heartbeat_against_python_canopen() {
     m.sdo_write(1, 0x1F50, 1, &[]).unwrap();
     match m.sdo_read(1, 0x1F50, 1) {
         Ok(d) => assert!(d.is_empty()),
-        Err(HwError::SdoAbort { code: 0x0800_0024, name, .. }) => assert_eq!(name, "no data available"),
+        Err(HwError::SdoAbort {
+            code: 0x0800_0024,
+            name,
+            ..
+        }) => assert_eq!(name, "no data available"),
         Err(e) => panic!("{e}"),
     }
     for len in [1usize, 4, 5, 7, 8, 13, 14, 15] {
@@ -59,11 +68,20 @@ fn sdo_nmt_and_heartbeat_against_python_canopen() {
         m.sdo_write(1, 0x1F50, 1, &data).unwrap();
         assert_eq!(m.sdo_read(1, 0x1F50, 1).unwrap(), data, "len {len}");
     }
-    assert_eq!(m.sdo_read(1, 0x2100, 1).unwrap(), 0x0123_4567_89AB_CDEFu64.to_le_bytes());
+    assert_eq!(
+        m.sdo_read(1, 0x2100, 1).unwrap(),
+        0x0123_4567_89AB_CDEFu64.to_le_bytes()
+    );
     // Aborts from an implementation we did not write, decoded to names.
     assert_eq!(abort_code(m.sdo_read(1, 0x2222, 0)), sdo::ABORT_NO_OBJECT);
-    assert_eq!(abort_code(m.sdo_write(1, 0x6041, 0, &[1, 0])), sdo::ABORT_READ_ONLY);
-    assert_eq!(abort_code(m.sdo_write(1, 0x1017, 0, &[100, 0, 0, 0])), sdo::ABORT_TYPE_LENGTH);
+    assert_eq!(
+        abort_code(m.sdo_write(1, 0x6041, 0, &[1, 0])),
+        sdo::ABORT_READ_ONLY
+    );
+    assert_eq!(
+        abort_code(m.sdo_write(1, 0x1017, 0, &[100, 0, 0, 0])),
+        sdo::ABORT_TYPE_LENGTH
+    );
     match m.sdo_read(1, 0x2222, 0) {
         Err(e) => assert!(e.to_string().contains("object does not exist"), "{e}"),
         Ok(_) => panic!(),
@@ -114,13 +132,24 @@ fn six_axis_bring_up_against_python_canopen_standins() {
     let bus = SocketcandBus::connect(hub.addr(), "can0", Duration::from_secs(5)).unwrap();
     let mut r = Robot::new(cfg, bus).unwrap();
     r.bring_up().unwrap();
-    assert!(r.feedback().iter().all(|f| f.state == ctr_hw::canopen::cia402::State402::OperationEnabled));
+    assert!(
+        r.feedback()
+            .iter()
+            .all(|f| f.state == ctr_hw::canopen::cia402::State402::OperationEnabled)
+    );
     let targets = [0.5, 0.004, -0.3, 0.002, 1.0, 0.006];
     r.command_positions(&targets).unwrap();
-    assert_eq!(r.run_for(Duration::from_millis(600)).unwrap(), CycleStatus::Running);
+    assert_eq!(
+        r.run_for(Duration::from_millis(600)).unwrap(),
+        CycleStatus::Running
+    );
     for (i, (&t, f)) in targets.iter().zip(r.feedback()).enumerate() {
         let tol = 1.0 / r.scale(i).unwrap().inc_per_unit();
-        assert!((f.position - t).abs() <= tol, "axis {i}: {} vs {t}", f.position);
+        assert!(
+            (f.position - t).abs() <= tol,
+            "axis {i}: {} vs {t}",
+            f.position
+        );
     }
     // Read-back by SDO through the LocalNode's own SDO server.
     assert!((r.read_position(0).unwrap() - 0.5).abs() < 1e-3);

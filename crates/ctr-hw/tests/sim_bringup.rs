@@ -29,13 +29,26 @@ fn six_drives_bring_up_together() {
     }
     // The enable happened together: all axes reach operation enabled within a few SYNCs of each other.
     let frames = r.bus().captured();
-    let resets = frames.iter().filter(|(_, f)| f.id() == 0 && f.data()[0] == 0x82).count();
+    let resets = frames
+        .iter()
+        .filter(|(_, f)| f.id() == 0 && f.data()[0] == 0x82)
+        .count();
     assert_eq!(resets, 6);
-    let boot_ups = frames.iter().filter(|(_, f)| (0x701..=0x706).contains(&f.id()) && f.data() == [0]).count();
+    let boot_ups = frames
+        .iter()
+        .filter(|(_, f)| (0x701..=0x706).contains(&f.id()) && f.data() == [0])
+        .count();
     assert_eq!(boot_ups, 6);
-    assert!(r.feedback().iter().all(|f| f.state == State402::OperationEnabled));
+    assert!(
+        r.feedback()
+            .iter()
+            .all(|f| f.state == State402::OperationEnabled)
+    );
     // Steady running: no stop for a second, heartbeats flowing both ways.
-    assert_eq!(r.run_for(Duration::from_secs(1)).unwrap(), CycleStatus::Running);
+    assert_eq!(
+        r.run_for(Duration::from_secs(1)).unwrap(),
+        CycleStatus::Running
+    );
 }
 
 #[test]
@@ -44,10 +57,17 @@ fn ppm_moves_every_axis_to_its_target() {
     r.bring_up().unwrap();
     let targets = [0.5, 0.004, -0.3, 0.002, 1.0, 0.006];
     r.command_positions(&targets).unwrap();
-    assert_eq!(r.run_for(Duration::from_secs(3)).unwrap(), CycleStatus::Running);
+    assert_eq!(
+        r.run_for(Duration::from_secs(3)).unwrap(),
+        CycleStatus::Running
+    );
     for (i, (&t, f)) in targets.iter().zip(r.feedback()).enumerate() {
         let tol = 2.0 / r.scale(i).unwrap().inc_per_unit();
-        assert!((f.position - t).abs() <= tol, "axis {i}: {} vs {t}", f.position);
+        assert!(
+            (f.position - t).abs() <= tol,
+            "axis {i}: {} vs {t}",
+            f.position
+        );
         assert!(f.target_reached(), "axis {i}");
     }
     // Change set immediately: a new target during a move is taken at once.
@@ -55,7 +75,11 @@ fn ppm_moves_every_axis_to_its_target() {
     r.run_for(Duration::from_millis(300)).unwrap();
     r.command_position(0, -0.5).unwrap();
     r.run_for(Duration::from_secs(4)).unwrap();
-    assert!((r.feedback()[0].position + 0.5).abs() < 1e-3, "{}", r.feedback()[0].position);
+    assert!(
+        (r.feedback()[0].position + 0.5).abs() < 1e-3,
+        "{}",
+        r.feedback()[0].position
+    );
     // Read back by SDO agrees with the PDO feedback.
     let p = r.read_position(0).unwrap();
     assert!((p - r.feedback()[0].position).abs() < 1e-3);
@@ -69,12 +93,21 @@ fn invalid_commands_are_rejected() {
     r.bring_up().unwrap();
     assert!(r.command_position(0, f64::NAN).is_err());
     assert!(r.command_position(1, f64::INFINITY).is_err());
-    assert!(r.command_position(1, 1.0).is_err(), "outside the translation limits");
+    assert!(
+        r.command_position(1, 1.0).is_err(),
+        "outside the translation limits"
+    );
     assert!(r.command_position(9, 0.0).is_err());
-    assert!(r.command_positions(&[0.0, 0.0, 0.0, 0.0, 0.0, f64::NAN]).is_err());
+    assert!(
+        r.command_positions(&[0.0, 0.0, 0.0, 0.0, 0.0, f64::NAN])
+            .is_err()
+    );
     assert!(r.push_waypoint(0, Duration::ZERO, f64::NAN).is_err());
     r.run_for(Duration::from_millis(200)).unwrap();
-    assert!(r.feedback().iter().all(|f| f.position.abs() < 1e-9), "nothing moved");
+    assert!(
+        r.feedback().iter().all(|f| f.position.abs() < 1e-9),
+        "nothing moved"
+    );
 }
 
 #[test]
@@ -113,14 +146,42 @@ fn define_home_and_current_threshold_homing() {
     r.run_for(Duration::from_secs(1)).unwrap();
     r.define_home(0, 1.0).unwrap();
     r.run_for(Duration::from_millis(50)).unwrap();
-    assert!((r.feedback()[0].position - 1.0).abs() < 1e-3, "{}", r.feedback()[0].position);
+    assert!(
+        (r.feedback()[0].position - 1.0).abs() < 1e-3,
+        "{}",
+        r.feedback()[0].position
+    );
     assert!((r.read_position(0).unwrap() - 1.0).abs() < 1e-3);
     // Translation axis: current-threshold homing against the negative hard stop.
     r.home(1, -4, 0.0, Duration::from_secs(20)).unwrap();
     assert!(r.feedback()[1].position.abs() < 1e-4);
-    assert_eq!(r.bus().drive(2).unwrap().od().value(0x6061, 0), 1, "back in PPM");
+    assert_eq!(
+        r.bus().drive(2).unwrap().od().value(0x6061, 0),
+        1,
+        "back in PPM"
+    );
     // Still running and movable afterwards.
     r.command_position(1, 0.001).unwrap();
-    assert_eq!(r.run_for(Duration::from_secs(1)).unwrap(), CycleStatus::Running);
+    assert_eq!(
+        r.run_for(Duration::from_secs(1)).unwrap(),
+        CycleStatus::Running
+    );
     assert!((r.feedback()[1].position - 0.001).abs() < 1e-5);
+}
+
+#[test]
+fn open_from_config_with_the_sim_interface() {
+    let cfg = HardwareConfig::six_axis_example(InterfaceConfig::Sim);
+    let mut r = Robot::open(cfg).unwrap();
+    r.bring_up().unwrap();
+    assert_eq!(
+        r.run_for(Duration::from_millis(100)).unwrap(),
+        CycleStatus::Running
+    );
+    // SocketCAN on a machine without the interface: a clear error, not a panic.
+    let cfg = HardwareConfig::six_axis_example(InterfaceConfig::Socketcan {
+        name: "ctrnocan9".into(),
+    });
+    let e = Robot::open(cfg).err().unwrap().to_string();
+    assert!(e.contains("missing") || e.contains("kernel"), "{e}");
 }

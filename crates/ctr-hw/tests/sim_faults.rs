@@ -3,7 +3,9 @@
 use ctr_hw::canopen::cia402::State402;
 use ctr_hw::driver::{CycleStatus, StopEvent};
 use ctr_hw::epos4::od::OperationMode;
-use ctr_hw::{CanTransport, HardwareConfig, HwError, InterfaceConfig, Robot, SimNetwork, StopCause};
+use ctr_hw::{
+    CanTransport, HardwareConfig, HwError, InterfaceConfig, Robot, SimNetwork, StopCause,
+};
 use std::time::Duration;
 
 const MS: Duration = Duration::from_millis(1);
@@ -14,9 +16,16 @@ fn moving_robot() -> Robot<SimNetwork> {
     let sim = SimNetwork::from_config(&cfg).unwrap();
     let mut r = Robot::new(cfg, sim).unwrap();
     r.bring_up().unwrap();
-    r.command_positions(&[3.0, 0.09, -3.0, 0.09, 3.0, 0.09]).unwrap();
+    r.command_positions(&[3.0, 0.09, -3.0, 0.09, 3.0, 0.09])
+        .unwrap();
     assert_eq!(r.run_for(300 * MS).unwrap(), CycleStatus::Running);
-    assert!(r.bus().drives().iter().all(|d| d.velocity_inc_s().abs() > 0.0), "all axes moving");
+    assert!(
+        r.bus()
+            .drives()
+            .iter()
+            .all(|d| d.velocity_inc_s().abs() > 0.0),
+        "all axes moving"
+    );
     r
 }
 
@@ -31,7 +40,13 @@ fn assert_all_stopped(r: &mut Robot<SimNetwork>) {
     // Keep cycling (quick-stop ramp) and check that every motor came to rest and none is enabled.
     let _ = r.hold_for(2000 * MS);
     for d in r.bus().drives() {
-        assert!(d.is_stopped(), "node {} not stopped: {:?} v={}", d.node(), d.state(), d.velocity_inc_s());
+        assert!(
+            d.is_stopped(),
+            "node {} not stopped: {:?} v={}",
+            d.node(),
+            d.state(),
+            d.velocity_inc_s()
+        );
     }
 }
 
@@ -47,7 +62,11 @@ fn emcy_on_one_axis_stops_all() {
     }
     assert_all_stopped(&mut r);
     let others = r.bus().drives().iter().filter(|d| d.node() != 3);
-    assert!(others.into_iter().all(|d| d.state() == State402::QuickStopActive));
+    assert!(
+        others
+            .into_iter()
+            .all(|d| d.state() == State402::QuickStopActive)
+    );
 }
 
 #[test]
@@ -57,7 +76,8 @@ fn following_error_stops_all() {
     let e = run_until_stopped(&mut r, 2000 * MS);
     assert_eq!(e.node, 2);
     assert!(
-        matches!(e.cause, StopCause::Emcy(em) if em.code == 0x8611) || matches!(e.cause, StopCause::Fault { .. }),
+        matches!(e.cause, StopCause::Emcy(em) if em.code == 0x8611)
+            || matches!(e.cause, StopCause::Fault { .. }),
         "{}",
         e.cause
     );
@@ -80,7 +100,11 @@ fn heartbeat_loss_stops_all() {
     r.bus_mut().drive_mut(5).unwrap().set_object(0x1017, 0, 0);
     let e = run_until_stopped(&mut r, 1000 * MS);
     assert_eq!(e.node, 5);
-    assert!(matches!(e.cause, StopCause::HeartbeatLost { silent_for } if silent_for > 250 * MS), "{}", e.cause);
+    assert!(
+        matches!(e.cause, StopCause::HeartbeatLost { silent_for } if silent_for > 250 * MS),
+        "{}",
+        e.cause
+    );
     assert_all_stopped(&mut r);
 }
 
@@ -90,7 +114,10 @@ fn power_loss_stops_all() {
     r.bus_mut().set_powered(6, false);
     let e = run_until_stopped(&mut r, 1000 * MS);
     assert_eq!(e.node, 6);
-    assert!(matches!(e.cause, StopCause::FeedbackLost { .. } | StopCause::HeartbeatLost { .. }));
+    assert!(matches!(
+        e.cause,
+        StopCause::FeedbackLost { .. } | StopCause::HeartbeatLost { .. }
+    ));
     assert_all_stopped(&mut r);
 }
 
@@ -98,12 +125,19 @@ fn power_loss_stops_all() {
 fn dropped_frames_stop_all_but_rare_drops_do_not() {
     let mut r = moving_robot();
     r.bus_mut().drop_every_from(1, 25);
-    assert_eq!(r.run_for(500 * MS).unwrap(), CycleStatus::Running, "isolated losses are tolerated");
+    assert_eq!(
+        r.run_for(500 * MS).unwrap(),
+        CycleStatus::Running,
+        "isolated losses are tolerated"
+    );
     assert!(r.bus().dropped() > 0);
     r.bus_mut().drop_every_from(1, 0);
     r.bus_mut().drop_from(1, 8);
     let e = run_until_stopped(&mut r, 200 * MS);
-    assert_eq!((e.node, e.cause), (1, StopCause::FeedbackLost { missed_cycles: 3 }));
+    assert_eq!(
+        (e.node, e.cause),
+        (1, StopCause::FeedbackLost { missed_cycles: 3 })
+    );
     assert_all_stopped(&mut r);
 }
 
@@ -113,7 +147,11 @@ fn delayed_frames_stop_all() {
     r.bus_mut().set_delay(2, 30 * MS);
     let e = run_until_stopped(&mut r, 500 * MS);
     assert_eq!(e.node, 2);
-    assert!(matches!(e.cause, StopCause::FeedbackLost { .. }), "{}", e.cause);
+    assert!(
+        matches!(e.cause, StopCause::FeedbackLost { .. }),
+        "{}",
+        e.cause
+    );
     r.bus_mut().set_delay(2, Duration::ZERO);
     assert_all_stopped(&mut r);
 }
@@ -129,16 +167,35 @@ fn silent_sdo_server_times_out_with_abort() {
         Err(HwError::SdoTimeout { node: 3, .. }) => {}
         other => panic!("{other:?}"),
     }
-    let aborts = r.bus().captured().iter().filter(|(_, f)| f.id() == 0x603 && f.data()[0] == 0x80).count();
+    let aborts = r
+        .bus()
+        .captured()
+        .iter()
+        .filter(|(_, f)| f.id() == 0x603 && f.data()[0] == 0x80)
+        .count();
     assert_eq!(aborts, 1, "abort 0x05040000 sent");
-    let (_, abort) = r.bus().captured().iter().rev().find(|(_, f)| f.id() == 0x603).unwrap();
+    let (_, abort) = r
+        .bus()
+        .captured()
+        .iter()
+        .rev()
+        .find(|(_, f)| f.id() == 0x603)
+        .unwrap();
     assert_eq!(&abort.data()[4..], &[0x00, 0x00, 0x04, 0x05]);
-    assert!(r.bus().drives().iter().all(|d| d.state() != State402::OperationEnabled));
+    assert!(
+        r.bus()
+            .drives()
+            .iter()
+            .all(|d| d.state() != State402::OperationEnabled)
+    );
     // At runtime: an SDO read of a silent drive fails with a timeout, nothing else breaks.
     r.bus_mut().set_sdo_silent(3, false);
     r.bring_up().unwrap();
     r.bus_mut().set_sdo_silent(3, true);
-    assert!(matches!(r.read_position(2), Err(HwError::SdoTimeout { node: 3, .. })));
+    assert!(matches!(
+        r.read_position(2),
+        Err(HwError::SdoTimeout { node: 3, .. })
+    ));
 }
 
 #[test]
@@ -165,6 +222,11 @@ fn fault_reset_and_re_bring_up_after_a_stop() {
     assert_all_stopped(&mut r);
     // Bring-up again: the fault is cleared with an edge on the controlword and all axes are enabled.
     r.bring_up().unwrap();
-    assert!(r.bus().drives().iter().all(|d| d.state() == State402::OperationEnabled));
+    assert!(
+        r.bus()
+            .drives()
+            .iter()
+            .all(|d| d.state() == State402::OperationEnabled)
+    );
     assert_eq!(r.run_for(200 * MS).unwrap(), CycleStatus::Running);
 }

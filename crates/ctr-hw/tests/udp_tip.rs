@@ -1,8 +1,8 @@
 //! UDP tip datagrams over loopback: validation cases, CSV replay, and a fuzz-style decoder test.
 
 use ctr_hw::udp::{
-    FLAG_TRACKING_VALID, RejectReason, ReplayOptions, TipDatagram, TipFilter, TipReceiver, TipReceiverConfig,
-    TipSender, replay_csv,
+    FLAG_TRACKING_VALID, RejectReason, ReplayOptions, TipDatagram, TipFilter, TipReceiver,
+    TipReceiverConfig, TipSender, replay_csv,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -27,7 +27,9 @@ fn loopback_validation_cases_are_counted_by_reason() {
     let mut tx = TipSender::new(addr, 3).unwrap();
     let now = tx.clock_ns();
     let good = |tx: &mut TipSender, dt_ms: u64, p: [f64; 3]| {
-        tx.next_datagram(now + dt_ms * 1_000_000, Some(p), 1e-4, None).unwrap().encode()
+        tx.next_datagram(now + dt_ms * 1_000_000, Some(p), 1e-4, None)
+            .unwrap()
+            .encode()
     };
     let d0 = good(&mut tx, 0, [0.0, 0.0, 0.1]);
     let d1 = good(&mut tx, 10, [0.001, 0.0, 0.1]);
@@ -78,11 +80,16 @@ fn staleness_is_detected_over_loopback() {
     let mut rx = receiver();
     let mut tx = TipSender::new(rx.local_addr().unwrap(), 0).unwrap();
     let t = tx.clock_ns() + 1_000_000_000;
-    let first = tx.next_datagram(t, Some([0.0, 0.0, 0.1]), 0.0, None).unwrap().encode();
+    let first = tx
+        .next_datagram(t, Some([0.0, 0.0, 0.1]), 0.0, None)
+        .unwrap()
+        .encode();
     tx.send_bytes(&first).unwrap();
     rx.poll(Duration::from_millis(20)).unwrap();
     // Claims a capture 200 ms before the previous one, but arrives later: 200+ ms latency.
-    let d = tx.next_datagram(t - 200_000_000, Some([0.0, 0.0, 0.1]), 0.0, None).unwrap();
+    let d = tx
+        .next_datagram(t - 200_000_000, Some([0.0, 0.0, 0.1]), 0.0, None)
+        .unwrap();
     tx.send_bytes(&d.encode()).unwrap();
     rx.poll(Duration::from_millis(20)).unwrap();
     assert_eq!(rx.filter().counters().get(RejectReason::Stale), 1);
@@ -96,7 +103,16 @@ fn csv_replay_reaches_the_receiver_thread() {
     let stop = Arc::new(AtomicBool::new(false));
     let h = rx.spawn(Arc::clone(&stop));
     let csv = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tip_replay.csv");
-    let rep = replay_csv(&csv, addr, &ReplayOptions { marker_id: 4, time_scale: 1.0, repeat: 2 }).unwrap();
+    let rep = replay_csv(
+        &csv,
+        addr,
+        &ReplayOptions {
+            marker_id: 4,
+            time_scale: 1.0,
+            repeat: 2,
+        },
+    )
+    .unwrap();
     assert_eq!((rep.sent, rep.no_measurement), (12, 2));
     std::thread::sleep(Duration::from_millis(50));
     stop.store(true, Ordering::Relaxed);
@@ -112,8 +128,13 @@ fn csv_replay_reaches_the_receiver_thread() {
     std::fs::create_dir_all(&dir).unwrap();
     let bad = dir.join("bad.csv");
     std::fs::write(&bad, "time_s,x_m,y_m,z_m\n0.0,0,0,0.1\n0.01,abc,0,0.1\n").unwrap();
-    let e = replay_csv(&bad, addr, &ReplayOptions::default()).unwrap_err().to_string();
-    assert!(e.contains("bad.csv") && e.contains("line 3") && e.contains("x_m"), "{e}");
+    let e = replay_csv(&bad, addr, &ReplayOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("bad.csv") && e.contains("line 3") && e.contains("x_m"),
+        "{e}"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -153,6 +174,10 @@ fn fuzz_decoder_and_filter_never_panic() {
     let c = f.counters();
     let rejected: u64 = c.rejected.iter().sum();
     assert!(rejected > 100_000);
-    assert!(c.get(RejectReason::NonFinite) + c.get(RejectReason::Workspace) + c.get(RejectReason::Sequence) > 0);
+    assert!(
+        c.get(RejectReason::NonFinite)
+            + c.get(RejectReason::Workspace)
+            + c.get(RejectReason::Sequence)
+            > 0
+    );
 }
-

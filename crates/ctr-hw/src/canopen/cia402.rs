@@ -151,7 +151,13 @@ impl Cia402Sequencer {
 
     /// The controlword to send at `now` given the decoded `state` and the `target`. `mode_bits` (bits 4-6, 8) are
     /// added in Operation enabled only.
-    pub fn next(&mut self, now: Duration, state: State402, target: Target402, mode_bits: u16) -> u16 {
+    pub fn next(
+        &mut self,
+        now: Duration,
+        state: State402,
+        target: Target402,
+        mode_bits: u16,
+    ) -> u16 {
         let cw = match (target, state) {
             (_, State402::Fault) => {
                 if target != Target402::OperationEnabled {
@@ -174,7 +180,10 @@ impl Cia402Sequencer {
                     CW_FAULT_RESET
                 }
             }
-            (_, State402::FaultReactionActive | State402::NotReadyToSwitchOn | State402::Unknown) => CW_DISABLE_VOLTAGE,
+            (
+                _,
+                State402::FaultReactionActive | State402::NotReadyToSwitchOn | State402::Unknown,
+            ) => CW_DISABLE_VOLTAGE,
             (Target402::Disabled, _) => CW_DISABLE_VOLTAGE,
             (Target402::QuickStop, State402::SwitchOnDisabled) => CW_DISABLE_VOLTAGE,
             (Target402::QuickStop, _) => CW_QUICK_STOP,
@@ -208,18 +217,37 @@ mod tests {
             (0x0008, Fault),
         ];
         // Bits outside the masks (warning, remote, target reached, limits, mode bits, manufacturer) never change the state.
-        let noise = [0u16, SW_WARNING, SW_REMOTE, SW_TARGET_REACHED, SW_INTERNAL_LIMIT, SW_SETPOINT_ACK, SW_FOLLOWING_ERROR, 0x0100, 0xC000, 0xFF90];
+        let noise = [
+            0u16,
+            SW_WARNING,
+            SW_REMOTE,
+            SW_TARGET_REACHED,
+            SW_INTERNAL_LIMIT,
+            SW_SETPOINT_ACK,
+            SW_FOLLOWING_ERROR,
+            0x0100,
+            0xC000,
+            0xFF90,
+        ];
         for (sw, st) in cases {
             assert_eq!(State402::from_statusword(sw), st, "sw {sw:#06X}");
             assert_eq!(st.statusword_bits(), sw);
             for n in noise {
-                let extra = if matches!(st, NotReadyToSwitchOn | SwitchOnDisabled | Fault | FaultReactionActive) {
+                let extra = if matches!(
+                    st,
+                    NotReadyToSwitchOn | SwitchOnDisabled | Fault | FaultReactionActive
+                ) {
                     n & !0x004F
                 } else {
                     n & !0x006F
                 };
                 // For the 0x004F-masked states, bit 5 is free; for the others it is part of the state.
-                assert_eq!(State402::from_statusword(sw | extra), st, "sw {:#06X}", sw | extra);
+                assert_eq!(
+                    State402::from_statusword(sw | extra),
+                    st,
+                    "sw {:#06X}",
+                    sw | extra
+                );
             }
         }
         // Real EPOS4 words: 0x0237 = operation enabled + remote; 0x0640 switch on disabled + remote + target reached.
@@ -244,10 +272,19 @@ mod tests {
         assert_eq!(s.next(t, ReadyToSwitchOn, en, 0), CW_SWITCH_ON);
         assert_eq!(s.next(t, SwitchedOn, en, 0), CW_ENABLE_OPERATION);
         assert_eq!(s.next(t, OperationEnabled, en, 0x0030), 0x003F);
-        assert_eq!(s.next(t, OperationEnabled, Target402::QuickStop, 0), CW_QUICK_STOP);
-        assert_eq!(s.next(t, QuickStopActive, Target402::QuickStop, 0), CW_QUICK_STOP);
+        assert_eq!(
+            s.next(t, OperationEnabled, Target402::QuickStop, 0),
+            CW_QUICK_STOP
+        );
+        assert_eq!(
+            s.next(t, QuickStopActive, Target402::QuickStop, 0),
+            CW_QUICK_STOP
+        );
         assert_eq!(s.next(t, QuickStopActive, en, 0), CW_DISABLE_VOLTAGE);
-        assert_eq!(s.next(t, OperationEnabled, Target402::Disabled, 0), CW_DISABLE_VOLTAGE);
+        assert_eq!(
+            s.next(t, OperationEnabled, Target402::Disabled, 0),
+            CW_DISABLE_VOLTAGE
+        );
     }
 
     #[test]
@@ -260,7 +297,11 @@ mod tests {
         assert_eq!(s.next(10 * ms, Fault, en, 0), 0);
         assert_eq!(s.next(11 * ms, Fault, en, 0), 0);
         assert_eq!(s.next(12 * ms, Fault, en, 0), CW_FAULT_RESET);
-        assert_eq!(s.next(20 * ms, Fault, en, 0), CW_FAULT_RESET, "held high while the drive resets");
+        assert_eq!(
+            s.next(20 * ms, Fault, en, 0),
+            CW_FAULT_RESET,
+            "held high while the drive resets"
+        );
         // No reaction for 50 ms: go low again to make a new edge.
         assert_eq!(s.next(62 * ms, Fault, en, 0), 0);
         assert_eq!(s.next(63 * ms, Fault, en, 0), 0);

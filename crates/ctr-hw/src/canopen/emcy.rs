@@ -40,7 +40,9 @@ impl Emcy {
         let c = code.to_le_bytes();
         Frame::from_array(
             cob::EMCY + u16::from(node),
-            [c[0], c[1], register, vendor[0], vendor[1], vendor[2], vendor[3], vendor[4]],
+            [
+                c[0], c[1], register, vendor[0], vendor[1], vendor[2], vendor[3], vendor[4],
+            ],
             8,
         )
     }
@@ -64,9 +66,18 @@ impl Emcy {
 impl fmt::Display for Emcy {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self.name() {
-            Some(n) => write!(f, "EMCY 0x{:04X} {n} (register 0x{:02X})", self.code, self.register),
+            Some(n) => write!(
+                f,
+                "EMCY 0x{:04X} {n} (register 0x{:02X})",
+                self.code, self.register
+            ),
             None => {
-                write!(f, "EMCY 0x{:04X} unknown, class {} raw", self.code, self.class())?;
+                write!(
+                    f,
+                    "EMCY 0x{:04X} unknown, class {} raw",
+                    self.code,
+                    self.class()
+                )?;
                 for b in self.raw {
                     write!(f, " {b:02X}")?;
                 }
@@ -138,13 +149,29 @@ mod tests {
         assert_eq!((e.node, e.code, e.register), (2, 0x8611, 0x21));
         assert_eq!(e.name(), Some("following error"));
         assert!(e.to_string().contains("following error"));
-        let u = Emcy::decode(&Frame::new(0x085, &[0x34, 0xFF, 0x01, 9, 8, 7, 6, 5]).unwrap()).unwrap();
+        let u =
+            Emcy::decode(&Frame::new(0x085, &[0x34, 0xFF, 0x01, 9, 8, 7, 6, 5]).unwrap()).unwrap();
         assert_eq!(u.name(), None);
         assert_eq!(u.class(), "device specific");
-        assert_eq!(u.to_string(), "EMCY 0xFF34 unknown, class device specific raw 34 FF 01 09 08 07 06 05");
+        assert_eq!(
+            u.to_string(),
+            "EMCY 0xFF34 unknown, class device specific raw 34 FF 01 09 08 07 06 05"
+        );
         assert_eq!(emcy_class(0x2399), "current");
-        assert!(Emcy::decode(&Frame::new(0x080, &[]).unwrap()).is_none(), "SYNC is not EMCY");
-        assert!(Emcy::decode(&Frame::new(0x081, &[]).unwrap()).unwrap().is_reset());
-        assert_eq!(Emcy::decode(&Frame::new(0x086, &[0x30, 0x81]).unwrap()).unwrap().name(), Some("heartbeat error"));
+        assert!(
+            Emcy::decode(&Frame::new(0x080, &[]).unwrap()).is_none(),
+            "SYNC is not EMCY"
+        );
+        assert!(
+            Emcy::decode(&Frame::new(0x081, &[]).unwrap())
+                .unwrap()
+                .is_reset()
+        );
+        assert_eq!(
+            Emcy::decode(&Frame::new(0x086, &[0x30, 0x81]).unwrap())
+                .unwrap()
+                .name(),
+            Some("heartbeat error")
+        );
     }
 }

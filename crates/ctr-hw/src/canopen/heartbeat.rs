@@ -123,7 +123,9 @@ impl HeartbeatConsumer {
     /// Feeds a frame; returns the event if it was a heartbeat of a watched node.
     pub fn on_frame(&mut self, now: Duration, frame: &Frame) -> Option<HeartbeatEvent> {
         let (node, state) = decode_heartbeat(frame)?;
-        let w = self.nodes[..self.count].iter_mut().find(|w| w.node == node)?;
+        let w = self.nodes[..self.count]
+            .iter_mut()
+            .find(|w| w.node == node)?;
         if w.last.is_some() {
             w.last = Some(now);
         }
@@ -155,7 +157,10 @@ impl HeartbeatConsumer {
 
     /// Last state reported by `node`.
     pub fn state(&self, node: u8) -> Option<NmtState> {
-        self.nodes[..self.count].iter().find(|w| w.node == node).and_then(|w| w.state)
+        self.nodes[..self.count]
+            .iter()
+            .find(|w| w.node == node)
+            .and_then(|w| w.state)
     }
 
     /// Earliest time at which a timeout may fire.
@@ -208,12 +213,18 @@ mod tests {
             })
         );
         assert_eq!(c.poll(252 * MS), None, "reported once");
-        assert!(matches!(c.poll(451 * MS), Some(HeartbeatEvent::Lost { node: 1, .. })));
+        assert!(matches!(
+            c.poll(451 * MS),
+            Some(HeartbeatEvent::Lost { node: 1, .. })
+        ));
         assert_eq!(
             c.on_frame(500 * MS, &heartbeat_frame(2, NmtState::BootUp)),
             Some(HeartbeatEvent::BootUp { node: 2 })
         );
-        assert_eq!(c.on_frame(500 * MS, &heartbeat_frame(9, NmtState::BootUp)), None);
+        assert_eq!(
+            c.on_frame(500 * MS, &heartbeat_frame(9, NmtState::BootUp)),
+            None
+        );
         assert_eq!(c.state(2), Some(NmtState::BootUp));
     }
 }

@@ -83,7 +83,11 @@ impl NmtState {
 
 /// Encodes a heartbeat (or boot-up when `state == BootUp`) frame of `node`: `700+n#ss`.
 pub fn heartbeat_frame(node: u8, state: NmtState) -> Frame {
-    Frame::from_array(cob::HEARTBEAT + u16::from(node & 0x7F), [state.byte(), 0, 0, 0, 0, 0, 0, 0], 1)
+    Frame::from_array(
+        cob::HEARTBEAT + u16::from(node & 0x7F),
+        [state.byte(), 0, 0, 0, 0, 0, 0, 0],
+        1,
+    )
 }
 
 /// Decodes a heartbeat frame into `(node, state)`; `None` for other frames or unknown state bytes.
@@ -102,9 +106,15 @@ mod tests {
     fn golden_nmt_frames() {
         assert_eq!(nmt_frame(NmtCommand::Start, 0).to_string(), "000#0100");
         assert_eq!(nmt_frame(NmtCommand::Stop, 3).to_string(), "000#0203");
-        assert_eq!(nmt_frame(NmtCommand::EnterPreOperational, 1).to_string(), "000#8001");
+        assert_eq!(
+            nmt_frame(NmtCommand::EnterPreOperational, 1).to_string(),
+            "000#8001"
+        );
         assert_eq!(nmt_frame(NmtCommand::ResetNode, 0).to_string(), "000#8100");
-        assert_eq!(nmt_frame(NmtCommand::ResetCommunication, 6).to_string(), "000#8206");
+        assert_eq!(
+            nmt_frame(NmtCommand::ResetCommunication, 6).to_string(),
+            "000#8206"
+        );
         for c in [
             NmtCommand::Start,
             NmtCommand::Stop,
@@ -121,8 +131,14 @@ mod tests {
     fn golden_heartbeats() {
         assert_eq!(heartbeat_frame(1, NmtState::BootUp).to_string(), "701#00");
         assert_eq!(heartbeat_frame(2, NmtState::Stopped).to_string(), "702#04");
-        assert_eq!(heartbeat_frame(3, NmtState::Operational).to_string(), "703#05");
-        assert_eq!(heartbeat_frame(0x7F, NmtState::PreOperational).to_string(), "77F#7F");
+        assert_eq!(
+            heartbeat_frame(3, NmtState::Operational).to_string(),
+            "703#05"
+        );
+        assert_eq!(
+            heartbeat_frame(0x7F, NmtState::PreOperational).to_string(),
+            "77F#7F"
+        );
         assert_eq!(
             decode_heartbeat(&Frame::new(0x705, &[0x85]).unwrap()),
             Some((5, NmtState::Operational))

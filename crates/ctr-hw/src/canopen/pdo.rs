@@ -193,7 +193,11 @@ pub struct PdoConfig {
 impl PdoConfig {
     /// The communication parameter index (0x1400/0x1800 + number-1).
     pub fn comm_index(&self) -> u16 {
-        let base = if self.kind == PdoKind::Rpdo { 0x1400 } else { 0x1800 };
+        let base = if self.kind == PdoKind::Rpdo {
+            0x1400
+        } else {
+            0x1800
+        };
         base + u16::from(self.number.saturating_sub(1))
     }
     /// The mapping parameter index (0x1600/0x1A00 + number-1).
@@ -202,12 +206,20 @@ impl PdoConfig {
     }
     /// The COB-ID of the PDO frames.
     pub fn cob_id(&self) -> u16 {
-        let bases = if self.kind == PdoKind::Rpdo { cob::RPDO } else { cob::TPDO };
+        let bases = if self.kind == PdoKind::Rpdo {
+            cob::RPDO
+        } else {
+            cob::TPDO
+        };
         bases[usize::from(self.number.clamp(1, 4) - 1)] + u16::from(self.node)
     }
     /// The valid COB-ID value of sub1 (bit 30 "no RTR" set for TPDOs).
     pub fn cob_value(&self) -> u32 {
-        let rtr = if self.kind == PdoKind::Tpdo { 0x4000_0000 } else { 0 };
+        let rtr = if self.kind == PdoKind::Tpdo {
+            0x4000_0000
+        } else {
+            0
+        };
         u32::from(self.cob_id()) | rtr
     }
 
@@ -241,7 +253,10 @@ mod tests {
     fn mapping_raw_values() {
         assert_eq!(MapEntry::new(0x6040, 0, 16).raw(), 0x6040_0010);
         assert_eq!(MapEntry::new(0x607A, 0, 32).raw(), 0x607A_0020);
-        assert_eq!(MapEntry::from_raw(0x6064_0020), MapEntry::new(0x6064, 0, 32));
+        assert_eq!(
+            MapEntry::from_raw(0x6064_0020),
+            MapEntry::new(0x6064, 0, 32)
+        );
         assert!(PdoMapping::new(&[MapEntry::new(0x6040, 0, 12)]).is_err());
         assert!(PdoMapping::new(&[MapEntry::new(0x607A, 0, 32); 3]).is_err());
         assert!(PdoMapping::new(&[MapEntry::new(0x6061, 0, 8); 9]).is_err());
@@ -249,14 +264,16 @@ mod tests {
 
     #[test]
     fn golden_rpdo_tpdo_frames() {
-        let m = PdoMapping::new(&[MapEntry::new(0x6040, 0, 16), MapEntry::new(0x607A, 0, 32)]).unwrap();
+        let m =
+            PdoMapping::new(&[MapEntry::new(0x6040, 0, 16), MapEntry::new(0x607A, 0, 32)]).unwrap();
         let f = m.pack(0x201, &[0x003F, (-2i32) as u32]).unwrap();
         assert_eq!(f.to_string(), "201#3F00FEFFFFFF");
         let v = m.unpack(&f).unwrap();
         assert_eq!(v[0], 0x3F);
         assert_eq!(v[1] as i32, -2);
         assert!(m.pack(0x201, &[1]).is_err());
-        let t = PdoMapping::new(&[MapEntry::new(0x6041, 0, 16), MapEntry::new(0x6064, 0, 32)]).unwrap();
+        let t =
+            PdoMapping::new(&[MapEntry::new(0x6041, 0, 16), MapEntry::new(0x6064, 0, 32)]).unwrap();
         let f = Frame::new(0x181, &[0x37, 0x02, 0x10, 0x27, 0, 0]).unwrap();
         let v = t.unpack(&f).unwrap();
         assert_eq!((v[0], v[1] as i32), (0x0237, 10000));
@@ -271,7 +288,8 @@ mod tests {
             node: 3,
             transmission_type: 1,
             inhibit_100us: Some(0),
-            mapping: PdoMapping::new(&[MapEntry::new(0x6041, 0, 16), MapEntry::new(0x6064, 0, 32)]).unwrap(),
+            mapping: PdoMapping::new(&[MapEntry::new(0x6041, 0, 16), MapEntry::new(0x6064, 0, 32)])
+                .unwrap(),
         };
         assert_eq!(cfg.cob_id(), 0x183);
         let s = cfg.remap_sequence();
@@ -301,7 +319,10 @@ mod tests {
             number: 2,
             ..cfg
         };
-        assert_eq!((r.comm_index(), r.map_index(), r.cob_id(), r.cob_value()), (0x1401, 0x1601, 0x303, 0x303));
+        assert_eq!(
+            (r.comm_index(), r.map_index(), r.cob_id(), r.cob_value()),
+            (0x1401, 0x1601, 0x303, 0x303)
+        );
         assert_eq!(r.remap_sequence().len(), 7);
     }
 }

@@ -82,7 +82,9 @@ pub fn abort_name(code: u32) -> &'static str {
         0x0800_0020 => "data cannot be transferred or stored",
         0x0800_0021 => "data cannot be transferred or stored because of local control",
         0x0800_0022 => "data cannot be transferred or stored because of the present device state",
-        0x0800_0023 => "object dictionary dynamic generation failed or no object dictionary present",
+        0x0800_0023 => {
+            "object dictionary dynamic generation failed or no object dictionary present"
+        }
         0x0800_0024 => "no data available",
         0x0F00_FFBE => "EPOS4: password incorrect",
         0x0F00_FFBF => "EPOS4: illegal command",
@@ -101,7 +103,11 @@ pub fn abort_frame(cob_id: u16, index: u16, sub: u8, code: u32) -> Frame {
 /// Encodes an expedited upload (read) request: `40 idx sub 00 00 00 00`.
 pub fn upload_request(node: u8, index: u16, sub: u8) -> Frame {
     let i = index.to_le_bytes();
-    Frame::from_array(cob::SDO_RX + u16::from(node), [0x40, i[0], i[1], sub, 0, 0, 0, 0], 8)
+    Frame::from_array(
+        cob::SDO_RX + u16::from(node),
+        [0x40, i[0], i[1], sub, 0, 0, 0, 0],
+        8,
+    )
 }
 
 /// Encodes an expedited download (write) request of 1..=4 bytes; `None` for other lengths.
@@ -216,7 +222,13 @@ impl SdoClient {
 
     /// Starts writing `data` to `index:sub` (expedited for 1..=4 bytes, segmented otherwise); returns the first
     /// frame. Errors with [`HwError::SdoBusy`].
-    pub fn download(&mut self, now: Duration, index: u16, sub: u8, data: &[u8]) -> Result<Frame, HwError> {
+    pub fn download(
+        &mut self,
+        now: Duration,
+        index: u16,
+        sub: u8,
+        data: &[u8],
+    ) -> Result<Frame, HwError> {
         self.start(now, index, sub)?;
         self.buf.clear();
         self.buf.extend_from_slice(data);
@@ -326,7 +338,8 @@ impl SdoClient {
             Phase::Idle => SdoStep::Idle,
             Phase::UploadInit => {
                 if cs & 0xE0 != 0x40 {
-                    return self.fail_protocol(ABORT_BAD_COMMAND, "unexpected response to upload request");
+                    return self
+                        .fail_protocol(ABORT_BAD_COMMAND, "unexpected response to upload request");
                 }
                 if idx != self.index || sub != self.sub {
                     return self.fail_protocol(ABORT_GENERAL, "response for another object");
@@ -334,7 +347,11 @@ impl SdoClient {
                 let e = cs & 0x02 != 0;
                 let s = cs & 0x01 != 0;
                 if e {
-                    let n = if s { 4 - usize::from((cs >> 2) & 0x03) } else { 4 };
+                    let n = if s {
+                        4 - usize::from((cs >> 2) & 0x03)
+                    } else {
+                        4
+                    };
                     self.buf.clear();
                     self.buf.extend_from_slice(&d[4..4 + n]);
                     self.phase = Phase::Idle;
@@ -350,7 +367,8 @@ impl SdoClient {
             }
             Phase::UploadSeg => {
                 if cs & 0xE0 != 0x00 {
-                    return self.fail_protocol(ABORT_BAD_COMMAND, "unexpected response to upload segment");
+                    return self
+                        .fail_protocol(ABORT_BAD_COMMAND, "unexpected response to upload segment");
                 }
                 if (cs & 0x10 != 0) != self.toggle {
                     return self.fail_protocol(ABORT_TOGGLE, "toggle bit not alternated");
@@ -360,7 +378,8 @@ impl SdoClient {
                 if let Some(size) = self.size
                     && self.buf.len() + n > size
                 {
-                    return self.fail_protocol(ABORT_LENGTH_HIGH, "more data than the indicated size");
+                    return self
+                        .fail_protocol(ABORT_LENGTH_HIGH, "more data than the indicated size");
                 }
                 if self.buf.len() + n > 1 << 20 {
                     return self.fail_protocol(ABORT_GENERAL, "upload larger than 1 MiB");
@@ -370,7 +389,8 @@ impl SdoClient {
                     if let Some(size) = self.size
                         && self.buf.len() != size
                     {
-                        return self.fail_protocol(ABORT_LENGTH_LOW, "less data than the indicated size");
+                        return self
+                            .fail_protocol(ABORT_LENGTH_LOW, "less data than the indicated size");
                     }
                     self.phase = Phase::Idle;
                     return SdoStep::Done;
@@ -381,7 +401,10 @@ impl SdoClient {
             }
             Phase::DownloadInit { expedited } => {
                 if cs != 0x60 {
-                    return self.fail_protocol(ABORT_BAD_COMMAND, "unexpected response to download request");
+                    return self.fail_protocol(
+                        ABORT_BAD_COMMAND,
+                        "unexpected response to download request",
+                    );
                 }
                 if idx != self.index || sub != self.sub {
                     return self.fail_protocol(ABORT_GENERAL, "response for another object");
@@ -395,7 +418,10 @@ impl SdoClient {
             }
             Phase::DownloadSeg { last } => {
                 if cs & 0xE0 != 0x20 {
-                    return self.fail_protocol(ABORT_BAD_COMMAND, "unexpected response to download segment");
+                    return self.fail_protocol(
+                        ABORT_BAD_COMMAND,
+                        "unexpected response to download segment",
+                    );
                 }
                 if (cs & 0x10 != 0) != self.toggle {
                     return self.fail_protocol(ABORT_TOGGLE, "toggle bit not alternated");
@@ -422,7 +448,10 @@ mod tests {
 
     #[test]
     fn golden_expedited_requests() {
-        assert_eq!(upload_request(1, 0x1018, 1).to_string(), "601#4018100100000000");
+        assert_eq!(
+            upload_request(1, 0x1018, 1).to_string(),
+            "601#4018100100000000"
+        );
         let w1 = expedited_download_request(2, 0x6060, 0, &[1]).unwrap();
         assert_eq!(w1.to_string(), "602#2F60600001000000");
         let w2 = expedited_download_request(2, 0x1017, 0, &100u16.to_le_bytes()).unwrap();
@@ -442,20 +471,35 @@ mod tests {
     fn expedited_upload_and_download() {
         let mut c = SdoClient::new(1, Duration::from_millis(100));
         c.upload(T0, 0x1018, 1).unwrap();
-        assert!(matches!(c.upload(T0, 0x1018, 1), Err(HwError::SdoBusy { node: 1 })));
+        assert!(matches!(
+            c.upload(T0, 0x1018, 1),
+            Err(HwError::SdoBusy { node: 1 })
+        ));
         // Other frames are ignored.
-        assert!(matches!(c.on_frame(T0, &f(0x582, [0x43, 0x18, 0x10, 1, 0, 0, 0, 0])), SdoStep::Idle));
+        assert!(matches!(
+            c.on_frame(T0, &f(0x582, [0x43, 0x18, 0x10, 1, 0, 0, 0, 0])),
+            SdoStep::Idle
+        ));
         let r = c.on_frame(T0, &f(0x581, [0x43, 0x18, 0x10, 1, 0xFB, 0, 0, 0]));
         assert!(matches!(r, SdoStep::Done));
         assert_eq!(c.data(), &[0xFB, 0, 0, 0]);
         c.upload(T0, 0x6041, 0).unwrap();
-        assert!(matches!(c.on_frame(T0, &f(0x581, [0x4B, 0x41, 0x60, 0, 0x37, 0x02, 0, 0])), SdoStep::Done));
+        assert!(matches!(
+            c.on_frame(T0, &f(0x581, [0x4B, 0x41, 0x60, 0, 0x37, 0x02, 0, 0])),
+            SdoStep::Done
+        ));
         assert_eq!(c.data(), &[0x37, 0x02]);
         c.upload(T0, 0x6061, 0).unwrap();
-        assert!(matches!(c.on_frame(T0, &f(0x581, [0x4F, 0x61, 0x60, 0, 8, 0, 0, 0])), SdoStep::Done));
+        assert!(matches!(
+            c.on_frame(T0, &f(0x581, [0x4F, 0x61, 0x60, 0, 8, 0, 0, 0])),
+            SdoStep::Done
+        ));
         assert_eq!(c.data(), &[8]);
         c.download(T0, 0x1017, 0, &[100, 0]).unwrap();
-        assert!(matches!(c.on_frame(T0, &f(0x581, [0x60, 0x17, 0x10, 0, 0, 0, 0, 0])), SdoStep::Done));
+        assert!(matches!(
+            c.on_frame(T0, &f(0x581, [0x60, 0x17, 0x10, 0, 0, 0, 0, 0])),
+            SdoStep::Done
+        ));
     }
 
     #[test]
@@ -463,10 +507,17 @@ mod tests {
         let mut c = SdoClient::new(1, Duration::from_millis(100));
         c.upload(T0, 0x1008, 0).unwrap();
         let s = c.on_frame(T0, &f(0x581, [0x41, 0x08, 0x10, 0, 10, 0, 0, 0]));
-        let SdoStep::Send(req) = s else { panic!("{s:?}") };
+        let SdoStep::Send(req) = s else {
+            panic!("{s:?}")
+        };
         assert_eq!(req.to_string(), "601#6000000000000000");
-        let s = c.on_frame(T0, &f(0x581, [0x00, b'E', b'P', b'O', b'S', b'4', b' ', b'M']));
-        let SdoStep::Send(req) = s else { panic!("{s:?}") };
+        let s = c.on_frame(
+            T0,
+            &f(0x581, [0x00, b'E', b'P', b'O', b'S', b'4', b' ', b'M']),
+        );
+        let SdoStep::Send(req) = s else {
+            panic!("{s:?}")
+        };
         assert_eq!(req.to_string(), "601#7000000000000000");
         // 3 bytes, last: t=1, n=4 -> 0x10 | 4<<1 | 1 = 0x19
         let s = c.on_frame(T0, &f(0x581, [0x19, b'o', b'd', b'!', 0, 0, 0, 0]));
@@ -480,12 +531,19 @@ mod tests {
         let data: Vec<u8> = (1..=9).collect();
         let init = c.download(T0, 0x2100, 1, &data).unwrap();
         assert_eq!(init.to_string(), "605#2100210109000000");
-        let SdoStep::Send(s1) = c.on_frame(T0, &f(0x585, [0x60, 0x00, 0x21, 1, 0, 0, 0, 0])) else { panic!() };
+        let SdoStep::Send(s1) = c.on_frame(T0, &f(0x585, [0x60, 0x00, 0x21, 1, 0, 0, 0, 0])) else {
+            panic!()
+        };
         assert_eq!(s1.to_string(), "605#0001020304050607");
-        let SdoStep::Send(s2) = c.on_frame(T0, &f(0x585, [0x20, 0, 0, 0, 0, 0, 0, 0])) else { panic!() };
+        let SdoStep::Send(s2) = c.on_frame(T0, &f(0x585, [0x20, 0, 0, 0, 0, 0, 0, 0])) else {
+            panic!()
+        };
         // t=1, n=5 -> 0x10 | 5<<1 | 1 = 0x1B
         assert_eq!(s2.to_string(), "605#1B08090000000000");
-        assert!(matches!(c.on_frame(T0, &f(0x585, [0x30, 0, 0, 0, 0, 0, 0, 0])), SdoStep::Done));
+        assert!(matches!(
+            c.on_frame(T0, &f(0x585, [0x30, 0, 0, 0, 0, 0, 0, 0])),
+            SdoStep::Done
+        ));
     }
 
     #[test]
@@ -494,7 +552,9 @@ mod tests {
         c.upload(T0, 0x1008, 0).unwrap();
         let _ = c.on_frame(T0, &f(0x581, [0x41, 0x08, 0x10, 0, 20, 0, 0, 0]));
         let s = c.on_frame(T0, &f(0x581, [0x10, 1, 2, 3, 4, 5, 6, 7]));
-        let SdoStep::Failed { abort: Some(a), .. } = s else { panic!("{s:?}") };
+        let SdoStep::Failed { abort: Some(a), .. } = s else {
+            panic!("{s:?}")
+        };
         assert_eq!(a.to_string(), "601#8008100000000305");
         assert!(!c.busy());
     }
@@ -504,9 +564,13 @@ mod tests {
         let mut c = SdoClient::new(1, Duration::from_millis(100));
         c.download(T0, 0x6041, 0, &[1, 0]).unwrap();
         let s = c.on_frame(T0, &abort_frame(0x581, 0x6041, 0, ABORT_READ_ONLY));
-        let SdoStep::Failed { error, abort: None } = s else { panic!("{s:?}") };
+        let SdoStep::Failed { error, abort: None } = s else {
+            panic!("{s:?}")
+        };
         match error {
-            HwError::SdoAbort { code, name, index, .. } => {
+            HwError::SdoAbort {
+                code, name, index, ..
+            } => {
                 assert_eq!(code, ABORT_READ_ONLY);
                 assert_eq!(index, 0x6041);
                 assert_eq!(name, "attempt to write a read-only object");
@@ -525,11 +589,20 @@ mod tests {
         assert!(matches!(c.poll(99 * ms), SdoStep::Idle));
         assert_eq!(c.deadline(), Some(100 * ms));
         let s = c.poll(100 * ms);
-        let SdoStep::Failed { error: HwError::SdoTimeout { node: 3, .. }, abort: Some(a) } = s else { panic!("{s:?}") };
+        let SdoStep::Failed {
+            error: HwError::SdoTimeout { node: 3, .. },
+            abort: Some(a),
+        } = s
+        else {
+            panic!("{s:?}")
+        };
         assert_eq!(a.to_string(), "603#8064600000000405");
         assert!(!c.busy());
         // Late answers are ignored.
-        assert!(matches!(c.on_frame(101 * ms, &f(0x583, [0x43, 0x64, 0x60, 0, 0, 0, 0, 0])), SdoStep::Idle));
+        assert!(matches!(
+            c.on_frame(101 * ms, &f(0x583, [0x43, 0x64, 0x60, 0, 0, 0, 0, 0])),
+            SdoStep::Idle
+        ));
     }
 
     #[test]

@@ -50,9 +50,9 @@ pub struct AxisConfig {
     pub gear_ratio: f64,
     /// Travel per lead-screw or pulley revolution in metres (translation only). Default 0.002.
     pub lead_m_per_rev: f64,
-    /// Lower software position limit in SI units (rad or m). Default -3.14.
+    /// Lower software position limit in SI units (rad or m). Default -3.0.
     pub position_min: f64,
-    /// Upper software position limit in SI units (rad or m). Default 3.14.
+    /// Upper software position limit in SI units (rad or m). Default 3.0.
     pub position_max: f64,
     /// Profile (and maximum) speed in SI units per second. Default 1.0.
     pub max_speed: f64,
@@ -73,8 +73,8 @@ impl Default for AxisConfig {
             encoder_inc_per_rev: 4096,
             gear_ratio: 1.0,
             lead_m_per_rev: 0.002,
-            position_min: -3.14,
-            position_max: 3.14,
+            position_min: -3.0,
+            position_max: 3.0,
             max_speed: 1.0,
             max_acceleration: 5.0,
             quick_stop_deceleration: 20.0,
@@ -88,9 +88,11 @@ impl AxisConfig {
     pub fn scale(&self) -> Result<AxisScale, HwError> {
         match self.kind {
             AxisKind::Rotation => AxisScale::rotation(self.encoder_inc_per_rev, self.gear_ratio),
-            AxisKind::Translation => {
-                AxisScale::translation(self.encoder_inc_per_rev, self.gear_ratio, self.lead_m_per_rev)
-            }
+            AxisKind::Translation => AxisScale::translation(
+                self.encoder_inc_per_rev,
+                self.gear_ratio,
+                self.lead_m_per_rev,
+            ),
         }
     }
 }
@@ -208,16 +210,28 @@ impl HardwareConfig {
     /// Checks every field; the error names the field and the allowed range.
     pub fn validate(&self) -> Result<(), HwError> {
         if !(1..=100).contains(&self.sync_period_ms) {
-            return Err(bad("sync_period_ms", self.sync_period_ms, "1..=100 (EPOS4 interpolation period limit)"));
+            return Err(bad(
+                "sync_period_ms",
+                self.sync_period_ms,
+                "1..=100 (EPOS4 interpolation period limit)",
+            ));
         }
         if !(1..=127).contains(&self.master_node_id) {
             return Err(bad("master_node_id", self.master_node_id, "1..=127"));
         }
         if !(10..=1000).contains(&self.master_heartbeat_ms) {
-            return Err(bad("master_heartbeat_ms", self.master_heartbeat_ms, "10..=1000"));
+            return Err(bad(
+                "master_heartbeat_ms",
+                self.master_heartbeat_ms,
+                "10..=1000",
+            ));
         }
         if !(10..=1000).contains(&self.drive_heartbeat_ms) {
-            return Err(bad("drive_heartbeat_ms", self.drive_heartbeat_ms, "10..=1000"));
+            return Err(bad(
+                "drive_heartbeat_ms",
+                self.drive_heartbeat_ms,
+                "10..=1000",
+            ));
         }
         let hb = u32::from(self.heartbeat_timeout_ms);
         if hb <= self.master_heartbeat_ms || hb <= u32::from(self.drive_heartbeat_ms) {
@@ -231,16 +245,32 @@ impl HardwareConfig {
             return Err(bad("sdo_timeout_ms", self.sdo_timeout_ms, "10..=5000"));
         }
         if !(100..=60000).contains(&self.bringup_timeout_ms) {
-            return Err(bad("bringup_timeout_ms", self.bringup_timeout_ms, "100..=60000"));
+            return Err(bad(
+                "bringup_timeout_ms",
+                self.bringup_timeout_ms,
+                "100..=60000",
+            ));
         }
         if !(1..=self.sync_period_ms).contains(&self.feedback_wait_ms) {
-            return Err(bad("feedback_wait_ms", self.feedback_wait_ms, "1..=sync_period_ms"));
+            return Err(bad(
+                "feedback_wait_ms",
+                self.feedback_wait_ms,
+                "1..=sync_period_ms",
+            ));
         }
         if !(1..=100).contains(&self.max_missed_feedback) {
-            return Err(bad("max_missed_feedback", self.max_missed_feedback, "1..=100"));
+            return Err(bad(
+                "max_missed_feedback",
+                self.max_missed_feedback,
+                "1..=100",
+            ));
         }
         if self.mode == OperationMode::Hmm {
-            return Err(bad("mode", "hmm", "ppm or csp (homing is a separate operation)"));
+            return Err(bad(
+                "mode",
+                "hmm",
+                "ppm or csp (homing is a separate operation)",
+            ));
         }
         if self.axes.is_empty() || self.axes.len() > 16 {
             return Err(bad("axes", self.axes.len(), "1..=16 axes"));
@@ -248,7 +278,11 @@ impl HardwareConfig {
         for (i, a) in self.axes.iter().enumerate() {
             let f = |name: &str| format!("axes[{i}].{name}");
             if !(1..=127).contains(&a.node_id) || a.node_id == self.master_node_id {
-                return Err(bad(f("node_id"), a.node_id, "1..=127 and not master_node_id"));
+                return Err(bad(
+                    f("node_id"),
+                    a.node_id,
+                    "1..=127 and not master_node_id",
+                ));
             }
             if self.axes[..i].iter().any(|b| b.node_id == a.node_id) {
                 return Err(bad(f("node_id"), a.node_id, "node ids must be unique"));
@@ -268,7 +302,10 @@ impl HardwareConfig {
                     return Err(bad(f(name), v, "finite and > 0"));
                 }
             }
-            if !(a.position_min.is_finite() && a.position_max.is_finite() && a.position_min < a.position_max) {
+            if !(a.position_min.is_finite()
+                && a.position_max.is_finite()
+                && a.position_min < a.position_max)
+            {
                 return Err(bad(
                     f("position_min"),
                     format!("{}..{}", a.position_min, a.position_max),
@@ -276,14 +313,22 @@ impl HardwareConfig {
                 ));
             }
             let s = a.scale()?;
-            for (name, v) in [("position_min", a.position_min), ("position_max", a.position_max)] {
-                s.to_inc(i, v).map_err(|_| bad(f(name), v, "within the 32-bit increment range"))?;
+            for (name, v) in [
+                ("position_min", a.position_min),
+                ("position_max", a.position_max),
+            ] {
+                s.to_inc(i, v)
+                    .map_err(|_| bad(f(name), v, "within the 32-bit increment range"))?;
             }
             if s.to_rpm(i, a.max_speed)? == 0 {
                 return Err(bad(f("max_speed"), a.max_speed, "at least 1 motor rpm"));
             }
             if s.following_error_inc(a.following_error_window) == 0 {
-                return Err(bad(f("following_error_window"), a.following_error_window, "at least 1 increment"));
+                return Err(bad(
+                    f("following_error_window"),
+                    a.following_error_window,
+                    "at least 1 increment",
+                ));
             }
         }
         Ok(())
@@ -293,7 +338,9 @@ impl HardwareConfig {
 impl AxisScale {
     /// A following-error window in increments (saturating, at least 0).
     pub fn following_error_inc(&self, window: f64) -> u32 {
-        (window.abs() * self.inc_per_unit()).round().min(f64::from(u32::MAX)) as u32
+        (window.abs() * self.inc_per_unit())
+            .round()
+            .min(f64::from(u32::MAX)) as u32
     }
 }
 
@@ -314,15 +361,34 @@ mod tests {
     fn errors_name_the_field() {
         let mut c = HardwareConfig::six_axis_example(InterfaceConfig::Sim);
         c.axes[2].gear_ratio = f64::NAN;
-        assert!(c.validate().unwrap_err().to_string().contains("axes[2].gear_ratio"));
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("axes[2].gear_ratio")
+        );
         let mut c = HardwareConfig::six_axis_example(InterfaceConfig::Sim);
         c.axes[1].node_id = 1;
-        assert!(c.validate().unwrap_err().to_string().contains("axes[1].node_id"));
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("axes[1].node_id")
+        );
         let mut c = HardwareConfig::six_axis_example(InterfaceConfig::Sim);
         c.sync_period_ms = 150;
-        assert!(c.validate().unwrap_err().to_string().contains("sync_period_ms"));
-        let e = HardwareConfig::from_toml_str("sync_period_ms = 10\nbogus = 1\n", "hw.toml").unwrap_err();
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("sync_period_ms")
+        );
+        let e = HardwareConfig::from_toml_str("sync_period_ms = 10\nbogus = 1\n", "hw.toml")
+            .unwrap_err();
         let s = e.to_string();
-        assert!(s.contains("hw.toml") && s.contains("bogus") && s.contains("line 2"), "{s}");
+        assert!(
+            s.contains("hw.toml") && s.contains("bogus") && s.contains("line 2"),
+            "{s}"
+        );
     }
 }

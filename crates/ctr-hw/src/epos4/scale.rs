@@ -42,7 +42,11 @@ impl AxisScale {
 
     /// A translation axis: `lead_m_per_rev` metres per lead-screw (or pulley) turn, `gear_ratio` motor turns per
     /// screw turn.
-    pub fn translation(inc_per_rev: u32, gear_ratio: f64, lead_m_per_rev: f64) -> Result<Self, HwError> {
+    pub fn translation(
+        inc_per_rev: u32,
+        gear_ratio: f64,
+        lead_m_per_rev: f64,
+    ) -> Result<Self, HwError> {
         check_pos("gear_ratio", gear_ratio)?;
         check_pos("lead_m_per_rev", lead_m_per_rev)?;
         check_pos("encoder_inc_per_rev", f64::from(inc_per_rev))?;
@@ -98,7 +102,9 @@ impl AxisScale {
                 reason: "speed is not finite",
             });
         }
-        Ok((si_per_s.abs() * self.motor_rev_per_unit * 60.0).round().min(f64::from(u32::MAX)) as u32)
+        Ok((si_per_s.abs() * self.motor_rev_per_unit * 60.0)
+            .round()
+            .min(f64::from(u32::MAX)) as u32)
     }
 
     /// Converts motor rpm to a speed (rad/s or m/s).
@@ -151,7 +157,10 @@ mod tests {
     #[test]
     fn rejects_nan_and_overflow() {
         let t = AxisScale::translation(2048, 1.0, 0.002).unwrap();
-        assert!(matches!(t.to_inc(3, f64::NAN), Err(HwError::InvalidCommand { axis: 3, .. })));
+        assert!(matches!(
+            t.to_inc(3, f64::NAN),
+            Err(HwError::InvalidCommand { axis: 3, .. })
+        ));
         assert!(t.to_inc(0, f64::INFINITY).is_err());
         assert!(t.to_inc(0, 1e9).is_err());
         assert!(t.to_rpm(0, f64::NAN).is_err());

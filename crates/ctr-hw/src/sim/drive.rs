@@ -130,7 +130,11 @@ fn build_od(cfg: &SimDriveConfig) -> ObjectDictionary {
         let rcob = i64::from(cob::RPDO[p as usize]) + n;
         let tcob = i64::from(cob::TPDO[p as usize]) + n;
         let rdef = if p == 0 { rcob } else { 0x8000_0000 | rcob };
-        let tdef = if p == 0 { 0x4000_0000 | tcob } else { 0xC000_0000 | tcob };
+        let tdef = if p == 0 {
+            0x4000_0000 | tcob
+        } else {
+            0xC000_0000 | tcob
+        };
         od.add(0x1400 + p, 0, U8, Const, false, 2);
         od.add(0x1400 + p, 1, U32, Rw, false, rdef);
         od.add(0x1400 + p, 2, U8, Rw, false, 255);
@@ -162,7 +166,14 @@ fn build_od(cfg: &SimDriveConfig) -> ObjectDictionary {
     od.add(PROGRAM_DATA, 0, U8, Const, false, 1);
     od.add_bytes(PROGRAM_DATA, 1, Domain, Rw, &[], 1024);
     od.add(0x2100, 0, U8, Const, false, 1);
-    od.add_bytes(0x2100, 1, U64, Ro, &(0x0123_4567_89AB_CDEFu64 + n as u64).to_le_bytes(), 8);
+    od.add_bytes(
+        0x2100,
+        1,
+        U64,
+        Ro,
+        &(0x0123_4567_89AB_CDEFu64 + n as u64).to_le_bytes(),
+        8,
+    );
     od.add(SENSOR_CONFIG, 0, U8, Const, false, 6);
     od.add(SENSOR_CONFIG, 5, U32, Ro, false, i64::from(cfg.inc_per_rev));
     od.add(HOME_POSITION, 0, I32, Rw, false, 0);
@@ -184,9 +195,36 @@ fn build_od(cfg: &SimDriveConfig) -> ObjectDictionary {
     od.add(SOFTWARE_LIMIT, 2, I32, Rw, false, 0);
     od.add(MAX_PROFILE_VELOCITY, 0, U32, Rw, false, 50000);
     od.add(PROFILE_VELOCITY, 0, U32, Rw, true, 1000);
-    od.add_range(PROFILE_ACCELERATION, 0, U32, Rw, true, 10000, 1, 0xFFFF_FFFF);
-    od.add_range(PROFILE_DECELERATION, 0, U32, Rw, true, 10000, 1, 0xFFFF_FFFF);
-    od.add_range(QUICK_STOP_DECELERATION, 0, U32, Rw, false, 10000, 1, 0xFFFF_FFFF);
+    od.add_range(
+        PROFILE_ACCELERATION,
+        0,
+        U32,
+        Rw,
+        true,
+        10000,
+        1,
+        0xFFFF_FFFF,
+    );
+    od.add_range(
+        PROFILE_DECELERATION,
+        0,
+        U32,
+        Rw,
+        true,
+        10000,
+        1,
+        0xFFFF_FFFF,
+    );
+    od.add_range(
+        QUICK_STOP_DECELERATION,
+        0,
+        U32,
+        Rw,
+        false,
+        10000,
+        1,
+        0xFFFF_FFFF,
+    );
     od.add(0x6086, 0, I16, Rw, false, 0);
     od.add(HOMING_METHOD, 0, I8, Rw, false, 7);
     od.add(HOMING_SPEEDS, 0, U8, Const, false, 2);
@@ -324,7 +362,11 @@ impl SimDrive {
     /// Raises an error: EMCY, error code, fault reaction.
     pub fn raise_fault(&mut self, code: u16) {
         self.od.set(ERROR_CODE, 0, i64::from(code));
-        self.od.set(ERROR_REGISTER, 0, 0x01 | if code >> 12 == 8 { 0x10 } else { 0 });
+        self.od.set(
+            ERROR_REGISTER,
+            0,
+            0x01 | if code >> 12 == 8 { 0x10 } else { 0 },
+        );
         self.od.set(0x1003, 1, i64::from(code));
         let reg = self.od.value(ERROR_REGISTER, 0) as u8;
         if self.nmt != NmtState::Stopped && self.nmt != NmtState::BootUp {
@@ -555,10 +597,8 @@ impl SimDrive {
                 self.target = self.demand;
                 self.csp_target = self.demand;
             }
-            TARGET_POSITION => {
-                if self.od.value(MODES_DISPLAY, 0) == 8 {
-                    self.csp_target = v as f64;
-                }
+            TARGET_POSITION if self.od.value(MODES_DISPLAY, 0) == 8 => {
+                self.csp_target = v as f64;
             }
             _ => {}
         }
@@ -571,7 +611,10 @@ impl SimDrive {
             return Err(ABORT_NOT_MAPPABLE);
         };
         let writable = matches!(obj.access, Access::Rw | Access::Wo);
-        if !obj.pdo || (!tpdo && !writable) || obj.ty.size().map(|s| s * 8) != Some(usize::from(e.bits)) {
+        if !obj.pdo
+            || (!tpdo && !writable)
+            || obj.ty.size().map(|s| s * 8) != Some(usize::from(e.bits))
+        {
             return Err(ABORT_NOT_MAPPABLE);
         }
         Ok(())
@@ -631,7 +674,8 @@ impl SimDrive {
             OperationEnabled if switch_on => SwitchedOn,
             s => s,
         };
-        if self.state == OperationEnabled && before != OperationEnabled && before != QuickStopActive {
+        if self.state == OperationEnabled && before != OperationEnabled && before != QuickStopActive
+        {
             self.demand = self.actual;
             self.target = self.actual;
             self.csp_target = self.actual;
@@ -743,8 +787,11 @@ impl SimDrive {
                     continue;
                 }
                 let f = self.pack_tpdo(p, (cobv & 0x7FF) as u16);
-                let inhibit = Duration::from_micros(100 * self.od.value(0x1800 + p as u16, 3) as u64);
-                if self.tpdo_last[p] != Some(f) && now.saturating_sub(self.tpdo_last_time[p]) >= inhibit {
+                let inhibit =
+                    Duration::from_micros(100 * self.od.value(0x1800 + p as u16, 3) as u64);
+                if self.tpdo_last[p] != Some(f)
+                    && now.saturating_sub(self.tpdo_last_time[p]) >= inhibit
+                {
                     self.tpdo_last[p] = Some(f);
                     self.tpdo_last_time[p] = now;
                     self.emit(f);
@@ -762,7 +809,9 @@ impl SimDrive {
                 let halt = self.last_cw & CW_HALT != 0;
                 if mode == 1 {
                     let vmax = self.rpm_to_inc_s(
-                        self.od.value(PROFILE_VELOCITY, 0).min(self.od.value(MAX_PROFILE_VELOCITY, 0)),
+                        self.od
+                            .value(PROFILE_VELOCITY, 0)
+                            .min(self.od.value(MAX_PROFILE_VELOCITY, 0)),
                     );
                     let acc = self.rpm_to_inc_s(self.od.value(PROFILE_ACCELERATION, 0));
                     let dec = self.rpm_to_inc_s(self.od.value(PROFILE_DECELERATION, 0));
@@ -778,16 +827,16 @@ impl SimDrive {
                     if (t - self.demand).abs() < 0.5 {
                         self.vel = 0.0;
                     }
-                } else if mode == 6 {
-                    if let Homing::Running { dir } = self.homing {
-                        let speed = self.rpm_to_inc_s(self.od.value(HOMING_SPEEDS, 1));
-                        self.vel = dir * speed;
-                        self.demand += self.vel * dt;
-                        let (lo, hi) = self.cfg.hard_stops_inc;
-                        if self.demand <= f64::from(lo) || self.demand >= f64::from(hi) {
-                            self.set_home();
-                            self.homing = Homing::Attained;
-                        }
+                } else if mode == 6
+                    && let Homing::Running { dir } = self.homing
+                {
+                    let speed = self.rpm_to_inc_s(self.od.value(HOMING_SPEEDS, 1));
+                    self.vel = dir * speed;
+                    self.demand += self.vel * dt;
+                    let (lo, hi) = self.cfg.hard_stops_inc;
+                    if self.demand <= f64::from(lo) || self.demand >= f64::from(hi) {
+                        self.set_home();
+                        self.homing = Homing::Attained;
                     }
                 }
             }
@@ -877,7 +926,10 @@ impl SimDrive {
         let mut sw = self.state.statusword_bits() | SW_REMOTE;
         if matches!(
             self.state,
-            State402::SwitchedOn | State402::OperationEnabled | State402::QuickStopActive | State402::FaultReactionActive
+            State402::SwitchedOn
+                | State402::OperationEnabled
+                | State402::QuickStopActive
+                | State402::FaultReactionActive
         ) {
             sw |= SW_VOLTAGE_ENABLED;
         }

@@ -49,7 +49,10 @@ impl SimNetwork {
         SimNetwork {
             now: Duration::ZERO,
             next_tick: TICK,
-            drives: configs.iter().map(|c| SimDrive::new(c.clone(), Duration::ZERO)).collect(),
+            drives: configs
+                .iter()
+                .map(|c| SimDrive::new(c.clone(), Duration::ZERO))
+                .collect(),
             faults: vec![NodeFaults::default(); configs.len()],
             queue: VecDeque::with_capacity(1024),
             bus_off: false,
@@ -255,7 +258,12 @@ impl SimNetwork {
     }
 
     fn next_event(&self) -> Duration {
-        let q = self.queue.iter().map(|(t, _)| *t).min().unwrap_or(Duration::MAX);
+        let q = self
+            .queue
+            .iter()
+            .map(|(t, _)| *t)
+            .min()
+            .unwrap_or(Duration::MAX);
         q.min(self.next_tick)
     }
 }

@@ -1,8 +1,8 @@
 //! The simulated drive's object dictionary: typed entries with access rights and value ranges.
 
 use crate::canopen::sdo::{
-    ABORT_LENGTH_HIGH, ABORT_NO_OBJECT, ABORT_NO_SUB, ABORT_READ_ONLY, ABORT_TOO_HIGH, ABORT_TOO_LOW,
-    ABORT_TYPE_LENGTH, ABORT_WRITE_ONLY,
+    ABORT_LENGTH_HIGH, ABORT_NO_OBJECT, ABORT_NO_SUB, ABORT_READ_ONLY, ABORT_TOO_HIGH,
+    ABORT_TOO_LOW, ABORT_TYPE_LENGTH, ABORT_WRITE_ONLY,
 };
 
 /// CANopen data types used by the EPOS4 subset.
@@ -106,7 +106,15 @@ fn type_range(ty: DataType) -> (i64, i64) {
 
 impl ObjectDictionary {
     /// Adds a numeric entry with the full range of its type.
-    pub fn add(&mut self, index: u16, sub: u8, ty: DataType, access: Access, pdo: bool, default: i64) {
+    pub fn add(
+        &mut self,
+        index: u16,
+        sub: u8,
+        ty: DataType,
+        access: Access,
+        pdo: bool,
+        default: i64,
+    ) {
         let (min, max) = type_range(ty);
         self.add_range(index, sub, ty, access, pdo, default, min, max);
     }
@@ -140,7 +148,15 @@ impl ObjectDictionary {
     }
 
     /// Adds a byte-valued entry (U64, string, domain) with a maximum length.
-    pub fn add_bytes(&mut self, index: u16, sub: u8, ty: DataType, access: Access, default: &[u8], max_len: usize) {
+    pub fn add_bytes(
+        &mut self,
+        index: u16,
+        sub: u8,
+        ty: DataType,
+        access: Access,
+        default: &[u8],
+        max_len: usize,
+    ) {
         self.insert(Entry {
             index,
             sub,
@@ -164,7 +180,8 @@ impl ObjectDictionary {
     }
 
     fn pos(&self, index: u16, sub: u8) -> Result<usize, usize> {
-        self.entries.binary_search_by(|e| (e.index, e.sub).cmp(&(index, sub)))
+        self.entries
+            .binary_search_by(|e| (e.index, e.sub).cmp(&(index, sub)))
     }
 
     /// The entry at `index:sub`.
@@ -299,10 +316,22 @@ mod tests {
         let mut od = ObjectDictionary::default();
         od.add(0x1017, 0, DataType::U16, Access::Rw, false, 0);
         od.add(0x6041, 0, DataType::U16, Access::Ro, true, 0);
-        od.add_range(0x6083, 0, DataType::U32, Access::Rw, true, 10000, 1, 0xFFFF_FFFF);
+        od.add_range(
+            0x6083,
+            0,
+            DataType::U32,
+            Access::Rw,
+            true,
+            10000,
+            1,
+            0xFFFF_FFFF,
+        );
         od.add(0x607D, 1, DataType::I32, Access::Rw, false, 0);
         od.add_bytes(0x1008, 0, DataType::Str, Access::Const, b"EPOS4", 64);
-        assert_eq!(od.check_write(0x1017, 0, &[100, 0, 0, 0]), Err(ABORT_TYPE_LENGTH));
+        assert_eq!(
+            od.check_write(0x1017, 0, &[100, 0, 0, 0]),
+            Err(ABORT_TYPE_LENGTH)
+        );
         assert_eq!(od.check_write(0x1017, 0, &[100, 0]), Ok(100));
         assert_eq!(od.check_write(0x6041, 0, &[1, 0]), Err(ABORT_READ_ONLY));
         assert_eq!(od.check_write(0x6083, 0, &[0, 0, 0, 0]), Err(ABORT_TOO_LOW));

@@ -74,7 +74,16 @@ impl SdoServer {
                 }
                 let n = self.buf.len();
                 if (1..=4).contains(&n) {
-                    let mut d = [0x43 | (((4 - n) as u8) << 2), idx[0], idx[1], idx[2], 0, 0, 0, 0];
+                    let mut d = [
+                        0x43 | (((4 - n) as u8) << 2),
+                        idx[0],
+                        idx[1],
+                        idx[2],
+                        0,
+                        0,
+                        0,
+                        0,
+                    ];
                     d[4..4 + n].copy_from_slice(&self.buf);
                     Some(d)
                 } else {

@@ -9,7 +9,9 @@
 pub mod receiver;
 pub mod sender;
 
-pub use receiver::{RejectCounters, TipEvent, TipFilter, TipReceiver, TipReceiverConfig, TipSample, TipSlot};
+pub use receiver::{
+    RejectCounters, TipEvent, TipFilter, TipReceiver, TipReceiverConfig, TipSample, TipSlot,
+};
 pub use sender::{ReplayOptions, ReplayReport, TipSender, replay_csv};
 
 use std::fmt;
@@ -172,7 +174,14 @@ impl TipDatagram {
             capture_time_ns: u64::from_le_bytes(t),
             position_m: [f64_at(24), f64_at(32), f64_at(40)],
             quality_m: f32_at(48),
-            covariance_m2: [f32_at(52), f32_at(56), f32_at(60), f32_at(64), f32_at(68), f32_at(72)],
+            covariance_m2: [
+                f32_at(52),
+                f32_at(56),
+                f32_at(60),
+                f32_at(64),
+                f32_at(68),
+                f32_at(72),
+            ],
         })
     }
 
@@ -191,7 +200,10 @@ impl TipDatagram {
                 return Err(RejectReason::Covariance);
             }
             let tol = 1.0 + 1e-6;
-            if xy.abs() > (xx * yy).sqrt() * tol || xz.abs() > (xx * zz).sqrt() * tol || yz.abs() > (yy * zz).sqrt() * tol {
+            if xy.abs() > (xx * yy).sqrt() * tol
+                || xz.abs() > (xx * zz).sqrt() * tol
+                || yz.abs() > (yy * zz).sqrt() * tol
+            {
                 return Err(RejectReason::Covariance);
             }
         }

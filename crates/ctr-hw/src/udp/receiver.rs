@@ -75,7 +75,11 @@ impl TipReceiverConfig {
         for i in 0..3 {
             let (lo, hi) = (self.workspace_min_m[i], self.workspace_max_m[i]);
             if !(lo.is_finite() && hi.is_finite() && lo < hi) {
-                return Err(bad("workspace_min_m", format!("{lo}..{hi}"), "finite with min < max per axis"));
+                return Err(bad(
+                    "workspace_min_m",
+                    format!("{lo}..{hi}"),
+                    "finite with min < max per axis",
+                ));
             }
         }
         if self.reacquire_after == 0 {
@@ -84,7 +88,11 @@ impl TipReceiverConfig {
         let r = &self.tracker_to_base_rotation;
         let t = &self.tracker_to_base_translation_m;
         if r.iter().flatten().chain(t.iter()).any(|v| !v.is_finite()) {
-            return Err(bad("tracker_to_base_rotation", format!("{r:?}"), "finite values"));
+            return Err(bad(
+                "tracker_to_base_rotation",
+                format!("{r:?}"),
+                "finite values",
+            ));
         }
         // Orthonormality within 1e-6.
         for i in 0..3 {
@@ -92,7 +100,11 @@ impl TipReceiverConfig {
                 let d: f64 = (0..3).map(|k| r[i][k] * r[j][k]).sum();
                 let e = if i == j { 1.0 } else { 0.0 };
                 if (d - e).abs() > 1e-6 {
-                    return Err(bad("tracker_to_base_rotation", format!("{r:?}"), "an orthonormal rotation matrix"));
+                    return Err(bad(
+                        "tracker_to_base_rotation",
+                        format!("{r:?}"),
+                        "an orthonormal rotation matrix",
+                    ));
                 }
             }
         }
@@ -213,7 +225,12 @@ impl TipFilter {
     /// Validates one datagram received from `source` at `rx` (receiver clock). Order: source, size, magic,
     /// version, reserved flags, CRC, (no-measurement), finite values, covariance, sequence, staleness, workspace,
     /// speed gate. Every rejection is counted. Never panics, never allocates.
-    pub fn accept(&mut self, buf: &[u8], source: Option<IpAddr>, rx: Duration) -> Result<TipEvent, RejectReason> {
+    pub fn accept(
+        &mut self,
+        buf: &[u8],
+        source: Option<IpAddr>,
+        rx: Duration,
+    ) -> Result<TipEvent, RejectReason> {
         if let Some(ip) = source
             && !self.cfg.allowed_sources.is_empty()
             && !self.cfg.allowed_sources.contains(&ip)
@@ -253,15 +270,21 @@ impl TipFilter {
         for i in 0..3 {
             q[i] = r[i][0] * p[0] + r[i][1] * p[1] + r[i][2] * p[2] + t[i];
         }
-        if (0..3).any(|i| q[i] < self.cfg.workspace_min_m[i] || q[i] > self.cfg.workspace_max_m[i]) {
+        if (0..3).any(|i| q[i] < self.cfg.workspace_min_m[i] || q[i] > self.cfg.workspace_max_m[i])
+        {
             return self.reject(RejectReason::Workspace);
         }
         // Speed gate with re-acquisition.
         let mut reacquired = false;
         if let Some((t0, p0)) = self.last_good {
             let dt = (d.capture_time_ns.saturating_sub(t0)) as f64 * 1e-9;
-            let dist = ((q[0] - p0[0]).powi(2) + (q[1] - p0[1]).powi(2) + (q[2] - p0[2]).powi(2)).sqrt();
-            let too_fast = if dt > 0.0 { dist / dt > self.cfg.max_speed_m_s } else { dist > 0.0 };
+            let dist =
+                ((q[0] - p0[0]).powi(2) + (q[1] - p0[1]).powi(2) + (q[2] - p0[2]).powi(2)).sqrt();
+            let too_fast = if dt > 0.0 {
+                dist / dt > self.cfg.max_speed_m_s
+            } else {
+                dist > 0.0
+            };
             if too_fast {
                 self.gate_rejects += 1;
                 if self.gate_rejects < self.cfg.reacquire_after {
@@ -345,7 +368,8 @@ impl TipReceiver {
     /// Binds the configured address (use port 0 for an ephemeral port).
     pub fn bind(cfg: TipReceiverConfig) -> Result<Self, HwError> {
         let filter = TipFilter::new(cfg)?;
-        let socket = UdpSocket::bind(filter.cfg.bind.as_str()).map_err(|e| HwError::io("binding the tip UDP socket", e))?;
+        let socket = UdpSocket::bind(filter.cfg.bind.as_str())
+            .map_err(|e| HwError::io("binding the tip UDP socket", e))?;
         socket
             .set_read_timeout(Some(Duration::from_millis(5)))
             .map_err(|e| HwError::io("setting the UDP read timeout", e))?;
@@ -358,7 +382,9 @@ impl TipReceiver {
 
     /// The bound address.
     pub fn local_addr(&self) -> Result<SocketAddr, HwError> {
-        self.socket.local_addr().map_err(|e| HwError::io("reading the UDP address", e))
+        self.socket
+            .local_addr()
+            .map_err(|e| HwError::io("reading the UDP address", e))
     }
 
     /// The validation core (counters, liveness).
@@ -386,10 +412,16 @@ impl TipReceiver {
             match self.socket.recv_from(&mut buf) {
                 Ok((len, src)) => {
                     let rx = self.origin.elapsed();
-                    let _ = self.filter.accept(&buf[..len.min(buf.len())], Some(src.ip()), rx);
+                    let _ = self
+                        .filter
+                        .accept(&buf[..len.min(buf.len())], Some(src.ip()), rx);
                     n += 1;
                 }
-                Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {}
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) => {}
                 Err(e) => return Err(HwError::io("receiving a tip datagram", e)),
             }
             if Instant::now() >= end {
@@ -440,13 +472,22 @@ mod tests {
     fn sequence_duplicates_reordering_loss_and_sessions() {
         let mut f = TipFilter::new(TipReceiverConfig::default()).unwrap();
         assert!(f.accept(&dg(10, 0, [0.0, 0.0, 0.1]), None, ms(1)).is_ok());
-        assert_eq!(f.accept(&dg(10, 0, [0.0, 0.0, 0.1]), None, ms(2)), Err(RejectReason::Sequence));
+        assert_eq!(
+            f.accept(&dg(10, 0, [0.0, 0.0, 0.1]), None, ms(2)),
+            Err(RejectReason::Sequence)
+        );
         assert!(f.accept(&dg(13, 30, [0.0, 0.0, 0.1]), None, ms(31)).is_ok());
         assert_eq!(f.counters().lost, 2);
-        assert_eq!(f.accept(&dg(12, 20, [0.0, 0.0, 0.1]), None, ms(32)), Err(RejectReason::Sequence));
+        assert_eq!(
+            f.accept(&dg(12, 20, [0.0, 0.0, 0.1]), None, ms(32)),
+            Err(RejectReason::Sequence)
+        );
         // Wrap-around is in order.
         let mut g = TipFilter::new(TipReceiverConfig::default()).unwrap();
-        assert!(g.accept(&dg(u32::MAX, 0, [0.0, 0.0, 0.1]), None, ms(1)).is_ok());
+        assert!(
+            g.accept(&dg(u32::MAX, 0, [0.0, 0.0, 0.1]), None, ms(1))
+                .is_ok()
+        );
         assert!(g.accept(&dg(0, 10, [0.0, 0.0, 0.1]), None, ms(11)).is_ok());
         assert_eq!(f.counters().get(RejectReason::Sequence), 2);
     }
@@ -456,18 +497,33 @@ mod tests {
         let mut f = TipFilter::new(TipReceiverConfig::default()).unwrap();
         assert!(f.accept(&dg(1, 0, [0.0, 0.0, 0.1]), None, ms(5)).is_ok());
         // Arrives 60 ms later than the best latency: stale.
-        assert_eq!(f.accept(&dg(2, 10, [0.0, 0.0, 0.1]), None, ms(75)), Err(RejectReason::Stale));
-        assert_eq!(f.accept(&dg(3, 20, [0.0, 0.0, 0.5]), None, ms(25)), Err(RejectReason::Workspace));
+        assert_eq!(
+            f.accept(&dg(2, 10, [0.0, 0.0, 0.1]), None, ms(75)),
+            Err(RejectReason::Stale)
+        );
+        assert_eq!(
+            f.accept(&dg(3, 20, [0.0, 0.0, 0.5]), None, ms(25)),
+            Err(RejectReason::Workspace)
+        );
         // A 5 cm jump in 10 ms = 5 m/s: gated 4 times, then re-acquired.
         for k in 0..4 {
-            let r = f.accept(&dg(4 + k, 30 + 10 * u64::from(k), [0.05, 0.0, 0.1]), None, ms(35 + 10 * u64::from(k)));
+            let r = f.accept(
+                &dg(4 + k, 30 + 10 * u64::from(k), [0.05, 0.0, 0.1]),
+                None,
+                ms(35 + 10 * u64::from(k)),
+            );
             assert_eq!(r, Err(RejectReason::SpeedGate));
         }
-        let Ok(TipEvent::Sample(s)) = f.accept(&dg(8, 70, [0.05, 0.0, 0.1]), None, ms(75)) else { panic!() };
+        let Ok(TipEvent::Sample(s)) = f.accept(&dg(8, 70, [0.05, 0.0, 0.1]), None, ms(75)) else {
+            panic!()
+        };
         assert!(s.reacquired);
         assert_eq!(f.slot().latest().unwrap().sequence, 8);
         let c = f.counters();
-        assert_eq!((c.get(RejectReason::SpeedGate), c.reacquisitions, c.accepted), (4, 1, 2));
+        assert_eq!(
+            (c.get(RejectReason::SpeedGate), c.reacquisitions, c.accepted),
+            (4, 1, 2)
+        );
         assert!(!f.is_lost(ms(100)));
         assert!(f.is_lost(ms(300)));
     }
@@ -482,9 +538,15 @@ mod tests {
         };
         let mut f = TipFilter::new(cfg).unwrap();
         let other: IpAddr = "127.0.0.2".parse().unwrap();
-        assert_eq!(f.accept(&dg(1, 0, [0.01, 0.0, 0.1]), Some(other), ms(1)), Err(RejectReason::Source));
-        let Ok(TipEvent::Sample(s)) = f.accept(&dg(1, 0, [0.01, 0.0, 0.1]), Some("127.0.0.1".parse().unwrap()), ms(1))
-        else {
+        assert_eq!(
+            f.accept(&dg(1, 0, [0.01, 0.0, 0.1]), Some(other), ms(1)),
+            Err(RejectReason::Source)
+        );
+        let Ok(TipEvent::Sample(s)) = f.accept(
+            &dg(1, 0, [0.01, 0.0, 0.1]),
+            Some("127.0.0.1".parse().unwrap()),
+            ms(1),
+        ) else {
             panic!()
         };
         assert!((s.position_m[1] - 0.01).abs() < 1e-12 && (s.position_m[2] - 0.15).abs() < 1e-12);

@@ -20,13 +20,18 @@ impl TipSender {
     /// A sender to `target` from an ephemeral port on the matching unspecified/loopback address.
     pub fn new(target: SocketAddr, marker_id: u16) -> Result<Self, HwError> {
         let local = if target.ip().is_loopback() {
-            if target.is_ipv4() { "127.0.0.1:0" } else { "[::1]:0" }
+            if target.is_ipv4() {
+                "127.0.0.1:0"
+            } else {
+                "[::1]:0"
+            }
         } else if target.is_ipv4() {
             "0.0.0.0:0"
         } else {
             "[::]:0"
         };
-        let socket = UdpSocket::bind(local).map_err(|e| HwError::io("binding the tip sender socket", e))?;
+        let socket =
+            UdpSocket::bind(local).map_err(|e| HwError::io("binding the tip sender socket", e))?;
         Ok(TipSender {
             socket,
             target,
@@ -213,7 +218,10 @@ fn read_rows(path: &Path) -> Result<Vec<Row>, HwError> {
                 valid = false;
             }
         }
-        rows.push(Row { t, p: valid.then_some(p) });
+        rows.push(Row {
+            t,
+            p: valid.then_some(p),
+        });
     }
     Ok(rows)
 }
@@ -222,7 +230,11 @@ fn read_rows(path: &Path) -> Result<Vec<Row>, HwError> {
 /// v1 datagrams, keeping the file's timing scaled by `opts.time_scale`. Capture times are the scheduled send
 /// times on the sender's monotonic clock. Blocks until done. Errors: CSV problems (file, line, detail) and
 /// socket errors. Allocates (reads the whole file).
-pub fn replay_csv(path: &Path, target: SocketAddr, opts: &ReplayOptions) -> Result<ReplayReport, HwError> {
+pub fn replay_csv(
+    path: &Path,
+    target: SocketAddr,
+    opts: &ReplayOptions,
+) -> Result<ReplayReport, HwError> {
     if !(opts.time_scale.is_finite() && opts.time_scale >= 0.0) {
         return Err(HwError::InvalidConfig {
             field: "time_scale".to_owned(),
@@ -239,7 +251,11 @@ pub fn replay_csv(path: &Path, target: SocketAddr, opts: &ReplayOptions) -> Resu
     };
     let t_first = rows.first().map_or(0.0, |r| r.t);
     let t_span = rows.last().map_or(0.0, |r| r.t) - t_first;
-    let period = if rows.len() > 1 { t_span / (rows.len() - 1) as f64 } else { 0.0 };
+    let period = if rows.len() > 1 {
+        t_span / (rows.len() - 1) as f64
+    } else {
+        0.0
+    };
     let start = Instant::now();
     for rep_i in 0..opts.repeat.max(1) {
         let offset = f64::from(rep_i) * (t_span + period);

@@ -24,7 +24,8 @@ const INSTALL: &str = "install them with: pip install -r crates/ctr-hw/peer/requ
 
 /// Panics with an install hint unless python-canopen and python-can import with the pinned versions.
 pub fn require_python_packages() {
-    let req = std::fs::read_to_string(peer_dir().join("requirements.txt")).expect("peer/requirements.txt");
+    let req = std::fs::read_to_string(peer_dir().join("requirements.txt"))
+        .expect("peer/requirements.txt");
     let out = Command::new(python())
         .args(["-c", "import canopen, can; print(canopen.__version__); print(can.__version__)"])
         .output()
@@ -43,7 +44,11 @@ pub fn require_python_packages() {
             .lines()
             .find_map(|l| l.strip_prefix(&format!("{name}==")))
             .unwrap_or_else(|| panic!("{name} is not pinned in requirements.txt"));
-        assert_eq!(have, want.trim(), "{name} {have} installed but {want} pinned; {INSTALL}");
+        assert_eq!(
+            have,
+            want.trim(),
+            "{name} {have} installed but {want} pinned; {INSTALL}"
+        );
     }
 }
 
@@ -98,7 +103,10 @@ impl Peer {
         let end = Instant::now() + timeout;
         loop {
             let left = end.saturating_duration_since(Instant::now());
-            match self.lines.recv_timeout(left.min(Duration::from_millis(100))) {
+            match self
+                .lines
+                .recv_timeout(left.min(Duration::from_millis(100)))
+            {
                 Ok(l) if l.starts_with(prefix) => return l,
                 Ok(_) => {}
                 Err(mpsc::RecvTimeoutError::Timeout) => {
@@ -111,12 +119,18 @@ impl Peer {
                         panic!("peer exited ({st}) before printing {prefix:?}:\n{err}");
                     }
                     if left.is_zero() {
-                        panic!("peer did not print {prefix:?} within {timeout:?}:\n{}", self.stderr_text());
+                        panic!(
+                            "peer did not print {prefix:?} within {timeout:?}:\n{}",
+                            self.stderr_text()
+                        );
                     }
                 }
                 Err(mpsc::RecvTimeoutError::Disconnected) => {
                     std::thread::sleep(Duration::from_millis(200));
-                    panic!("peer closed stdout before {prefix:?}:\n{}", self.stderr_text());
+                    panic!(
+                        "peer closed stdout before {prefix:?}:\n{}",
+                        self.stderr_text()
+                    );
                 }
             }
         }

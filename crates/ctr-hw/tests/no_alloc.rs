@@ -1,0 +1,153 @@
+//! The steady-state control cycle (PDO packing, SYNC, receive, heartbeats, new targets, CSP interpolation) does
+//! not allocate: checked with a counting global allocator over warm cycles on the simulated network.
+
+#![allow(unsafe_code)]
+
+use ctr_hw::driver::CycleStatus;
+use ctr_hw::epos4::od::OperationMode;
+use ctr_hw::udp::{FLAG_TRACKING_VALID, TipDatagram, TipFilter, TipReceiverConfig};
+use ctr_hw::{CanTransport, HardwareConfig, InterfaceConfig, Robot, SimNetwork};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::time::Duration;
+
+struct Counting;
+
+thread_local! {
+    static COUNT: Cell<bool> = const { Cell::new(false) };
+    static ALLOCS: Cell<usize> = const { Cell::new(0) };
+}
+
+fn bump() {
+    if COUNT.with(|c| c.get()) {
+        ALLOCS.with(|a| a.set(a.get() + 1));
+    }
+}
+
+// SAFETY: forwards to the system allocator unchanged; only counts calls (per thread) on threads that opted in.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        bump();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        bump();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn counted<R>(f: impl FnOnce() -> R) -> (R, usize) {
+    let before = ALLOCS.with(|a| a.get());
+    COUNT.with(|c| c.set(true));
+    let r = f();
+    COUNT.with(|c| c.set(false));
+    (r, ALLOCS.with(|a| a.get()) - before)
+}
+
+fn robot(mode: OperationMode) -> Robot<SimNetwork> {
+    let mut cfg = HardwareConfig::six_axis_example(InterfaceConfig::Sim);
+    cfg.mode = mode;
+    let sim = SimNetwork::from_config(&cfg).unwrap();
+    let mut r = Robot::new(cfg, sim).unwrap();
+    r.bring_up().unwrap();
+    r
+}
+
+#[test]
+fn the_counter_sees_allocations() {
+    let (v, n) = counted(|| vec![1u8; 100]);
+    assert!(n >= 1 && v.len() == 100);
+}
+
+#[test]
+fn ppm_cycles_do_not_allocate() {
+    let mut r = robot(OperationMode::Ppm);
+    // Warm up: the first targets, queues reach their working size.
+    for k in 0..100 {
+        if k % 15 == 0 {
+            r.command_position(0, 0.001 * f64::from(k)).unwrap();
+        }
+        r.cycle().unwrap();
+    }
+    let (status, n) = counted(|| {
+        let mut s = CycleStatus::Running;
+        for k in 0..300 {
+            if k % 15 == 0 {
+                r.command_positions(&[
+                    0.002 * f64::from(k),
+                    0.0001,
+                    -0.001 * f64::from(k),
+                    0.0002,
+                    0.1,
+                    0.003,
+                ])
+                .unwrap();
+            }
+            s = r.cycle().unwrap();
+            let _ = r.feedback()[0].position;
+        }
+        s
+    });
+    assert_eq!(status, CycleStatus::Running);
+    assert_eq!(n, 0, "{n} allocations in 300 warm PPM cycles");
+}
+
+#[test]
+fn csp_cycles_do_not_allocate() {
+    let mut r = robot(OperationMode::Csp);
+    for _ in 0..100 {
+        r.cycle().unwrap();
+    }
+    let (status, n) = counted(|| {
+        let mut s = CycleStatus::Running;
+        for k in 0..300u32 {
+            if k % 15 == 0 {
+                let t0 = r.bus().now();
+                for j in 0..10u32 {
+                    let t = t0 + Duration::from_millis(u64::from(150 * j));
+                    r.push_waypoint(0, t, 0.01 * f64::from(k + j) / 30.0)
+                        .unwrap();
+                }
+            }
+            s = r.cycle().unwrap();
+        }
+        s
+    });
+    assert_eq!(status, CycleStatus::Running);
+    assert_eq!(n, 0, "{n} allocations in 300 warm CSP cycles");
+}
+
+#[test]
+fn tip_filter_does_not_allocate() {
+    let mut f = TipFilter::new(TipReceiverConfig::default()).unwrap();
+    let mut d = TipDatagram {
+        flags: FLAG_TRACKING_VALID,
+        marker_id: 1,
+        session_id: 1,
+        sequence: 0,
+        capture_time_ns: 0,
+        position_m: [0.0, 0.0, 0.1],
+        quality_m: 0.0,
+        covariance_m2: [0.0; 6],
+    };
+    let ((), n) = counted(|| {
+        for k in 0..1000u32 {
+            d.sequence = k;
+            d.capture_time_ns = u64::from(k) * 10_000_000;
+            let b = d.encode();
+            let _ = f.accept(&b, None, Duration::from_millis(u64::from(k) * 10));
+            let _ = f.slot().latest();
+        }
+    });
+    assert_eq!(f.counters().accepted, 1000);
+    assert_eq!(n, 0, "{n} allocations in the tip filter");
+}
