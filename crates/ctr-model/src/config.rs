@@ -1,0 +1,196 @@
+//! Robot descriptions as they are written in TOML files.
+//!
+//! Every length is in metres, curvature in 1/m, moduli in pascal, angles in radians, rates
+//! per second. The structs here are plain data; [`crate::Robot::new`] validates them.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{ModelError, Result};
+
+/// One tube as described in a robot file. Tube 1 is the innermost.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TubeConfig {
+    /// A name for messages (default: `tube<i>`).
+    #[serde(default)]
+    pub name: Option<String>,
+    /// Inner radius (m). Must be >= 0 and < `outer_radius_m`.
+    pub inner_radius_m: f64,
+    /// Outer radius (m). Must be > `inner_radius_m`.
+    pub outer_radius_m: f64,
+    /// Length of the straight proximal part (m), >= 0.
+    pub straight_length_m: f64,
+    /// Length of the precurved distal part (m), >= 0; straight + curved > 0.
+    pub curved_length_m: f64,
+    /// Precurvature about the tube's material x-axis on the curved part (1/m), default 0.
+    #[serde(default)]
+    pub curvature_x_1_m: f64,
+    /// Precurvature about the material y-axis on the curved part (1/m), default 0
+    /// (a generalisation; the paper's tubes have 0).
+    #[serde(default)]
+    pub curvature_y_1_m: f64,
+    /// Young's modulus (Pa), > 0.
+    pub youngs_modulus_pa: f64,
+    /// Shear modulus (Pa), > 0.
+    pub shear_modulus_pa: f64,
+}
+
+/// Joint limits of the actuation unit, used by the controllers (the model itself only enforces
+/// the kinematic ordering of [`crate::Robot::check_joints`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LimitsConfig {
+    /// Most retracted base position per tube, `beta_i >= min_base_m[i]` (m, <= 0). Default:
+    /// minus the tube's total length (tube fully behind the entry).
+    #[serde(default)]
+    pub min_base_m: Option<Vec<f64>>,
+    /// The outermost tube's base stays this far behind the entry point:
+    /// `beta_N <= -entry_margin_m` (m, >= 0). Default 0.005.
+    #[serde(default = "default_entry_margin")]
+    pub entry_margin_m: f64,
+    /// Minimum gap between neighbouring carriages: `beta_i + collar_gap_m <= beta_{i+1}` (m, >= 0).
+    /// Default 0.010.
+    #[serde(default = "default_collar_gap")]
+    pub collar_gap_m: f64,
+    /// Minimum distance between the distal ends of neighbouring tubes:
+    /// `beta_i + L_i >= beta_{i+1} + L_{i+1} + tip_gap_m` (m, >= 0). Default 0.001.
+    #[serde(default = "default_tip_gap")]
+    pub tip_gap_m: f64,
+    /// Maximum translation speed of every carriage (m/s, > 0). Default 0.01.
+    #[serde(default = "default_v_trans")]
+    pub max_translation_rate_m_s: f64,
+    /// Maximum rotation speed of every tube (rad/s, > 0). Default 1.0.
+    #[serde(default = "default_v_rot")]
+    pub max_rotation_rate_rad_s: f64,
+    /// Optional rotation range per tube `[min, max]` (rad); absent means unlimited.
+    #[serde(default)]
+    pub rotation_range_rad: Option<Vec<[f64; 2]>>,
+}
+
+fn default_entry_margin() -> f64 {
+    0.005
+}
+fn default_collar_gap() -> f64 {
+    0.010
+}
+fn default_tip_gap() -> f64 {
+    0.001
+}
+fn default_v_trans() -> f64 {
+    0.01
+}
+fn default_v_rot() -> f64 {
+    1.0
+}
+
+impl Default for LimitsConfig {
+    fn default() -> Self {
+        Self {
+            min_base_m: None,
+            entry_margin_m: default_entry_margin(),
+            collar_gap_m: default_collar_gap(),
+            tip_gap_m: default_tip_gap(),
+            max_translation_rate_m_s: default_v_trans(),
+            max_rotation_rate_rad_s: default_v_rot(),
+            rotation_range_rad: None,
+        }
+    }
+}
+
+/// A whole robot description: the tubes (innermost first) and the joint limits.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotConfig {
+    /// A name for messages and logs.
+    #[serde(default)]
+    pub name: Option<String>,
+    /// The tubes, innermost (tube 1) first; 1 to 6 of them.
+    pub tubes: Vec<TubeConfig>,
+    /// Joint limits for the controllers.
+    #[serde(default)]
+    pub limits: LimitsConfig,
+}
+
+impl Default for RobotConfig {
+    /// The robot of Khadem et al. (T-RO 2020), Table I, with the project's default limits.
+    fn default() -> Self {
+        RobotConfig::khadem2020()
+    }
+}
+
+impl RobotConfig {
+    /// The three-tube robot of Khadem et al. (T-RO 2020), Table I, exactly as printed, with
+    /// the joint limits shipped in `config/robots/khadem2020.toml`.
+    pub fn khadem2020() -> Self {
+        let tube =
+            |name: &str, ri: f64, ro: f64, ls: f64, lc: f64, k: f64, e: f64, g: f64| TubeConfig {
+                name: Some(name.to_string()),
+                inner_radius_m: ri,
+                outer_radius_m: ro,
+                straight_length_m: ls,
+                curved_length_m: lc,
+                curvature_x_1_m: k,
+                curvature_y_1_m: 0.0,
+                youngs_modulus_pa: e,
+                shear_modulus_pa: g,
+            };
+        RobotConfig {
+            name: Some("khadem2020".to_string()),
+            tubes: vec![
+                // SI literals, so that the shipped TOML file parses to exactly these numbers
+                tube(
+                    "inner", 0.35e-3, 0.55e-3, 0.431, 0.103, 21.3, 10.25e9, 18.79e9,
+                ),
+                tube(
+                    "middle", 0.70e-3, 0.90e-3, 0.330, 0.113, 13.1, 68.6e9, 11.53e9,
+                ),
+                tube(
+                    "outer", 1.00e-3, 1.20e-3, 0.174, 0.134, 3.5, 16.96e9, 14.25e9,
+                ),
+            ],
+            limits: LimitsConfig {
+                min_base_m: Some(vec![-0.500, -0.400, -0.280]),
+                ..LimitsConfig::default()
+            },
+        }
+    }
+
+    /// Parses a TOML robot description. `source_name` (a path or `<string>`) goes into errors,
+    /// which name the line, column and field.
+    pub fn from_toml_str(text: &str, source_name: &str) -> Result<Self> {
+        toml::from_str(text).map_err(|e| ModelError::Parse {
+            source_name: source_name.to_string(),
+            message: describe_toml_error(text, &e),
+        })
+    }
+
+    /// Reads and parses a TOML robot description from a file (not validated: see
+    /// [`crate::Robot::new`], or use [`crate::Robot::from_toml_file`]).
+    pub fn from_toml_file(path: impl AsRef<std::path::Path>) -> Result<Self> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|e| ModelError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// The description as TOML text (round-trips through [`RobotConfig::from_toml_str`]).
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_else(|e| format!("# serialisation failed: {e}\n"))
+    }
+}
+
+/// Formats a TOML error with its 1-based line and column, followed by the parser's message
+/// (which names the field).
+pub fn describe_toml_error(text: &str, e: &toml::de::Error) -> String {
+    match e.span() {
+        Some(span) => {
+            let before = &text[..span.start.min(text.len())];
+            let line = before.matches('\n').count() + 1;
+            let col = before.len() - before.rfind('\n').map(|i| i + 1).unwrap_or(0) + 1;
+            format!("line {line}, column {col}: {}", e.message())
+        }
+        None => e.message().to_string(),
+    }
+}

@@ -1,0 +1,815 @@
+//! The integrator core, generic over the scalar type so that one code path gives values
+//! (`f64`) and exact forward-mode derivatives (`num_dual::DualSVec64<D>`).
+//!
+//! Crate-private: the public API is in [`crate::ivp`] and [`crate::bvp`].
+
+use num_dual::{DualNum, DualSVec64};
+
+use crate::robot::{MAX_TUBES, Tube};
+
+/// A scalar the integrator runs on: `f64`, or a dual number carrying derivatives.
+pub(crate) trait Num: DualNum<Primitive = f64> + Copy {}
+impl<T: DualNum<Primitive = f64> + Copy> Num for T {}
+
+/// Real part of a scalar.
+#[inline(always)]
+pub(crate) fn re<T: Num>(x: T) -> f64 {
+    x.re()
+}
+
+/// Per-tube constants used by the right-hand side.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Consts {
+    pub n: usize,
+    pub length: [f64; MAX_TUBES],
+    pub curved_length: [f64; MAX_TUBES],
+    pub kb: [f64; MAX_TUBES],
+    pub kt: [f64; MAX_TUBES],
+    /// kb / kt.
+    pub ratio: [f64; MAX_TUBES],
+    pub ux: [f64; MAX_TUBES],
+    pub uy: [f64; MAX_TUBES],
+    /// Sum of all bending stiffnesses: the scale of moments in the loaded model.
+    pub kb_total: f64,
+}
+
+impl Consts {
+    pub fn new(tubes: &[Tube]) -> Consts {
+        let mut c = Consts {
+            n: tubes.len(),
+            length: [0.0; MAX_TUBES],
+            curved_length: [0.0; MAX_TUBES],
+            kb: [0.0; MAX_TUBES],
+            kt: [1.0; MAX_TUBES],
+            ratio: [0.0; MAX_TUBES],
+            ux: [0.0; MAX_TUBES],
+            uy: [0.0; MAX_TUBES],
+            kb_total: 0.0,
+        };
+        for (i, t) in tubes.iter().enumerate() {
+            c.length[i] = t.length;
+            c.curved_length[i] = t.curved_length;
+            c.kb[i] = t.bending_stiffness;
+            c.kt[i] = t.torsional_stiffness;
+            c.ratio[i] = t.bending_stiffness / t.torsional_stiffness;
+            c.ux[i] = t.curvature[0];
+            c.uy[i] = t.curvature[1];
+            c.kb_total += t.bending_stiffness;
+        }
+        c
+    }
+}
+
+/// Which parts of the state are integrated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Mode {
+    /// Twist angles and torsions only (enough for the load-free boundary conditions).
+    Torsion,
+    /// Plus the backbone frame, position and elastic energy (load-free).
+    Full,
+    /// Plus the internal moment, with a tip wrench.
+    Loaded,
+}
+
+/// Integration method for segments that have no closed form.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Method {
+    /// Extrapolated modified midpoint (Gragg-Bulirsch-Stoer) with the first `k` of the step
+    /// sequence 2, 4, 6, 8: order 2k.
+    Gbs(usize),
+    /// Classical 4th-order Runge-Kutta (reference computations).
+    Rk4,
+}
+
+/// Inputs of one integration.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Inputs<T> {
+    pub beta: [T; MAX_TUBES],
+    pub theta: [T; MAX_TUBES],
+    pub psi: [T; MAX_TUBES],
+    /// Internal bending moment at s = 0 (world x, y), divided by `kb_total` (1/m). Loaded only.
+    pub m0: [T; 2],
+    /// Tip force (N, world). Loaded only.
+    pub force: [T; 3],
+    /// Tip moment (N m, world). Loaded only.
+    pub moment: [T; 3],
+}
+
+impl Inputs<f64> {
+    pub fn zeros() -> Self {
+        Inputs {
+            beta: [0.0; MAX_TUBES],
+            theta: [0.0; MAX_TUBES],
+            psi: [0.0; MAX_TUBES],
+            m0: [0.0; 2],
+            force: [0.0; 3],
+            moment: [0.0; 3],
+        }
+    }
+
+    /// Lifts to dual numbers: group `g` (beta, theta, psi, m0, force, moment) gets directions
+    /// `offset[g] + i` when `offset[g]` is `Some`.
+    pub fn lift<const D: usize>(
+        &self,
+        n: usize,
+        offset: [Option<usize>; 6],
+    ) -> Inputs<DualSVec64<D>> {
+        let lift_arr = |src: &[f64], len: usize, off: Option<usize>, dst: &mut [DualSVec64<D>]| {
+            for i in 0..src.len() {
+                dst[i] = DualSVec64::<D>::from_re(src[i]);
+                if i < len {
+                    if let Some(o) = off {
+                        dst[i] = dst[i].derivative(o + i);
+                    }
+                }
+            }
+        };
+        let z = DualSVec64::<D>::from_re(0.0);
+        let mut out = Inputs {
+            beta: [z; MAX_TUBES],
+            theta: [z; MAX_TUBES],
+            psi: [z; MAX_TUBES],
+            m0: [z; 2],
+            force: [z; 3],
+            moment: [z; 3],
+        };
+        lift_arr(&self.beta, n, offset[0], &mut out.beta);
+        lift_arr(&self.theta, n, offset[1], &mut out.theta);
+        lift_arr(&self.psi, n, offset[2], &mut out.psi);
+        lift_arr(&self.m0, 2, offset[3], &mut out.m0);
+        lift_arr(&self.force, 3, offset[4], &mut out.force);
+        lift_arr(&self.moment, 3, offset[5], &mut out.moment);
+        out
+    }
+}
+
+/// The integrated state at some arc length.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct State<T> {
+    /// Absolute twist angle of each tube.
+    pub theta: [T; MAX_TUBES],
+    /// Torsion `u_iz` of each tube (frozen after the tube's end: then it is `e_i`).
+    pub uz: [T; MAX_TUBES],
+    /// Backbone frame, column-major: `r[j]` is column j.
+    pub r: [[T; 3]; 3],
+    /// Backbone position.
+    pub p: [T; 3],
+    /// Internal moment (world frame), loaded mode.
+    pub m: [T; 3],
+    /// Elastic energy accumulated from s = 0.
+    pub energy: T,
+}
+
+impl<T: Num> State<T> {
+    fn zero() -> Self {
+        let z = T::from(0.0);
+        State {
+            theta: [z; MAX_TUBES],
+            uz: [z; MAX_TUBES],
+            r: [[z; 3]; 3],
+            p: [z; 3],
+            m: [z; 3],
+            energy: z,
+        }
+    }
+}
+
+/// The twist/torsion part of the state alone (the load-free boundary conditions need only it).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Tors<T> {
+    /// Absolute twist angle of each tube.
+    pub theta: [T; MAX_TUBES],
+    /// Torsion of each tube (frozen after the tube's end).
+    pub uz: [T; MAX_TUBES],
+}
+
+/// One ODE on [0, tip]: its state type, right-hand side, vector operations and closed forms.
+pub(crate) trait Ode<T: Num> {
+    type S: Copy;
+    fn rhs(&self, seg: &Segment<T>, y: &Self::S) -> Self::S;
+    /// `y += a k`
+    fn axpy(&self, y: &mut Self::S, a: T, k: &Self::S);
+    /// `y += a k` with a real coefficient.
+    fn axpy_f(&self, y: &mut Self::S, a: f64, k: &Self::S);
+    /// `y *= a`
+    fn scale_f(&self, y: &mut Self::S, a: f64);
+    /// True when the segment has a closed-form solution.
+    fn closed(&self, seg: &Segment<T>) -> bool;
+    /// Exact step of length `h` on a segment for which `closed` is true.
+    fn exact(&self, seg: &Segment<T>, y: &mut Self::S, h: T);
+}
+
+struct TorsionOde<'a> {
+    c: &'a Consts,
+    closed_form: bool,
+}
+
+impl<T: Num> Ode<T> for TorsionOde<'_> {
+    type S = Tors<T>;
+    #[inline(always)]
+    fn rhs(&self, seg: &Segment<T>, y: &Tors<T>) -> Tors<T> {
+        let mut d = Tors {
+            theta: [T::from(0.0); MAX_TUBES],
+            uz: [T::from(0.0); MAX_TUBES],
+        };
+        bending(self.c, seg, &y.theta, &y.uz, None, &mut d.theta, &mut d.uz);
+        d
+    }
+    #[inline(always)]
+    fn axpy(&self, y: &mut Tors<T>, a: T, k: &Tors<T>) {
+        for i in 0..self.c.n {
+            y.theta[i] += a * k.theta[i];
+            y.uz[i] += a * k.uz[i];
+        }
+    }
+    #[inline(always)]
+    fn axpy_f(&self, y: &mut Tors<T>, a: f64, k: &Tors<T>) {
+        for i in 0..self.c.n {
+            y.theta[i] += k.theta[i] * a;
+            y.uz[i] += k.uz[i] * a;
+        }
+    }
+    #[inline(always)]
+    fn scale_f(&self, y: &mut Tors<T>, a: f64) {
+        for i in 0..self.c.n {
+            y.theta[i] *= a;
+            y.uz[i] *= a;
+        }
+    }
+    fn closed(&self, seg: &Segment<T>) -> bool {
+        self.closed_form && (seg.curved == 0 || seg.n_present == 1)
+    }
+    fn exact(&self, seg: &Segment<T>, y: &mut Tors<T>, h: T) {
+        // straight or single tube: torsions are constant
+        for i in 0..seg.n_present {
+            y.theta[i] += y.uz[i] * h;
+        }
+    }
+}
+
+struct FullOde<'a, T> {
+    c: &'a Consts,
+    x: &'a Inputs<T>,
+    loaded: bool,
+    closed_form: bool,
+}
+
+impl<T: Num> Ode<T> for FullOde<'_, T> {
+    type S = State<T>;
+    #[inline(always)]
+    fn rhs(&self, seg: &Segment<T>, y: &State<T>) -> State<T> {
+        rhs_full(self.c, seg, self.loaded, self.x, y)
+    }
+    #[inline(always)]
+    fn axpy(&self, y: &mut State<T>, a: T, k: &State<T>) {
+        for i in 0..self.c.n {
+            y.theta[i] += a * k.theta[i];
+            y.uz[i] += a * k.uz[i];
+        }
+        for j in 0..3 {
+            for i in 0..3 {
+                y.r[j][i] += a * k.r[j][i];
+            }
+            y.p[j] += a * k.p[j];
+        }
+        y.energy += a * k.energy;
+        if self.loaded {
+            for j in 0..3 {
+                y.m[j] += a * k.m[j];
+            }
+        }
+    }
+    #[inline(always)]
+    fn axpy_f(&self, y: &mut State<T>, a: f64, k: &State<T>) {
+        for i in 0..self.c.n {
+            y.theta[i] += k.theta[i] * a;
+            y.uz[i] += k.uz[i] * a;
+        }
+        for j in 0..3 {
+            for i in 0..3 {
+                y.r[j][i] += k.r[j][i] * a;
+            }
+            y.p[j] += k.p[j] * a;
+        }
+        y.energy += k.energy * a;
+        if self.loaded {
+            for j in 0..3 {
+                y.m[j] += k.m[j] * a;
+            }
+        }
+    }
+    #[inline(always)]
+    fn scale_f(&self, y: &mut State<T>, a: f64) {
+        for i in 0..self.c.n {
+            y.theta[i] *= a;
+            y.uz[i] *= a;
+        }
+        for j in 0..3 {
+            for i in 0..3 {
+                y.r[j][i] *= a;
+            }
+            y.p[j] *= a;
+            y.m[j] *= a;
+        }
+        y.energy *= a;
+    }
+    fn closed(&self, seg: &Segment<T>) -> bool {
+        self.closed_form && !self.loaded && (seg.curved == 0 || seg.n_present == 1)
+    }
+    fn exact(&self, seg: &Segment<T>, y: &mut State<T>, h: T) {
+        if seg.curved == 0 {
+            straight_step(self.c, seg, y, h);
+        } else {
+            helix_step(self.c, y, h);
+        }
+    }
+}
+
+/// A piece of [0, tip] on which the set of present and of curved tubes is constant.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Segment<T> {
+    pub start: T,
+    pub end: T,
+    /// Tubes 1..=n_present are present.
+    pub n_present: usize,
+    /// Bit i set: tube i+1 is on its curved part here.
+    pub curved: u8,
+    /// Sum of the bending stiffnesses of the present tubes.
+    pub kb_sum: f64,
+}
+
+/// At most 2N + 1 segments.
+pub(crate) const MAX_SEGMENTS: usize = 2 * MAX_TUBES + 1;
+
+/// Splits [0, tip] at every curve start and tube end inside it. Returns the number of
+/// segments written. Breakpoints closer than 1e-12 m are merged.
+pub(crate) fn segments<T: Num>(
+    c: &Consts,
+    beta: &[T; MAX_TUBES],
+    out: &mut [Segment<T>; MAX_SEGMENTS],
+) -> usize {
+    let n = c.n;
+    let zero = T::from(0.0);
+    let tip = beta[0] + c.length[0];
+    let mut pts = [zero; 2 * MAX_TUBES + 2];
+    let mut np = 0;
+    pts[np] = zero;
+    np += 1;
+    for i in 0..n {
+        let end = beta[i] + c.length[i];
+        let cs = end - c.curved_length[i];
+        for b in [cs, end] {
+            if re(b) > 0.0 && re(b) < re(tip) {
+                pts[np] = b;
+                np += 1;
+            }
+        }
+    }
+    pts[np] = tip;
+    np += 1;
+    // insertion sort by real part (np <= 14)
+    for i in 1..np {
+        let mut j = i;
+        while j > 0 && re(pts[j - 1]) > re(pts[j]) {
+            pts.swap(j - 1, j);
+            j -= 1;
+        }
+    }
+    let mut ns = 0;
+    let mut start = pts[0];
+    for &p in pts.iter().take(np).skip(1) {
+        if re(p) - re(start) <= 1e-12 {
+            continue;
+        }
+        let mid = 0.5 * (re(start) + re(p));
+        let mut n_present = 0;
+        let mut curved = 0u8;
+        let mut kb_sum = 0.0;
+        for i in 0..n {
+            let end = re(beta[i]) + c.length[i];
+            if end > mid {
+                n_present = i + 1;
+                kb_sum += c.kb[i];
+                if end - c.curved_length[i] < mid && (c.ux[i] != 0.0 || c.uy[i] != 0.0) {
+                    curved |= 1 << i;
+                }
+            }
+        }
+        out[ns] = Segment {
+            start,
+            end: p,
+            n_present,
+            curved,
+            kb_sum,
+        };
+        ns += 1;
+        start = p;
+    }
+    ns
+}
+
+/// Bending of tube 1 and the torsion equations: writes `theta_i' = u_iz` and `u_iz'` for the
+/// present tubes, returns `(u_1x, u_1y)` and the rotations `(sin, cos)` of the curved tubes.
+/// `frame_moment` is `(R^T m)_xy` in the loaded model.
+#[inline(always)]
+#[allow(clippy::type_complexity)]
+fn bending<T: Num>(
+    c: &Consts,
+    seg: &Segment<T>,
+    theta: &[T; MAX_TUBES],
+    uz: &[T; MAX_TUBES],
+    frame_moment: Option<(T, T)>,
+    dtheta: &mut [T; MAX_TUBES],
+    duz: &mut [T; MAX_TUBES],
+) -> (T, T, [(T, T); MAX_TUBES]) {
+    let k = seg.n_present;
+    let zero = T::from(0.0);
+    let mut cs = [(zero, zero); MAX_TUBES];
+    let mut sx = zero;
+    let mut sy = zero;
+    for i in 0..k {
+        if seg.curved & (1 << i) != 0 {
+            let (s, co) = if i == 0 {
+                (zero, T::from(1.0))
+            } else {
+                (theta[i] - theta[0]).sin_cos()
+            };
+            cs[i] = (s, co);
+            sx += (co * c.ux[i] - s * c.uy[i]) * c.kb[i];
+            sy += (s * c.ux[i] + co * c.uy[i]) * c.kb[i];
+        }
+    }
+    if let Some((mx, my)) = frame_moment {
+        sx += mx;
+        sy += my;
+    }
+    let inv = 1.0 / seg.kb_sum;
+    let ux = sx * inv;
+    let uy = sy * inv;
+    for i in 0..k {
+        dtheta[i] = uz[i];
+        if seg.curved & (1 << i) != 0 {
+            let (s, co) = cs[i];
+            let uix = co * ux + s * uy;
+            let uiy = co * uy - s * ux;
+            duz[i] = (uix * c.uy[i] - uiy * c.ux[i]) * c.ratio[i];
+        }
+    }
+    (ux, uy, cs)
+}
+
+/// The full right-hand side: torsions, frame, position, energy (and moment when loaded).
+#[inline(always)]
+fn rhs_full<T: Num>(
+    c: &Consts,
+    seg: &Segment<T>,
+    loaded: bool,
+    x: &Inputs<T>,
+    y: &State<T>,
+) -> State<T> {
+    let k = seg.n_present;
+    let zero = T::from(0.0);
+    let mut d = State::<T>::zero();
+    let r = &y.r;
+    let fm = if loaded {
+        // bending moment in the frame of tube 1: (R^T m)_xy
+        Some((
+            r[0][0] * y.m[0] + r[0][1] * y.m[1] + r[0][2] * y.m[2],
+            r[1][0] * y.m[0] + r[1][1] * y.m[1] + r[1][2] * y.m[2],
+        ))
+    } else {
+        None
+    };
+    let (ux, uy, cs) = bending(c, seg, &y.theta, &y.uz, fm, &mut d.theta, &mut d.uz);
+    let uz = y.uz[0];
+    for i in 0..3 {
+        d.r[0][i] = r[1][i] * uz - r[2][i] * uy;
+        d.r[1][i] = r[2][i] * ux - r[0][i] * uz;
+        d.r[2][i] = r[0][i] * uy - r[1][i] * ux;
+        d.p[i] = r[2][i];
+    }
+    // energy density: sum over present tubes of 1/2 kb |u_i,xy - U_i|^2 + 1/2 kt u_iz^2
+    let u2 = ux * ux + uy * uy;
+    let mut e = zero;
+    for i in 0..k {
+        let mut b = u2;
+        if seg.curved & (1 << i) != 0 {
+            let (s, co) = cs[i];
+            let uix = co * ux + s * uy;
+            let uiy = co * uy - s * ux;
+            b += (uix * c.ux[i] + uiy * c.uy[i]) * (-2.0) + (c.ux[i] * c.ux[i] + c.uy[i] * c.uy[i]);
+        }
+        e += b * (0.5 * c.kb[i]) + y.uz[i] * y.uz[i] * (0.5 * c.kt[i]);
+    }
+    d.energy = e;
+    if loaded {
+        // m' = -p' x F
+        let (t0, t1, t2) = (r[2][0], r[2][1], r[2][2]);
+        let f = &x.force;
+        d.m[0] = -(t1 * f[2] - t2 * f[1]);
+        d.m[1] = -(t2 * f[0] - t0 * f[2]);
+        d.m[2] = -(t0 * f[1] - t1 * f[0]);
+    }
+    d
+}
+
+/// Initial state at s = 0.
+pub(crate) fn initial_state<T: Num>(c: &Consts, mode: Mode, x: &Inputs<T>) -> State<T> {
+    let mut y = State::<T>::zero();
+    let one = T::from(1.0);
+    let t = initial_torsion(c, x);
+    y.theta = t.theta;
+    y.uz = t.uz;
+    if mode != Mode::Torsion {
+        let (s, co) = y.theta[0].sin_cos();
+        y.r[0] = [co, s, T::from(0.0)];
+        y.r[1] = [-s, co, T::from(0.0)];
+        y.r[2] = [T::from(0.0), T::from(0.0), one];
+        // energy of the straight transmissions behind the entry: 1/2 kt psi^2 (-beta)
+        let mut e = T::from(0.0);
+        for i in 0..c.n {
+            e -= x.psi[i] * x.psi[i] * x.beta[i] * (0.5 * c.kt[i]);
+        }
+        y.energy = e;
+        if mode == Mode::Loaded {
+            let mut mz = T::from(0.0);
+            for i in 0..c.n {
+                mz += x.psi[i] * c.kt[i];
+            }
+            y.m = [x.m0[0] * c.kb_total, x.m0[1] * c.kb_total, mz];
+        }
+    }
+    y
+}
+
+/// Twist and torsion at s = 0: `theta_i(0) = theta_i - beta_i psi_i`, `u_iz(0) = psi_i`.
+pub(crate) fn initial_torsion<T: Num>(c: &Consts, x: &Inputs<T>) -> Tors<T> {
+    let mut y = Tors {
+        theta: [T::from(0.0); MAX_TUBES],
+        uz: [T::from(0.0); MAX_TUBES],
+    };
+    for i in 0..c.n {
+        y.uz[i] = x.psi[i];
+        y.theta[i] = x.theta[i] - x.beta[i] * x.psi[i];
+    }
+    y
+}
+
+/// Integration controls.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Controls {
+    pub method: Method,
+    /// Largest step on segments without a closed form (m).
+    pub max_step: f64,
+    /// Use the exact closed-form steps on straight and single-tube segments (load-free).
+    pub closed_form: bool,
+}
+
+/// Exact step over length `h` of a segment where no present tube is curved (load-free).
+fn straight_step<T: Num>(c: &Consts, seg: &Segment<T>, y: &mut State<T>, h: T) {
+    let k = seg.n_present;
+    for i in 0..k {
+        y.theta[i] += y.uz[i] * h;
+    }
+    let (s, co) = (y.uz[0] * h).sin_cos();
+    let r = y.r;
+    for i in 0..3 {
+        y.r[0][i] = r[0][i] * co + r[1][i] * s;
+        y.r[1][i] = r[1][i] * co - r[0][i] * s;
+        y.p[i] += r[2][i] * h;
+    }
+    let mut e = T::from(0.0);
+    for i in 0..k {
+        e += y.uz[i] * y.uz[i] * (0.5 * c.kt[i]);
+    }
+    y.energy += e * h;
+}
+
+/// Exact step over length `h` where only tube 1 is present and curved (load-free): constant
+/// curvature `(U_x, U_y, u_1z)`, a helix.
+fn helix_step<T: Num>(c: &Consts, y: &mut State<T>, h: T) {
+    y.theta[0] += y.uz[0] * h;
+    let (ux, uy, uz) = (T::from(c.ux[0]), T::from(c.uy[0]), y.uz[0]);
+    let w2 = ux * ux + uy * uy + uz * uz;
+    let t2 = w2 * h * h;
+    // a = sin(wh)/w, b = (1 - cos(wh))/w^2, g = (h - sin(wh)/w)/w^2
+    let (a, b, g) = if re(t2) < 1e-4 {
+        let t4 = t2 * t2;
+        (
+            h * (-t2 / 6.0 + t4 / 120.0 - t2 * t4 / 5040.0 + 1.0),
+            h * h * (-t2 / 24.0 + t4 / 720.0 - t2 * t4 / 40320.0 + 0.5),
+            h * h * h * (-t2 / 120.0 + t4 / 5040.0 - t2 * t4 / 362880.0 + 1.0 / 6.0),
+        )
+    } else {
+        let w = w2.sqrt();
+        let (s, co) = (w * h).sin_cos();
+        (s / w, (-co + 1.0) / w2, (h - s / w) / w2)
+    };
+    // uhat and uhat^2 (row-major here, local frame)
+    let uh = [
+        [T::from(0.0), -uz, uy],
+        [uz, T::from(0.0), -ux],
+        [-uy, ux, T::from(0.0)],
+    ];
+    let uu = [ux, uy, uz];
+    let mut uh2 = [[T::from(0.0); 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            uh2[i][j] = uu[i] * uu[j];
+        }
+        uh2[i][i] -= w2;
+    }
+    // E = I + a uh + b uh^2 ; V e3 = h e3 + b uh e3 + g uh^2 e3
+    let mut e = [[T::from(0.0); 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            e[i][j] = uh[i][j] * a + uh2[i][j] * b;
+        }
+        e[i][i] += 1.0;
+    }
+    let mut v = [T::from(0.0); 3];
+    for i in 0..3 {
+        v[i] = uh[i][2] * b + uh2[i][2] * g;
+    }
+    v[2] += h;
+    let r = y.r;
+    for col in 0..3 {
+        for row in 0..3 {
+            // (R E)[row][col] = sum_k R[row][k] E[k][col]; R stored column-major r[k][row]
+            y.r[col][row] = r[0][row] * e[0][col] + r[1][row] * e[1][col] + r[2][row] * e[2][col];
+        }
+    }
+    for row in 0..3 {
+        y.p[row] += r[0][row] * v[0] + r[1][row] * v[1] + r[2][row] * v[2];
+    }
+    y.energy += uz * uz * (0.5 * c.kt[0]) * h;
+}
+
+/// Extrapolation weights for the midpoint sequence 2, 4, 6, 8 (Lagrange at h^2 = 0).
+const GBS_SEQ: [usize; 4] = [2, 4, 6, 8];
+fn gbs_weights(cols: usize) -> [f64; 4] {
+    let x: [f64; 4] = GBS_SEQ.map(|n| 1.0 / (n * n) as f64);
+    let mut w = [0.0; 4];
+    for j in 0..cols {
+        let mut p = 1.0;
+        for i in 0..cols {
+            if i != j {
+                p *= x[i] / (x[i] - x[j]);
+            }
+        }
+        w[j] = p;
+    }
+    w
+}
+
+#[inline(always)]
+fn gbs_step<T: Num, O: Ode<T>>(
+    o: &O,
+    seg: &Segment<T>,
+    y: &O::S,
+    h: T,
+    w: &[f64; 4],
+    cols: usize,
+) -> O::S {
+    let f0 = o.rhs(seg, y);
+    let mut out = *y;
+    for (j, &nj) in GBS_SEQ.iter().enumerate().take(cols) {
+        let hs = h * (1.0 / nj as f64);
+        let h2 = hs * 2.0;
+        let mut z = [*y, *y];
+        o.axpy(&mut z[1], hs, &f0);
+        let mut cur = 1;
+        for _ in 1..nj {
+            let f = o.rhs(seg, &z[cur]);
+            o.axpy(&mut z[1 - cur], h2, &f);
+            cur = 1 - cur;
+        }
+        if j == 0 {
+            out = z[cur];
+            o.scale_f(&mut out, w[0]);
+        } else {
+            o.axpy_f(&mut out, w[j], &z[cur]);
+        }
+    }
+    out
+}
+
+#[inline(always)]
+fn rk4_step<T: Num, O: Ode<T>>(o: &O, seg: &Segment<T>, y: &O::S, h: T) -> O::S {
+    let half = h * 0.5;
+    let k1 = o.rhs(seg, y);
+    let mut t = *y;
+    o.axpy(&mut t, half, &k1);
+    let k2 = o.rhs(seg, &t);
+    let mut t = *y;
+    o.axpy(&mut t, half, &k2);
+    let k3 = o.rhs(seg, &t);
+    let mut t = *y;
+    o.axpy(&mut t, h, &k3);
+    let k4 = o.rhs(seg, &t);
+    let h6 = h * (1.0 / 6.0);
+    let mut out = *y;
+    o.axpy(&mut out, h6, &k1);
+    o.axpy(&mut out, h6 * 2.0, &k2);
+    o.axpy(&mut out, h6 * 2.0, &k3);
+    o.axpy(&mut out, h6, &k4);
+    out
+}
+
+fn drive<T: Num, O: Ode<T>>(
+    o: &O,
+    ctl: &Controls,
+    segs: &[Segment<T>],
+    mut y: O::S,
+    sample_step: Option<f64>,
+    mut sample: impl FnMut(f64, &O::S),
+) -> O::S {
+    let cols = match ctl.method {
+        Method::Gbs(k) => k.clamp(1, 4),
+        Method::Rk4 => 1,
+    };
+    let w = gbs_weights(cols);
+    if sample_step.is_some() {
+        sample(0.0, &y);
+    }
+    for seg in segs {
+        let len = seg.end - seg.start;
+        // closed-form segments take one step (or as many as the sampling asks for)
+        let closed = o.closed(seg);
+        let mut steps = if closed {
+            1
+        } else {
+            (re(len) / ctl.max_step).ceil().max(1.0) as usize
+        };
+        if let Some(ds) = sample_step {
+            steps = steps.max((re(len) / ds).ceil().max(1.0) as usize);
+        }
+        let h = len * (1.0 / steps as f64);
+        for k in 0..steps {
+            if closed {
+                o.exact(seg, &mut y, h);
+            } else {
+                y = match ctl.method {
+                    Method::Gbs(_) => gbs_step(o, seg, &y, h, &w, cols),
+                    Method::Rk4 => rk4_step(o, seg, &y, h),
+                };
+            }
+            if sample_step.is_some() {
+                let s = re(seg.start) + re(len) * (k + 1) as f64 / steps as f64;
+                sample(s, &y);
+            }
+        }
+    }
+    y
+}
+
+fn empty_segments<T: Num>() -> [Segment<T>; MAX_SEGMENTS] {
+    [Segment {
+        start: T::from(0.0),
+        end: T::from(0.0),
+        n_present: 0,
+        curved: 0,
+        kb_sum: 1.0,
+    }; MAX_SEGMENTS]
+}
+
+/// Integrates the full state (load-free or loaded) from s = 0 to the tip. `sample(s, state)` is
+/// called at s = 0, after every step and at the tip when `sample_step` is `Some(step)` (steps
+/// are then at most `step` long, also on closed-form segments). Does not allocate.
+pub(crate) fn integrate<T: Num>(
+    c: &Consts,
+    ctl: &Controls,
+    mode: Mode,
+    x: &Inputs<T>,
+    sample_step: Option<f64>,
+    sample: impl FnMut(f64, &State<T>),
+) -> State<T> {
+    debug_assert!(mode != Mode::Torsion, "use integrate_torsion");
+    let mut segs = empty_segments();
+    let ns = segments(c, &x.beta, &mut segs);
+    let o = FullOde {
+        c,
+        x,
+        loaded: mode == Mode::Loaded,
+        closed_form: ctl.closed_form,
+    };
+    drive(
+        &o,
+        ctl,
+        &segs[..ns],
+        initial_state(c, mode, x),
+        sample_step,
+        sample,
+    )
+}
+
+/// Integrates only twist and torsion (load-free) to the tip. Does not allocate.
+pub(crate) fn integrate_torsion<T: Num>(c: &Consts, ctl: &Controls, x: &Inputs<T>) -> Tors<T> {
+    let mut segs = empty_segments();
+    let ns = segments(c, &x.beta, &mut segs);
+    let o = TorsionOde {
+        c,
+        closed_form: ctl.closed_form,
+    };
+    drive(&o, ctl, &segs[..ns], initial_torsion(c, x), None, |_, _| {})
+}

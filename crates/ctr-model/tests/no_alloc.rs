@@ -1,0 +1,55 @@
+//! The real-time paths do not allocate (counting global allocator over warm calls).
+#![allow(unsafe_code)] // a counting global allocator needs `unsafe impl GlobalAlloc`
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use ctr_model::*;
+
+struct Counting;
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        unsafe { System.dealloc(p, l) }
+    }
+}
+
+#[global_allocator]
+static A: Counting = Counting;
+
+#[test]
+fn ivp_bvp_jacobian_and_following_do_not_allocate() {
+    let robot = Robot::khadem2020();
+    let s = ModelSettings::default();
+    let q0 = [-0.25, -0.2, -0.1, 0.3, -0.5, 1.0];
+    let eq0 = solve(&robot, &s, &q0, None).unwrap();
+    let mut d = IvpDerivatives::default();
+    let mut pts = Vec::with_capacity(1000);
+    let w = Wrench::force(nalgebra::Vector3::new(0.01, 0.0, -0.02));
+    let before = ALLOCS.load(Ordering::SeqCst);
+    let mut eq = eq0;
+    for k in 0..100 {
+        // 100 changing problems on the same (stack) workspace
+        let mut q = q0;
+        q[3] += 0.01 * k as f64;
+        q[0] -= 1e-4 * k as f64;
+        let sol = ivp(&robot, &s, &q, eq.psi()).unwrap();
+        std::hint::black_box(sol);
+        ivp_derivatives(&robot, &s, &q, eq.psi(), &mut d).unwrap();
+        eq = follow(&robot, &s, &eq, &q, None).unwrap();
+        let warm = solve_from(&robot, &s, &q, eq.psi(), None).unwrap();
+        std::hint::black_box(tip_jacobian(&robot, &s, &warm).unwrap());
+        if k % 20 == 0 {
+            std::hint::black_box(solve(&robot, &s, &q, None).unwrap());
+            std::hint::black_box(compliance(&robot, &s, &warm).unwrap());
+            std::hint::black_box(solve(&robot, &s, &q, Some(&w)).unwrap());
+            backbone(&robot, &s, &q, eq.psi(), 0.001, &mut pts).unwrap();
+        }
+    }
+    let after = ALLOCS.load(Ordering::SeqCst);
+    assert_eq!(after - before, 0, "allocations in warm model calls");
+}
