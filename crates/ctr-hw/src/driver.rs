@@ -189,7 +189,10 @@ impl<T: CanTransport> Master<T> {
     pub fn poll_frame(&mut self, timeout: Duration) -> Result<Option<Frame>, HwError> {
         self.service()?;
         let now = self.now();
-        let mut wait = timeout.min(self.hb_prod.deadline().saturating_sub(now));
+        let mut wait = timeout;
+        if let Some(d) = self.hb_prod.deadline() {
+            wait = wait.min(d.saturating_sub(now));
+        }
         if let Some(d) = self.hb.deadline() {
             wait = wait.min(d.saturating_sub(now) + Duration::from_millis(1));
         }

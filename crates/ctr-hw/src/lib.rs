@@ -11,7 +11,23 @@
 //! Conventions: times are `Duration`s since the transport's origin; positions are radians (rotation axes) or
 //! metres (translation axes) at the robot side, increments at the drive; CAN frames are classic 11-bit
 //! ([`Frame`], `Copy`, never heap-allocated). Nothing on the steady-state command/feedback path
-//! ([`Robot::cycle`]) allocates.
+//! ([`Robot::cycle`]) allocates with the simulated and SocketCAN transports (the socketcand client formats text).
+//!
+//! # Example: six simulated drives
+//! ```
+//! use ctr_hw::driver::CycleStatus;
+//! use ctr_hw::{HardwareConfig, InterfaceConfig, Robot};
+//!
+//! let cfg = HardwareConfig::six_axis_example(InterfaceConfig::Sim);
+//! let mut robot = Robot::open(cfg)?; // SocketCAN / socketcand / sim, from the TOML's [interface]
+//! robot.bring_up()?; // reset, configure, NMT start, enable all axes together
+//! robot.command_position(0, 0.5)?; // rad on tube 1's rotation (PPM, change set immediately)
+//! for _ in 0..200 {
+//!     assert_eq!(robot.cycle()?, CycleStatus::Running); // one 10 ms SYNC cycle
+//! }
+//! assert!((robot.feedback()[0].position - 0.5).abs() < 1e-3);
+//! # Ok::<(), ctr_hw::HwError>(())
+//! ```
 
 #![warn(missing_docs)]
 

@@ -38,9 +38,9 @@ impl HeartbeatProducer {
         }
         Some(heartbeat_frame(self.node, self.state))
     }
-    /// The next deadline.
-    pub fn deadline(&self) -> Duration {
-        self.next
+    /// The next deadline; `None` when the producer is off (period zero).
+    pub fn deadline(&self) -> Option<Duration> {
+        (!self.period.is_zero()).then_some(self.next)
     }
 }
 
@@ -185,7 +185,11 @@ mod tests {
         assert_eq!(p.poll(Duration::ZERO).unwrap().to_string(), "77F#05");
         assert!(p.poll(99 * MS).is_none());
         assert!(p.poll(100 * MS).is_some());
-        assert_eq!(p.deadline(), 200 * MS);
+        assert_eq!(p.deadline(), Some(200 * MS));
+        assert_eq!(
+            HeartbeatProducer::new(1, Duration::ZERO, Duration::ZERO).deadline(),
+            None
+        );
         // A long gap does not produce a burst.
         assert!(p.poll(1000 * MS).is_some());
         assert!(p.poll(1001 * MS).is_none());

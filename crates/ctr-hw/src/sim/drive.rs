@@ -94,6 +94,7 @@ pub struct SimDrive {
     scratch: Vec<u8>,
     defer_cw: bool,
     deferred_cw: Option<u16>,
+    csp_period_mismatch: bool,
 }
 
 const DEVICE_NAME_STR: &[u8] = b"EPOS4 Module 24/1.5 (simulated)";
@@ -279,6 +280,7 @@ impl SimDrive {
             scratch: Vec::with_capacity(64),
             defer_cw: false,
             deferred_cw: None,
+            csp_period_mismatch: false,
             cfg,
         };
         d.update_od();
@@ -486,8 +488,14 @@ impl SimDrive {
     }
 
     fn on_sync(&mut self, now: Duration) {
+        // CSP needs 0x60C2 (interpolation period, ms with index -3) equal to the SYNC period: flag a mismatch
+        // with the warning bit, as the drive would follow badly.
         if let Some(last) = self.last_sync {
-            let _interval = now.saturating_sub(last);
+            let interval_ms = now.saturating_sub(last).as_secs_f64() * 1e3;
+            let ip = self.od.value(INTERPOLATION_PERIOD, 1) as f64
+                * 10f64.powi(self.od.value(INTERPOLATION_PERIOD, 2) as i32 + 3);
+            self.csp_period_mismatch = self.od.value(MODES_DISPLAY, 0) == 8
+                && (ip <= 0.0 || (interval_ms - ip).abs() > 0.5 * ip);
         }
         self.last_sync = Some(now);
         // Sample and send synchronous TPDOs first (feedback from before this cycle's commands).
@@ -957,6 +965,9 @@ impl SimDrive {
             }
         } else if self.vel == 0.0 {
             sw |= SW_TARGET_REACHED;
+        }
+        if self.csp_period_mismatch {
+            sw |= SW_WARNING;
         }
         let fe = self.demand - self.actual;
         self.od.set(STATUSWORD, 0, i64::from(sw));

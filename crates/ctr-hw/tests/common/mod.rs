@@ -33,7 +33,11 @@ pub fn require_python_packages() {
     if !out.status.success() {
         panic!(
             "the Python peer packages are missing ({}): {INSTALL}",
-            String::from_utf8_lossy(&out.stderr).trim()
+            String::from_utf8_lossy(&out.stderr)
+                .trim()
+                .lines()
+                .last()
+                .unwrap_or("")
         );
     }
     let text = String::from_utf8_lossy(&out.stdout);
