@@ -97,7 +97,14 @@ fn staleness_is_detected_over_loopback() {
 
 #[test]
 fn csv_replay_reaches_the_receiver_thread() {
-    let rx = receiver();
+    // Real-time replay on a loaded machine: do not let scheduling delays count as staleness here.
+    let rx = TipReceiver::bind(TipReceiverConfig {
+        bind: "127.0.0.1:0".into(),
+        max_latency_ms: 2000.0,
+        lost_after_ms: 2000.0,
+        ..TipReceiverConfig::default()
+    })
+    .unwrap();
     let addr = rx.local_addr().unwrap();
     let slot = rx.slot();
     let stop = Arc::new(AtomicBool::new(false));
