@@ -518,6 +518,7 @@ pub struct Robot<T: CanTransport> {
     stop: Option<StopEvent>,
     running: bool,
     enabling: bool,
+    disabling: bool,
     max_missed: u32,
 }
 
@@ -592,6 +593,7 @@ impl<T: CanTransport> Robot<T> {
             stop: None,
             running: false,
             enabling: false,
+            disabling: false,
         })
     }
 
@@ -630,7 +632,8 @@ impl<T: CanTransport> Robot<T> {
         self.axes.get(axis).map(|a| a.scale)
     }
 
-    /// Full bring-up of all axes: NMT reset communication, wait for every boot-up, configure each drive by SDO
+    /// Full bring-up of all axes (also the recovery after any stop, e.g. a drive that rebooted and lost its
+    /// configuration): NMT reset communication, wait for every boot-up, configure each drive by SDO
     /// (heartbeats, software limits read back, following-error window, profile, mode, PDO remap read back),
     /// NMT start, then enable all axes together through the PDO cycle.
     ///
@@ -638,6 +641,7 @@ impl<T: CanTransport> Robot<T> {
     /// when an axis fails during enabling. Allocates (configuration path).
     pub fn bring_up(&mut self) -> Result<(), HwError> {
         self.running = false;
+        self.disabling = false;
         self.stop = None;
         self.m.disarm_heartbeat();
         while self.m.take_event().is_some() {}
@@ -864,6 +868,37 @@ impl<T: CanTransport> Robot<T> {
         }
     }
 
+    /// Orderly shutdown: disables every axis (controlword 0x0000 through the PDOs, up to 500 ms), switches off
+    /// the drives' supervision of the master heartbeat (0x1016:01 = 0, so that they do not fault when the PC
+    /// goes away), then sends NMT enter pre-operational to all nodes. Afterwards [`Robot::cycle`] returns [`HwError::NotBroughtUp`].
+    pub fn shutdown(&mut self) -> Result<(), HwError> {
+        if self.running {
+            self.disabling = true;
+            let end = self.m.now() + Duration::from_millis(500);
+            while self.m.now() < end {
+                self.cycle()?;
+                let all_off = self.fb.iter().all(|f| {
+                    f.fresh
+                        && !matches!(
+                            f.state,
+                            State402::OperationEnabled | State402::QuickStopActive
+                        )
+                });
+                if all_off {
+                    break;
+                }
+            }
+        }
+        self.running = false;
+        self.m.disarm_heartbeat();
+        for i in 0..self.axes.len() {
+            let n = self.axes[i].node;
+            self.m.write_int(n, od::CONSUMER_HEARTBEAT, 1, 4, 0)?;
+            self.m.nmt(NmtCommand::EnterPreOperational, n)?;
+        }
+        Ok(())
+    }
+
     /// Requests a quick stop of all axes (reported as [`StopCause::Requested`] on axis 0).
     pub fn request_stop(&mut self) {
         let now = self.m.now();
@@ -956,6 +991,7 @@ impl<T: CanTransport> Robot<T> {
     pub fn cycle(&mut self) -> Result<CycleStatus, HwError> {
         match self.cycle_inner() {
             Ok(()) => Ok(self.stop.map_or(CycleStatus::Running, CycleStatus::Stopped)),
+            Err(HwError::NotBroughtUp) => Err(HwError::NotBroughtUp),
             Err(e) => {
                 let now = self.m.now();
                 let cause = if matches!(e, HwError::BusOff) {
@@ -970,6 +1006,9 @@ impl<T: CanTransport> Robot<T> {
     }
 
     fn cycle_inner(&mut self) -> Result<(), HwError> {
+        if !self.running {
+            return Err(HwError::NotBroughtUp);
+        }
         let deadline = self.sync.deadline();
         loop {
             let now = self.m.now();
@@ -986,6 +1025,8 @@ impl<T: CanTransport> Robot<T> {
         for i in 0..self.axes.len() {
             let target = if self.stop.is_some() {
                 Target402::QuickStop
+            } else if self.disabling {
+                Target402::Disabled
             } else {
                 Target402::OperationEnabled
             };

@@ -164,6 +164,9 @@ pub enum HwError {
         /// What was attempted.
         what: &'static str,
     },
+    /// The robot has not been brought up (call `Robot::bring_up` first) or was shut down.
+    #[error("the robot is not brought up (call bring_up first)")]
+    NotBroughtUp,
     /// A configuration value is invalid.
     #[error("invalid configuration: {field} = {value}: {constraint}")]
     InvalidConfig {

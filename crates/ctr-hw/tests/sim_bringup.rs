@@ -185,3 +185,24 @@ fn open_from_config_with_the_sim_interface() {
     let e = Robot::open(cfg).err().unwrap().to_string();
     assert!(e.contains("missing") || e.contains("kernel"), "{e}");
 }
+
+#[test]
+fn cycle_requires_bring_up_and_shutdown_disables_all() {
+    let cfg = HardwareConfig::six_axis_example(InterfaceConfig::Sim);
+    let sim = SimNetwork::from_config(&cfg).unwrap();
+    let mut r = Robot::new(cfg, sim).unwrap();
+    assert!(matches!(r.cycle(), Err(ctr_hw::HwError::NotBroughtUp)));
+    r.bring_up().unwrap();
+    r.shutdown().unwrap();
+    // The PC goes away: the drives no longer watch its heartbeat, so they stay fault-free.
+    let t = r.bus().now() + Duration::from_millis(1000);
+    r.bus_mut().advance_to(t);
+    for d in r.bus().drives() {
+        assert_eq!(d.state(), State402::SwitchOnDisabled, "node {}", d.node());
+        assert_eq!(
+            d.nmt_state(),
+            ctr_hw::canopen::nmt::NmtState::PreOperational
+        );
+    }
+    assert!(matches!(r.cycle(), Err(ctr_hw::HwError::NotBroughtUp)));
+}
