@@ -1,7 +1,11 @@
 //! Criterion benches of the model calls the control loop makes, on seeded valid configurations
 //! of the Table I robot (one core, default accuracy).
+#![allow(missing_docs)] // criterion_group! generates an undocumented function
 use criterion::{Criterion, criterion_group, criterion_main};
-use ctr_model::{Equilibrium, IvpDerivatives, ModelSettings, Robot, ivp, ivp_derivatives, sample, solve, solve_from, tip_jacobian};
+use ctr_model::{
+    Equilibrium, IvpDerivatives, ModelSettings, Robot, ivp, ivp_derivatives, sample, solve,
+    solve_from, tip_jacobian,
+};
 use rand::{Rng, SeedableRng};
 use std::hint::black_box;
 

@@ -36,7 +36,10 @@ pub struct FkArgs {
 fn expected_header(n: usize) -> (Vec<String>, Vec<String>) {
     let mut q: Vec<String> = (1..=n).map(|i| format!("beta{i}")).collect();
     q.extend((1..=n).map(|i| format!("theta{i}")));
-    let w = ["fx", "fy", "fz", "mx", "my", "mz"].iter().map(|s| s.to_string()).collect();
+    let w = ["fx", "fy", "fz", "mx", "my", "mz"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
     (q, w)
 }
 
@@ -44,10 +47,10 @@ fn expected_header(n: usize) -> (Vec<String>, Vec<String>) {
 pub fn run(args: &FkArgs) -> Result<()> {
     let robot = Robot::from_toml_file(&args.robot).context("loading the robot description")?;
     let settings = ModelSettings::default();
-    if let Some(step) = args.backbone_step {
-        if !(step.is_finite() && step > 0.0) {
-            bail!("--backbone-step must be a positive length in metres, got {step}");
-        }
+    if let Some(step) = args.backbone_step
+        && !(step.is_finite() && step > 0.0)
+    {
+        bail!("--backbone-step must be a positive length in metres, got {step}");
     }
     let n = robot.n_tubes();
     let mut rdr = csv::ReaderBuilder::new()
@@ -64,7 +67,10 @@ pub fn run(args: &FkArgs) -> Result<()> {
     let (qh, wh) = expected_header(n);
     let with_wrench = if header == qh {
         false
-    } else if header.len() == qh.len() + 6 && header[..qh.len()] == qh[..] && header[qh.len()..] == wh[..] {
+    } else if header.len() == qh.len() + 6
+        && header[..qh.len()] == qh[..]
+        && header[qh.len()..] == wh[..]
+    {
         true
     } else {
         bail!(
@@ -75,12 +81,13 @@ pub fn run(args: &FkArgs) -> Result<()> {
             header.join(",")
         );
     };
-    if let Some(dir) = args.output.parent() {
-        if !dir.as_os_str().is_empty() {
-            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        }
+    if let Some(dir) = args.output.parent()
+        && !dir.as_os_str().is_empty()
+    {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    let mut wtr = csv::Writer::from_path(&args.output).with_context(|| format!("creating {}", args.output.display()))?;
+    let mut wtr = csv::Writer::from_path(&args.output)
+        .with_context(|| format!("creating {}", args.output.display()))?;
     let mut out_header = header.clone();
     out_header.extend(["x", "y", "z"].map(String::from));
     for i in 1..=3 {
@@ -94,7 +101,8 @@ pub fn run(args: &FkArgs) -> Result<()> {
     let mut bb_writer = match args.backbone_step {
         Some(_) => {
             let p = args.output.with_extension("backbone.csv");
-            let mut w = csv::Writer::from_path(&p).with_context(|| format!("creating {}", p.display()))?;
+            let mut w =
+                csv::Writer::from_path(&p).with_context(|| format!("creating {}", p.display()))?;
             w.write_record(["row", "s", "x", "y", "z"])?;
             Some(w)
         }
@@ -127,7 +135,9 @@ pub fn run(args: &FkArgs) -> Result<()> {
             };
             let wrench = (!w.is_zero()).then_some(w);
             let res = match (&prev, args.cold) {
-                (Some(p), false) if p.status.is_solution() => follow(&robot, &settings, p, q, wrench.as_ref()),
+                (Some(p), false) if p.status.is_solution() => {
+                    follow(&robot, &settings, p, q, wrench.as_ref())
+                }
                 _ => solve(&robot, &settings, q, wrench.as_ref()),
             };
             res.map_err(|e| format!("line {line}: {e}"))
@@ -155,18 +165,19 @@ pub fn run(args: &FkArgs) -> Result<()> {
                 rec.push(status.as_str().to_string());
                 rec.push(String::new());
                 wtr.write_record(&rec)?;
-                if let (Some(w), Some(step)) = (bb_writer.as_mut(), args.backbone_step) {
-                    if !eq.loaded() && status.is_solution() {
-                        backbone(&robot, &settings, eq.q(), eq.psi(), step, &mut pts)?;
-                        for pt in &pts {
-                            w.write_record(&[
-                                row.to_string(),
-                                format!("{:.9e}", pt.s),
-                                format!("{:.12e}", pt.position.x),
-                                format!("{:.12e}", pt.position.y),
-                                format!("{:.12e}", pt.position.z),
-                            ])?;
-                        }
+                if let (Some(w), Some(step)) = (bb_writer.as_mut(), args.backbone_step)
+                    && !eq.loaded()
+                    && status.is_solution()
+                {
+                    backbone(&robot, &settings, eq.q(), eq.psi(), step, &mut pts)?;
+                    for pt in &pts {
+                        w.write_record(&[
+                            row.to_string(),
+                            format!("{:.9e}", pt.s),
+                            format!("{:.12e}", pt.position.x),
+                            format!("{:.12e}", pt.position.y),
+                            format!("{:.12e}", pt.position.z),
+                        ])?;
                     }
                 }
                 prev = Some(eq);
@@ -196,9 +207,17 @@ pub fn run(args: &FkArgs) -> Result<()> {
     Ok(())
 }
 
-fn parse_row(r: &csv::StringRecord, header: &[String], line: usize) -> std::result::Result<Vec<f64>, String> {
+fn parse_row(
+    r: &csv::StringRecord,
+    header: &[String],
+    line: usize,
+) -> std::result::Result<Vec<f64>, String> {
     if r.len() != header.len() {
-        return Err(format!("line {line}: {} fields, expected {}", r.len(), header.len()));
+        return Err(format!(
+            "line {line}: {} fields, expected {}",
+            r.len(),
+            header.len()
+        ));
     }
     r.iter()
         .zip(header)

@@ -117,10 +117,8 @@ impl Inputs<f64> {
         let lift_arr = |src: &[f64], len: usize, off: Option<usize>, dst: &mut [DualSVec64<D>]| {
             for i in 0..src.len() {
                 dst[i] = DualSVec64::<D>::from_re(src[i]);
-                if i < len {
-                    if let Some(o) = off {
-                        dst[i] = dst[i].derivative(o + i);
-                    }
+                if let (true, Some(o)) = (i < len, off) {
+                    dst[i] = dst[i].derivative(o + i);
                 }
             }
         };

@@ -27,7 +27,7 @@ pub fn random_valid_q(
                     b - lim.collar_gap,
                 )
             };
-            if !(lo <= hi) {
+            if lo > hi || lo.is_nan() || hi.is_nan() {
                 continue 'draw;
             }
             q[i] = lo + (hi - lo) * uniform();

@@ -29,7 +29,7 @@ fn ivp_derivatives_match_finite_differences() {
         assert!((base.position - d.value.position).norm() < 1e-14);
         let mut x: Vec<f64> = q.iter().chain(psi.iter()).copied().collect();
         for k in 0..9 {
-            let h = if k < 3 { 1e-6 } else { 1e-6 };
+            let h = 1e-6;
             let x0 = x[k];
             x[k] = x0 + h;
             let p = ivp(&robot, &s, &x[..6], &x[6..]).unwrap();
