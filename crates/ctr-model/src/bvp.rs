@@ -149,10 +149,14 @@ impl Equilibrium {
 // ---------------------------------------------------------------------------------------------
 // Residual evaluation
 
+#[derive(Clone, Copy)]
 struct Problem<'a> {
     robot: &'a Robot,
     settings: &'a ModelSettings,
     loaded: bool,
+    /// May a lost branch be re-found by a cold solve (false inside that cold solve, so that
+    /// the search never recurses)?
+    cold_landing: bool,
 }
 
 /// A point on a path: joints and wrench.
@@ -621,9 +625,13 @@ fn land<const D: usize>(
             break;
         }
     }
-    if best.is_none() {
+    if best.is_none() && p.cold_landing {
         // last resort: the cold solution at the landing point (stable by construction)
-        let e = solve_dim::<D>(p, pt, Start::Cold);
+        let inner = Problem {
+            cold_landing: false,
+            ..*p
+        };
+        let e = solve_dim::<D>(&inner, pt, Start::Cold);
         if e.status.is_solution() && e.stability.is_stable() {
             let mut z0 = SVector::<f64, D>::zeros();
             for i in 0..n {
@@ -845,9 +853,8 @@ fn solve_dim<const D: usize>(p: &Problem, target: &Point, start: Start) -> Equil
         Start::Cold => {
             // loaded: the load-free cold solution, then continuation in the wrench 0 -> 1
             let free = Problem {
-                robot: p.robot,
-                settings: p.settings,
                 loaded: false,
+                ..*p
             };
             let mut unloaded = *target;
             unloaded.wrench = Wrench::default();
@@ -935,6 +942,7 @@ pub fn solve(
         robot,
         settings,
         loaded: !pt.wrench.is_zero(),
+        cold_landing: true,
     };
     Ok(by_unknowns!(
         robot.n_tubes(),
@@ -975,6 +983,7 @@ pub fn solve_from(
         robot,
         settings,
         loaded,
+        cold_landing: true,
     };
     Ok(by_unknowns!(
         n,
@@ -1046,6 +1055,7 @@ pub fn follow(
         robot,
         settings,
         loaded,
+        cold_landing: true,
     };
     Ok(by_unknowns!(n, loaded, follow_dim, &p, from, &to))
 }
@@ -1110,6 +1120,7 @@ pub fn equilibria(
         robot,
         settings,
         loaded,
+        cold_landing: true,
     };
     let cold = by_unknowns!(n, loaded, solve_dim, &p, &pt, Start::Cold);
     let mut starts: Vec<SVector<f64, MAX_UNKNOWNS>> = Vec::with_capacity(n_starts + 1);
