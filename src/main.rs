@@ -1,9 +1,11 @@
 //! `ctr-control`: the command line of the concentric tube robot stack.
 //!
 //! Subcommands: `fk` (batch forward kinematics of joint configurations, with branch following
-//! along the rows as a robot moves).
+//! along the rows as a robot moves) and `tip-send` (replays a CSV of timed tip positions as
+//! CTRP v1 datagrams, for labs adapting their tracker).
 
 mod fk;
+mod tip_send;
 
 use clap::{Parser, Subcommand};
 
@@ -19,12 +21,15 @@ struct Cli {
 enum Command {
     /// Forward kinematics (BVP) of the joint configurations in a CSV file.
     Fk(fk::FkArgs),
+    /// Replay a CSV of timed tip positions (`time_s,x_m,y_m,z_m`) as UDP tip datagrams.
+    TipSend(tip_send::TipSendArgs),
 }
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Fk(args) => fk::run(&args),
+        Command::TipSend(args) => tip_send::run(&args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

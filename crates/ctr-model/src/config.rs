@@ -188,8 +188,10 @@ pub fn describe_toml_error(text: &str, e: &toml::de::Error) -> String {
         Some(span) => {
             let before = &text[..span.start.min(text.len())];
             let line = before.matches('\n').count() + 1;
-            let col = before.len() - before.rfind('\n').map(|i| i + 1).unwrap_or(0) + 1;
-            format!("line {line}, column {col}: {}", e.message())
+            let line_start = before.rfind('\n').map(|i| i + 1).unwrap_or(0);
+            let col = before.len() - line_start + 1;
+            let text_line = text[line_start..].lines().next().unwrap_or("").trim();
+            format!("line {line}, column {col} (`{text_line}`): {}", e.message())
         }
         None => e.message().to_string(),
     }

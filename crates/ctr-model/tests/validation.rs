@@ -105,7 +105,7 @@ fn joints_that_break_the_ordering_are_errors_not_clamps() {
     assert!(solve(&robot, &s, &good, None).is_ok());
     let cases: [(&[f64], &str); 7] = [
         (&[-0.2, -0.25, -0.1, 0.0, 0.0, 0.0], "beta_1 <= beta_2"),
-        (&[-0.25, -0.2, 0.01, 0.0, 0.0, 0.0], "beta_3 <= 0"),
+        (&[-0.2, -0.13, 0.001, 0.0, 0.0, 0.0], "beta_3 <= 0"),
         (
             &[-0.40, -0.2, -0.1, 0.0, 0.0, 0.0],
             "beta_1 + L_1 >= beta_2 + L_2",
