@@ -1010,15 +1010,7 @@ impl<T: CanTransport> Robot<T> {
             return Err(HwError::NotBroughtUp);
         }
         let deadline = self.sync.deadline();
-        loop {
-            let now = self.m.now();
-            if now >= deadline {
-                break;
-            }
-            if let Some(f) = self.m.poll_frame(deadline - now)? {
-                self.on_frame(&f);
-            }
-        }
+        self.receive_until(deadline, false)?;
         self.handle_events();
         let now = self.m.now();
         // Commands.
@@ -1085,15 +1077,7 @@ impl<T: CanTransport> Robot<T> {
         // Feedback.
         let wait = Duration::from_millis(u64::from(self.cfg.feedback_wait_ms));
         let end = self.m.now() + wait;
-        while !self.fb.iter().all(|f| f.fresh) {
-            let now = self.m.now();
-            if now >= end {
-                break;
-            }
-            if let Some(f) = self.m.poll_frame(end - now)? {
-                self.on_frame(&f);
-            }
-        }
+        self.receive_until(end, true)?;
         self.handle_events();
         let now = self.m.now();
         for i in 0..self.axes.len() {
@@ -1117,6 +1101,21 @@ impl<T: CanTransport> Robot<T> {
 
     fn axis_of(&self, node: u8) -> Option<usize> {
         self.axes.iter().position(|a| a.node == node)
+    }
+
+    /// Receives and records frames until `end` (or, with `until_all_fresh`, as soon as every axis
+    /// has sent fresh feedback). Does not allocate.
+    fn receive_until(&mut self, end: Duration, until_all_fresh: bool) -> Result<(), HwError> {
+        while !(until_all_fresh && self.fb.iter().all(|f| f.fresh)) {
+            let now = self.m.now();
+            if now >= end {
+                break;
+            }
+            if let Some(f) = self.m.poll_frame(end - now)? {
+                self.on_frame(&f);
+            }
+        }
+        Ok(())
     }
 
     fn on_frame(&mut self, f: &Frame) {
