@@ -68,24 +68,7 @@ fn tip_jacobian_matches_finite_differences_of_bvp() {
         let q = random_q(&robot, &mut r);
         let eq = solve(&robot, &s, &q, None).unwrap();
         let j = tip_jacobian(&robot, &s, &eq).unwrap();
-        for k in 0..6 {
-            let h = 1e-6;
-            let mut qp = q.clone();
-            qp[k] += h;
-            let mut qm = q.clone();
-            qm[k] -= h;
-            let p = solve_from(&robot, &s, &qp, eq.psi(), None).unwrap();
-            let m = solve_from(&robot, &s, &qm, eq.psi(), None).unwrap();
-            let fd = (p.tip.position - m.tip.position) / (2.0 * h);
-            for row in 0..3 {
-                assert!(
-                    (fd[row] - j[(row, k)]).abs() < 1e-6 * (1.0 + fd[row].abs()),
-                    "J[{row},{k}] fd {} ad {}",
-                    fd[row],
-                    j[(row, k)]
-                );
-            }
-        }
+        assert_tip_jacobian_fd(&robot, &s, &eq, &j, "load-free");
     }
 }
 
@@ -127,26 +110,6 @@ fn compliance_matches_finite_differences_and_is_symmetric() {
         let w = Wrench::force(Vector3::new(0.02, -0.01, 0.03));
         let eql = solve(&robot, &s, &q, Some(&w)).unwrap();
         let j = tip_jacobian(&robot, &s, &eql).unwrap();
-        for k in 0..6 {
-            let h = 1e-6;
-            let mut qp = q.clone();
-            qp[k] += h;
-            let mut qm = q.clone();
-            qm[k] -= h;
-            let mut g = [0.0; 5];
-            g[..3].copy_from_slice(eql.psi());
-            g[3..].copy_from_slice(&eql.moment0);
-            let p = solve_from(&robot, &s, &qp, &g, Some(&w)).unwrap();
-            let m = solve_from(&robot, &s, &qm, &g, Some(&w)).unwrap();
-            let fd = (p.tip.position - m.tip.position) / (2.0 * h);
-            for row in 0..3 {
-                assert!(
-                    (fd[row] - j[(row, k)]).abs() < 1e-6 * (1.0 + fd[row].abs()),
-                    "loaded J[{row},{k}] fd {} ad {}",
-                    fd[row],
-                    j[(row, k)]
-                );
-            }
-        }
+        assert_tip_jacobian_fd(&robot, &s, &eql, &j, "loaded");
     }
 }

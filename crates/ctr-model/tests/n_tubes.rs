@@ -25,22 +25,7 @@ fn one_to_six_tubes_solve_with_exact_jacobians() {
                 "cold solves return stable equilibria (N={n})"
             );
             let j = tip_jacobian(&robot, &s, &eq).unwrap();
-            for k in 0..2 * n {
-                let h = 1e-6;
-                let mut qp = q.clone();
-                qp[k] += h;
-                let mut qm = q.clone();
-                qm[k] -= h;
-                let p = solve_from(&robot, &s, &qp, eq.psi(), None).unwrap();
-                let m = solve_from(&robot, &s, &qm, eq.psi(), None).unwrap();
-                let fd = (p.tip.position - m.tip.position) / (2.0 * h);
-                for row in 0..3 {
-                    assert!(
-                        (fd[row] - j[(row, k)]).abs() < 1e-6 * (1.0 + fd[row].abs()),
-                        "N={n} J[{row},{k}]"
-                    );
-                }
-            }
+            assert_tip_jacobian_fd(&robot, &s, &eq, &j, &format!("N={n}"));
         }
     }
 }

@@ -1,7 +1,8 @@
 //! Helpers shared by the integration tests.
 #![allow(dead_code)]
 
-use ctr_model::{Robot, RobotConfig, TubeConfig};
+use ctr_model::{Equilibrium, ModelSettings, Robot, RobotConfig, TubeConfig, solve_from};
+use nalgebra::SMatrix;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -68,4 +69,41 @@ pub fn random_robot(n: usize, rng: &mut ChaCha8Rng) -> Robot {
     cfg.limits.collar_gap_m = 0.005;
     cfg.limits.entry_margin_m = 0.002;
     Robot::new(cfg).expect("random robot is valid")
+}
+
+/// Checks a tip Jacobian `j` (3 x 2N used, columns `[beta, theta]`) at `eq` against central
+/// differences (step 1e-6) of warm BVP solves started from `eq`, with `eq`'s wrench; relative
+/// tolerance 1e-6.
+pub fn assert_tip_jacobian_fd(
+    robot: &Robot,
+    s: &ModelSettings,
+    eq: &Equilibrium,
+    j: &SMatrix<f64, 3, { ctr_model::MAX_JOINTS }>,
+    label: &str,
+) {
+    let n = robot.n_tubes();
+    let q = eq.q();
+    let mut guess = eq.psi().to_vec();
+    if eq.loaded() {
+        guess.extend_from_slice(&eq.moment0);
+    }
+    let w = eq.loaded().then_some(eq.wrench);
+    for k in 0..2 * n {
+        let h = 1e-6;
+        let mut qp = q.to_vec();
+        qp[k] += h;
+        let mut qm = q.to_vec();
+        qm[k] -= h;
+        let p = solve_from(robot, s, &qp, &guess, w.as_ref()).unwrap();
+        let m = solve_from(robot, s, &qm, &guess, w.as_ref()).unwrap();
+        let fd = (p.tip.position - m.tip.position) / (2.0 * h);
+        for row in 0..3 {
+            assert!(
+                (fd[row] - j[(row, k)]).abs() < 1e-6 * (1.0 + fd[row].abs()),
+                "{label} J[{row},{k}] fd {} ad {}",
+                fd[row],
+                j[(row, k)]
+            );
+        }
+    }
 }
