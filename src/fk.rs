@@ -114,11 +114,11 @@ pub fn run(args: &FkArgs) -> Result<()> {
     for (row, rec) in rdr.records().enumerate() {
         rows += 1;
         let line = row + 2;
-        let raw: Vec<String> = match &rec {
-            Ok(r) => r.iter().map(|s| s.to_string()).collect(),
-            Err(_) => Vec::new(),
-        };
-        let mut fields = raw.clone();
+        // the row as given (cut or padded to the header), echoed before the results
+        let mut fields: Vec<String> = rec
+            .as_ref()
+            .map(|r| r.iter().map(String::from).collect())
+            .unwrap_or_default();
         fields.resize(header.len(), String::new());
         let parsed = rec
             .map_err(|e| format!("line {line}: unreadable CSV record: {e}"))

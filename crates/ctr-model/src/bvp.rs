@@ -22,7 +22,7 @@ use nalgebra::{SMatrix, SVector};
 use num_dual::DualSVec64;
 
 use crate::error::{ModelError, Result};
-use crate::ivp::{IvpSolution, MAX_JOINTS, Wrench, controls, position_of, rotation_of};
+use crate::ivp::{IvpSolution, MAX_JOINTS, Wrench, controls, solution_of};
 use crate::kinematics::{Inputs, Mode, integrate, integrate_torsion};
 use crate::robot::{MAX_TUBES, Robot};
 use crate::settings::ModelSettings;
@@ -456,20 +456,12 @@ fn stability_of<const D: usize>(jac: &SMatrix<f64, D, D>, n: usize, loaded: bool
         dm[(k, 1)] = jac[(n - 1 + k, n + 1)];
     }
     if let Some(dinv) = dm.try_inverse() {
+        // rows and columns past N of `b` and `cm` are zero, so the padding of `a` stays the
+        // identity: det and the smallest singular value are those of the N x N block
         let s = a - b * dinv * cm;
-        // the padding rows/cols of `a` are identity, so det and the small singular values of
-        // the N x N block are those of the padded matrix (padding singular values are 1)
-        let mut s_n = s;
-        for k in n..MAX_TUBES {
-            for j in 0..MAX_TUBES {
-                s_n[(k, j)] = if k == j { 1.0 } else { 0.0 };
-                s_n[(j, k)] = if k == j { 1.0 } else { 0.0 };
-            }
-        }
-        out.det = s_n.determinant();
+        out.det = s.determinant();
         let mut p = Pad::identity();
-        p.fixed_view_mut::<MAX_TUBES, MAX_TUBES>(0, 0)
-            .copy_from(&s_n);
+        p.fixed_view_mut::<MAX_TUBES, MAX_TUBES>(0, 0).copy_from(&s);
         out.min_singular_value = sv_min(&p, n);
     }
     out
@@ -688,13 +680,11 @@ fn finish<const D: usize>(
         Mode::Full
     };
     let y = integrate(c, &controls(p.settings), mode, &x, None, |_, _| {});
-    let mut residual = [0.0; MAX_TUBES];
-    residual[..n].copy_from_slice(&y.uz[..n]);
+    let mut tip = solution_of(n, &y);
     if p.loaded {
         // e_1 of the loaded problem: tube 1's torsion against the tip moment's twisting part
-        let rot = rotation_of(&y);
-        let mt = rot.column(2).dot(&pt.wrench.moment);
-        residual[0] = y.uz[0] - mt / c.kt[0];
+        let mt = tip.rotation.column(2).dot(&pt.wrench.moment);
+        tip.residual[0] = y.uz[0] - mt / c.kt[0];
     }
     let mut psi = [0.0; MAX_TUBES];
     psi[..n].copy_from_slice(&z.as_slice()[..n]);
@@ -711,13 +701,7 @@ fn finish<const D: usize>(
         residual_norm: r.amax(),
         iterations,
         snaps,
-        tip: IvpSolution {
-            n,
-            position: position_of(&y),
-            rotation: rotation_of(&y),
-            residual,
-            energy: y.energy,
-        },
+        tip,
         stability: stability_of(jac, n, p.loaded),
     }
 }

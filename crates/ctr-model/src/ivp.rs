@@ -195,14 +195,21 @@ pub(crate) fn ivp_unchecked(
     let n = c.n;
     let x = inputs(n, q, psi);
     let y = integrate(c, &controls(settings), Mode::Full, &x, None, |_, _| {});
+    solution_of(n, &y)
+}
+
+/// The IVP result read off a state at the tip (real parts): residuals are the frozen torsions.
+pub(crate) fn solution_of<T: Num>(n: usize, y: &State<T>) -> IvpSolution {
     let mut residual = [0.0; MAX_TUBES];
-    residual[..n].copy_from_slice(&y.uz[..n]);
+    for i in 0..n {
+        residual[i] = re(y.uz[i]);
+    }
     IvpSolution {
         n,
-        position: position_of(&y),
-        rotation: rotation_of(&y),
+        position: position_of(y),
+        rotation: rotation_of(y),
         residual,
-        energy: y.energy,
+        energy: re(y.energy),
     }
 }
 
@@ -244,17 +251,7 @@ fn derivs_dim<const D: usize>(
     let n = c.n;
     let x = inputs(n, q, psi).lift::<D>(n, [Some(0), Some(n), Some(2 * n), None, None, None]);
     let y = integrate(c, &controls(settings), Mode::Full, &x, None, |_, _| {});
-    let mut residual = [0.0; MAX_TUBES];
-    for i in 0..n {
-        residual[i] = y.uz[i].re;
-    }
-    out.value = IvpSolution {
-        n,
-        position: position_of(&y),
-        rotation: rotation_of(&y),
-        residual,
-        energy: y.energy.re,
-    };
+    out.value = solution_of(n, &y);
     out.dtip.fill(0.0);
     out.dresidual.fill(0.0);
     for (row, p) in y.p.iter().enumerate() {
@@ -381,13 +378,5 @@ pub fn ivp_reference_rk4(robot: &Robot, q: &[f64], psi: &[f64], step: f64) -> Re
         closed_form: false,
     };
     let y = integrate(c, &ctl, Mode::Full, &x, None, |_, _| {});
-    let mut residual = [0.0; MAX_TUBES];
-    residual[..n].copy_from_slice(&y.uz[..n]);
-    Ok(IvpSolution {
-        n,
-        position: position_of(&y),
-        rotation: rotation_of(&y),
-        residual,
-        energy: y.energy,
-    })
+    Ok(solution_of(n, &y))
 }

@@ -60,12 +60,10 @@ impl Consts {
     }
 }
 
-/// Which parts of the state are integrated.
+/// Which model the full state follows (the twist/torsion part alone is [`integrate_torsion`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Mode {
-    /// Twist angles and torsions only (enough for the load-free boundary conditions).
-    Torsion,
-    /// Plus the backbone frame, position and elastic energy (load-free).
+    /// Twist, torsion, backbone frame, position and elastic energy (load-free).
     Full,
     /// Plus the internal moment, with a tip wrench.
     Loaded,
@@ -518,24 +516,22 @@ pub(crate) fn initial_state<T: Num>(c: &Consts, mode: Mode, x: &Inputs<T>) -> St
     let t = initial_torsion(c, x);
     y.theta = t.theta;
     y.uz = t.uz;
-    if mode != Mode::Torsion {
-        let (s, co) = y.theta[0].sin_cos();
-        y.r[0] = [co, s, T::from(0.0)];
-        y.r[1] = [-s, co, T::from(0.0)];
-        y.r[2] = [T::from(0.0), T::from(0.0), one];
-        // energy of the straight transmissions behind the entry: 1/2 kt psi^2 (-beta)
-        let mut e = T::from(0.0);
+    let (s, co) = y.theta[0].sin_cos();
+    y.r[0] = [co, s, T::from(0.0)];
+    y.r[1] = [-s, co, T::from(0.0)];
+    y.r[2] = [T::from(0.0), T::from(0.0), one];
+    // energy of the straight transmissions behind the entry: 1/2 kt psi^2 (-beta)
+    let mut e = T::from(0.0);
+    for i in 0..c.n {
+        e -= x.psi[i] * x.psi[i] * x.beta[i] * (0.5 * c.kt[i]);
+    }
+    y.energy = e;
+    if mode == Mode::Loaded {
+        let mut mz = T::from(0.0);
         for i in 0..c.n {
-            e -= x.psi[i] * x.psi[i] * x.beta[i] * (0.5 * c.kt[i]);
+            mz += x.psi[i] * c.kt[i];
         }
-        y.energy = e;
-        if mode == Mode::Loaded {
-            let mut mz = T::from(0.0);
-            for i in 0..c.n {
-                mz += x.psi[i] * c.kt[i];
-            }
-            y.m = [x.m0[0] * c.kb_total, x.m0[1] * c.kb_total, mz];
-        }
+        y.m = [x.m0[0] * c.kb_total, x.m0[1] * c.kb_total, mz];
     }
     y
 }
@@ -782,7 +778,6 @@ pub(crate) fn integrate<T: Num>(
     sample_step: Option<f64>,
     sample: impl FnMut(f64, &State<T>),
 ) -> State<T> {
-    debug_assert!(mode != Mode::Torsion, "use integrate_torsion");
     let mut segs = empty_segments();
     let ns = segments(c, &x.beta, &mut segs);
     let o = FullOde {
