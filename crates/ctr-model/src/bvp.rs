@@ -19,11 +19,10 @@
 use std::f64::consts::PI;
 
 use nalgebra::{SMatrix, SVector};
-use num_dual::DualSVec64;
 
 use crate::error::{ModelError, Result};
 use crate::ivp::{IvpSolution, MAX_JOINTS, Wrench, controls, solution_of};
-use crate::kinematics::{Inputs, Mode, integrate, integrate_torsion};
+use crate::kinematics::{Dual, Inputs, Mode, integrate, integrate_torsion};
 use crate::robot::{MAX_TUBES, Robot};
 use crate::settings::ModelSettings;
 
@@ -237,8 +236,8 @@ impl Problem<'_> {
     }
 }
 
-fn grad<const D: usize>(x: &DualSVec64<D>) -> SVector<f64, D> {
-    x.eps.unwrap_generic(nalgebra::Const::<D>, nalgebra::U1)
+fn grad<const D: usize>(x: &Dual<D>) -> SVector<f64, D> {
+    SVector::from(x.eps)
 }
 
 /// Loaded residuals: `e_2..e_N`, then `(m(tip) - M) / kb_total` (world x, y, z).

@@ -255,15 +255,13 @@ fn derivs_dim<const D: usize>(
     out.dtip.fill(0.0);
     out.dresidual.fill(0.0);
     for (row, p) in y.p.iter().enumerate() {
-        let d = p.eps.unwrap_generic(nalgebra::Const::<D>, nalgebra::U1);
+        let d = p.eps;
         for k in 0..D {
             out.dtip[(row, k)] = d[k];
         }
     }
     for i in 0..n {
-        let d = y.uz[i]
-            .eps
-            .unwrap_generic(nalgebra::Const::<D>, nalgebra::U1);
+        let d = y.uz[i].eps;
         for k in 0..D {
             out.dresidual[(i, k)] = d[k];
         }

@@ -1,15 +1,11 @@
 //! The integrator core, generic over the scalar type so that one code path gives values
-//! (`f64`) and exact forward-mode derivatives (`num_dual::DualSVec64<D>`).
+//! (`f64`) and exact forward-mode derivatives ([`Dual`]).
 //!
 //! Crate-private: the public API is in [`crate::ivp`] and [`crate::bvp`].
 
-use num_dual::{DualNum, DualSVec64};
+pub(crate) use crate::dual::{Dual, Num};
 
 use crate::robot::{MAX_TUBES, Tube};
-
-/// A scalar the integrator runs on: `f64`, or a dual number carrying derivatives.
-pub(crate) trait Num: DualNum<Primitive = f64> + Copy {}
-impl<T: DualNum<Primitive = f64> + Copy> Num for T {}
 
 /// Real part of a scalar.
 #[inline(always)]
@@ -107,20 +103,16 @@ impl Inputs<f64> {
 
     /// Lifts to dual numbers: group `g` (beta, theta, psi, m0, force, moment) gets directions
     /// `offset[g] + i` when `offset[g]` is `Some`.
-    pub fn lift<const D: usize>(
-        &self,
-        n: usize,
-        offset: [Option<usize>; 6],
-    ) -> Inputs<DualSVec64<D>> {
-        let lift_arr = |src: &[f64], len: usize, off: Option<usize>, dst: &mut [DualSVec64<D>]| {
+    pub fn lift<const D: usize>(&self, n: usize, offset: [Option<usize>; 6]) -> Inputs<Dual<D>> {
+        let lift_arr = |src: &[f64], len: usize, off: Option<usize>, dst: &mut [Dual<D>]| {
             for i in 0..src.len() {
-                dst[i] = DualSVec64::<D>::from_re(src[i]);
+                dst[i] = Dual::<D>::from(src[i]);
                 if let (true, Some(o)) = (i < len, off) {
-                    dst[i] = dst[i].derivative(o + i);
+                    dst[i] = Dual::variable(src[i], o + i);
                 }
             }
         };
-        let z = DualSVec64::<D>::from_re(0.0);
+        let z = Dual::<D>::from(0.0);
         let mut out = Inputs {
             beta: [z; MAX_TUBES],
             theta: [z; MAX_TUBES],
@@ -146,6 +138,11 @@ pub(crate) struct State<T> {
     pub theta: [T; MAX_TUBES],
     /// Torsion `u_iz` of each tube (frozen after the tube's end: then it is `e_i`).
     pub uz: [T; MAX_TUBES],
+    /// `cos(theta_i - theta_1)`, integrated with the rest so that the right-hand side needs no
+    /// trigonometry (entry 0 is 1).
+    pub rc: [T; MAX_TUBES],
+    /// `sin(theta_i - theta_1)` (entry 0 is 0).
+    pub rs: [T; MAX_TUBES],
     /// Backbone frame, column-major: `r[j]` is column j.
     pub r: [[T; 3]; 3],
     /// Backbone position.
@@ -162,6 +159,8 @@ impl<T: Num> State<T> {
         State {
             theta: [z; MAX_TUBES],
             uz: [z; MAX_TUBES],
+            rc: [z; MAX_TUBES],
+            rs: [z; MAX_TUBES],
             r: [[z; 3]; 3],
             p: [z; 3],
             m: [z; 3],
@@ -177,6 +176,22 @@ pub(crate) struct Tors<T> {
     pub theta: [T; MAX_TUBES],
     /// Torsion of each tube (frozen after the tube's end).
     pub uz: [T; MAX_TUBES],
+    /// `cos(theta_i - theta_1)`.
+    pub rc: [T; MAX_TUBES],
+    /// `sin(theta_i - theta_1)`.
+    pub rs: [T; MAX_TUBES],
+}
+
+impl<T: Num> Tors<T> {
+    fn zero() -> Self {
+        let z = T::from(0.0);
+        Tors {
+            theta: [z; MAX_TUBES],
+            uz: [z; MAX_TUBES],
+            rc: [z; MAX_TUBES],
+            rs: [z; MAX_TUBES],
+        }
+    }
 }
 
 /// One ODE on [0, tip]: its state type, right-hand side, vector operations and closed forms.
@@ -204,11 +219,16 @@ impl<T: Num> Ode<T> for TorsionOde<'_> {
     type S = Tors<T>;
     #[inline(always)]
     fn rhs(&self, seg: &Segment<T>, y: &Tors<T>) -> Tors<T> {
-        let mut d = Tors {
-            theta: [T::from(0.0); MAX_TUBES],
-            uz: [T::from(0.0); MAX_TUBES],
-        };
-        bending(self.c, seg, &y.theta, &y.uz, None, &mut d.theta, &mut d.uz);
+        let mut d = Tors::zero();
+        bending(
+            self.c,
+            seg,
+            &y.uz,
+            &y.rc,
+            &y.rs,
+            None,
+            (&mut d.theta, &mut d.uz, &mut d.rc, &mut d.rs),
+        );
         d
     }
     #[inline(always)]
@@ -216,6 +236,8 @@ impl<T: Num> Ode<T> for TorsionOde<'_> {
         for i in 0..self.c.n {
             y.theta[i] += a * k.theta[i];
             y.uz[i] += a * k.uz[i];
+            y.rc[i] += a * k.rc[i];
+            y.rs[i] += a * k.rs[i];
         }
     }
     #[inline(always)]
@@ -223,6 +245,8 @@ impl<T: Num> Ode<T> for TorsionOde<'_> {
         for i in 0..self.c.n {
             y.theta[i] += k.theta[i] * a;
             y.uz[i] += k.uz[i] * a;
+            y.rc[i] += k.rc[i] * a;
+            y.rs[i] += k.rs[i] * a;
         }
     }
     #[inline(always)]
@@ -230,6 +254,8 @@ impl<T: Num> Ode<T> for TorsionOde<'_> {
         for i in 0..self.c.n {
             y.theta[i] *= a;
             y.uz[i] *= a;
+            y.rc[i] *= a;
+            y.rs[i] *= a;
         }
     }
     fn closed(&self, seg: &Segment<T>) -> bool {
@@ -237,9 +263,7 @@ impl<T: Num> Ode<T> for TorsionOde<'_> {
     }
     fn exact(&self, seg: &Segment<T>, y: &mut Tors<T>, h: T) {
         // straight or single tube: torsions are constant
-        for i in 0..seg.n_present {
-            y.theta[i] += y.uz[i] * h;
-        }
+        advance_twist(seg, &mut y.theta, &y.uz, &mut y.rc, &mut y.rs, h);
     }
 }
 
@@ -261,6 +285,8 @@ impl<T: Num> Ode<T> for FullOde<'_, T> {
         for i in 0..self.c.n {
             y.theta[i] += a * k.theta[i];
             y.uz[i] += a * k.uz[i];
+            y.rc[i] += a * k.rc[i];
+            y.rs[i] += a * k.rs[i];
         }
         for j in 0..3 {
             for i in 0..3 {
@@ -280,6 +306,8 @@ impl<T: Num> Ode<T> for FullOde<'_, T> {
         for i in 0..self.c.n {
             y.theta[i] += k.theta[i] * a;
             y.uz[i] += k.uz[i] * a;
+            y.rc[i] += k.rc[i] * a;
+            y.rs[i] += k.rs[i] * a;
         }
         for j in 0..3 {
             for i in 0..3 {
@@ -299,6 +327,8 @@ impl<T: Num> Ode<T> for FullOde<'_, T> {
         for i in 0..self.c.n {
             y.theta[i] *= a;
             y.uz[i] *= a;
+            y.rc[i] *= a;
+            y.rs[i] *= a;
         }
         for j in 0..3 {
             for i in 0..3 {
@@ -404,33 +434,57 @@ pub(crate) fn segments<T: Num>(
     ns
 }
 
-/// Bending of tube 1 and the torsion equations: writes `theta_i' = u_iz` and `u_iz'` for the
-/// present tubes, returns `(u_1x, u_1y)` and the rotations `(sin, cos)` of the curved tubes.
-/// `frame_moment` is `(R^T m)_xy` in the loaded model.
+/// The twist part of an exact step of length `h` with constant torsions: `theta_i += u_iz h`,
+/// and the relative rotations turn by `(u_iz - u_1z) h`.
 #[inline(always)]
-#[allow(clippy::type_complexity)]
+fn advance_twist<T: Num>(
+    seg: &Segment<T>,
+    theta: &mut [T; MAX_TUBES],
+    uz: &[T; MAX_TUBES],
+    rc: &mut [T; MAX_TUBES],
+    rs: &mut [T; MAX_TUBES],
+    h: T,
+) {
+    for i in 0..seg.n_present {
+        theta[i] += uz[i] * h;
+        if i > 0 {
+            let (s, co) = ((uz[i] - uz[0]) * h).sin_cos();
+            let (c0, s0) = (rc[i], rs[i]);
+            rc[i] = c0 * co - s0 * s;
+            rs[i] = s0 * co + c0 * s;
+        }
+    }
+}
+
+/// Rates of the twist part: `(theta', u_z', cos', sin')`.
+type TwistRates<'a, T> = (
+    &'a mut [T; MAX_TUBES],
+    &'a mut [T; MAX_TUBES],
+    &'a mut [T; MAX_TUBES],
+    &'a mut [T; MAX_TUBES],
+);
+
+/// Bending of tube 1 and the torsion equations: writes `theta_i' = u_iz`, `u_iz'` and the rates
+/// of the relative rotations for the present tubes, returns `(u_1x, u_1y)`. `frame_moment` is
+/// `(R^T m)_xy` in the loaded model.
+#[inline(always)]
 fn bending<T: Num>(
     c: &Consts,
     seg: &Segment<T>,
-    theta: &[T; MAX_TUBES],
     uz: &[T; MAX_TUBES],
+    rc: &[T; MAX_TUBES],
+    rs: &[T; MAX_TUBES],
     frame_moment: Option<(T, T)>,
-    dtheta: &mut [T; MAX_TUBES],
-    duz: &mut [T; MAX_TUBES],
-) -> (T, T, [(T, T); MAX_TUBES]) {
+    d: TwistRates<'_, T>,
+) -> (T, T) {
+    let (dtheta, duz, drc, drs) = d;
     let k = seg.n_present;
     let zero = T::from(0.0);
-    let mut cs = [(zero, zero); MAX_TUBES];
     let mut sx = zero;
     let mut sy = zero;
     for i in 0..k {
         if seg.curved & (1 << i) != 0 {
-            let (s, co) = if i == 0 {
-                (zero, T::from(1.0))
-            } else {
-                (theta[i] - theta[0]).sin_cos()
-            };
-            cs[i] = (s, co);
+            let (s, co) = (rs[i], rc[i]);
             sx += (co * c.ux[i] - s * c.uy[i]) * c.kb[i];
             sy += (s * c.ux[i] + co * c.uy[i]) * c.kb[i];
         }
@@ -444,14 +498,19 @@ fn bending<T: Num>(
     let uy = sy * inv;
     for i in 0..k {
         dtheta[i] = uz[i];
+        if i > 0 {
+            let da = uz[i] - uz[0];
+            drc[i] = -rs[i] * da;
+            drs[i] = rc[i] * da;
+        }
         if seg.curved & (1 << i) != 0 {
-            let (s, co) = cs[i];
+            let (s, co) = (rs[i], rc[i]);
             let uix = co * ux + s * uy;
             let uiy = co * uy - s * ux;
             duz[i] = (uix * c.uy[i] - uiy * c.ux[i]) * c.ratio[i];
         }
     }
-    (ux, uy, cs)
+    (ux, uy)
 }
 
 /// The full right-hand side: torsions, frame, position, energy (and moment when loaded).
@@ -476,7 +535,15 @@ fn rhs_full<T: Num>(
     } else {
         None
     };
-    let (ux, uy, cs) = bending(c, seg, &y.theta, &y.uz, fm, &mut d.theta, &mut d.uz);
+    let (ux, uy) = bending(
+        c,
+        seg,
+        &y.uz,
+        &y.rc,
+        &y.rs,
+        fm,
+        (&mut d.theta, &mut d.uz, &mut d.rc, &mut d.rs),
+    );
     let uz = y.uz[0];
     for i in 0..3 {
         d.r[0][i] = r[1][i] * uz - r[2][i] * uy;
@@ -490,7 +557,7 @@ fn rhs_full<T: Num>(
     for i in 0..k {
         let mut b = u2;
         if seg.curved & (1 << i) != 0 {
-            let (s, co) = cs[i];
+            let (s, co) = (y.rs[i], y.rc[i]);
             let uix = co * ux + s * uy;
             let uiy = co * uy - s * ux;
             b += (uix * c.ux[i] + uiy * c.uy[i]) * (-2.0) + (c.ux[i] * c.ux[i] + c.uy[i] * c.uy[i]);
@@ -516,6 +583,8 @@ pub(crate) fn initial_state<T: Num>(c: &Consts, mode: Mode, x: &Inputs<T>) -> St
     let t = initial_torsion(c, x);
     y.theta = t.theta;
     y.uz = t.uz;
+    y.rc = t.rc;
+    y.rs = t.rs;
     let (s, co) = y.theta[0].sin_cos();
     y.r[0] = [co, s, T::from(0.0)];
     y.r[1] = [-s, co, T::from(0.0)];
@@ -538,13 +607,16 @@ pub(crate) fn initial_state<T: Num>(c: &Consts, mode: Mode, x: &Inputs<T>) -> St
 
 /// Twist and torsion at s = 0: `theta_i(0) = theta_i - beta_i psi_i`, `u_iz(0) = psi_i`.
 pub(crate) fn initial_torsion<T: Num>(c: &Consts, x: &Inputs<T>) -> Tors<T> {
-    let mut y = Tors {
-        theta: [T::from(0.0); MAX_TUBES],
-        uz: [T::from(0.0); MAX_TUBES],
-    };
+    let mut y = Tors::zero();
     for i in 0..c.n {
         y.uz[i] = x.psi[i];
         y.theta[i] = x.theta[i] - x.beta[i] * x.psi[i];
+    }
+    y.rc[0] = T::from(1.0);
+    for i in 1..c.n {
+        let (s, co) = (y.theta[i] - y.theta[0]).sin_cos();
+        y.rc[i] = co;
+        y.rs[i] = s;
     }
     y
 }
@@ -562,9 +634,7 @@ pub(crate) struct Controls {
 /// Exact step over length `h` of a segment where no present tube is curved (load-free).
 fn straight_step<T: Num>(c: &Consts, seg: &Segment<T>, y: &mut State<T>, h: T) {
     let k = seg.n_present;
-    for i in 0..k {
-        y.theta[i] += y.uz[i] * h;
-    }
+    advance_twist(seg, &mut y.theta, &y.uz, &mut y.rc, &mut y.rs, h);
     let (s, co) = (y.uz[0] * h).sin_cos();
     let r = y.r;
     for i in 0..3 {
@@ -619,7 +689,7 @@ fn helix_step<T: Num>(c: &Consts, y: &mut State<T>, h: T) {
         for j in 0..3 {
             e[i][j] = uh[i][j] * a + uh2[i][j] * b;
         }
-        e[i][i] += 1.0;
+        e[i][i] = e[i][i] + 1.0;
     }
     let mut v = [T::from(0.0); 3];
     for i in 0..3 {

@@ -23,6 +23,7 @@
 
 pub mod bvp;
 pub mod config;
+mod dual;
 pub mod error;
 pub mod ivp;
 mod kinematics;
