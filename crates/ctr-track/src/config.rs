@@ -1,0 +1,605 @@
+//! The tracker's TOML configuration: capture, detection, triangulation, output, calibration pattern, preview.
+//!
+//! Every section and field is optional (defaults in brackets on each field); unknown fields are errors. Parse with
+//! [`TrackConfig::from_toml_str`] or [`TrackConfig::load`], which also run [`TrackConfig::validate`].
+
+use crate::error::TrackError;
+use serde::{Deserialize, Serialize};
+use std::net::SocketAddr;
+use std::path::Path;
+
+/// The whole configuration file.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrackConfig {
+    /// Cameras and files.
+    pub capture: CaptureConfig,
+    /// Colour-marker detection.
+    pub detection: DetectionConfig,
+    /// Triangulation and its plausibility gate.
+    pub triangulation: TriangulationConfig,
+    /// UDP output.
+    pub output: OutputConfig,
+    /// The calibration pattern and calibration options.
+    pub calibration: CalibrationConfig,
+    /// Annotated preview frames.
+    pub preview: PreviewConfig,
+}
+
+impl TrackConfig {
+    /// Parses and validates TOML text; `file` names the source in errors (the parser adds line, column and
+    /// field).
+    pub fn from_toml_str(text: &str, file: &str) -> Result<Self, TrackError> {
+        let cfg: TrackConfig = toml::from_str(text).map_err(|e| TrackError::Parse {
+            file: file.to_owned(),
+            message: e.to_string(),
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Reads, parses and validates a TOML file.
+    pub fn load(path: &Path) -> Result<Self, TrackError> {
+        let text = std::fs::read_to_string(path).map_err(|source| TrackError::Io {
+            action: "reading",
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// The default configuration as commented TOML (what `ctr-track print-config` prints).
+    pub fn default_toml() -> String {
+        let body = toml::to_string_pretty(&TrackConfig::default()).unwrap_or_default();
+        format!(
+            "# ctr-track configuration (all fields optional; these are the defaults).\n\
+             # Units are in the field names; HSV uses OpenCV's 8-bit ranges: H 0..=179, S and V 0..=255.\n\n{body}"
+        )
+    }
+
+    /// Checks every field; the error names the field and the allowed range.
+    pub fn validate(&self) -> Result<(), TrackError> {
+        self.capture.validate()?;
+        self.detection.validate()?;
+        self.triangulation.validate()?;
+        self.output.validate()?;
+        self.calibration.validate()?;
+        self.preview.validate()
+    }
+}
+
+fn positive(field: &str, v: f64) -> Result<(), TrackError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(TrackError::config(field, v, "finite and > 0"))
+    }
+}
+
+/// Capture settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CaptureConfig {
+    /// Requested camera width in pixels; file frames must have the calibration's size. Default 1920.
+    pub width_px: u32,
+    /// Requested camera height in pixels. Default 1080.
+    pub height_px: u32,
+    /// Camera frame rate in Hz (requested from cameras; the pace of file sources unless `--fast`). Default 30.
+    pub fps: f64,
+    /// Give up after this many consecutive frames a camera failed to deliver (each one is sent as "lost").
+    /// Default 30.
+    pub max_missed_frames: u32,
+    /// A stereo pair whose two capture times differ by more than this is flagged lost (cameras only), ms.
+    /// Default 10.
+    pub max_pair_skew_ms: f64,
+}
+
+impl Default for CaptureConfig {
+    fn default() -> Self {
+        CaptureConfig {
+            width_px: 1920,
+            height_px: 1080,
+            fps: 30.0,
+            max_missed_frames: 30,
+            max_pair_skew_ms: 10.0,
+        }
+    }
+}
+
+impl CaptureConfig {
+    /// Checks every field.
+    pub fn validate(&self) -> Result<(), TrackError> {
+        for (name, v) in [("width_px", self.width_px), ("height_px", self.height_px)] {
+            if !(16..=16384).contains(&v) {
+                return Err(TrackError::config(
+                    format!("capture.{name}"),
+                    v,
+                    "16..=16384",
+                ));
+            }
+        }
+        if !(self.fps.is_finite() && self.fps > 0.0 && self.fps <= 1000.0) {
+            return Err(TrackError::config(
+                "capture.fps",
+                self.fps,
+                "finite, > 0 and <= 1000 Hz",
+            ));
+        }
+        if self.max_missed_frames == 0 {
+            return Err(TrackError::config("capture.max_missed_frames", 0, ">= 1"));
+        }
+        positive("capture.max_pair_skew_ms", self.max_pair_skew_ms)
+    }
+}
+
+/// One HSV box in OpenCV's 8-bit HSV space (H 0..=179, S and V 0..=255), bounds inclusive.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HsvRange {
+    /// Lowest hue, 0..=179.
+    pub h_min: u8,
+    /// Highest hue, 0..=179 (>= h_min; a red that wraps around 0 needs two ranges).
+    pub h_max: u8,
+    /// Lowest saturation, 0..=255.
+    pub s_min: u8,
+    /// Highest saturation, 0..=255.
+    pub s_max: u8,
+    /// Lowest value, 0..=255.
+    pub v_min: u8,
+    /// Highest value, 0..=255.
+    pub v_max: u8,
+}
+
+/// How the centroid of the chosen blob is computed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CentroidMethod {
+    /// Image moments of the blob (sub-pixel; best when the marker is fully visible).
+    Moments,
+    /// Least-squares circle through the outer boundary (robust to partial occlusion).
+    CircleFit,
+    /// Moments when the blob fills its enclosing circle well (`full_fill_ratio`), else the circle fit.
+    Auto,
+}
+
+/// Which plausible blob is the marker.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BlobSelection {
+    /// The largest plausible blob.
+    Largest,
+    /// The most circle-like plausible blob (circularity times fill ratio).
+    BestCircle,
+}
+
+/// Colour-marker detection.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DetectionConfig {
+    /// HSV boxes whose union is the marker colour. Default: red, `[0, 10]` and `[170, 179]` hue, S 100..=255,
+    /// V 60..=255.
+    pub hsv_ranges: Vec<HsvRange>,
+    /// Radius of the elliptical opening kernel (removes specks), pixels; 0 = no opening. Default 1.
+    pub open_radius_px: u32,
+    /// Radius of the elliptical closing kernel (fills holes), pixels; 0 = no closing. Default 2.
+    pub close_radius_px: u32,
+    /// Smallest plausible blob area, pixels^2. Default 20.
+    pub min_area_px: f64,
+    /// Largest plausible blob area, pixels^2. Default 40000.
+    pub max_area_px: f64,
+    /// Smallest plausible circularity `4 pi area / perimeter^2` (1 = disc), 0..=1. Default 0.6.
+    pub min_circularity: f64,
+    /// Smallest plausible fill ratio `area / (pi r^2)` of the minimum enclosing circle, 0..=1. Default 0.45.
+    pub min_fill_ratio: f64,
+    /// With `centroid = "auto"`, blobs at or above this fill ratio use moments, others the circle fit, 0..=1.
+    /// Default 0.85.
+    pub full_fill_ratio: f64,
+    /// Centroid method. Default `auto`.
+    pub centroid: CentroidMethod,
+    /// Blob selection. Default `largest`.
+    pub selection: BlobSelection,
+}
+
+impl Default for DetectionConfig {
+    fn default() -> Self {
+        DetectionConfig {
+            hsv_ranges: vec![
+                HsvRange {
+                    h_min: 0,
+                    h_max: 10,
+                    s_min: 100,
+                    s_max: 255,
+                    v_min: 60,
+                    v_max: 255,
+                },
+                HsvRange {
+                    h_min: 170,
+                    h_max: 179,
+                    s_min: 100,
+                    s_max: 255,
+                    v_min: 60,
+                    v_max: 255,
+                },
+            ],
+            open_radius_px: 1,
+            close_radius_px: 2,
+            min_area_px: 20.0,
+            max_area_px: 40000.0,
+            min_circularity: 0.6,
+            min_fill_ratio: 0.45,
+            full_fill_ratio: 0.85,
+            centroid: CentroidMethod::Auto,
+            selection: BlobSelection::Largest,
+        }
+    }
+}
+
+impl DetectionConfig {
+    /// Checks every field.
+    pub fn validate(&self) -> Result<(), TrackError> {
+        if self.hsv_ranges.is_empty() {
+            return Err(TrackError::config(
+                "detection.hsv_ranges",
+                "[]",
+                "at least one range",
+            ));
+        }
+        for (i, r) in self.hsv_ranges.iter().enumerate() {
+            let f = |n: &str| format!("detection.hsv_ranges[{i}].{n}");
+            if r.h_max > 179 {
+                return Err(TrackError::config(
+                    f("h_max"),
+                    r.h_max,
+                    "0..=179 (OpenCV 8-bit hue)",
+                ));
+            }
+            for (lo_name, lo, hi_name, hi) in [
+                ("h_min", r.h_min, "h_max", r.h_max),
+                ("s_min", r.s_min, "s_max", r.s_max),
+                ("v_min", r.v_min, "v_max", r.v_max),
+            ] {
+                if lo > hi {
+                    return Err(TrackError::config(
+                        f(lo_name),
+                        format!("{lo} > {hi_name} {hi}"),
+                        "<= the matching maximum (split a hue range that wraps around 0 into two ranges)",
+                    ));
+                }
+            }
+        }
+        for (name, v) in [
+            ("open_radius_px", self.open_radius_px),
+            ("close_radius_px", self.close_radius_px),
+        ] {
+            if v > 50 {
+                return Err(TrackError::config(format!("detection.{name}"), v, "0..=50"));
+            }
+        }
+        positive("detection.min_area_px", self.min_area_px)?;
+        if !(self.max_area_px.is_finite() && self.max_area_px > self.min_area_px) {
+            return Err(TrackError::config(
+                "detection.max_area_px",
+                self.max_area_px,
+                "finite and > detection.min_area_px",
+            ));
+        }
+        for (name, v) in [
+            ("min_circularity", self.min_circularity),
+            ("min_fill_ratio", self.min_fill_ratio),
+            ("full_fill_ratio", self.full_fill_ratio),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(TrackError::config(format!("detection.{name}"), v, "0..=1"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Triangulation settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TriangulationConfig {
+    /// A frame whose RMS reprojection residual exceeds this is flagged lost (the two cameras disagree), pixels.
+    /// Default 2.
+    pub max_reprojection_px: f64,
+}
+
+impl Default for TriangulationConfig {
+    fn default() -> Self {
+        TriangulationConfig {
+            max_reprojection_px: 2.0,
+        }
+    }
+}
+
+impl TriangulationConfig {
+    /// Checks every field.
+    pub fn validate(&self) -> Result<(), TrackError> {
+        positive(
+            "triangulation.max_reprojection_px",
+            self.max_reprojection_px,
+        )
+    }
+}
+
+/// UDP output of CTRP v1 tip datagrams (see `ctr_hw::udp`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OutputConfig {
+    /// Where to send the datagrams (`IP:port`). Default `127.0.0.1:47800` (the receiver's default bind).
+    pub target: String,
+    /// Marker id written into every datagram. Default 0.
+    pub marker_id: u16,
+}
+
+impl Default for OutputConfig {
+    fn default() -> Self {
+        OutputConfig {
+            target: "127.0.0.1:47800".to_owned(),
+            marker_id: 0,
+        }
+    }
+}
+
+impl OutputConfig {
+    /// Checks every field.
+    pub fn validate(&self) -> Result<(), TrackError> {
+        self.target_addr().map(|_| ())
+    }
+
+    /// The parsed target address.
+    pub fn target_addr(&self) -> Result<SocketAddr, TrackError> {
+        self.target.parse().map_err(|_| {
+            TrackError::config("output.target", &self.target, "an IP:port socket address")
+        })
+    }
+}
+
+/// Kind of calibration pattern.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PatternKind {
+    /// OpenCV's asymmetric circle grid (`columns` circles per row, `rows` rows, every other row shifted).
+    AsymmetricCircles,
+    /// A symmetric grid of circles.
+    SymmetricCircles,
+    /// A checkerboard; `columns` x `rows` inner corners.
+    Checkerboard,
+}
+
+/// The calibration pattern and options.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CalibrationConfig {
+    /// Pattern kind. Default `asymmetric_circles` (the paper's circle grid).
+    pub pattern: PatternKind,
+    /// Circles per row (circle grids) or inner corners per row (checkerboard), 2..=64. Default 4.
+    pub columns: u32,
+    /// Rows of circles or inner corners per column, 2..=64. Default 11.
+    pub rows: u32,
+    /// Pattern spacing in metres: centre distance (symmetric grid), square size (checkerboard), or OpenCV's
+    /// asymmetric-grid unit (half the distance between neighbouring circles of a row, also the row spacing).
+    /// Default 0.008.
+    pub spacing_m: f64,
+    /// Fewest stereo views with the pattern found in both images, 3..=1000. Default 8.
+    pub min_views: u32,
+    /// Estimate only k1, k2, p1, p2 (fix k3 = 0), which avoids over-fitting with few views. Default true.
+    pub fix_k3: bool,
+    /// Reject a calibration whose stereo RMS reprojection error exceeds this, pixels. Default 1.
+    pub max_rms_px: f64,
+}
+
+impl Default for CalibrationConfig {
+    fn default() -> Self {
+        CalibrationConfig {
+            pattern: PatternKind::AsymmetricCircles,
+            columns: 4,
+            rows: 11,
+            spacing_m: 0.008,
+            min_views: 8,
+            fix_k3: true,
+            max_rms_px: 1.0,
+        }
+    }
+}
+
+impl CalibrationConfig {
+    /// Checks every field.
+    pub fn validate(&self) -> Result<(), TrackError> {
+        for (name, v) in [("columns", self.columns), ("rows", self.rows)] {
+            if !(2..=64).contains(&v) {
+                return Err(TrackError::config(
+                    format!("calibration.{name}"),
+                    v,
+                    "2..=64",
+                ));
+            }
+        }
+        if self.pattern == PatternKind::AsymmetricCircles && self.rows < 3 {
+            return Err(TrackError::config(
+                "calibration.rows",
+                self.rows,
+                ">= 3 for an asymmetric circle grid",
+            ));
+        }
+        if !(self.spacing_m.is_finite() && self.spacing_m > 0.0 && self.spacing_m <= 1.0) {
+            return Err(TrackError::config(
+                "calibration.spacing_m",
+                self.spacing_m,
+                "finite, > 0 and <= 1 m",
+            ));
+        }
+        if !(3..=1000).contains(&self.min_views) {
+            return Err(TrackError::config(
+                "calibration.min_views",
+                self.min_views,
+                "3..=1000",
+            ));
+        }
+        positive("calibration.max_rms_px", self.max_rms_px)
+    }
+}
+
+/// Annotated preview frames.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PreviewConfig {
+    /// Scale of the written side-by-side image relative to the camera images, 0.05..=1. Default 0.5.
+    pub scale: f64,
+    /// Write every n-th frame, >= 1. Default 1.
+    pub every: u32,
+}
+
+impl Default for PreviewConfig {
+    fn default() -> Self {
+        PreviewConfig {
+            scale: 0.5,
+            every: 1,
+        }
+    }
+}
+
+impl PreviewConfig {
+    /// Checks every field.
+    pub fn validate(&self) -> Result<(), TrackError> {
+        if !(0.05..=1.0).contains(&self.scale) {
+            return Err(TrackError::config("preview.scale", self.scale, "0.05..=1"));
+        }
+        if self.every == 0 {
+            return Err(TrackError::config("preview.every", 0, ">= 1"));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_is_valid_and_round_trips_through_its_toml() {
+        TrackConfig::default().validate().unwrap();
+        let text = TrackConfig::default_toml();
+        let back = TrackConfig::from_toml_str(&text, "default").unwrap();
+        assert_eq!(back, TrackConfig::default());
+    }
+
+    #[test]
+    fn empty_file_is_the_default() {
+        assert_eq!(
+            TrackConfig::from_toml_str("", "e.toml").unwrap(),
+            TrackConfig::default()
+        );
+    }
+
+    #[test]
+    fn unknown_field_names_file_line_and_field() {
+        let e = TrackConfig::from_toml_str(
+            "[detection]\nmin_area_px = 10.0\nmin_areaa = 3\n",
+            "t.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.starts_with("t.toml:"), "{e}");
+        assert!(e.contains("min_areaa") && e.contains("line 3"), "{e}");
+    }
+
+    #[test]
+    fn wrong_type_is_reported_with_the_field() {
+        let e = TrackConfig::from_toml_str("[capture]\nfps = \"fast\"\n", "t.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("fps") && e.contains("line 2"), "{e}");
+    }
+
+    #[test]
+    fn each_range_check_names_field_and_range() {
+        let cases: &[(&str, &str, &str)] = &[
+            ("[capture]\nfps = 0.0", "capture.fps", "> 0"),
+            ("[capture]\nwidth_px = 8", "capture.width_px", "16..=16384"),
+            (
+                "[capture]\nmax_missed_frames = 0",
+                "capture.max_missed_frames",
+                ">= 1",
+            ),
+            (
+                "[detection]\nhsv_ranges = []",
+                "detection.hsv_ranges",
+                "at least one",
+            ),
+            (
+                "[[detection.hsv_ranges]]\nh_min = 0\nh_max = 200\ns_min = 0\ns_max = 255\nv_min = 0\nv_max = 255",
+                "detection.hsv_ranges[0].h_max",
+                "0..=179",
+            ),
+            (
+                "[[detection.hsv_ranges]]\nh_min = 170\nh_max = 10\ns_min = 0\ns_max = 255\nv_min = 0\nv_max = 255",
+                "detection.hsv_ranges[0].h_min",
+                "wraps",
+            ),
+            (
+                "[detection]\nmin_area_px = -1.0",
+                "detection.min_area_px",
+                "> 0",
+            ),
+            (
+                "[detection]\nmax_area_px = 5.0",
+                "detection.max_area_px",
+                "> detection.min_area_px",
+            ),
+            (
+                "[detection]\nmin_circularity = 1.5",
+                "detection.min_circularity",
+                "0..=1",
+            ),
+            (
+                "[detection]\nopen_radius_px = 99",
+                "detection.open_radius_px",
+                "0..=50",
+            ),
+            (
+                "[triangulation]\nmax_reprojection_px = nan",
+                "triangulation.max_reprojection_px",
+                "finite",
+            ),
+            (
+                "[output]\ntarget = \"localhost\"",
+                "output.target",
+                "IP:port",
+            ),
+            (
+                "[calibration]\ncolumns = 1",
+                "calibration.columns",
+                "2..=64",
+            ),
+            (
+                "[calibration]\nspacing_m = 0.0",
+                "calibration.spacing_m",
+                "> 0",
+            ),
+            (
+                "[calibration]\nmin_views = 2",
+                "calibration.min_views",
+                "3..=1000",
+            ),
+            ("[preview]\nscale = 2.0", "preview.scale", "0.05..=1"),
+            ("[preview]\nevery = 0", "preview.every", ">= 1"),
+        ];
+        for (text, field, rule) in cases {
+            let e = TrackConfig::from_toml_str(text, "t.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(field) && e.contains(rule), "{text:?} gave {e}");
+        }
+    }
+
+    #[test]
+    fn hsv_bound_above_255_is_a_parse_error_naming_the_field() {
+        let text = "[[detection.hsv_ranges]]\nh_min = 0\nh_max = 10\ns_min = 0\ns_max = 300\nv_min = 0\nv_max = 255";
+        let e = TrackConfig::from_toml_str(text, "t.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("s_max") || e.contains("line 5"), "{e}");
+    }
+}

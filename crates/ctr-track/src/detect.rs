@@ -1,0 +1,615 @@
+//! Colour-marker detection in one BGR image: HSV threshold, morphological clean-up, blob plausibility checks,
+//! blob selection and a sub-pixel centroid.
+//!
+//! Steps (all OpenCV): `cvtColor(BGR2HSV)`, `inRange` per configured HSV box (OR-ed), `morphologyEx` opening then
+//! closing with elliptical kernels, `findContours` (external), per contour `contourArea`, `arcLength`,
+//! `minEnclosingCircle`. A blob is plausible when its area, circularity `4 pi A / P^2` and fill ratio
+//! `A / (pi r_enc^2)` are in the configured ranges. The centroid of the selected blob is either the image moments of
+//! its filled region (sub-pixel, for a fully visible marker) or a least-squares circle (`cv::solve`) through its
+//! outer boundary points, which ignores the straight edge left by a partial occlusion.
+
+use crate::config::{BlobSelection, CentroidMethod, DetectionConfig};
+use crate::error::{CvContext, TrackError};
+use opencv::core::{self, Mat, Point, Point2f, Rect, Scalar, Size, Vector};
+use opencv::imgproc;
+use opencv::prelude::*;
+
+/// Why a blob was not taken as the marker.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum BlobRejection {
+    /// Area below `min_area_px`.
+    TooSmall,
+    /// Area above `max_area_px`.
+    TooLarge,
+    /// Circularity below `min_circularity`.
+    NotRound,
+    /// Fill ratio below `min_fill_ratio` (elongated, ring-shaped or mostly occluded).
+    NotFilled,
+}
+
+/// One connected blob of marker-coloured pixels.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Blob {
+    /// Area of the outer contour, pixels^2.
+    pub area_px: f64,
+    /// `4 pi area / perimeter^2` (1 for a disc).
+    pub circularity: f64,
+    /// `area / (pi r^2)` of the minimum enclosing circle.
+    pub fill_ratio: f64,
+    /// Minimum enclosing circle centre (pixels) and radius (pixels).
+    pub enclosing_circle: ([f64; 2], f64),
+    /// Why it was rejected (None = plausible).
+    pub rejection: Option<BlobRejection>,
+    /// Outer contour (pixel coordinates).
+    pub contour: Vec<[i32; 2]>,
+}
+
+/// The marker found in one image.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MarkerDetection {
+    /// Sub-pixel centre of the marker image, pixels (distorted image coordinates).
+    pub centroid_px: [f64; 2],
+    /// Radius estimate, pixels (enclosing circle or fitted circle).
+    pub radius_px: f64,
+    /// The method actually used.
+    pub method: CentroidMethod,
+    /// Index of the chosen blob in [`Detection::blobs`].
+    pub blob: usize,
+}
+
+/// The result of [`Detector::detect`] on one image.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Detection {
+    /// The marker, if a plausible blob was found.
+    pub marker: Option<MarkerDetection>,
+    /// Every blob with its measures and rejection reason (for quality reports and previews).
+    pub blobs: Vec<Blob>,
+    /// Pixels that passed the colour threshold, after clean-up.
+    pub mask_pixels: u32,
+}
+
+impl Detection {
+    /// Number of plausible blobs (1 in a clean scene; more means the choice was ambiguous).
+    pub fn plausible(&self) -> usize {
+        self.blobs.iter().filter(|b| b.rejection.is_none()).count()
+    }
+
+    /// A per-image quality score in 0..=1: circularity times fill ratio of the chosen blob, halved when other
+    /// plausible blobs competed; 0 when nothing was found.
+    pub fn quality(&self) -> f64 {
+        match &self.marker {
+            None => 0.0,
+            Some(m) => {
+                let b = &self.blobs[m.blob];
+                let q = (b.circularity * b.fill_ratio).clamp(0.0, 1.0);
+                if self.plausible() > 1 { q * 0.5 } else { q }
+            }
+        }
+    }
+
+    /// Short reason why no marker was found (`None` when one was).
+    pub fn miss_reason(&self) -> Option<&'static str> {
+        if self.marker.is_some() {
+            return None;
+        }
+        Some(if self.mask_pixels == 0 {
+            "no marker-coloured pixels"
+        } else if self.blobs.is_empty() {
+            "no blob after clean-up"
+        } else {
+            "no plausible blob (size, circularity or fill ratio out of range)"
+        })
+    }
+}
+
+/// The detector: a validated [`DetectionConfig`] plus the morphology kernels built once.
+#[derive(Debug)]
+pub struct Detector {
+    cfg: DetectionConfig,
+    open_kernel: Option<Mat>,
+    close_kernel: Option<Mat>,
+    ranges: Vec<(Scalar, Scalar)>,
+}
+
+// Mat is Send; the detector holds only read-only kernels.
+fn kernel(radius: u32) -> Result<Option<Mat>, TrackError> {
+    if radius == 0 {
+        return Ok(None);
+    }
+    let d = 2 * radius as i32 + 1;
+    imgproc::get_structuring_element_def(imgproc::MORPH_ELLIPSE, Size::new(d, d))
+        .cv("building a morphology kernel")
+        .map(Some)
+}
+
+impl Detector {
+    /// A detector with a validated config. Errors: an invalid config (field and allowed range named).
+    pub fn new(cfg: DetectionConfig) -> Result<Self, TrackError> {
+        cfg.validate()?;
+        let ranges = cfg
+            .hsv_ranges
+            .iter()
+            .map(|r| {
+                (
+                    Scalar::new(
+                        f64::from(r.h_min),
+                        f64::from(r.s_min),
+                        f64::from(r.v_min),
+                        0.0,
+                    ),
+                    Scalar::new(
+                        f64::from(r.h_max),
+                        f64::from(r.s_max),
+                        f64::from(r.v_max),
+                        0.0,
+                    ),
+                )
+            })
+            .collect();
+        Ok(Detector {
+            open_kernel: kernel(cfg.open_radius_px)?,
+            close_kernel: kernel(cfg.close_radius_px)?,
+            ranges,
+            cfg,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &DetectionConfig {
+        &self.cfg
+    }
+
+    /// The cleaned binary mask (`CV_8UC1`, 255 = marker colour) of a BGR image. Errors: an image that is not
+    /// 8-bit 3-channel (the caller names camera and frame), OpenCV failures. Allocates.
+    pub fn mask(&self, bgr: &Mat) -> Result<Mat, TrackError> {
+        check_bgr(bgr)?;
+        let mut hsv = Mat::default();
+        imgproc::cvt_color_def(bgr, &mut hsv, imgproc::COLOR_BGR2HSV)
+            .cv("converting BGR to HSV")?;
+        let mut mask = Mat::default();
+        let mut part = Mat::default();
+        for (i, (lo, hi)) in self.ranges.iter().enumerate() {
+            if i == 0 {
+                core::in_range(&hsv, lo, hi, &mut mask).cv("thresholding HSV")?;
+            } else {
+                core::in_range(&hsv, lo, hi, &mut part).cv("thresholding HSV")?;
+                let prev = mask.clone();
+                core::bitwise_or_def(&prev, &part, &mut mask).cv("combining HSV ranges")?;
+            }
+        }
+        for (k, op) in [
+            (&self.open_kernel, imgproc::MORPH_OPEN),
+            (&self.close_kernel, imgproc::MORPH_CLOSE),
+        ] {
+            if let Some(k) = k {
+                let src = mask.clone();
+                imgproc::morphology_ex_def(&src, &mut mask, op, k).cv("cleaning the mask")?;
+            }
+        }
+        Ok(mask)
+    }
+
+    /// Detects the marker in a BGR image (`CV_8UC3`). Errors: wrong image type, OpenCV failures; a missing
+    /// marker is not an error ([`Detection::marker`] is `None`). Allocates.
+    pub fn detect(&self, bgr: &Mat) -> Result<Detection, TrackError> {
+        let mask = self.mask(bgr)?;
+        self.detect_in_mask(&mask)
+    }
+
+    /// Blob analysis and centroid on a cleaned mask from [`Detector::mask`].
+    pub fn detect_in_mask(&self, mask: &Mat) -> Result<Detection, TrackError> {
+        let mask_pixels = core::count_non_zero(mask).cv("counting mask pixels")? as u32;
+        let mut detection = Detection {
+            marker: None,
+            blobs: Vec::new(),
+            mask_pixels,
+        };
+        if mask_pixels == 0 {
+            return Ok(detection);
+        }
+        let mut contours: Vector<Vector<Point>> = Vector::new();
+        imgproc::find_contours_def(
+            mask,
+            &mut contours,
+            imgproc::RETR_EXTERNAL,
+            imgproc::CHAIN_APPROX_NONE,
+        )
+        .cv("finding contours")?;
+        let c = &self.cfg;
+        for contour in contours.iter() {
+            let area = imgproc::contour_area_def(&contour).cv("measuring a blob")?;
+            let perimeter = imgproc::arc_length(&contour, true).cv("measuring a blob")?;
+            let mut centre = Point2f::default();
+            let mut radius = 0f32;
+            imgproc::min_enclosing_circle(&contour, &mut centre, &mut radius)
+                .cv("enclosing a blob")?;
+            let r = f64::from(radius);
+            // Tiny blobs have zero contour area; count their pixels' extent instead of dividing by zero.
+            let circularity = if perimeter > 0.0 {
+                (4.0 * std::f64::consts::PI * area / (perimeter * perimeter)).min(1.0)
+            } else {
+                0.0
+            };
+            let fill_ratio = if r > 0.0 {
+                (area / (std::f64::consts::PI * r * r)).min(1.0)
+            } else {
+                0.0
+            };
+            let rejection = if area < c.min_area_px {
+                Some(BlobRejection::TooSmall)
+            } else if area > c.max_area_px {
+                Some(BlobRejection::TooLarge)
+            } else if circularity < c.min_circularity {
+                Some(BlobRejection::NotRound)
+            } else if fill_ratio < c.min_fill_ratio {
+                Some(BlobRejection::NotFilled)
+            } else {
+                None
+            };
+            detection.blobs.push(Blob {
+                area_px: area,
+                circularity,
+                fill_ratio,
+                enclosing_circle: ([f64::from(centre.x), f64::from(centre.y)], r),
+                rejection,
+                contour: contour.iter().map(|p| [p.x, p.y]).collect(),
+            });
+        }
+        let score = |b: &Blob| match c.selection {
+            BlobSelection::Largest => b.area_px,
+            BlobSelection::BestCircle => b.circularity * b.fill_ratio,
+        };
+        let best = detection
+            .blobs
+            .iter()
+            .enumerate()
+            .filter(|(_, b)| b.rejection.is_none())
+            .max_by(|(_, a), (_, b)| score(a).total_cmp(&score(b)))
+            .map(|(i, _)| i);
+        if let Some(i) = best {
+            let blob = &detection.blobs[i];
+            let method = match c.centroid {
+                CentroidMethod::Auto if blob.fill_ratio >= c.full_fill_ratio => {
+                    CentroidMethod::Moments
+                }
+                CentroidMethod::Auto => CentroidMethod::CircleFit,
+                m => m,
+            };
+            let marker = match method {
+                CentroidMethod::CircleFit => {
+                    circle_fit(blob)?.map(|(centre, radius)| MarkerDetection {
+                        centroid_px: centre,
+                        radius_px: radius,
+                        method,
+                        blob: i,
+                    })
+                }
+                _ => None,
+            };
+            detection.marker = match marker {
+                Some(m) => Some(m),
+                // Moments (also the fallback when the outer arc is too short for a circle fit).
+                None => Some(MarkerDetection {
+                    centroid_px: region_centroid(mask, &contours.get(i).cv("reading a contour")?)?,
+                    radius_px: blob.enclosing_circle.1,
+                    method: CentroidMethod::Moments,
+                    blob: i,
+                }),
+            };
+        }
+        Ok(detection)
+    }
+}
+
+/// Errors unless the image is a non-empty 8-bit 3-channel Mat.
+pub(crate) fn check_bgr(img: &Mat) -> Result<(), TrackError> {
+    if img.empty() || img.typ() != core::CV_8UC3 {
+        return Err(TrackError::InvalidImage {
+            found: describe_mat(img),
+            expected: "a non-empty 8-bit 3-channel BGR image (CV_8UC3)",
+        });
+    }
+    Ok(())
+}
+
+/// `"1920x1080 CV_8UC3"`-style description of a Mat for error messages.
+pub fn describe_mat(m: &Mat) -> String {
+    if m.empty() {
+        return "an empty image".to_owned();
+    }
+    let depth = match m.depth() {
+        core::CV_8U => "8U",
+        core::CV_8S => "8S",
+        core::CV_16U => "16U",
+        core::CV_16S => "16S",
+        core::CV_32S => "32S",
+        core::CV_32F => "32F",
+        core::CV_64F => "64F",
+        _ => "?",
+    };
+    format!("{}x{} CV_{depth}C{}", m.cols(), m.rows(), m.channels())
+}
+
+/// Binary-region moments of the blob (its filled outer contour AND the mask), in full-image pixels.
+fn region_centroid(mask: &Mat, contour: &Vector<Point>) -> Result<[f64; 2], TrackError> {
+    let rect = imgproc::bounding_rect(contour).cv("bounding a blob")?;
+    let roi = Mat::roi(mask, rect).cv("cutting the blob region")?;
+    let mut filled =
+        Mat::new_rows_cols_with_default(rect.height, rect.width, core::CV_8UC1, Scalar::all(0.0))
+            .cv("allocating a blob mask")?;
+    let mut one: Vector<Vector<Point>> = Vector::new();
+    one.push(contour.clone());
+    imgproc::draw_contours(
+        &mut filled,
+        &one,
+        0,
+        Scalar::all(255.0),
+        imgproc::FILLED,
+        imgproc::LINE_8,
+        &core::no_array(),
+        0,
+        Point::new(-rect.x, -rect.y),
+    )
+    .cv("filling a blob")?;
+    let mut region = Mat::default();
+    core::bitwise_and_def(&roi, &filled, &mut region).cv("masking a blob")?;
+    let m = imgproc::moments(&region, true).cv("computing blob moments")?;
+    if m.m00 <= 0.0 {
+        let c = rect_centre(rect);
+        return Ok(c);
+    }
+    Ok([
+        f64::from(rect.x) + m.m10 / m.m00,
+        f64::from(rect.y) + m.m01 / m.m00,
+    ])
+}
+
+fn rect_centre(r: Rect) -> [f64; 2] {
+    [
+        f64::from(r.x) + f64::from(r.width - 1) / 2.0,
+        f64::from(r.y) + f64::from(r.height - 1) / 2.0,
+    ]
+}
+
+/// Least-squares circle `x^2 + y^2 = 2 a x + 2 b y + c` (solved by `cv::solve` with SVD) through the boundary points
+/// that lie on the outer arc (within a band of the enclosing circle), which excludes the straight edge of an
+/// occluder. Returns centre and radius, or `None` when fewer than 8 points or too short an arc remain.
+fn circle_fit(blob: &Blob) -> Result<Option<([f64; 2], f64)>, TrackError> {
+    let ([ex, ey], er) = blob.enclosing_circle;
+    let band = (0.12 * er).max(1.0);
+    let arc: Vec<[f64; 2]> = blob
+        .contour
+        .iter()
+        .map(|p| [f64::from(p[0]) - ex, f64::from(p[1]) - ey])
+        .filter(|p| (p[0].hypot(p[1]) - er).abs() <= band + 0.5)
+        .collect();
+    if arc.len() < 8 {
+        return Ok(None);
+    }
+    let mut a =
+        Mat::new_rows_cols_with_default(arc.len() as i32, 3, core::CV_64FC1, Scalar::all(0.0))
+            .cv("allocating the circle fit")?;
+    let mut b =
+        Mat::new_rows_cols_with_default(arc.len() as i32, 1, core::CV_64FC1, Scalar::all(0.0))
+            .cv("allocating the circle fit")?;
+    for (i, p) in arc.iter().enumerate() {
+        let row = a.at_row_mut::<f64>(i as i32).cv("filling the circle fit")?;
+        row.copy_from_slice(&[2.0 * p[0], 2.0 * p[1], 1.0]);
+        *b.at_2d_mut::<f64>(i as i32, 0)
+            .cv("filling the circle fit")? = p[0] * p[0] + p[1] * p[1];
+    }
+    let mut x = Mat::default();
+    let ok = core::solve(&a, &b, &mut x, core::DECOMP_SVD).cv("solving the circle fit")?;
+    if !ok {
+        return Ok(None);
+    }
+    let (ca, cb, cc) = (
+        *x.at_2d::<f64>(0, 0).cv("reading the circle fit")?,
+        *x.at_2d::<f64>(1, 0).cv("reading the circle fit")?,
+        *x.at_2d::<f64>(2, 0).cv("reading the circle fit")?,
+    );
+    let r2 = cc + ca * ca + cb * cb;
+    if !(r2.is_finite() && r2 > 0.0) || ca.hypot(cb) > er {
+        return Ok(None);
+    }
+    // Boundary pixel centres lie half a pixel inside the edge.
+    Ok(Some(([ex + ca, ey + cb], r2.sqrt() + 0.5)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::HsvRange;
+
+    fn canvas() -> Mat {
+        Mat::new_rows_cols_with_default(200, 300, core::CV_8UC3, Scalar::new(90.0, 90.0, 90.0, 0.0))
+            .unwrap()
+    }
+
+    fn red() -> Scalar {
+        Scalar::new(30.0, 30.0, 220.0, 0.0)
+    }
+
+    fn disc(img: &mut Mat, x: f64, y: f64, r: f64, colour: Scalar) {
+        // 8 fractional bits: sub-pixel centre.
+        let s = 256.0;
+        imgproc::circle(
+            img,
+            Point::new((x * s).round() as i32, (y * s).round() as i32),
+            (r * s).round() as i32,
+            colour,
+            imgproc::FILLED,
+            imgproc::LINE_AA,
+            8,
+        )
+        .unwrap();
+    }
+
+    #[test]
+    fn finds_a_sub_pixel_disc_centre() {
+        let det = Detector::new(DetectionConfig::default()).unwrap();
+        for (x, y) in [(100.3, 80.7), (151.55, 120.25), (60.0, 60.0)] {
+            let mut img = canvas();
+            disc(&mut img, x, y, 9.0, red());
+            let d = det.detect(&img).unwrap();
+            let m = d.marker.clone().expect("marker");
+            assert_eq!(m.method, CentroidMethod::Moments);
+            let e = (m.centroid_px[0] - x).hypot(m.centroid_px[1] - y);
+            assert!(e < 0.1, "centroid error {e} px at ({x}, {y})");
+            assert!((m.radius_px - 9.0).abs() < 1.0);
+            assert!(d.quality() > 0.7, "quality {}", d.quality());
+        }
+    }
+
+    #[test]
+    fn empty_scene_reports_why() {
+        let det = Detector::new(DetectionConfig::default()).unwrap();
+        let d = det.detect(&canvas()).unwrap();
+        assert!(d.marker.is_none());
+        assert_eq!(d.miss_reason(), Some("no marker-coloured pixels"));
+        assert_eq!(d.quality(), 0.0);
+    }
+
+    #[test]
+    fn rejects_implausible_blobs_and_keeps_the_marker() {
+        let det = Detector::new(DetectionConfig::default()).unwrap();
+        let mut img = canvas();
+        disc(&mut img, 200.0, 100.0, 8.0, red());
+        // A long red bar (larger than the marker, not round) and a speck.
+        imgproc::rectangle(
+            &mut img,
+            Rect::new(20, 20, 90, 8),
+            red(),
+            imgproc::FILLED,
+            imgproc::LINE_8,
+            0,
+        )
+        .unwrap();
+        disc(&mut img, 60.0, 150.0, 2.0, red());
+        let d = det.detect(&img).unwrap();
+        let m = d.marker.clone().expect("marker");
+        assert!((m.centroid_px[0] - 200.0).abs() < 0.15 && (m.centroid_px[1] - 100.0).abs() < 0.15);
+        let reasons: Vec<_> = d.blobs.iter().map(|b| b.rejection).collect();
+        assert!(
+            reasons.contains(&Some(BlobRejection::NotRound)),
+            "{reasons:?}"
+        );
+        assert!(
+            reasons.contains(&Some(BlobRejection::TooSmall)),
+            "{reasons:?}"
+        );
+        assert_eq!(d.plausible(), 1);
+    }
+
+    #[test]
+    fn occluded_disc_uses_the_circle_fit() {
+        let det = Detector::new(DetectionConfig::default()).unwrap();
+        let mut img = canvas();
+        disc(&mut img, 150.4, 100.6, 12.0, red());
+        // Cover the left 40% of the disc's diameter with a grey occluder.
+        imgproc::rectangle(
+            &mut img,
+            Rect::new(120, 60, 150 - 120 - 2, 80),
+            Scalar::new(60.0, 60.0, 60.0, 0.0),
+            imgproc::FILLED,
+            imgproc::LINE_8,
+            0,
+        )
+        .unwrap();
+        let d = det.detect(&img).unwrap();
+        let m = d.marker.clone().expect("marker");
+        assert_eq!(m.method, CentroidMethod::CircleFit);
+        let e = (m.centroid_px[0] - 150.4).hypot(m.centroid_px[1] - 100.6);
+        assert!(e < 0.5, "occluded centroid error {e} px");
+        // Moments alone would be biased by several pixels.
+        let cfg = DetectionConfig {
+            centroid: CentroidMethod::Moments,
+            ..DetectionConfig::default()
+        };
+        let biased = Detector::new(cfg)
+            .unwrap()
+            .detect(&img)
+            .unwrap()
+            .marker
+            .unwrap();
+        assert!((biased.centroid_px[0] - 150.4).abs() > 2.0);
+    }
+
+    #[test]
+    fn colour_ranges_select_the_colour() {
+        // Blue only (OpenCV hue ~120).
+        let cfg = DetectionConfig {
+            hsv_ranges: vec![HsvRange {
+                h_min: 105,
+                h_max: 135,
+                s_min: 100,
+                s_max: 255,
+                v_min: 60,
+                v_max: 255,
+            }],
+            ..DetectionConfig::default()
+        };
+        let det = Detector::new(cfg).unwrap();
+        let mut img = canvas();
+        disc(&mut img, 80.0, 80.0, 10.0, red());
+        disc(
+            &mut img,
+            220.0,
+            120.0,
+            6.0,
+            Scalar::new(220.0, 40.0, 30.0, 0.0),
+        );
+        let m = det.detect(&img).unwrap().marker.unwrap();
+        assert!((m.centroid_px[0] - 220.0).abs() < 0.2);
+    }
+
+    #[test]
+    fn best_circle_selection_prefers_round_over_large() {
+        let mut img = canvas();
+        disc(&mut img, 80.0, 100.0, 7.0, red());
+        // A large, plausible but squarish blob.
+        imgproc::rectangle(
+            &mut img,
+            Rect::new(180, 60, 40, 40),
+            red(),
+            imgproc::FILLED,
+            imgproc::LINE_8,
+            0,
+        )
+        .unwrap();
+        let largest = Detector::new(DetectionConfig::default())
+            .unwrap()
+            .detect(&img)
+            .unwrap();
+        assert!(largest.marker.as_ref().unwrap().centroid_px[0] > 150.0);
+        assert!(
+            largest.quality() < 0.5,
+            "two plausible blobs halve the quality"
+        );
+        let cfg = DetectionConfig {
+            selection: BlobSelection::BestCircle,
+            ..DetectionConfig::default()
+        };
+        let round = Detector::new(cfg).unwrap().detect(&img).unwrap();
+        assert!((round.marker.unwrap().centroid_px[0] - 80.0).abs() < 0.2);
+    }
+
+    #[test]
+    fn wrong_image_type_is_an_error() {
+        let det = Detector::new(DetectionConfig::default()).unwrap();
+        let gray =
+            Mat::new_rows_cols_with_default(10, 10, core::CV_8UC1, Scalar::all(0.0)).unwrap();
+        let e = det.detect(&gray).unwrap_err().to_string();
+        assert!(
+            e.contains("10x10 CV_8UC1") && e.contains("3-channel"),
+            "{e}"
+        );
+        assert!(
+            det.detect(&Mat::default())
+                .unwrap_err()
+                .to_string()
+                .contains("empty")
+        );
+    }
+}

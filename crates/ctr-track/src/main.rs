@@ -1,0 +1,422 @@
+//! `ctr-track`: the stereo tip tracker's command line.
+//!
+//! * `calibrate`: stereo calibration from pattern views (two cameras, videos or image directories) to a TOML file.
+//! * `register`: camera-to-robot-base registration from a CSV of point pairs to a TOML file.
+//! * `run`: capture, detect, triangulate and send CTRP v1 datagrams over UDP; `--preview DIR` writes annotated
+//!   PNG frames, `--record CSV` one row per frame.
+//! * `synth`: renders a synthetic stereo data set (calibration views, a tip path, ground truth) to try the others.
+//! * `print-config`: the default configuration as TOML.
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use ctr_hw::udp::TipSender;
+use ctr_track::calibration::{ViewCollector, describe_pattern};
+use ctr_track::capture::CaptureEvent;
+use ctr_track::config::TrackConfig;
+use ctr_track::preview::PreviewWriter;
+use ctr_track::registration::{read_pairs_csv, register};
+use ctr_track::synth;
+use ctr_track::{Registration, SourceSpec, StereoCalibration, StereoSource, TrackLoop, Tracker};
+use opencv::core::Vector;
+use opencv::imgcodecs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Stereo tip tracker for concentric tube robots.
+#[derive(Parser, Debug)]
+#[command(name = "ctr-track", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Stereo calibration from views of the configured pattern.
+    Calibrate(CalibrateArgs),
+    /// Registration of the camera frame to the robot base frame from point pairs.
+    Register(RegisterArgs),
+    /// Track the marker and send tip datagrams over UDP.
+    Run(RunArgs),
+    /// Render a synthetic stereo data set (calibration views, tip path, ground truth).
+    Synth(SynthArgs),
+    /// Print the default configuration (TOML).
+    PrintConfig,
+}
+
+#[derive(Args, Debug)]
+struct SourceArgs {
+    /// Left source: `camera:N`, a video file or a directory of images.
+    #[arg(long)]
+    left: String,
+    /// Right source, as for --left.
+    #[arg(long)]
+    right: String,
+    /// Configuration TOML (defaults when omitted; see `print-config`).
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
+#[derive(Args, Debug)]
+struct CalibrateArgs {
+    #[command(flatten)]
+    sources: SourceArgs,
+    /// Where to write the calibration TOML.
+    #[arg(long)]
+    output: PathBuf,
+    /// Use every n-th frame (cameras and videos: let the pattern move between views).
+    #[arg(long, default_value_t = 1)]
+    every: u64,
+    /// Stop after this many views with the pattern found in both images.
+    #[arg(long, default_value_t = 40)]
+    max_views: usize,
+    /// Stop after this many frames (needed for cameras).
+    #[arg(long)]
+    max_frames: Option<u64>,
+}
+
+#[derive(Args, Debug)]
+struct RegisterArgs {
+    /// CSV with camera_x_m,camera_y_m,camera_z_m,base_x_m,base_y_m,base_z_m.
+    #[arg(long)]
+    pairs: PathBuf,
+    /// Where to write the registration TOML.
+    #[arg(long)]
+    output: PathBuf,
+}
+
+#[derive(Args, Debug)]
+struct RunArgs {
+    #[command(flatten)]
+    sources: SourceArgs,
+    /// Calibration TOML from `calibrate`.
+    #[arg(long)]
+    calibration: PathBuf,
+    /// Registration TOML from `register`: positions are then sent in the robot base frame (else camera frame).
+    #[arg(long)]
+    registration: Option<PathBuf>,
+    /// UDP target `IP:port` (overrides output.target).
+    #[arg(long)]
+    target: Option<String>,
+    /// Write annotated PNG frames to this directory.
+    #[arg(long)]
+    preview: Option<PathBuf>,
+    /// Write one CSV row per frame to this file.
+    #[arg(long)]
+    record: Option<PathBuf>,
+    /// Stop after this many frames.
+    #[arg(long)]
+    max_frames: Option<u64>,
+    /// Process recorded sources as fast as possible instead of at capture.fps.
+    #[arg(long)]
+    fast: bool,
+}
+
+#[derive(Args, Debug)]
+struct SynthArgs {
+    /// Output directory (created).
+    #[arg(long)]
+    output: PathBuf,
+    /// Configuration TOML (its calibration pattern is rendered).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Number of calibration views.
+    #[arg(long, default_value_t = 14)]
+    views: usize,
+    /// Number of tracking frames.
+    #[arg(long, default_value_t = 60)]
+    frames: usize,
+    /// Baseline between the cameras, metres.
+    #[arg(long, default_value_t = 0.08)]
+    baseline_m: f64,
+    /// Seed of every random choice.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+fn load_config(path: Option<&Path>) -> Result<TrackConfig> {
+    match path {
+        Some(p) => Ok(TrackConfig::load(p)?),
+        None => Ok(TrackConfig::default()),
+    }
+}
+
+fn open_sources(a: &SourceArgs, cfg: &TrackConfig) -> Result<StereoSource> {
+    let l = SourceSpec::parse(&a.left, "left")?;
+    let r = SourceSpec::parse(&a.right, "right")?;
+    Ok(StereoSource::open(&l, &r, &cfg.capture)?)
+}
+
+fn calibrate(a: &CalibrateArgs) -> Result<()> {
+    if a.every == 0 {
+        bail!("--every must be >= 1");
+    }
+    let cfg = load_config(a.sources.config.as_deref())?;
+    let mut src = open_sources(&a.sources, &cfg)?;
+    let mut col = ViewCollector::new(cfg.calibration.clone())?;
+    eprintln!("looking for a {}", describe_pattern(&cfg.calibration));
+    let mut seen = 0u64;
+    while col.views().len() < a.max_views && a.max_frames.is_none_or(|m| seen < m) {
+        let Some(ev) = src.next_event()? else { break };
+        seen += 1;
+        let CaptureEvent::Frame(f) = ev else { continue };
+        if f.index % a.every != 0 {
+            continue;
+        }
+        let found = col.offer(f.index, &f.left, &f.right)?;
+        eprintln!(
+            "frame {:>5}: {}",
+            f.index,
+            if found {
+                "pattern in both images"
+            } else {
+                "skipped"
+            }
+        );
+    }
+    let cal = col.calibrate()?;
+    cal.save(&a.output)?;
+    println!(
+        "calibrated from {} views ({}x{}): stereo RMS {:.3} px, left {:.3} px, right {:.3} px",
+        cal.views,
+        cal.image_width_px,
+        cal.image_height_px,
+        cal.rms_reprojection_px,
+        cal.left_rms_px,
+        cal.right_rms_px
+    );
+    println!(
+        "left f {:.1}/{:.1} px c ({:.1}, {:.1}); right f {:.1}/{:.1} px c ({:.1}, {:.1}); baseline {:.2} mm",
+        cal.left.fx(),
+        cal.left.fy(),
+        cal.left.cx(),
+        cal.left.cy(),
+        cal.right.fx(),
+        cal.right.fy(),
+        cal.right.cx(),
+        cal.right.cy(),
+        cal.baseline_m() * 1e3
+    );
+    if let Some((i, worst)) = cal
+        .per_view_rms_px
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1[0].max(a.1[1]).total_cmp(&b.1[0].max(b.1[1])))
+    {
+        println!(
+            "worst view {i}: left {:.3} px, right {:.3} px",
+            worst[0], worst[1]
+        );
+    }
+    println!("wrote {}", a.output.display());
+    Ok(())
+}
+
+fn register_cmd(a: &RegisterArgs) -> Result<()> {
+    let pairs = read_pairs_csv(&a.pairs)?;
+    let reg = register(&pairs)?;
+    reg.save(&a.output)?;
+    println!(
+        "registered from {} pairs: RMS residual {:.3} mm, max {:.3} mm",
+        reg.pairs,
+        reg.rms_residual_m * 1e3,
+        reg.max_residual_m * 1e3
+    );
+    println!("wrote {}", a.output.display());
+    Ok(())
+}
+
+fn run_cmd(a: &RunArgs) -> Result<()> {
+    let mut cfg = load_config(a.sources.config.as_deref())?;
+    if let Some(t) = &a.target {
+        cfg.output.target = t.clone();
+        cfg.validate()?;
+    }
+    let cal = StereoCalibration::load(&a.calibration)?;
+    let reg = a
+        .registration
+        .as_deref()
+        .map(Registration::load)
+        .transpose()?;
+    let tracker = Tracker::new(&cfg, &cal, reg.as_ref())?;
+    let mut src = open_sources(&a.sources, &cfg)?;
+    if !a.fast {
+        src.pace(Some(cfg.capture.fps));
+    }
+    let target = cfg.output.target_addr()?;
+    let sender = TipSender::new(target, cfg.output.marker_id).context("opening the UDP sender")?;
+    let mut lp = TrackLoop::new(src, tracker, sender);
+    if let Some(dir) = &a.preview {
+        lp = lp.with_preview(PreviewWriter::new(dir, cfg.preview.clone())?);
+    }
+    if let Some(p) = &a.record {
+        lp = lp.with_record(p)?;
+    }
+    eprintln!(
+        "tracking: sending to {target} (marker {}), positions in the {} frame",
+        cfg.output.marker_id,
+        if reg.is_some() {
+            "robot base"
+        } else {
+            "camera"
+        }
+    );
+    let mut last = Instant::now();
+    let report = lp.run(a.max_frames, |res| {
+        if last.elapsed().as_secs_f64() >= 5.0 {
+            last = Instant::now();
+            match (res.position_m, res.lost) {
+                (Some(p), _) => eprintln!(
+                    "frame {}: ({:.2}, {:.2}, {:.2}) mm",
+                    res.index,
+                    p[0] * 1e3,
+                    p[1] * 1e3,
+                    p[2] * 1e3
+                ),
+                (None, Some(l)) => eprintln!("frame {}: lost ({})", res.index, l.label()),
+                _ => {}
+            }
+        }
+    })?;
+    let lost: Vec<String> = report
+        .lost
+        .iter()
+        .map(|(k, v)| format!("{k} {v}"))
+        .collect();
+    println!(
+        "{} frames, {} valid, {} lost{}{}; mean residual {:.3} px (max {:.3}); {:.1} frames/s; {} datagrams sent, \
+         session {:08x}",
+        report.frames,
+        report.valid,
+        report.lost_total(),
+        if lost.is_empty() { "" } else { ": " },
+        lost.join(", "),
+        report.mean_residual_px,
+        report.max_residual_px,
+        report.rate_hz(),
+        report.sent,
+        report.session_id
+    );
+    if report.send_errors > 0 {
+        eprintln!(
+            "warning: {} datagrams could not be sent (last error: {})",
+            report.send_errors,
+            report.last_send_error.as_deref().unwrap_or("?")
+        );
+    }
+    Ok(())
+}
+
+fn write_image(path: &Path, img: &opencv::core::Mat) -> Result<()> {
+    let params: Vector<i32> = Vector::from_iter([imgcodecs::IMWRITE_JPEG_QUALITY, 95]);
+    let ok = imgcodecs::imwrite(path, img, &params)
+        .with_context(|| format!("writing {}", path.display()))?;
+    if !ok {
+        bail!("OpenCV could not write {}", path.display());
+    }
+    Ok(())
+}
+
+fn synth_cmd(a: &SynthArgs) -> Result<()> {
+    if !(a.baseline_m.is_finite() && (0.01..=0.3).contains(&a.baseline_m)) {
+        bail!("--baseline-m {} must be in 0.01..=0.3 m", a.baseline_m);
+    }
+    let cfg = load_config(a.config.as_deref())?;
+    let rig = synth::paper_rig(a.baseline_m);
+    let dirs = ["calib/left", "calib/right", "track/left", "track/right"];
+    for d in dirs {
+        let p = a.output.join(d);
+        std::fs::create_dir_all(&p).with_context(|| format!("creating {}", p.display()))?;
+    }
+    let poses = synth::calibration_poses(&rig, &cfg.calibration, a.views, a.seed)?;
+    for (i, pose) in poses.iter().enumerate() {
+        for (side, name) in [(0, "left"), (1, "right")] {
+            let imaging = synth::Imaging {
+                seed: a.seed.wrapping_mul(1000).wrapping_add(i as u64),
+                ..synth::Imaging::default()
+            };
+            let img = synth::render_pattern(&rig, side, &cfg.calibration, pose, &imaging)?;
+            write_image(
+                &a.output.join(format!("calib/{name}/view_{i:03}.jpg")),
+                &img,
+            )?;
+        }
+    }
+    let path = synth::tip_path(a.frames, a.seed);
+    let truth_path = a.output.join("truth.csv");
+    let mut truth = std::fs::File::create(&truth_path)
+        .with_context(|| format!("creating {}", truth_path.display()))?;
+    writeln!(
+        truth,
+        "frame,x_m,y_m,z_m,camera_x_m,camera_y_m,camera_z_m,visible"
+    )?;
+    let cam_from_base = rig.left.camera_from_world;
+    for (k, tip) in path.iter().enumerate() {
+        let mut scene = synth::Scene::marker_at(
+            *tip,
+            synth::Imaging {
+                seed: a.seed.wrapping_mul(7919).wrapping_add(k as u64),
+                ..synth::Imaging::default()
+            },
+        );
+        // Every tenth frame hides the marker from the right camera (a lost frame); others add challenges.
+        let visible = k % 10 != 8;
+        match k % 10 {
+            3 => scene.overlays[0].push(synth::occluder_over_marker(&rig, 0, &scene, 0.3, 0.7)?),
+            6 => {
+                let c = synth::marker_centre_px(&rig, 1, &scene)?;
+                scene.overlays[1].push(synth::ImageShape::Ellipse {
+                    centre_px: [c[0] - 140.0, c[1] + 90.0],
+                    axes_px: [60.0, 6.0],
+                    angle_deg: 30.0,
+                    bgr: synth::MARKER_BGR,
+                });
+            }
+            8 => scene.overlays[1].push(synth::occluder_over_marker(&rig, 1, &scene, 1.2, 0.0)?),
+            _ => {}
+        }
+        for (side, name) in [(0, "left"), (1, "right")] {
+            let img = synth::render_scene(&rig, side, &scene)?;
+            write_image(
+                &a.output.join(format!("track/{name}/frame_{k:06}.jpg")),
+                &img,
+            )?;
+        }
+        let c = cam_from_base.apply(*tip);
+        writeln!(
+            truth,
+            "{k},{:.9},{:.9},{:.9},{:.9},{:.9},{:.9},{}",
+            tip[0], tip[1], tip[2], c[0], c[1], c[2], visible as u8
+        )?;
+    }
+    println!(
+        "rendered {} calibration views and {} tracking frames (1920x1080, JPEG q95) to {}; ground truth in {}",
+        poses.len(),
+        path.len(),
+        a.output.display(),
+        truth_path.display()
+    );
+    Ok(())
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Command::Calibrate(a) => calibrate(a),
+        Command::Register(a) => register_cmd(a),
+        Command::Run(a) => run_cmd(a),
+        Command::Synth(a) => synth_cmd(a),
+        Command::PrintConfig => {
+            print!("{}", TrackConfig::default_toml());
+            Ok(())
+        }
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
