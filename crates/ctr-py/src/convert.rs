@@ -1,0 +1,197 @@
+//! numpy in and out: argument checking with messages that name the argument and the expected
+//! shape, and float64 output arrays.
+//!
+//! Inputs may be numpy arrays or nested sequences of real numbers (float or integer dtypes, which
+//! are converted to float64); anything else raises `TypeError`, a wrong shape `ValueError`. The
+//! data is copied into Rust memory, so that solves can run without the interpreter.
+
+use nalgebra::{Matrix3, SMatrix, Vector3};
+use numpy::ndarray::{ArrayD, IxDyn};
+use numpy::{Element, IntoPyArray, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
+use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::sync::PyOnceLock;
+use pyo3::types::PyModule;
+
+/// One dimension of an expected shape.
+#[derive(Debug, Clone, Copy)]
+pub enum Dim {
+    /// Exactly this many entries.
+    Fixed(usize),
+    /// Any number of entries, shown with this letter in messages (e.g. `M`).
+    Any(&'static str),
+}
+
+fn shape_text(shape: &[Dim]) -> String {
+    let parts: Vec<String> = shape
+        .iter()
+        .map(|d| match d {
+            Dim::Fixed(n) => n.to_string(),
+            Dim::Any(name) => (*name).to_string(),
+        })
+        .collect();
+    if parts.len() == 1 {
+        format!("({},)", parts[0])
+    } else {
+        format!("({})", parts.join(", "))
+    }
+}
+
+fn actual_text(shape: &[usize]) -> String {
+    if shape.len() == 1 {
+        format!("({},)", shape[0])
+    } else {
+        let parts: Vec<String> = shape.iter().map(|n| n.to_string()).collect();
+        format!("({})", parts.join(", "))
+    }
+}
+
+fn numpy(py: Python<'_>) -> PyResult<&Bound<'_, PyModule>> {
+    static NUMPY: PyOnceLock<Py<PyModule>> = PyOnceLock::new();
+    NUMPY
+        .get_or_try_init(py, || Ok(py.import("numpy")?.unbind()))
+        .map(|m| m.bind(py))
+}
+
+/// An input array: its float64 data in C order and its shape.
+pub struct Array {
+    /// The values, row-major.
+    pub data: Vec<f64>,
+    /// The shape.
+    pub shape: Vec<usize>,
+}
+
+/// Converts `obj` to float64 data of one of the allowed `shapes` (tried in order; the first
+/// whose number of dimensions matches decides).
+///
+/// # Errors
+/// `TypeError` for data that is not real numbers, `ValueError` for a wrong shape; both name
+/// `name` and the expected shapes.
+pub fn array(obj: &Bound<'_, PyAny>, name: &str, shapes: &[&[Dim]]) -> PyResult<Array> {
+    let py = obj.py();
+    let expected = shapes
+        .iter()
+        .map(|s| shape_text(s))
+        .collect::<Vec<_>>()
+        .join(" or ");
+    let np = numpy(py)?;
+    let arr = np.call_method1("asarray", (obj,)).map_err(|e| {
+        PyValueError::new_err(format!(
+            "`{name}`: expected a float64 array of shape {expected}, got an object numpy cannot \
+             convert ({})",
+            e.value(py)
+        ))
+    })?;
+    let dtype = arr.getattr("dtype")?;
+    let kind: String = dtype.getattr("kind")?.extract()?;
+    if !matches!(kind.as_str(), "f" | "i" | "u") {
+        let what = if obj.is_none() {
+            "None".to_string()
+        } else {
+            format!("dtype {}", dtype.str()?)
+        };
+        return Err(PyTypeError::new_err(format!(
+            "`{name}`: expected a float64 array of shape {expected}, got {what}"
+        )));
+    }
+    // C order and float64 (`ascontiguousarray` would turn a 0-d array into a 1-d one)
+    let kwargs = pyo3::types::PyDict::new(py);
+    kwargs.set_item("dtype", np.getattr("float64")?)?;
+    kwargs.set_item("order", "C")?;
+    let arr = np
+        .call_method("asarray", (arr,), Some(&kwargs))?
+        .cast_into::<PyArrayDyn<f64>>()?;
+    let shape = arr.shape().to_vec();
+    let fits = shapes.iter().any(|s| {
+        s.len() == shape.len()
+            && s.iter().zip(&shape).all(|(d, &n)| match d {
+                Dim::Fixed(k) => *k == n,
+                Dim::Any(_) => true,
+            })
+    });
+    if !fits {
+        return Err(PyValueError::new_err(format!(
+            "`{name}`: expected a float64 array of shape {expected}, got shape {}",
+            actual_text(&shape)
+        )));
+    }
+    let ro = arr.readonly();
+    let data = ro.as_array().iter().copied().collect();
+    Ok(Array { data, shape })
+}
+
+/// A vector of exactly `n` entries.
+pub fn vector(obj: &Bound<'_, PyAny>, name: &str, n: usize) -> PyResult<Vec<f64>> {
+    Ok(array(obj, name, &[&[Dim::Fixed(n)]])?.data)
+}
+
+/// A 2-D array `(M, cols)`; returns the row-major data and `M`.
+pub fn rows(obj: &Bound<'_, PyAny>, name: &str, cols: usize) -> PyResult<(Vec<f64>, usize)> {
+    let a = array(obj, name, &[&[Dim::Any("M"), Dim::Fixed(cols)]])?;
+    Ok((a.data, a.shape[0]))
+}
+
+/// An optional per-row input that may also be given once for all rows: `(cols,)` or `(m, cols)`.
+/// Returns `None` for `None`, else one `cols`-vector per row.
+pub fn broadcast_rows(
+    obj: Option<&Bound<'_, PyAny>>,
+    name: &str,
+    m: usize,
+    cols: usize,
+) -> PyResult<Option<Vec<Vec<f64>>>> {
+    let Some(obj) = obj.filter(|o| !o.is_none()) else {
+        return Ok(None);
+    };
+    let a = array(
+        obj,
+        name,
+        &[&[Dim::Fixed(cols)], &[Dim::Fixed(m), Dim::Fixed(cols)]],
+    )?;
+    Ok(Some(if a.shape.len() == 1 {
+        vec![a.data; m]
+    } else {
+        a.data.chunks(cols).map(<[f64]>::to_vec).collect()
+    }))
+}
+
+/// A numpy array of the given shape (`data` row-major, of matching length).
+pub fn out<'py, T: Element>(
+    py: Python<'py>,
+    shape: &[usize],
+    data: Vec<T>,
+) -> PyResult<Bound<'py, PyArrayDyn<T>>> {
+    let a = ArrayD::from_shape_vec(IxDyn(shape), data)
+        .map_err(|e| PyValueError::new_err(format!("internal shape error: {e}")))?;
+    Ok(a.into_pyarray(py))
+}
+
+/// Row-major entries of a 3x3 matrix.
+pub fn mat3(m: &Matrix3<f64>) -> [f64; 9] {
+    let mut v = [0.0; 9];
+    for i in 0..3 {
+        for j in 0..3 {
+            v[3 * i + j] = m[(i, j)];
+        }
+    }
+    v
+}
+
+/// Row-major entries of the leading `rows x cols` block of a matrix.
+pub fn block<const R: usize, const C: usize>(
+    m: &SMatrix<f64, R, C>,
+    rows: usize,
+    cols: usize,
+) -> Vec<f64> {
+    let mut v = Vec::with_capacity(rows * cols);
+    for i in 0..rows {
+        for j in 0..cols {
+            v.push(m[(i, j)]);
+        }
+    }
+    v
+}
+
+/// The entries of a 3-vector.
+pub fn vec3(v: &Vector3<f64>) -> [f64; 3] {
+    [v.x, v.y, v.z]
+}

@@ -1,0 +1,48 @@
+//! # ctr-py: the Python module `ctr`
+//!
+//! PyO3 bindings of the ctr stack, built by maturin into an abi3 wheel (`pip install
+//! ./crates/ctr-py`). This crate is the native part `ctr._ctr`; the Python package around it
+//! (`python/ctr`: the exception classes, `ctr.sweep`, `ctr.plot`, the type stubs) re-exports it.
+//!
+//! The crate is thin: newtype wrappers around the Rust types, configurations through serde
+//! (TOML text or Python dicts via pythonize), numpy float64 arrays in and out, the interpreter
+//! released (`Python::detach`) during every solve, and one error mapping ([`errors`]).
+//! No algorithm code lives here.
+//!
+//! ## Layout
+//! - [`errors`]: Rust errors to the `ctr.CtrError` hierarchy.
+//! - [`convert`]: argument checking (shape, dtype) and output arrays.
+//! - [`model`]: `ctr.Robot` and the model calls of `ctr_model` (single and batch).
+//! - [`solution`]: result objects (`Solution`, `SolutionBatch`, `IvpResult`, `IvpBatch`,
+//!   `Backbone`).
+//!
+//! A later part (controllers and the closed-loop simulator of `ctr-mpc`, calibration) adds
+//! its own module next to these and registers its classes in [`_ctr`] below.
+#![warn(missing_docs)]
+
+pub mod convert;
+pub mod errors;
+pub mod model;
+pub mod solution;
+
+use pyo3::prelude::*;
+
+/// Native part of the `ctr` package: concentric tube robot kinematics from Rust.
+#[pymodule]
+pub mod _ctr {
+    #[pymodule_export]
+    use crate::model::PyRobot;
+    #[pymodule_export]
+    use crate::solution::_solution_from_state;
+    #[pymodule_export]
+    use crate::solution::{Backbone, IvpBatch, IvpResult, Solution, SolutionBatch};
+
+    use pyo3::prelude::*;
+
+    #[pymodule_init]
+    fn init(m: &Bound<'_, PyModule>) -> PyResult<()> {
+        m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+        m.add("MAX_TUBES", ctr_model::MAX_TUBES)?;
+        Ok(())
+    }
+}

@@ -1,0 +1,738 @@
+//! `ctr.Robot`: a validated robot description with its numerical settings, and the model calls
+//! of `ctr_model` on it (single and batch). Every solve runs without the interpreter
+//! (`Python::detach`), so Python threads calling into one robot run on several cores.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use ctr_model::{
+    Equilibrium, ModelError, ModelSettings, Robot, RobotConfig, Wrench, compliance, equilibria,
+    follow, ivp, ivp_derivatives, sample::random_valid_q, solve, solve_from, tip_jacobian,
+};
+use nalgebra::Vector3;
+use numpy::PyArrayDyn;
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList, PyTuple};
+use pythonize::{depythonize, pythonize};
+use rand::{Rng, SeedableRng};
+
+use crate::convert::{self, Dim, broadcast_rows, out, rows, vector};
+use crate::errors::{Error, Result, at_row};
+use crate::solution::{Backbone, IvpBatch, IvpResult, Solution, SolutionBatch};
+
+/// A robot and the numerical settings its solves use; shared by every object made from it.
+#[derive(Debug)]
+pub struct Model {
+    /// The validated description.
+    pub robot: Robot,
+    /// Integration and BVP settings.
+    pub settings: ModelSettings,
+}
+
+impl Model {
+    /// Whether `other` describes the same robot (same description; settings may differ).
+    pub fn same_robot(&self, other: &Model) -> bool {
+        self.robot.config() == other.robot.config()
+    }
+}
+
+/// Largest number of backbone samples one call may produce (guards memory against a tiny step).
+pub const MAX_BACKBONE_POINTS: f64 = 1e6;
+
+/// Largest number of extra initial guesses of `Robot.equilibria`.
+const MAX_STARTS: usize = 100_000;
+
+fn parse_settings(obj: Option<&Bound<'_, PyAny>>) -> Result<ModelSettings> {
+    let Some(obj) = obj.filter(|o| !o.is_none()) else {
+        return Ok(ModelSettings::default());
+    };
+    let settings: ModelSettings = depythonize(obj).map_err(|e| ModelError::Parse {
+        source_name: "settings".to_string(),
+        message: e.to_string(),
+    })?;
+    settings.validate()?;
+    Ok(settings)
+}
+
+/// `(6,)` `[fx, fy, fz, mx, my, mz]` (N, N m, world frame) to a wrench.
+pub fn wrench_of(v: &[f64]) -> Wrench {
+    Wrench {
+        force: Vector3::new(v[0], v[1], v[2]),
+        moment: Vector3::new(v[3], v[4], v[5]),
+    }
+}
+
+fn wrench_arg(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Option<Wrench>> {
+    match obj.filter(|o| !o.is_none()) {
+        None => Ok(None),
+        Some(o) => Ok(Some(wrench_of(&vector(o, "wrench", 6)?))),
+    }
+}
+
+/// Errors with `NotFiniteError` naming `argument` (the Python name; the Rust solver would name
+/// its own argument) for a NaN or infinite entry.
+fn check_finite(argument: &'static str, v: &[f64], row: Option<usize>) -> Result<()> {
+    match v.iter().position(|x| !x.is_finite()) {
+        None => Ok(()),
+        Some(index) => {
+            let e = ModelError::NotFinite {
+                argument,
+                index,
+                value: v[index],
+            };
+            Err(match row {
+                Some(r) => Error::Row(r, e),
+                None => Error::Model(e),
+            })
+        }
+    }
+}
+
+/// Cold solve, or warm from `psi0`.
+fn solve_one(
+    m: &Model,
+    q: &[f64],
+    psi0: Option<&[f64]>,
+    w: Option<&Wrench>,
+) -> ctr_model::Result<Equilibrium> {
+    match psi0 {
+        Some(g) => solve_from(&m.robot, &m.settings, q, g, w),
+        None => solve(&m.robot, &m.settings, q, w),
+    }
+}
+
+/// Errors with `ConvergenceError` unless `eq` satisfies the boundary conditions.
+pub fn require_solution(eq: &Equilibrium, row: Option<usize>) -> Result<()> {
+    if eq.status.is_solution() {
+        Ok(())
+    } else {
+        Err(Error::Convergence(
+            format!(
+                "the boundary value problem did not converge at q = {:?} (residual {:.3e} 1/m \
+                 after {} Newton iterations); no Jacobian or compliance of a non-equilibrium",
+                eq.q(),
+                eq.residual_norm,
+                eq.iterations
+            ),
+            row,
+        ))
+    }
+}
+
+/// The tip Jacobian (3 x 2N, row-major) at a solution.
+pub fn jacobian_of(m: &Model, eq: &Equilibrium, row: Option<usize>) -> Result<Vec<f64>> {
+    require_solution(eq, row)?;
+    let j = tip_jacobian(&m.robot, &m.settings, eq)?;
+    Ok(convert::block(&j, 3, m.robot.n_joints()))
+}
+
+/// The compliance matrix (3 x 3, row-major) at a solution.
+pub fn compliance_of(m: &Model, eq: &Equilibrium, row: Option<usize>) -> Result<Vec<f64>> {
+    require_solution(eq, row)?;
+    let c = compliance(&m.robot, &m.settings, eq)?;
+    Ok(convert::block(&c, 3, 3))
+}
+
+/// A concentric tube robot: a validated description (tubes innermost first, joint limits) and
+/// the numerical settings of its solves. Immutable; safe to share between threads.
+///
+/// Joints are `q = [beta_1..beta_N, theta_1..theta_N]` (m, rad); wrenches
+/// `[fx, fy, fz, mx, my, mz]` (N, N m) at the tip of tube 1 in the world frame.
+#[pyclass(frozen, module = "ctr._ctr", name = "Robot")]
+pub struct PyRobot {
+    /// The shared robot and settings.
+    pub model: Arc<Model>,
+}
+
+impl PyRobot {
+    fn build(config: RobotConfig, settings: ModelSettings) -> Result<PyRobot> {
+        Ok(PyRobot {
+            model: Arc::new(Model {
+                robot: Robot::new(config)?,
+                settings,
+            }),
+        })
+    }
+
+    fn n(&self) -> usize {
+        self.model.robot.n_tubes()
+    }
+
+    fn q_arg(&self, obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
+        vector(obj, name, 2 * self.n())
+    }
+
+    /// `psi0` of a single solve: N entries, or N + 2 (with the moment unknowns) when loaded.
+    fn psi0_arg(&self, obj: Option<&Bound<'_, PyAny>>, loaded: bool) -> PyResult<Option<Vec<f64>>> {
+        let n = self.n();
+        let psi0 = match obj.filter(|o| !o.is_none()) {
+            None => return Ok(None),
+            Some(o) if loaded => {
+                convert::array(o, "psi0", &[&[Dim::Fixed(n)], &[Dim::Fixed(n + 2)]])?.data
+            }
+            Some(o) => vector(o, "psi0", n)?,
+        };
+        check_finite("psi0", &psi0, None)?;
+        Ok(Some(psi0))
+    }
+
+    fn solve_arg(
+        &self,
+        py: Python<'_>,
+        q: &Bound<'_, PyAny>,
+        psi0: Option<&Bound<'_, PyAny>>,
+        wrench: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Equilibrium> {
+        let q = self.q_arg(q, "q")?;
+        let w = wrench_arg(wrench)?;
+        let psi0 = self.psi0_arg(psi0, w.is_some_and(|w| !w.is_zero()))?;
+        let model = self.model.clone();
+        let eq = py
+            .detach(move || solve_one(&model, &q, psi0.as_deref(), w.as_ref()))
+            .map_err(Error::from)?;
+        Ok(eq)
+    }
+
+    /// Solves every row of `q` (cold, or warm from `psi0`), in order.
+    fn solve_rows(
+        &self,
+        py: Python<'_>,
+        q: &Bound<'_, PyAny>,
+        psi0: Option<&Bound<'_, PyAny>>,
+        wrench: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Vec<Equilibrium>> {
+        let n = self.n();
+        let (q, m) = rows(q, "q", 2 * n)?;
+        let psi0 = broadcast_rows(psi0, "psi0", m, n)?;
+        if let Some(p) = &psi0 {
+            for (r, row) in p.iter().enumerate() {
+                check_finite("psi0", row, Some(r))?;
+            }
+        }
+        let w = broadcast_rows(wrench, "wrench", m, 6)?;
+        let model = self.model.clone();
+        let eqs = py.detach(move || -> Result<Vec<Equilibrium>> {
+            let mut out = Vec::with_capacity(m);
+            for r in 0..m {
+                let w = w.as_ref().map(|w| wrench_of(&w[r]));
+                let g = psi0.as_ref().map(|p| p[r].as_slice());
+                let eq = solve_one(&model, &q[r * 2 * n..(r + 1) * 2 * n], g, w.as_ref())
+                    .map_err(at_row(r))?;
+                out.push(eq);
+            }
+            Ok(out)
+        })?;
+        Ok(eqs)
+    }
+}
+
+#[pymethods]
+impl PyRobot {
+    /// Reads, parses and validates a TOML robot description file (see
+    /// `config/robots/khadem2020.toml`). `settings`: a dict of `ModelSettings` fields.
+    #[staticmethod]
+    #[pyo3(signature = (path, settings=None))]
+    fn from_toml(path: PathBuf, settings: Option<&Bound<'_, PyAny>>) -> PyResult<PyRobot> {
+        let settings = parse_settings(settings)?;
+        let config = RobotConfig::from_toml_file(&path).map_err(Error::from)?;
+        Ok(PyRobot::build(config, settings)?)
+    }
+
+    /// Parses and validates a TOML robot description given as text.
+    #[staticmethod]
+    #[pyo3(signature = (text, source_name="<string>", settings=None))]
+    fn from_toml_str(
+        text: &str,
+        source_name: &str,
+        settings: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<PyRobot> {
+        let settings = parse_settings(settings)?;
+        let config = RobotConfig::from_toml_str(text, source_name).map_err(Error::from)?;
+        Ok(PyRobot::build(config, settings)?)
+    }
+
+    /// Validates a robot description given as a dict with the fields of the TOML file
+    /// (`{"tubes": [{...}, ...], "limits": {...}}`).
+    #[staticmethod]
+    #[pyo3(signature = (d, settings=None))]
+    fn from_dict(d: &Bound<'_, PyAny>, settings: Option<&Bound<'_, PyAny>>) -> PyResult<PyRobot> {
+        let settings = parse_settings(settings)?;
+        let config: RobotConfig = depythonize(d).map_err(|e| {
+            Error::from(ModelError::Parse {
+                source_name: "<dict>".to_string(),
+                message: e.to_string(),
+            })
+        })?;
+        Ok(PyRobot::build(config, settings)?)
+    }
+
+    /// The three-tube robot of Khadem et al. (T-RO 2020), Table I, with the project's limits.
+    #[staticmethod]
+    #[pyo3(signature = (settings=None))]
+    fn khadem2020(settings: Option<&Bound<'_, PyAny>>) -> PyResult<PyRobot> {
+        let settings = parse_settings(settings)?;
+        Ok(PyRobot::build(RobotConfig::khadem2020(), settings)?)
+    }
+
+    /// A copy with other numerical settings (dict of `ModelSettings` fields; missing fields
+    /// take their defaults).
+    fn with_settings(&self, settings: &Bound<'_, PyAny>) -> PyResult<PyRobot> {
+        let settings = parse_settings(Some(settings))?;
+        Ok(PyRobot::build(self.model.robot.config().clone(), settings)?)
+    }
+
+    /// A copy with each tube's Young's and shear moduli scaled by the given factors (N each).
+    fn with_scaled_moduli(
+        &self,
+        e_scale: &Bound<'_, PyAny>,
+        g_scale: &Bound<'_, PyAny>,
+    ) -> PyResult<PyRobot> {
+        let e = vector(e_scale, "e_scale", self.n())?;
+        let g = vector(g_scale, "g_scale", self.n())?;
+        let robot = self
+            .model
+            .robot
+            .with_scaled_moduli(&e, &g)
+            .map_err(Error::from)?;
+        Ok(PyRobot {
+            model: Arc::new(Model {
+                robot,
+                settings: self.model.settings,
+            }),
+        })
+    }
+
+    /// The robot's name.
+    #[getter]
+    fn name(&self) -> &str {
+        self.model.robot.name()
+    }
+
+    /// Number of tubes N.
+    #[getter]
+    fn n_tubes(&self) -> usize {
+        self.n()
+    }
+
+    /// Number of joints 2N.
+    #[getter]
+    fn n_joints(&self) -> usize {
+        2 * self.n()
+    }
+
+    /// The validated joint limits (defaults filled in), keyed like the TOML `[limits]` table.
+    #[getter]
+    fn limits<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let l = self.model.robot.limits();
+        let d = PyDict::new(py);
+        d.set_item(
+            "min_base_m",
+            out(py, &[l.min_base.len()], l.min_base.clone())?,
+        )?;
+        d.set_item("entry_margin_m", l.entry_margin)?;
+        d.set_item("collar_gap_m", l.collar_gap)?;
+        d.set_item("tip_gap_m", l.tip_gap)?;
+        d.set_item("max_translation_rate_m_s", l.max_translation_rate)?;
+        d.set_item("max_rotation_rate_rad_s", l.max_rotation_rate)?;
+        match &l.rotation_range {
+            Some(r) => {
+                let flat = r.iter().flatten().copied().collect();
+                d.set_item("rotation_range_rad", out(py, &[r.len(), 2], flat)?)?
+            }
+            None => d.set_item("rotation_range_rad", py.None())?,
+        }
+        Ok(d)
+    }
+
+    /// The tubes, innermost first, with their derived quantities: `name`, `length_m`,
+    /// `curved_length_m`, `curvature_1_m` (2,), `bending_stiffness_n_m2`,
+    /// `torsional_stiffness_n_m2`.
+    #[getter]
+    fn tubes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyList>> {
+        let list = PyList::empty(py);
+        for t in self.model.robot.tubes() {
+            let d = PyDict::new(py);
+            d.set_item("name", &t.name)?;
+            d.set_item("length_m", t.length)?;
+            d.set_item("curved_length_m", t.curved_length)?;
+            d.set_item("curvature_1_m", out(py, &[2], t.curvature.to_vec())?)?;
+            d.set_item("bending_stiffness_n_m2", t.bending_stiffness)?;
+            d.set_item("torsional_stiffness_n_m2", t.torsional_stiffness)?;
+            list.append(d)?;
+        }
+        Ok(list)
+    }
+
+    /// The description as a dict (the fields of the TOML file); `Robot.from_dict` accepts it.
+    #[getter]
+    fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        Ok(pythonize(py, self.model.robot.config())?)
+    }
+
+    /// The numerical settings as a dict (`ModelSettings` fields).
+    #[getter]
+    fn settings<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        Ok(pythonize(py, &self.model.settings)?)
+    }
+
+    /// The description as TOML text (round-trips through `Robot.from_toml_str`).
+    fn to_toml(&self) -> String {
+        self.model.robot.config().to_toml_string()
+    }
+
+    /// Checks `q` (2N,) against the kinematic ordering of the tubes; raises
+    /// `InvalidJointError` naming the violated inequality.
+    fn check_joints(&self, q: &Bound<'_, PyAny>) -> PyResult<()> {
+        let q = self.q_arg(q, "q")?;
+        self.model.robot.check_joints(&q).map_err(Error::from)?;
+        Ok(())
+    }
+
+    /// `m` joint vectors (m, 2N) drawn uniformly within the joint limits (rotations in
+    /// [-pi, pi)), reproducibly from `seed` (ChaCha8, as the Rust reference data).
+    #[pyo3(signature = (m, seed=0))]
+    fn sample_joints<'py>(
+        &self,
+        py: Python<'py>,
+        m: usize,
+        seed: u64,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let nj = 2 * self.n();
+        let model = self.model.clone();
+        let data = py.detach(move || {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let mut data = Vec::with_capacity(m * nj);
+            for _ in 0..m {
+                let q = random_valid_q(&model.robot, || rng.random::<f64>())?;
+                data.extend_from_slice(&q[..nj]);
+            }
+            Some(data)
+        });
+        match data {
+            Some(d) => out(py, &[m, nj], d),
+            None => Err(PyRuntimeError::new_err(
+                "sample_joints: the joint limits leave no room for a configuration",
+            )),
+        }
+    }
+
+    /// Solves the boundary value problem at `q` (2N,): cold (continuation from the aligned
+    /// configuration) or warm from `psi0` (N,), with an optional tip `wrench` (6,). An
+    /// unconverged solve is a value (`converged` False), not an error.
+    #[pyo3(signature = (q, psi0=None, wrench=None))]
+    fn solve(
+        &self,
+        py: Python<'_>,
+        q: &Bound<'_, PyAny>,
+        psi0: Option<&Bound<'_, PyAny>>,
+        wrench: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Solution> {
+        let eq = self.solve_arg(py, q, psi0, wrench)?;
+        Ok(Solution::new(self.model.clone(), eq))
+    }
+
+    /// The load-free initial value problem for joints `q` (2N,) and base torsions `psi` (N,):
+    /// tip pose, distal residuals and energy.
+    fn solve_ivp(
+        &self,
+        py: Python<'_>,
+        q: &Bound<'_, PyAny>,
+        psi: &Bound<'_, PyAny>,
+    ) -> PyResult<IvpResult> {
+        let q = self.q_arg(q, "q")?;
+        let psi = vector(psi, "psi", self.n())?;
+        let model = self.model.clone();
+        let sol = py
+            .detach(move || ivp(&model.robot, &model.settings, &q, &psi))
+            .map_err(Error::from)?;
+        Ok(IvpResult::new(sol, None))
+    }
+
+    /// As `solve_ivp`, with the exact derivatives of tip and residuals with respect to
+    /// `[beta, theta, psi]` (`dtip` (3, 3N), `dresidual` (N, 3N)).
+    fn ivp_derivatives(
+        &self,
+        py: Python<'_>,
+        q: &Bound<'_, PyAny>,
+        psi: &Bound<'_, PyAny>,
+    ) -> PyResult<IvpResult> {
+        let n = self.n();
+        let q = self.q_arg(q, "q")?;
+        let psi = vector(psi, "psi", n)?;
+        let model = self.model.clone();
+        let d = py.detach(move || {
+            let mut d = ctr_model::IvpDerivatives::default();
+            ivp_derivatives(&model.robot, &model.settings, &q, &psi, &mut d).map(|()| d)
+        });
+        let d = d.map_err(Error::from)?;
+        let dtip = convert::block(&d.dtip, 3, 3 * n);
+        let dres = convert::block(&d.dresidual, n, 3 * n);
+        Ok(IvpResult::new(d.value, Some((dtip, dres))))
+    }
+
+    /// Samples the load-free backbone of `(q, psi)` at most `step` metres apart (and at every
+    /// segment boundary): positions, frames, torsions and twists along s.
+    fn backbone(
+        &self,
+        py: Python<'_>,
+        q: &Bound<'_, PyAny>,
+        psi: &Bound<'_, PyAny>,
+        step: f64,
+    ) -> PyResult<Backbone> {
+        let q = self.q_arg(q, "q")?;
+        let psi = vector(psi, "psi", self.n())?;
+        Backbone::compute(py, self.model.clone(), q, psi, step)
+    }
+
+    /// The tip Jacobian d(tip)/dq (3, 2N) at the solution for `q` (see `solve`); raises
+    /// `ConvergenceError` when the solve does not converge.
+    #[pyo3(signature = (q, psi0=None, wrench=None))]
+    fn jacobian<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        psi0: Option<&Bound<'py, PyAny>>,
+        wrench: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let eq = self.solve_arg(py, q, psi0, wrench)?;
+        let model = self.model.clone();
+        let j = py.detach(move || jacobian_of(&model, &eq, None))?;
+        out(py, &[3, 2 * self.n()], j)
+    }
+
+    /// The compliance d(tip)/d(tip force) (3, 3) in m/N at the solution for `q`; raises
+    /// `ConvergenceError` when the solve does not converge.
+    #[pyo3(signature = (q, psi0=None, wrench=None))]
+    fn compliance<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        psi0: Option<&Bound<'py, PyAny>>,
+        wrench: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let eq = self.solve_arg(py, q, psi0, wrench)?;
+        let model = self.model.clone();
+        let c = py.detach(move || compliance_of(&model, &eq, None))?;
+        out(py, &[3, 3], c)
+    }
+
+    /// Every equilibrium found at `q` from the cold solve and `n_starts` further initial
+    /// guesses spread over `[-psi_range, psi_range]^N` (1/m), without duplicates, sorted by
+    /// energy; each with its stability.
+    #[pyo3(signature = (q, wrench=None, n_starts=16, psi_range=5.0))]
+    fn equilibria(
+        &self,
+        py: Python<'_>,
+        q: &Bound<'_, PyAny>,
+        wrench: Option<&Bound<'_, PyAny>>,
+        n_starts: usize,
+        psi_range: f64,
+    ) -> PyResult<Vec<Solution>> {
+        if !(psi_range.is_finite() && psi_range > 0.0) {
+            return Err(PyValueError::new_err(format!(
+                "`psi_range`: expected a finite value > 0 (1/m), got {psi_range}"
+            )));
+        }
+        if n_starts > MAX_STARTS {
+            return Err(PyValueError::new_err(format!(
+                "`n_starts`: expected at most {MAX_STARTS}, got {n_starts}"
+            )));
+        }
+        let q = self.q_arg(q, "q")?;
+        let w = wrench_arg(wrench)?;
+        let model = self.model.clone();
+        let all = py
+            .detach(move || {
+                equilibria(
+                    &model.robot,
+                    &model.settings,
+                    &q,
+                    w.as_ref(),
+                    n_starts,
+                    psi_range,
+                )
+            })
+            .map_err(Error::from)?;
+        Ok(all
+            .into_iter()
+            .map(|eq| Solution::new(self.model.clone(), eq))
+            .collect())
+    }
+
+    /// Branch following along the joint path `q_path` (M, 2N), as the robot moves: row 0 is
+    /// solved cold (or followed from `start`, a solution of this robot), every further row by
+    /// continuation from the previous solution (a cold solve after an unconverged row). Snaps
+    /// (the branch ends at a fold) are reported per row (`snapped`, `snap_indices`).
+    /// `wrench`: (6,) for every row or (M, 6).
+    #[pyo3(signature = (q_path, wrench=None, start=None))]
+    fn follow(
+        &self,
+        py: Python<'_>,
+        q_path: &Bound<'_, PyAny>,
+        wrench: Option<&Bound<'_, PyAny>>,
+        start: Option<&Bound<'_, Solution>>,
+    ) -> PyResult<SolutionBatch> {
+        let n = self.n();
+        let (q, m) = rows(q_path, "q_path", 2 * n)?;
+        let w = broadcast_rows(wrench, "wrench", m, 6)?;
+        let start = match start {
+            None => None,
+            Some(s) => {
+                let s = s.get();
+                if !s.model.same_robot(&self.model) {
+                    return Err(PyValueError::new_err(
+                        "`start`: a solution of another robot",
+                    ));
+                }
+                Some(s.eq)
+            }
+        };
+        let model = self.model.clone();
+        let eqs = py.detach(move || -> Result<Vec<Equilibrium>> {
+            let (robot, settings) = (&model.robot, &model.settings);
+            let mut prev = start;
+            let mut out = Vec::with_capacity(m);
+            for r in 0..m {
+                let qr = &q[r * 2 * n..(r + 1) * 2 * n];
+                let wr = w.as_ref().map(|w| wrench_of(&w[r]));
+                let eq = match &prev {
+                    Some(p) if p.status.is_solution() => {
+                        follow(robot, settings, p, qr, wr.as_ref())
+                    }
+                    _ => solve(robot, settings, qr, wr.as_ref()),
+                }
+                .map_err(at_row(r))?;
+                out.push(eq);
+                prev = Some(eq);
+            }
+            Ok(out)
+        })?;
+        Ok(SolutionBatch::new(self.model.clone(), eqs))
+    }
+
+    /// `solve` for every row of `q` (M, 2N), independently; `psi0` (N,) or (M, N), `wrench`
+    /// (6,) or (M, 6). Equals the loop over `solve`; runs without the GIL.
+    #[pyo3(signature = (q, psi0=None, wrench=None))]
+    fn solve_batch(
+        &self,
+        py: Python<'_>,
+        q: &Bound<'_, PyAny>,
+        psi0: Option<&Bound<'_, PyAny>>,
+        wrench: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<SolutionBatch> {
+        let eqs = self.solve_rows(py, q, psi0, wrench)?;
+        Ok(SolutionBatch::new(self.model.clone(), eqs))
+    }
+
+    /// `solve_ivp` for every row of `q` (M, 2N) and `psi` (M, N).
+    fn solve_ivp_batch(
+        &self,
+        py: Python<'_>,
+        q: &Bound<'_, PyAny>,
+        psi: &Bound<'_, PyAny>,
+    ) -> PyResult<IvpBatch> {
+        let n = self.n();
+        let (q, m) = rows(q, "q", 2 * n)?;
+        let psi = convert::array(psi, "psi", &[&[Dim::Fixed(m), Dim::Fixed(n)]])?.data;
+        let model = self.model.clone();
+        let sols = py.detach(move || -> Result<Vec<ctr_model::IvpSolution>> {
+            (0..m)
+                .map(|r| {
+                    ivp(
+                        &model.robot,
+                        &model.settings,
+                        &q[r * 2 * n..(r + 1) * 2 * n],
+                        &psi[r * n..(r + 1) * n],
+                    )
+                    .map_err(at_row(r))
+                })
+                .collect()
+        })?;
+        Ok(IvpBatch::new(n, sols))
+    }
+
+    /// `jacobian` for every row of `q` (M, 2N): (M, 3, 2N).
+    #[pyo3(signature = (q, wrench=None))]
+    fn jacobian_batch<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        wrench: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let eqs = self.solve_rows(py, q, None, wrench)?;
+        let m = eqs.len();
+        let model = self.model.clone();
+        let data = py.detach(move || -> Result<Vec<f64>> {
+            let mut data = Vec::new();
+            for (r, eq) in eqs.iter().enumerate() {
+                data.extend(jacobian_of(&model, eq, Some(r))?);
+            }
+            Ok(data)
+        })?;
+        out(py, &[m, 3, 2 * self.n()], data)
+    }
+
+    /// `compliance` for every row of `q` (M, 2N): (M, 3, 3) in m/N.
+    #[pyo3(signature = (q, wrench=None))]
+    fn compliance_batch<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        wrench: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let eqs = self.solve_rows(py, q, None, wrench)?;
+        let m = eqs.len();
+        let model = self.model.clone();
+        let data = py.detach(move || -> Result<Vec<f64>> {
+            let mut data = Vec::new();
+            for (r, eq) in eqs.iter().enumerate() {
+                data.extend(compliance_of(&model, eq, Some(r))?);
+            }
+            Ok(data)
+        })?;
+        out(py, &[m, 3, 3], data)
+    }
+
+    fn __eq__(&self, other: &Bound<'_, PyAny>) -> bool {
+        match other.cast::<PyRobot>() {
+            Ok(o) => {
+                let o = &o.get().model;
+                self.model.same_robot(o) && self.model.settings == o.settings
+            }
+            Err(_) => false,
+        }
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Robot(name={:?}, n_tubes={})",
+            self.model.robot.name(),
+            self.n()
+        )
+    }
+
+    /// Pickles as its TOML text and settings (for process pools and Dask workers).
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyTuple>> {
+        let py = slf.py();
+        let me = slf.get();
+        let ctor = py.get_type::<PyRobot>().getattr("from_toml_str")?;
+        let args = PyTuple::new(
+            py,
+            [
+                me.to_toml().into_pyobject(py)?.into_any(),
+                "<pickle>".into_pyobject(py)?.into_any(),
+                me.settings(py)?,
+            ],
+        )?;
+        PyTuple::new(py, [ctor, args.into_any()])
+    }
+
+    fn __hash__(&self) -> u64 {
+        use std::hash::{Hash, Hasher};
+        let mut h = std::collections::hash_map::DefaultHasher::new();
+        self.to_toml().hash(&mut h);
+        format!("{:?}", self.model.settings).hash(&mut h);
+        h.finish()
+    }
+}

@@ -1,0 +1,280 @@
+"""Every error path: Rust errors arrive as `ctr.CtrError` subclasses with the Rust message
+and data; wrong shapes and dtypes as ValueError/TypeError naming the argument and the shape.
+No input makes the Rust side panic (a PanicException derives from BaseException, so it would
+escape every `pytest.raises(Exception subclass)` below and fail the test)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import ctr
+from conftest import ROBOT_TOML
+
+GOOD_TUBE = {"inner_radius_m": 0.3e-3, "outer_radius_m": 0.5e-3, "straight_length_m": 0.2,
+             "curved_length_m": 0.05, "curvature_x_1_m": 10.0, "youngs_modulus_pa": 50e9,
+             "shear_modulus_pa": 20e9}
+
+
+def test_hierarchy() -> None:
+    for cls in (ctr.ConfigError, ctr.InvalidJointError, ctr.NotFiniteError, ctr.DimensionError,
+                ctr.ConvergenceError):
+        assert issubclass(cls, ctr.CtrError)
+    for cls in (ctr.InvalidJointError, ctr.NotFiniteError, ctr.DimensionError):
+        assert issubclass(cls, ValueError)
+    assert issubclass(ctr.ConvergenceError, RuntimeError)
+    assert not issubclass(ctr.ConfigError, ValueError)
+
+
+# ---- descriptions and settings -------------------------------------------------------------
+
+def test_missing_file(tmp_path: Path) -> None:
+    path = tmp_path / "nope.toml"
+    with pytest.raises(ctr.ConfigError, match="cannot read robot description") as e:
+        ctr.Robot.from_toml(path)
+    assert e.value.source == str(path)
+
+
+def test_toml_syntax_error_names_the_line(tmp_path: Path) -> None:
+    text = ROBOT_TOML.read_text().replace("curved_length_m = 0.113", "curved_length_m = = 0.113")
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    line = text.splitlines().index("curved_length_m = = 0.113") + 1
+    with pytest.raises(ctr.ConfigError, match=f"line {line}") as e:
+        ctr.Robot.from_toml(path)
+    assert str(path) in str(e.value)
+
+
+def test_unknown_field_in_toml_and_dict() -> None:
+    text = ROBOT_TOML.read_text().replace("tip_gap_m = 0.001", "tip_gap_mm = 1")
+    with pytest.raises(ctr.ConfigError, match="tip_gap_mm"):
+        ctr.Robot.from_toml_str(text)
+    with pytest.raises(ctr.ConfigError, match="colour"):
+        ctr.Robot.from_dict({"tubes": [dict(GOOD_TUBE, colour="red")]})
+
+
+def test_dict_with_wrong_types() -> None:
+    with pytest.raises(ctr.ConfigError, match="<dict>"):
+        ctr.Robot.from_dict({"tubes": [dict(GOOD_TUBE, outer_radius_m="thick")]})
+    with pytest.raises(ctr.ConfigError, match="tubes"):
+        ctr.Robot.from_dict({"name": "no tubes"})
+    with pytest.raises(ctr.ConfigError):
+        ctr.Robot.from_dict([1, 2, 3])  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("count", [0, 7])
+def test_tube_count(count: int) -> None:
+    tubes = []
+    r = 0.1e-3
+    for _ in range(count):
+        tubes.append(dict(GOOD_TUBE, inner_radius_m=r, outer_radius_m=r + 0.1e-3))
+        r += 0.2e-3
+    with pytest.raises(ctr.ConfigError, match=f"1 to 6 tubes, this description has {count}") as e:
+        ctr.Robot.from_dict({"tubes": tubes})
+    assert e.value.field == "tubes"
+
+
+def test_invalid_tube_names_tube_field_and_value() -> None:
+    bad = dict(GOOD_TUBE, outer_radius_m=0.2e-3)
+    with pytest.raises(ctr.ConfigError, match="outer_radius_m") as e:
+        ctr.Robot.from_dict({"tubes": [GOOD_TUBE, dict(bad, name="second")]})
+    assert e.value.tube == 2 and e.value.field == "outer_radius_m"
+    assert e.value.value == pytest.approx(0.2e-3)
+    assert "second" in str(e.value)
+    with pytest.raises(ctr.ConfigError, match="must nest"):
+        ctr.Robot.from_dict({"tubes": [GOOD_TUBE, GOOD_TUBE]})
+    with pytest.raises(ctr.ConfigError, match="must be finite"):
+        ctr.Robot.from_dict({"tubes": [dict(GOOD_TUBE, youngs_modulus_pa=math.inf)]})
+
+
+def test_invalid_limits() -> None:
+    with pytest.raises(ctr.ConfigError, match="one entry per tube") as e:
+        ctr.Robot.from_dict({"tubes": [GOOD_TUBE], "limits": {"min_base_m": [-0.1, -0.1]}})
+    assert e.value.field == "min_base_m"
+    with pytest.raises(ctr.ConfigError, match="collar_gap_m"):
+        ctr.Robot.from_dict({"tubes": [GOOD_TUBE], "limits": {"collar_gap_m": -1.0}})
+
+
+def test_invalid_settings(robot: ctr.Robot) -> None:
+    with pytest.raises(ctr.ConfigError, match="bvp_tolerance") as e:
+        robot.with_settings({"bvp_tolerance": 1.0})
+    assert e.value.field == "bvp_tolerance" and e.value.value == 1.0
+    with pytest.raises(ctr.ConfigError, match="max_step"):
+        ctr.Robot.khadem2020(settings={"max_step": 0.1})
+    with pytest.raises(ctr.ConfigError, match="settings"):
+        ctr.Robot.from_toml(ROBOT_TOML, settings={"extrapolation_columns": -2})
+    with pytest.raises(ctr.ConfigError):
+        ctr.Robot.khadem2020(settings=3)  # type: ignore[arg-type]
+
+
+# ---- joints and values -----------------------------------------------------------------------
+
+def test_invalid_joint_names_the_inequality(robot: ctr.Robot) -> None:
+    q = [-0.2, -0.25, -0.1, 0, 0, 0]
+    with pytest.raises(ctr.InvalidJointError, match=r"beta_1 <= beta_2") as e:
+        robot.solve(q)
+    assert e.value.constraint == "beta_1 <= beta_2"
+    assert e.value.violation == pytest.approx(0.05)
+    assert e.value.row is None
+    with pytest.raises(ValueError):
+        robot.jacobian(q)
+    with pytest.raises(ctr.InvalidJointError, match="beta_3 <= 0"):
+        robot.check_joints([-0.1, -0.05, 0.01, 0, 0, 0])
+    with pytest.raises(ctr.InvalidJointError, match="outermost tube must pass the entry"):
+        robot.solve_ivp([-0.45, -0.4, -0.35, 0, 0, 0], [0, 0, 0])
+    robot.check_joints([-0.25, -0.2, -0.1, 0, 0, 0])
+
+
+def test_not_finite_names_argument_and_index(robot: ctr.Robot, q0: np.ndarray) -> None:
+    q = q0.copy()
+    q[4] = math.nan
+    with pytest.raises(ctr.NotFiniteError, match=r"`q\[4\]` is not finite") as e:
+        robot.solve(q)
+    assert e.value.argument == "q" and e.value.index == 4
+    with pytest.raises(ctr.NotFiniteError, match="wrench"):
+        robot.solve(q0, wrench=[0, 0, math.inf, 0, 0, 0])
+    with pytest.raises(ctr.NotFiniteError, match="psi"):
+        robot.solve_ivp(q0, [0, math.nan, 0])
+    with pytest.raises(ctr.NotFiniteError, match=r"`psi0\[1\]`") as e:
+        robot.solve(q0, psi0=[0, math.nan, 0])
+    assert e.value.argument == "psi0"
+
+
+def test_batch_errors_name_the_row(robot: ctr.Robot) -> None:
+    q = robot.sample_joints(6, seed=3)
+    q[3, :3] = [-0.1, -0.2, -0.3]
+    with pytest.raises(ctr.InvalidJointError, match=r"^row 3: invalid joint configuration") as e:
+        robot.solve_batch(q)
+    assert e.value.row == 3
+    q[3] = robot.sample_joints(1, seed=4)[0]
+    q[5, 5] = math.nan
+    for call in (robot.solve_batch, robot.jacobian_batch, robot.compliance_batch, robot.follow):
+        with pytest.raises(ctr.NotFiniteError, match="^row 5:") as e:
+            call(q)
+        assert e.value.row == 5
+
+
+def test_convergence_error(robot: ctr.Robot, q0: np.ndarray) -> None:
+    # a tolerance below rounding: the solver reports not converged, as a value
+    hopeless = robot.with_settings({"bvp_tolerance": 1e-300, "max_newton_iterations": 3})
+    sol = hopeless.solve(q0)
+    assert not sol.converged and sol.status == "not_converged"
+    with pytest.raises(ctr.ConvergenceError, match="did not converge"):
+        sol.jacobian()
+    with pytest.raises(ctr.ConvergenceError):
+        sol.compliance()
+    with pytest.raises(ctr.ConvergenceError):
+        hopeless.jacobian(q0)
+    with pytest.raises(ctr.ConvergenceError, match="^row 0:") as e:
+        hopeless.compliance_batch(np.tile(q0, (2, 1)))
+    assert e.value.row == 0
+    batch = hopeless.solve_batch(np.tile(q0, (2, 1)))
+    assert not batch.converged.any()
+
+
+# ---- shapes and dtypes -----------------------------------------------------------------------
+
+@pytest.mark.parametrize("q, err, msg", [
+    ([0.0] * 5, ValueError, r"`q`: expected a float64 array of shape \(6,\), got shape \(5,\)"),
+    (np.zeros((1, 6)), ValueError, r"shape \(6,\), got shape \(1, 6\)"),
+    (np.float64(1.0), ValueError, r"got shape \(\)"),
+    ("abcdef", TypeError, r"`q`: expected a float64 array of shape \(6,\), got dtype"),
+    (None, TypeError, "got None"),
+    (np.zeros(6, dtype=complex), TypeError, "complex128"),
+    (np.zeros(6, dtype=bool), TypeError, "bool"),
+    ([object()] * 6, TypeError, "object"),
+    ([[1.0, 2.0], [3.0]], ValueError, "`q`"),
+])
+def test_wrong_q(robot: ctr.Robot, q: object, err: type, msg: str) -> None:
+    with pytest.raises(err, match=msg):
+        robot.solve(q)  # type: ignore[arg-type]
+
+
+def test_wrong_shapes_of_other_arguments(robot: ctr.Robot, q0: np.ndarray) -> None:
+    with pytest.raises(ValueError, match=r"`psi`: expected a float64 array of shape \(3,\)"):
+        robot.solve_ivp(q0, [0.0, 0.0])
+    with pytest.raises(ValueError, match=r"`psi0`: .* shape \(3,\)"):
+        robot.solve(q0, psi0=[0.0] * 5)
+    with pytest.raises(ValueError, match=r"`psi0`: .* shape \(3,\) or \(5,\)"):
+        robot.solve(q0, psi0=[0.0] * 4, wrench=[0.01, 0, 0, 0, 0, 0])
+    with pytest.raises(ValueError, match=r"`wrench`: .* shape \(6,\), got shape \(3,\)"):
+        robot.solve(q0, wrench=[0.01, 0, 0])
+    with pytest.raises(ValueError, match=r"`q`: .* shape \(M, 6\), got shape \(6,\)"):
+        robot.solve_batch(q0)
+    with pytest.raises(ValueError, match=r"`q_path`: .* shape \(M, 6\)"):
+        robot.follow(np.zeros((4, 5)))
+    with pytest.raises(ValueError, match=r"`wrench`: .* shape \(6,\) or \(2, 6\), got shape \(3, 6\)"):
+        robot.solve_batch(np.tile(q0, (2, 1)), wrench=np.zeros((3, 6)))
+    with pytest.raises(ValueError, match=r"`psi`: .* shape \(2, 3\)"):
+        robot.solve_ivp_batch(np.tile(q0, (2, 1)), np.zeros((3, 3)))
+    with pytest.raises(ValueError, match=r"`e_scale`: .* shape \(3,\)"):
+        robot.with_scaled_moduli([1.0, 1.0], [1.0, 1.0, 1.0])
+    with pytest.raises(ctr.ConfigError, match="youngs_modulus_pa"):
+        robot.with_scaled_moduli([1.0, -1.0, 1.0], [1.0, 1.0, 1.0])
+    with pytest.raises(TypeError):
+        robot.solve_batch([["a"] * 6])
+
+
+def test_backbone_step(robot: ctr.Robot, q0: np.ndarray) -> None:
+    sol = robot.solve(q0)
+    for step in (0.0, -1e-3, math.nan, math.inf):
+        with pytest.raises(ValueError, match="`step`: expected a finite length > 0"):
+            sol.backbone(step)
+    with pytest.raises(ValueError, match="more than 1000000"):
+        sol.frames(1e-12)
+    with pytest.raises(ValueError, match="`step`"):
+        robot.backbone(q0, sol.psi, 0.0)
+    with pytest.raises(ctr.InvalidJointError):
+        robot.backbone([-0.1, -0.2, -0.3, 0, 0, 0], sol.psi, 1e-3)
+    loaded = robot.solve(q0, wrench=[0.01, 0, 0, 0, 0, 0])
+    with pytest.raises(NotImplementedError, match="loaded"):
+        loaded.backbone()
+
+
+def test_other_argument_checks(robot: ctr.Robot, q0: np.ndarray) -> None:
+    with pytest.raises(ValueError, match="psi_range"):
+        robot.equilibria(q0, psi_range=-1.0)
+    with pytest.raises(ValueError, match="n_starts"):
+        robot.equilibria(q0, n_starts=10**9)
+    with pytest.raises(OverflowError):
+        robot.sample_joints(-1)
+    batch = robot.solve_batch(np.tile(q0, (2, 1)))
+    with pytest.raises(IndexError, match="out of range"):
+        batch[2]
+    assert batch[-1].tip[0] == batch[1].tip[0]
+    other = ctr.Robot.from_dict({"tubes": [GOOD_TUBE]})
+    with pytest.raises(ValueError, match="`start`: a solution of another robot"):
+        robot.follow(np.tile(q0, (2, 1)), start=other.solve([-0.05, 0.0]))
+    with pytest.raises(ValueError, match="not the pickled state"):
+        ctr._ctr._solution_from_state(robot, "converged", "warm", [0.0] * 3)
+    with pytest.raises(ValueError, match="not the pickled state"):
+        ctr._ctr._solution_from_state(robot, "sideways", "warm", [0.0] * 38)
+
+
+def test_no_panic_on_wild_inputs(robot: ctr.Robot) -> None:
+    """Seeded junk (huge, tiny, negative, out-of-order values): invalid joints raise CtrError,
+    finite wrenches and initial guesses at valid joints give a solution value (converged or
+    not); nothing panics."""
+    rng = np.random.default_rng(11)
+    scales = [1e-300, 1e-3, 1.0, 1e3, 1e300]
+    valid = np.array([-0.25, -0.2, -0.1, 0.3, -0.5, 1.0])
+    errors = 0
+    for _ in range(40):
+        q = rng.standard_normal(6) * rng.choice(scales)
+        psi = rng.standard_normal(3) * rng.choice(scales)
+        try:
+            robot.solve(q)
+        except ctr.CtrError:
+            errors += 1
+        try:
+            robot.solve_ivp(q, psi)
+        except ctr.CtrError:
+            pass
+        w = rng.standard_normal(6) * rng.choice(scales[:3])
+        assert isinstance(robot.solve(valid, wrench=w).converged, bool)
+        assert isinstance(robot.solve(valid, psi0=psi).converged, bool)
+        assert isinstance(robot.solve_ivp(valid, psi).energy, float)
+    assert errors > 0

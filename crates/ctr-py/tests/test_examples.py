@@ -1,0 +1,41 @@
+"""The example scripts under examples/ run and produce what they promise."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import ctr
+from conftest import REPO
+
+pytest.importorskip("matplotlib")
+
+
+def test_workspace_map_example(tmp_path: Path, robot: ctr.Robot) -> None:
+    script = REPO / "examples" / "workspace_map.py"
+    res = subprocess.run([sys.executable, str(script), "--samples", "120", "--grid", "9",
+                          "--output", str(tmp_path)], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    summary = json.loads(res.stdout.strip().splitlines()[-1])
+    assert summary["samples"] == 120 and summary["converged"] == 120
+    for name in ("workspace.png", "stability_map.png", "shapes.png"):
+        assert (tmp_path / name).stat().st_size > 5000, name
+    data = np.load(tmp_path / "workspace_map.npz")
+    assert data["stability_map"].shape == (9, 9)
+    # the saved results are the module's: recompute a few
+    q = data["q"]
+    np.testing.assert_array_equal(q, robot.sample_joints(120, seed=2020))
+    for i in (0, 57, 119):
+        sol = robot.solve(q[i])
+        np.testing.assert_array_equal(data["tips"][i], sol.tip)
+        assert data["stability"][i] == sol.stability
+    betas = data["betas"]
+    angles = data["angles"]
+    row = robot.follow(np.array([[*betas, 0.0, angles[4], t] for t in angles]))
+    np.testing.assert_array_equal(data["stability_map"][4], row.stability)
+    assert summary["min_stability"] == pytest.approx(float(data["stability"].min()))

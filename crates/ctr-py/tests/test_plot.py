@@ -1,0 +1,76 @@
+"""`ctr.plot`: robot shapes in 3-D (matplotlib, Agg backend)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import ctr
+
+matplotlib = pytest.importorskip("matplotlib")
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+import ctr.plot  # noqa: E402
+
+
+def test_plot_robot_draws_each_tube_along_the_backbone(robot: ctr.Robot, q0: np.ndarray,
+                                                       tmp_path: Path) -> None:
+    sol = robot.solve(q0)
+    ax = ctr.plot.plot_robot(sol, step=1e-3, frame=True)
+    lines = ax.get_lines()
+    tube_lines = [ln for ln in lines if ln.get_label().startswith("tube")]
+    assert [ln.get_label() for ln in tube_lines] == [
+        "tube 1 (inner)", "tube 2 (middle)", "tube 3 (outer)"]
+    # the three parts together are the backbone, joined end to start
+    bb = sol.backbone(1e-3)
+    parts = [np.array(ln.get_data_3d()).T for ln in tube_lines]
+    np.testing.assert_allclose(parts[2][0], bb[0], atol=1e-15)      # outer tube from the entry
+    np.testing.assert_allclose(parts[0][-1], sol.tip, atol=1e-15)   # inner tube to the tip
+    for a, b in zip(parts[::-1][:-1], parts[::-1][1:]):
+        np.testing.assert_allclose(a[-1], b[0], atol=1e-15)
+    assert sum(len(p) for p in parts) == len(bb) + 2
+    # the outer tube's part ends where tube 3 ends (beta_3 + L_3 along s)
+    s = sol.frames(1e-3).s
+    end3 = q0[2] + robot.tubes[2]["length_m"]
+    assert len(parts[2]) == int(np.sum(s <= end3 + 1e-12))
+    # widths grow with the radius; the tip frame is three more lines
+    widths = [ln.get_linewidth() for ln in tube_lines]
+    assert widths[0] < widths[1] < widths[2]
+    assert len(lines) == 6
+    path = tmp_path / "robot.png"
+    ax.figure.savefig(path)
+    assert path.stat().st_size > 1000
+    plt.close("all")
+
+
+def test_plot_robot_from_robot_and_q_and_errors(robot: ctr.Robot, q0: np.ndarray) -> None:
+    fig = plt.figure()
+    ax = fig.add_subplot(projection="3d")
+    assert ctr.plot.plot_robot(robot, q0, ax=ax) is ax
+    with pytest.raises(TypeError, match="`q`"):
+        ctr.plot.plot_robot(robot)
+    with pytest.raises(TypeError, match="`solution`"):
+        ctr.plot.plot_robot("robot")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="3-D axes"):
+        ctr.plot.plot_robot(robot, q0, ax=plt.figure().add_subplot())  # type: ignore[arg-type]
+    with pytest.raises(NotImplementedError):
+        ctr.plot.plot_robot(robot.solve(q0, wrench=[0.01, 0, 0, 0, 0, 0]))
+    plt.close("all")
+
+
+def test_plot_robots_and_tips(robot: ctr.Robot) -> None:
+    q = robot.sample_joints(5, seed=1)
+    batch = robot.solve_batch(q)
+    ax = ctr.plot.plot_robots(list(batch))
+    assert len(ax.get_lines()) == 5
+    ax = ctr.plot.plot_tips(batch.tip, batch.stability, label="stability")
+    offsets = ax.collections[0]._offsets3d  # type: ignore[attr-defined]
+    np.testing.assert_allclose(np.array(offsets).T, batch.tip)
+    with pytest.raises(ValueError, match="`tips`"):
+        ctr.plot.plot_tips(np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="`values`"):
+        ctr.plot.plot_tips(batch.tip, np.zeros(4))
+    plt.close("all")

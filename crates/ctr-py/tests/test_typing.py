@@ -1,0 +1,102 @@
+"""The hand-written stubs: checked by mypy (strict) on typed code that uses every public name,
+and compared with the native module (every class, member and parameter name)."""
+
+from __future__ import annotations
+
+import ast
+import inspect
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import ctr
+from ctr import _ctr
+
+HERE = Path(__file__).resolve().parent
+PACKAGE = HERE.parent / "python" / "ctr"
+STUB = PACKAGE / "_ctr.pyi"
+
+
+def mypy_env() -> dict[str, str]:
+    """mypy reads the package from this repository's python/ folder (the files the wheel
+    ships), ahead of an installed copy."""
+    return dict(os.environ, MYPYPATH=str(PACKAGE.parent))
+
+
+def stub_classes() -> dict[str, dict[str, list[str] | None]]:
+    """Class -> member -> parameter names (None for properties) of the stub."""
+    tree = ast.parse(STUB.read_text())
+    classes: dict[str, dict[str, list[str] | None]] = {}
+    for node in tree.body:
+        if isinstance(node, ast.ClassDef):
+            members: dict[str, list[str] | None] = {}
+            for item in node.body:
+                if isinstance(item, ast.FunctionDef):
+                    is_prop = any(isinstance(d, ast.Name) and d.id == "property"
+                                  for d in item.decorator_list)
+                    args = [a.arg for a in item.args.args + item.args.kwonlyargs]
+                    members[item.name] = None if is_prop else [a for a in args if a != "self"]
+            classes[node.name] = members
+    return classes
+
+
+def test_stub_lists_exactly_the_native_classes_and_members() -> None:
+    stubs = stub_classes()
+    native = {name for name, obj in vars(_ctr).items() if isinstance(obj, type)}
+    assert set(stubs) == native
+    for cls_name, members in stubs.items():
+        cls = getattr(_ctr, cls_name)
+        public = {m for m in dir(cls) if not m.startswith("_")}
+        stub_public = {m for m in members if not m.startswith("_")}
+        assert stub_public == public, cls_name
+        for m, params in members.items():
+            if params is None:
+                assert isinstance(inspect.getattr_static(cls, m), property) or hasattr(cls, m)
+                continue
+            if m.startswith("__"):
+                continue
+            sig = inspect.signature(getattr(cls, m))
+            names = [p for p in sig.parameters if p not in ("self", "cls", "$self", "$cls")]
+            assert names == params, f"{cls_name}.{m}: runtime {names}, stub {params}"
+            for p in sig.parameters.values():
+                if p.name in ("self", "cls"):
+                    continue
+    tree = ast.parse(STUB.read_text())
+    functions = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
+    assert functions == {n for n, o in vars(_ctr).items()
+                         if callable(o) and not isinstance(o, type)}
+
+
+def test_package_exports_match_all() -> None:
+    assert sorted(ctr.__all__) == sorted(n for n in ctr.__all__ if hasattr(ctr, n))
+    assert (PACKAGE / "py.typed").is_file()
+    installed = Path(ctr.__file__).parent
+    assert (installed / "py.typed").is_file() and (installed / "_ctr.pyi").is_file()
+
+
+def test_mypy_strict_on_the_package_and_a_typed_user() -> None:
+    pytest.importorskip("mypy")
+    cmd = [sys.executable, "-m", "mypy", "--strict", "--no-incremental",
+           "--cache-dir", os.devnull, "--python-version", f"{sys.version_info.major}.{sys.version_info.minor}",
+           str(HERE / "typing" / "usage.py")]
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=HERE, env=mypy_env())
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_mypy_catches_a_wrong_use(tmp_path: Path) -> None:
+    """The check can fail: a misuse against the stubs is reported."""
+    pytest.importorskip("mypy")
+    bad = tmp_path / "bad.py"
+    bad.write_text("import ctr\n"
+                   "r = ctr.Robot.khadem2020()\n"
+                   "x: str = r.solve([0.0] * 6).residual\n"
+                   "r.solve([0.0] * 6, psi=None)\n")
+    cmd = [sys.executable, "-m", "mypy", "--strict", "--no-incremental",
+           "--cache-dir", os.devnull, str(bad)]
+    res = subprocess.run(cmd, capture_output=True, text=True, env=mypy_env())
+    assert res.returncode == 1
+    assert 'Incompatible types in assignment (expression has type "float"' in res.stdout
+    assert 'Unexpected keyword argument "psi"' in res.stdout

@@ -1,0 +1,113 @@
+"""Typed use of every public name of `ctr`, checked by mypy --strict in test_typing.py.
+Each annotation states what the stub promises; a wrong stub makes mypy fail."""
+
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any, Dict, List, Optional
+
+import numpy as np
+from numpy.typing import NDArray
+
+import ctr
+import ctr.plot
+
+F64 = NDArray[np.float64]
+
+
+def tip_of(robot: ctr.Robot, theta: float) -> F64:
+    return robot.solve([-0.25, -0.2, -0.1, 0.0, 0.0, theta]).tip
+
+
+def use_robot(path: str) -> None:
+    robot: ctr.Robot = ctr.Robot.from_toml(path, settings={"bvp_tolerance": 1e-10})
+    robot = ctr.Robot.from_toml_str(robot.to_toml(), "<text>")
+    robot = ctr.Robot.from_dict(robot.config)
+    robot = ctr.Robot.khadem2020().with_settings({"max_step_m": 0.05})
+    robot = robot.with_scaled_moduli([1.0, 1.0, 1.0], np.ones(3))
+    name: str = robot.name
+    n: int = robot.n_tubes + robot.n_joints + ctr.MAX_TUBES
+    limits: Dict[str, Any] = robot.limits
+    tubes: List[Dict[str, Any]] = robot.tubes
+    settings: Dict[str, Any] = robot.settings
+    robot.check_joints(np.zeros(6))
+    q: F64 = robot.sample_joints(10, seed=1)
+    print(name, n, limits, tubes, settings, ctr.__version__)
+
+    sol: ctr.Solution = robot.solve(q[0], psi0=None, wrench=np.zeros(6))
+    tip: F64 = sol.tip
+    rotation: F64 = sol.rotation
+    psi: F64 = sol.psi
+    residual: float = sol.residual
+    converged: bool = sol.converged and sol.is_stable and sol.loaded
+    stability: float = sol.stability + sol.stability_det + sol.stability_min_singular_value
+    energy: float = sol.energy
+    counts: int = sol.iterations + sol.snaps
+    status: str = sol.status + sol.start
+    backbone: F64 = sol.backbone(1e-3)
+    frames: ctr.Backbone = sol.frames(step=2e-3)
+    s: F64 = frames.s
+    along: F64 = frames.position + frames.torsion.sum() + frames.twist.sum()
+    frame_rot: F64 = frames.rotation
+    j: F64 = sol.jacobian()
+    c: F64 = sol.compliance()
+    moved: ctr.Solution = sol.follow(q[1], wrench=None)
+    same: ctr.Robot = sol.robot
+    print(tip, rotation, psi, residual, converged, stability, energy, counts, status,
+          backbone, s, along, frame_rot, j, c, moved, same, len(frames), sol.q, sol.wrench,
+          sol.residuals)
+
+    ivp: ctr.IvpResult = robot.solve_ivp(q[0], psi)
+    d: ctr.IvpResult = robot.ivp_derivatives(q[0], psi)
+    dtip: Optional[F64] = d.dtip
+    dres: Optional[F64] = d.dresidual
+    e: float = ivp.energy
+    print(ivp.tip, ivp.rotation, ivp.residual, dtip, dres, e)
+    bb: ctr.Backbone = robot.backbone(q[0], psi, 1e-3)
+
+    jac: F64 = robot.jacobian(q[0])
+    comp: F64 = robot.compliance(q[0], wrench=[0.01, 0, 0, 0, 0, 0])
+    eqs: List[ctr.Solution] = robot.equilibria(q[0], n_starts=4, psi_range=3.0)
+    followed: ctr.SolutionBatch = robot.follow(q, start=sol)
+    batch: ctr.SolutionBatch = robot.solve_batch(q, psi0=None, wrench=None)
+    first: ctr.Solution = batch[0]
+    for item in batch:
+        print(item.tip)
+    tips: F64 = batch.tip + followed.tip
+    arrays: F64 = batch.q + batch.psi.sum() + batch.rotation.sum() + batch.residual.sum()
+    more: F64 = batch.stability + batch.energy
+    flags: NDArray[np.bool_] = batch.converged | batch.snapped
+    snaps: NDArray[np.int64] = batch.snaps + followed.snap_indices.sum()
+    statuses: List[str] = batch.status
+    ivps: ctr.IvpBatch = robot.solve_ivp_batch(q, batch.psi)
+    jb: F64 = robot.jacobian_batch(q)
+    cb: F64 = robot.compliance_batch(q)
+    print(bb, jac, comp, eqs, first, tips, arrays, more, flags, snaps, statuses, len(batch),
+          batch.robot, ivps.tip, ivps.rotation, ivps.residual, ivps.energy, len(ivps), jb, cb)
+
+    with ThreadPoolExecutor(2) as pool:
+        tips_list: List[F64] = ctr.sweep(tip_of, {"robot": [robot], "theta": [0.0, 1.0]},
+                                         executor=pool, chunksize=1)
+    print(tips_list)
+    ax = ctr.plot.plot_robot(sol, step=1e-3, frame=True)
+    ctr.plot.plot_robots([sol, moved], ax=ax)
+    ctr.plot.plot_tips(tips, batch.stability, ax=ax, label="stability")
+
+
+def use_errors() -> None:
+    try:
+        ctr.Robot.khadem2020().solve([0.0] * 6)
+    except ctr.InvalidJointError as e:
+        constraint: Optional[str] = e.constraint
+        violation: Optional[float] = e.violation
+        row: Optional[int] = e.row
+        print(constraint, violation, row)
+    except ctr.ConfigError as e:
+        print(e.field, e.tube, e.value, e.source)
+    except ctr.NotFiniteError as e:
+        print(e.argument, e.index, e.value)
+    except ctr.DimensionError as e:
+        print(e.argument, e.expected, e.actual)
+    except (ctr.ConvergenceError, ctr.CtrError) as e:
+        message: str = e.message
+        print(message)
