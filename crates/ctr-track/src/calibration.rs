@@ -1,7 +1,8 @@
 //! Stereo calibration from views of a circle grid (the paper's pattern) or a checkerboard, and the calibration
 //! file.
 //!
-//! Pattern points are found with OpenCV's `findCirclesGrid` (a `SimpleBlobDetector` sized for 1080p images) or
+//! Pattern points are found with OpenCV's `findCirclesGrid` (a `SimpleBlobDetector` sized for 1080p images; for
+//! the asymmetric grid also the clustering grid finder when the default one fails under strong perspective) or
 //! `findChessboardCorners` + `cornerSubPix`. Each camera is calibrated with `calibrateCamera`, then the pair with
 //! `stereoCalibrate` (intrinsics refined from the single-camera guesses). The result is a [`StereoCalibration`]: both
 //! [`CameraModel`]s, the extrinsics `right_from_left` (metres), RMS reprojection errors and per-view errors, saved
@@ -116,7 +117,7 @@ impl StereoCalibration {
 
     /// Writes the calibration as TOML (with a header comment).
     pub fn save(&self, path: &Path) -> Result<(), TrackError> {
-        let body = toml::to_string_pretty(self).map_err(|e| TrackError::Parse {
+        let body = toml::to_string(self).map_err(|e| TrackError::Parse {
             file: path.display().to_string(),
             message: format!("cannot serialise the calibration: {e}"),
         })?;
@@ -227,8 +228,20 @@ pub fn find_pattern(
                 features2d::SimpleBlobDetector::create(params)
                     .cv("creating the blob detector")?
                     .into();
+            // The default grid finder first. For the asymmetric grid, whose point order is unambiguous, the
+            // clustering finder next: it copes better with strong perspective. (A symmetric grid looks the same
+            // turned by 180 degrees, and the two finders may order it differently.)
             calib3d::find_circles_grid(&gray, size, &mut pts, flags, Some(&detector))
                 .cv("finding the circle grid")?
+                || (cfg.pattern == PatternKind::AsymmetricCircles
+                    && calib3d::find_circles_grid(
+                        &gray,
+                        size,
+                        &mut pts,
+                        flags | calib3d::CALIB_CB_CLUSTERING,
+                        Some(&detector),
+                    )
+                    .cv("finding the circle grid")?)
         }
         PatternKind::Checkerboard => {
             let flags = calib3d::CALIB_CB_ADAPTIVE_THRESH | calib3d::CALIB_CB_NORMALIZE_IMAGE;
@@ -265,6 +278,31 @@ pub struct StereoView {
     pub right: Vec<[f32; 2]>,
 }
 
+/// Where [`ViewCollector::offer`] found the full pattern.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ViewOutcome {
+    /// In both images: the view is used.
+    Both,
+    /// Only in the left image.
+    LeftOnly,
+    /// Only in the right image.
+    RightOnly,
+    /// In neither image.
+    Neither,
+}
+
+impl ViewOutcome {
+    /// A short description for progress output.
+    pub fn describe(self) -> &'static str {
+        match self {
+            ViewOutcome::Both => "pattern in both images (used)",
+            ViewOutcome::LeftOnly => "pattern in the left image only (skipped)",
+            ViewOutcome::RightOnly => "pattern in the right image only (skipped)",
+            ViewOutcome::Neither => "no pattern (skipped)",
+        }
+    }
+}
+
 /// Collects stereo views from image pairs and counts what was found where.
 #[derive(Debug, Clone)]
 pub struct ViewCollector {
@@ -293,9 +331,14 @@ impl ViewCollector {
         })
     }
 
-    /// Offers one image pair; returns true when the pattern was found in both. Errors: images of different
-    /// sizes (named by `index`), OpenCV failures.
-    pub fn offer(&mut self, index: u64, left: &Mat, right: &Mat) -> Result<bool, TrackError> {
+    /// Offers one image pair; the view is kept when the pattern was found in both images. Errors: images of
+    /// different sizes (named by `index`), OpenCV failures.
+    pub fn offer(
+        &mut self,
+        index: u64,
+        left: &Mat,
+        right: &Mat,
+    ) -> Result<ViewOutcome, TrackError> {
         self.offered += 1;
         let (lw, lh) = (left.cols() as u32, left.rows() as u32);
         let (rw, rh) = (right.cols() as u32, right.rows() as u32);
@@ -317,17 +360,17 @@ impl ViewCollector {
         match (l, r) {
             (Some(left), Some(right)) => {
                 self.views.push(StereoView { left, right });
-                Ok(true)
+                Ok(ViewOutcome::Both)
             }
             (Some(_), None) => {
                 self.left_only += 1;
-                Ok(false)
+                Ok(ViewOutcome::LeftOnly)
             }
             (None, Some(_)) => {
                 self.right_only += 1;
-                Ok(false)
+                Ok(ViewOutcome::RightOnly)
             }
-            (None, None) => Ok(false),
+            (None, None) => Ok(ViewOutcome::Neither),
         }
     }
 

@@ -1,6 +1,7 @@
 //! The tracker's TOML configuration: capture, detection, triangulation, output, calibration pattern, preview.
 //!
-//! Every section and field is optional (defaults in brackets on each field); unknown fields are errors. Parse with
+//! Every section and field is optional (defaults on each field; `track.example.toml` in the crate is the
+//! commented default file); unknown fields are errors. Parse with
 //! [`TrackConfig::from_toml_str`] or [`TrackConfig::load`], which also run [`TrackConfig::validate`].
 
 use crate::error::TrackError;
@@ -483,6 +484,15 @@ mod tests {
         let text = TrackConfig::default_toml();
         let back = TrackConfig::from_toml_str(&text, "default").unwrap();
         assert_eq!(back, TrackConfig::default());
+    }
+
+    #[test]
+    fn the_commented_example_file_is_the_default() {
+        let text = include_str!("../track.example.toml");
+        assert_eq!(
+            TrackConfig::from_toml_str(text, "track.example.toml").unwrap(),
+            TrackConfig::default()
+        );
     }
 
     #[test]

@@ -164,16 +164,8 @@ fn calibrate(a: &CalibrateArgs) -> Result<()> {
         if f.index % a.every != 0 {
             continue;
         }
-        let found = col.offer(f.index, &f.left, &f.right)?;
-        eprintln!(
-            "frame {:>5}: {}",
-            f.index,
-            if found {
-                "pattern in both images"
-            } else {
-                "skipped"
-            }
-        );
+        let outcome = col.offer(f.index, &f.left, &f.right)?;
+        eprintln!("frame {:>5}: {}", f.index, outcome.describe());
     }
     let cal = col.calibrate()?;
     cal.save(&a.output)?;

@@ -1,7 +1,7 @@
 //! Annotated preview frames: both camera images side by side, every blob outlined (green = chosen marker,
 //! orange = rejected, yellow = plausible but not chosen), the centroid crossed, the triangulated point reprojected
-//! (cyan circle), and a status line (frame, valid/lost reason, position in mm, residual). Written as PNG files
-//! `frame_NNNNNN.png` to a directory, scaled by `preview.scale`.
+//! (cyan circle), a 4x magnified inset around each marker, and a status line (frame, valid/lost reason, position
+//! in mm, residual). Written as PNG files `frame_NNNNNN.png` to a directory, scaled by `preview.scale`.
 
 use crate::capture::StereoFrame;
 use crate::config::PreviewConfig;
@@ -175,6 +175,45 @@ fn status_line(res: &FrameResult, base_frame: bool) -> String {
     }
 }
 
+/// Side of the magnified inset in the preview, pixels, and its magnification.
+const INSET_PX: i32 = 240;
+const ZOOM: i32 = 4;
+
+/// A `ZOOM`x magnified square of the annotated full-resolution image around `centre`.
+fn inset(src: &Mat, centre: [f64; 2]) -> Result<Option<Mat>, TrackError> {
+    let side = INSET_PX / ZOOM;
+    if src.cols() < side || src.rows() < side {
+        return Ok(None);
+    }
+    let x = (centre[0].round() as i32 - side / 2).clamp(0, src.cols() - side);
+    let y = (centre[1].round() as i32 - side / 2).clamp(0, src.rows() - side);
+    let roi = Mat::roi(src, core::Rect::new(x, y, side, side)).cv("cutting the inset")?;
+    let mut big = Mat::default();
+    imgproc::resize(
+        &roi,
+        &mut big,
+        Size::new(INSET_PX, INSET_PX),
+        0.0,
+        0.0,
+        imgproc::INTER_NEAREST,
+    )
+    .cv("magnifying the inset")?;
+    Ok(Some(big))
+}
+
+/// Pastes an inset at (x, y) of `dst` with a white frame, if it fits.
+fn paste(dst: &mut Mat, img: &Mat, x: i32, y: i32) -> Result<(), TrackError> {
+    if x < 0 || y < 0 || x + img.cols() > dst.cols() || y + img.rows() > dst.rows() {
+        return Ok(());
+    }
+    let rect = core::Rect::new(x, y, img.cols(), img.rows());
+    {
+        let mut roi = Mat::roi_mut(dst, rect).cv("placing the inset")?;
+        img.copy_to(&mut roi).cv("placing the inset")?;
+    }
+    imgproc::rectangle(dst, rect, Scalar::all(255.0), 1, imgproc::LINE_8, 0).cv("framing the inset")
+}
+
 /// The annotated side-by-side image (scaled), as written by [`PreviewWriter::write`].
 pub fn annotate(
     frame: &StereoFrame,
@@ -187,6 +226,16 @@ pub fn annotate(
     let rep = res.triangulation.map(|t| t.reprojected_px);
     draw_detection(&mut l, res.left.as_ref(), rep.map(|p| p[0]))?;
     draw_detection(&mut r, res.right.as_ref(), rep.map(|p| p[1]))?;
+    let insets = [
+        match res.left.as_ref().and_then(|d| d.marker.as_ref()) {
+            Some(m) => inset(&l, m.centroid_px)?,
+            None => None,
+        },
+        match res.right.as_ref().and_then(|d| d.marker.as_ref()) {
+            Some(m) => inset(&r, m.centroid_px)?,
+            None => None,
+        },
+    ];
     let mut both = Mat::default();
     let pair: Vector<Mat> = Vector::from_iter([l, r]);
     core::hconcat(&pair, &mut both).cv("joining the two views")?;
@@ -224,6 +273,12 @@ pub fn annotate(
         false,
     )
     .cv("writing the status text")?;
+    for (k, img) in insets.iter().enumerate() {
+        if let Some(img) = img {
+            let (x, y) = (k as i32 * out.cols() / 2 + 8, out.rows() - INSET_PX - 8);
+            paste(&mut out, img, x, y)?;
+        }
+    }
     Ok(out)
 }
 

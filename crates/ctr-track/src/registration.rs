@@ -72,7 +72,7 @@ impl Registration {
     /// Writes the registration as TOML, with the equivalent `[tip_receiver]` lines of `ctr_hw` as comments (for
     /// a tracker that sends camera-frame positions and lets the receiver transform them).
     pub fn save(&self, path: &Path) -> Result<(), TrackError> {
-        let body = toml::to_string_pretty(self).map_err(|e| TrackError::Parse {
+        let body = toml::to_string(self).map_err(|e| TrackError::Parse {
             file: path.display().to_string(),
             message: format!("cannot serialise the registration: {e}"),
         })?;

@@ -581,8 +581,9 @@ pub fn occluder_over_marker(
     })
 }
 
-/// Board poses for calibration views: `n` seeded random poses of the pattern around the workspace, tilted up to
-/// about 35 degrees, facing the cameras, with every pattern point at least 40 px inside both images. Returns
+/// Board poses for calibration views: `n` seeded random poses of the pattern around the workspace, tilted by 6 to
+/// 32 degrees from the left camera's view, seen at most 50 degrees off its normal by either camera, with every
+/// pattern point at least 40 px inside both images. Returns
 /// `world_from_board` transforms. Errors: OpenCV failures.
 pub fn calibration_poses(
     rig: &SynthRig,
@@ -608,7 +609,7 @@ pub fn calibration_poses(
             rng.random_range(-1.0..1.0),
             0.0,
         ));
-        let tilt = Rotation3::from_axis_angle(&tilt_axis, rng.random_range(0.1..0.6));
+        let tilt = Rotation3::from_axis_angle(&tilt_axis, rng.random_range(0.1..0.55));
         let roll = Rotation3::from_axis_angle(&Vector3::z_axis(), rng.random_range(-0.5..0.5));
         let r_cam_board = tilt * roll;
         let centre_cam = Vector3::new(

@@ -485,6 +485,7 @@ impl TrackLoop {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use opencv::core::Mat;
 
     #[test]
     fn labels_are_distinct() {
@@ -509,6 +510,118 @@ mod tests {
         ];
         let labels: std::collections::BTreeSet<_> = all.iter().map(|r| r.label()).collect();
         assert_eq!(labels.len(), all.len());
+    }
+
+    fn calibration() -> StereoCalibration {
+        use crate::geometry::CameraModel;
+        StereoCalibration {
+            format_version: 1,
+            image_width_px: 1920,
+            image_height_px: 1080,
+            rms_reprojection_px: 0.1,
+            left_rms_px: 0.1,
+            right_rms_px: 0.1,
+            views: 10,
+            pattern: "test".into(),
+            per_view_rms_px: vec![],
+            left: CameraModel::new(1380.0, 1380.0, 960.0, 540.0, [0.0; 5]),
+            right: CameraModel::new(1380.0, 1380.0, 960.0, 540.0, [0.0; 5]),
+            right_from_left: Rigid {
+                rotation: Rigid::IDENTITY.rotation,
+                translation_m: [-0.08, 0.0, 0.0],
+            },
+        }
+    }
+
+    fn frame(w: i32, h: i32, typ: i32) -> Mat {
+        Mat::new_rows_cols_with_default(h, w, typ, opencv::core::Scalar::all(90.0)).unwrap()
+    }
+
+    #[test]
+    fn frames_that_do_not_match_the_calibration_are_errors_naming_camera_frame_and_size() {
+        let mut t = Tracker::new(&TrackConfig::default(), &calibration(), None).unwrap();
+        let f = StereoFrame {
+            index: 4,
+            capture_time_ns: 0,
+            skew_ns: 0,
+            left: frame(1920, 1080, opencv::core::CV_8UC3),
+            right: frame(1280, 720, opencv::core::CV_8UC3),
+        };
+        let e = t.process(&f, false).unwrap_err().to_string();
+        assert!(
+            e.contains("right frame 4") && e.contains("1280x720") && e.contains("1920x1080"),
+            "{e}"
+        );
+        let f = StereoFrame {
+            left: frame(1920, 1080, opencv::core::CV_8UC1),
+            right: frame(1920, 1080, opencv::core::CV_8UC3),
+            ..f
+        };
+        let e = t.process(&f, false).unwrap_err().to_string();
+        assert!(e.contains("left frame 4") && e.contains("CV_8UC1"), "{e}");
+    }
+
+    fn with_disc(mut m: Mat, x: f64, y: f64) -> Mat {
+        let s = 256.0;
+        opencv::imgproc::circle(
+            &mut m,
+            opencv::core::Point::new((x * s) as i32, (y * s) as i32),
+            (10.0 * s) as i32,
+            opencv::core::Scalar::new(30.0, 30.0, 220.0, 0.0),
+            -1,
+            opencv::imgproc::LINE_AA,
+            8,
+        )
+        .unwrap();
+        m
+    }
+
+    #[test]
+    fn empty_scenes_are_lost_and_late_pairs_are_unsynchronised() {
+        let mut t = Tracker::new(&TrackConfig::default(), &calibration(), None).unwrap();
+        let empty = StereoFrame {
+            index: 0,
+            capture_time_ns: 0,
+            skew_ns: 0,
+            left: frame(1920, 1080, opencv::core::CV_8UC3),
+            right: frame(1920, 1080, opencv::core::CV_8UC3),
+        };
+        let r = t.process(&empty, true).unwrap();
+        assert_eq!(
+            r.lost,
+            Some(LostReason::NotDetected {
+                left: true,
+                right: true
+            })
+        );
+        // A marker at (0, 0, 0.28) m: (960, 540) px left, 960 - 1380 * 0.08 / 0.28 px right.
+        let marker = |skew_ns| StereoFrame {
+            index: 1,
+            capture_time_ns: 0,
+            skew_ns,
+            left: with_disc(frame(1920, 1080, opencv::core::CV_8UC3), 960.0, 540.0),
+            right: with_disc(
+                frame(1920, 1080, opencv::core::CV_8UC3),
+                960.0 - 1380.0 * 0.08 / 0.28,
+                540.0,
+            ),
+        };
+        let r = t.process(&marker(1_000_000), true).unwrap();
+        let p = r.position_m.expect("valid within the skew limit");
+        assert!((p[2] - 0.28).abs() < 1e-4 && p[0].abs() < 1e-4, "{p:?}");
+        let r = t.process(&marker(50_000_000), true).unwrap();
+        assert!(
+            matches!(r.lost, Some(LostReason::Unsynchronised { skew_ms }) if (skew_ms - 50.0).abs() < 1e-9)
+        );
+        assert!(r.position_m.is_none());
+        assert!(
+            t.process(&marker(50_000_000), false)
+                .unwrap()
+                .position_m
+                .is_some(),
+            "files skip the gate"
+        );
+        assert!(!t.reports_base_frame());
     }
 
     #[test]

@@ -5,7 +5,7 @@
 mod common;
 
 use common::{dist, stats};
-use ctr_track::calibration::ViewCollector;
+use ctr_track::calibration::{ViewCollector, ViewOutcome};
 use ctr_track::capture::StereoFrame;
 use ctr_track::config::{CalibrationConfig, PatternKind, TrackConfig};
 use ctr_track::synth::{self, Imaging, Scene, SynthRig, paper_rig};
@@ -32,9 +32,9 @@ fn calibrate(
     col.calibrate()
 }
 
-/// Compares a recovered calibration with the truth; returns the largest reprojection difference (px) over a
+/// Compares a recovered calibration with the truth; `max_px` bounds the largest reprojection difference over a
 /// grid of workspace points.
-fn compare(rig: &SynthRig, cal: &StereoCalibration, what: &str) -> f64 {
+fn compare(rig: &SynthRig, cal: &StereoCalibration, what: &str, max_px: f64) {
     let t = rig.right_from_left();
     let rot_err_deg = cal.right_from_left.rotation_angle_to(&t).to_degrees();
     let t_err_mm = (cal.right_from_left.t() - t.t()).norm() * 1e3;
@@ -118,10 +118,9 @@ fn compare(rig: &SynthRig, cal: &StereoCalibration, what: &str) -> f64 {
         cal.rms_reprojection_px
     );
     assert!(
-        worst < 0.5,
+        worst < max_px,
         "{what}: workspace reprojection difference {worst} px"
     );
-    worst
 }
 
 /// Tracks synthetic scenes with the recovered calibration; returns 3D errors in the left-camera frame (m).
@@ -156,10 +155,9 @@ fn track_with(rig: &SynthRig, cal: &StereoCalibration, n: usize) -> Vec<f64> {
 fn circle_grid_calibration_recovers_the_cameras_and_tracks_sub_millimetre() {
     let rig = paper_rig(0.08);
     let cfg = CalibrationConfig::default(); // asymmetric 4 x 11, the paper's circle grid
-    let cal = calibrate(&rig, &cfg, 12, 1).unwrap();
-    let worst = compare(&rig, &cal, "asymmetric circle grid");
-    assert!(worst < 0.3, "workspace reprojection difference {worst} px");
-    assert_eq!(cal.per_view_rms_px.len(), 12);
+    let cal = calibrate(&rig, &cfg, 10, 1).unwrap();
+    compare(&rig, &cal, "asymmetric circle grid", 0.3);
+    assert_eq!(cal.per_view_rms_px.len(), 10);
     let e = track_with(&rig, &cal, 8);
     let (mean, _, max) = stats(&e);
     eprintln!(
@@ -184,11 +182,13 @@ fn checkerboard_calibration_recovers_the_cameras() {
         pattern: PatternKind::Checkerboard,
         columns: 9,
         rows: 6,
-        spacing_m: 0.008,
+        spacing_m: 0.012,
+        min_views: 6,
         ..CalibrationConfig::default()
     };
-    let cal = calibrate(&rig, &cfg, 10, 2).unwrap();
-    compare(&rig, &cal, "checkerboard");
+    let cal = calibrate(&rig, &cfg, 8, 2).unwrap();
+    // Corners are located less precisely than circle centres (RMS about 0.06 px against 0.01 px here).
+    compare(&rig, &cal, "checkerboard", 0.8);
 }
 
 #[test]
@@ -199,10 +199,11 @@ fn symmetric_circle_grid_calibration_recovers_the_cameras() {
         columns: 7,
         rows: 6,
         spacing_m: 0.009,
+        min_views: 6,
         ..CalibrationConfig::default()
     };
-    let cal = calibrate(&rig, &cfg, 10, 3).unwrap();
-    compare(&rig, &cal, "symmetric circle grid");
+    let cal = calibrate(&rig, &cfg, 8, 3).unwrap();
+    compare(&rig, &cal, "symmetric circle grid", 0.4);
 }
 
 #[test]
@@ -219,8 +220,9 @@ fn a_misconfigured_pattern_is_reported_with_counts() {
     for (i, pose) in poses.iter().enumerate() {
         let l = synth::render_pattern(&rig, 0, &drawn, pose, &Imaging::default()).unwrap();
         let r = synth::render_pattern(&rig, 1, &drawn, pose, &Imaging::default()).unwrap();
-        assert!(
-            !col.offer(i as u64, &l, &r).unwrap(),
+        assert_eq!(
+            col.offer(i as u64, &l, &r).unwrap(),
+            ViewOutcome::Neither,
             "a 5-column grid is not in a 4-column image"
         );
     }
