@@ -40,6 +40,9 @@ impl Model {
 /// Largest number of backbone samples one call may produce (guards memory against a tiny step).
 pub const MAX_BACKBONE_POINTS: f64 = 1e6;
 
+/// Largest number of joint vectors one `Robot.sample_joints` call draws (guards memory).
+const MAX_SAMPLES: usize = 10_000_000;
+
 /// Largest number of extra initial guesses of `Robot.equilibria`.
 const MAX_STARTS: usize = 100_000;
 
@@ -398,6 +401,11 @@ impl PyRobot {
         m: usize,
         seed: u64,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        if m > MAX_SAMPLES {
+            return Err(PyValueError::new_err(format!(
+                "`m`: expected at most {MAX_SAMPLES} samples per call, got {m}"
+            )));
+        }
         let nj = 2 * self.n();
         let model = self.model.clone();
         let data = py.detach(move || {

@@ -241,6 +241,8 @@ def test_other_argument_checks(robot: ctr.Robot, q0: np.ndarray) -> None:
         robot.equilibria(q0, n_starts=10**9)
     with pytest.raises(OverflowError):
         robot.sample_joints(-1)
+    with pytest.raises(ValueError, match="`m`: expected at most 10000000"):
+        robot.sample_joints(10**15)
     batch = robot.solve_batch(np.tile(q0, (2, 1)))
     with pytest.raises(IndexError, match="out of range"):
         batch[2]

@@ -256,6 +256,13 @@ def test_sample_joints_is_seeded_and_valid(robot: ctr.Robot) -> None:
     assert robot.sample_joints(0).shape == (0, 6)
 
 
+def test_the_native_module_is_an_abi3_extension() -> None:
+    import sys
+
+    if sys.platform.startswith("linux"):
+        assert ctr._ctr.__file__ is not None and ctr._ctr.__file__.endswith(".abi3.so")
+
+
 def test_module_constants() -> None:
     assert ctr.MAX_TUBES == 6
     assert isinstance(ctr.__version__, str) and ctr.__version__.count(".") == 2
