@@ -122,7 +122,8 @@ def main() -> None:
     fig = plt.figure()
     ax3 = fig.add_subplot(projection="3d")
     ctr.plot.plot_robot(robot.solve(q[least]), ax=ax3, label="least stable")
-    ctr.plot.plot_robot(robot.solve(q[most]), ax=ax3, frame=True, label="most stable")
+    ctr.plot.plot_robot(robot.solve(q[most]), ax=ax3, frame=True, label="most stable",
+                        colors=[f"C{n + i}" for i in range(n)])
     ax3.legend(fontsize=6)
     fig.savefig(args.output / "shapes.png", dpi=120)
     plt.close(fig)

@@ -58,6 +58,22 @@ def test_plot_robot_from_robot_and_q_and_errors(robot: ctr.Robot, q0: np.ndarray
         ctr.plot.plot_robot(robot, q0, ax=plt.figure().add_subplot())  # type: ignore[arg-type]
     with pytest.raises(NotImplementedError):
         ctr.plot.plot_robot(robot.solve(q0, wrench=[0.01, 0, 0, 0, 0, 0]))
+    with pytest.raises(ValueError, match="`colors`"):
+        ctr.plot.plot_robot(robot, q0, colors=["r"])
+    plt.close("all")
+
+
+def test_two_robots_in_one_axes_stay_in_view(robot: ctr.Robot) -> None:
+    a = robot.solve([-0.25, -0.2, -0.1, 0.0, 0.0, 0.0])
+    b = robot.solve([-0.45, -0.4, -0.28, 0.0, 3.0, 0.0])
+    ax = ctr.plot.plot_robot(a)
+    ctr.plot.plot_robot(b, ax=ax, label="b", colors=["C3", "C4", "C5"])
+    for p in (a.backbone(), b.backbone()):
+        for k, (lo, hi) in enumerate((ax.get_xlim(), ax.get_ylim(), ax.get_zlim())):
+            assert lo <= p[:, k].min() and p[:, k].max() <= hi
+    labels = ax.get_legend_handles_labels()[1]
+    assert labels.count("entry") == 1 and "b: tube 3" in labels
+    assert ax.get_lines()[-1].get_color() == "C5"
     plt.close("all")
 
 

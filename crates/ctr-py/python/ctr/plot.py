@@ -51,8 +51,10 @@ def tube_segments(solution: Solution, s: NDArray[np.float64]) -> NDArray[np.int6
 
 
 def set_equal_aspect(ax: Axes3D, points: ArrayLike) -> None:
-    """Makes one metre equally long on the three axes, around ``points`` (M, 3)."""
-    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    """Makes one metre equally long on the three axes, around ``points`` (M, 3) and every
+    line already drawn in ``ax``."""
+    drawn = [np.asarray(ln.get_data_3d(), dtype=np.float64).T for ln in ax.get_lines()]
+    p = np.concatenate([np.asarray(points, dtype=np.float64).reshape(-1, 3), *drawn])
     lo, hi = p.min(axis=0), p.max(axis=0)
     centre, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 1e-3)
     ax.set_xlim(centre[0] - half, centre[0] + half)
@@ -70,12 +72,14 @@ def plot_robot(
     frame: bool = False,
     frame_length: float = 0.01,
     label: Optional[str] = None,
+    colors: Optional[Sequence[str]] = None,
 ) -> Axes3D:
     """Draws the backbone of a load-free solution in 3-D, each part in the colour of the
     outermost tube there and with a line width growing with that tube's radius; marks the
     entry point and the tip, and with ``frame=True`` the tip frame (x red, y green, tangent
     blue, ``frame_length`` metres long). Pass a ``Solution``, or a ``Robot`` and joints ``q``
-    (solved cold). Returns the axes.
+    (solved cold). ``colors``: one matplotlib colour per tube (default C0, C1, ...); ``label``
+    prefixes the legend entries (to tell several robots in one axes apart). Returns the axes.
     """
     if isinstance(solution, Robot):
         if q is None:
@@ -92,7 +96,9 @@ def plot_robot(
     robot = solution.robot
     radii = np.array([t["outer_radius_m"] for t in robot.config["tubes"]])
     widths = 1.0 + 3.0 * radii / radii.max()
-    colours = [f"C{i}" for i in range(robot.n_tubes)]
+    colours = list(colors) if colors is not None else [f"C{i}" for i in range(robot.n_tubes)]
+    if len(colours) != robot.n_tubes:
+        raise ValueError(f"`colors`: expected {robot.n_tubes} colours, got {len(colours)}")
     for i in range(robot.n_tubes):
         mask = seg == i
         if not mask.any():
@@ -104,8 +110,11 @@ def plot_robot(
         name = robot.tubes[i]["name"]
         tube_label = f"tube {i + 1} ({name})" if label is None else f"{label}: tube {i + 1}"
         ax.plot(part[:, 0], part[:, 1], part[:, 2], color=colours[i], lw=widths[i], label=tube_label)
-    ax.scatter([0.0], [0.0], [0.0], color="k", marker="s", s=20, label="entry")
-    ax.scatter([p[-1, 0]], [p[-1, 1]], [p[-1, 2]], color="k", marker="o", s=20, label="tip")
+    first = "entry" not in ax.get_legend_handles_labels()[1]
+    ax.scatter([0.0], [0.0], [0.0], color="k", marker="s", s=20,
+               label="entry" if first else "_nolegend_")
+    ax.scatter([p[-1, 0]], [p[-1, 1]], [p[-1, 2]], color="k", marker="o", s=20,
+               label="tip" if first else "_nolegend_")
     if frame:
         r = solution.rotation
         for k, c in enumerate(("r", "g", "b")):
