@@ -81,7 +81,7 @@ def test_mypy_strict_on_the_package_and_a_typed_user() -> None:
     pytest.importorskip("mypy")
     cmd = [sys.executable, "-m", "mypy", "--strict", "--no-incremental",
            "--cache-dir", os.devnull, "--python-version", f"{sys.version_info.major}.{sys.version_info.minor}",
-           str(HERE / "typing" / "usage.py")]
+           str(PACKAGE), str(HERE / "typing" / "usage.py")]
     res = subprocess.run(cmd, capture_output=True, text=True, cwd=HERE, env=mypy_env())
     assert res.returncode == 0, res.stdout + res.stderr
 
