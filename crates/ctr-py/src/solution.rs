@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use ctr_model::{
     BackbonePoint, ColdStart, Equilibrium, IvpSolution, MAX_TUBES, SolveStatus, Stability,
-    backbone, follow,
+    backbone, follow, solve,
 };
 use nalgebra::{Matrix3, Vector3};
 use numpy::PyArrayDyn;
@@ -330,7 +330,8 @@ impl Solution {
     }
 
     /// Follows this solution's branch to joints `q` (2N,) with an optional `wrench` (6,); the
-    /// result's status is `snapped` when the branch ended on the way.
+    /// result's status is `snapped` when the branch ended on the way. From an unconverged
+    /// solution (no branch to follow) it solves cold, as `Robot.follow` does.
     #[pyo3(signature = (q, wrench=None))]
     fn follow(
         &self,
@@ -345,7 +346,14 @@ impl Solution {
         };
         let (model, from) = (self.model.clone(), self.eq);
         let eq = py
-            .detach(move || follow(&model.robot, &model.settings, &from, &q, w.as_ref()))
+            .detach(move || {
+                let (robot, settings) = (&model.robot, &model.settings);
+                if from.status.is_solution() {
+                    follow(robot, settings, &from, &q, w.as_ref())
+                } else {
+                    solve(robot, settings, &q, w.as_ref())
+                }
+            })
             .map_err(Error::from)?;
         Ok(Solution::new(self.model.clone(), eq))
     }

@@ -173,6 +173,9 @@ def test_convergence_error(robot: ctr.Robot, q0: np.ndarray) -> None:
     assert e.value.row == 0
     batch = hopeless.solve_batch(np.tile(q0, (2, 1)))
     assert not batch.converged.any()
+    # nothing to follow from an unconverged solution: a cold solve (as Robot.follow does)
+    moved = sol.follow(q0)
+    assert moved.start != "continuation" and moved.status == "not_converged"
 
 
 # ---- shapes and dtypes -----------------------------------------------------------------------
