@@ -22,7 +22,7 @@ use nalgebra::{SMatrix, SVector};
 
 use crate::error::{ModelError, Result};
 use crate::ivp::{IvpSolution, MAX_JOINTS, Wrench, controls, solution_of};
-use crate::kinematics::{Dual, Inputs, Mode, integrate, integrate_torsion};
+use crate::kinematics::{Dual, Inputs, Mode, Num, Scalar, integrate, integrate_torsion};
 use crate::robot::{MAX_TUBES, Robot};
 use crate::settings::ModelSettings;
 
@@ -241,16 +241,17 @@ fn grad<const D: usize>(x: &Dual<D>) -> SVector<f64, D> {
 }
 
 /// Loaded residuals: `e_2..e_N`, then `(m(tip) - M) / kb_total` (world x, y, z).
-fn loaded_residual<T: crate::kinematics::Num>(
+pub(crate) fn loaded_residual<C: Num, T: Scalar<C>>(
     y: &crate::kinematics::State<T>,
     x: &Inputs<T>,
     n: usize,
-    kb_total: f64,
+    kb_total: C,
 ) -> [T; MAX_UNKNOWNS] {
     let mut r = [T::from(0.0); MAX_UNKNOWNS];
     r[..(n - 1)].copy_from_slice(&y.uz[1..n]);
+    let inv = C::from(1.0) / kb_total;
     for k in 0..3 {
-        r[n - 1 + k] = (y.m[k] - x.moment[k]) * (1.0 / kb_total);
+        r[n - 1 + k] = (y.m[k] - x.moment[k]) * inv;
     }
     r
 }

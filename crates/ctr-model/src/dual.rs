@@ -33,6 +33,30 @@ pub(crate) trait Num:
     fn sin_cos(self) -> (Self, Self);
     /// Square root.
     fn sqrt(self) -> Self;
+    /// True when the value and every derivative are zero.
+    fn is_zero(self) -> bool;
+}
+
+/// A scalar that combines with coefficients of type `C`: `f64` (the robot's constants), or the
+/// same dual type when the robot's parameters carry derivatives (calibration).
+pub(crate) trait Scalar<C>:
+    Num
+    + From<C>
+    + Add<C, Output = Self>
+    + Sub<C, Output = Self>
+    + Mul<C, Output = Self>
+    + Div<C, Output = Self>
+{
+}
+
+impl<C, T> Scalar<C> for T where
+    T: Num
+        + From<C>
+        + Add<C, Output = T>
+        + Sub<C, Output = T>
+        + Mul<C, Output = T>
+        + Div<C, Output = T>
+{
 }
 
 impl Num for f64 {
@@ -47,6 +71,10 @@ impl Num for f64 {
     #[inline(always)]
     fn sqrt(self) -> f64 {
         f64::sqrt(self)
+    }
+    #[inline(always)]
+    fn is_zero(self) -> bool {
+        self == 0.0
     }
 }
 
@@ -222,6 +250,10 @@ impl<const D: usize> Num for Dual<D> {
     fn sqrt(self) -> Self {
         let r = self.re.sqrt();
         self.chain(r, 0.5 / r)
+    }
+    #[inline(always)]
+    fn is_zero(self) -> bool {
+        self.re == 0.0 && self.eps.iter().all(|e| *e == 0.0)
     }
 }
 

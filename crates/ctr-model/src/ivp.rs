@@ -327,7 +327,7 @@ pub fn backbone(
         Mode::Full,
         &x,
         Some(step),
-        |s, y| out.push(point(s, y)),
+        |s, y| out.push(point(re(s), y)),
     );
     Ok(())
 }

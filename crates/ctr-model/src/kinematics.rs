@@ -3,7 +3,7 @@
 //!
 //! Crate-private: the public API is in [`crate::ivp`] and [`crate::bvp`].
 
-pub(crate) use crate::dual::{Dual, Num};
+pub(crate) use crate::dual::{Dual, Num, Scalar};
 
 use crate::robot::{MAX_TUBES, Tube};
 
@@ -13,23 +13,24 @@ pub(crate) fn re<T: Num>(x: T) -> f64 {
     x.re()
 }
 
-/// Per-tube constants used by the right-hand side.
+/// Per-tube constants used by the right-hand side. `C` is `f64`, or a dual number when the
+/// robot's parameters carry derivatives (calibration).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub(crate) struct Consts {
+pub(crate) struct Consts<C = f64> {
     pub n: usize,
-    pub length: [f64; MAX_TUBES],
-    pub curved_length: [f64; MAX_TUBES],
-    pub kb: [f64; MAX_TUBES],
-    pub kt: [f64; MAX_TUBES],
+    pub length: [C; MAX_TUBES],
+    pub curved_length: [C; MAX_TUBES],
+    pub kb: [C; MAX_TUBES],
+    pub kt: [C; MAX_TUBES],
     /// kb / kt.
-    pub ratio: [f64; MAX_TUBES],
-    pub ux: [f64; MAX_TUBES],
-    pub uy: [f64; MAX_TUBES],
+    pub ratio: [C; MAX_TUBES],
+    pub ux: [C; MAX_TUBES],
+    pub uy: [C; MAX_TUBES],
     /// Sum of all bending stiffnesses: the scale of moments in the loaded model.
-    pub kb_total: f64,
+    pub kb_total: C,
 }
 
-impl Consts {
+impl Consts<f64> {
     pub fn new(tubes: &[Tube]) -> Consts {
         let mut c = Consts {
             n: tubes.len(),
@@ -195,9 +196,9 @@ impl<T: Num> Tors<T> {
 }
 
 /// One ODE on [0, tip]: its state type, right-hand side, vector operations and closed forms.
-pub(crate) trait Ode<T: Num> {
+pub(crate) trait Ode<T: Num, C> {
     type S: Copy;
-    fn rhs(&self, seg: &Segment<T>, y: &Self::S) -> Self::S;
+    fn rhs(&self, seg: &Segment<T, C>, y: &Self::S) -> Self::S;
     /// `y += a k`
     fn axpy(&self, y: &mut Self::S, a: T, k: &Self::S);
     /// `y += a k` with a real coefficient.
@@ -205,20 +206,20 @@ pub(crate) trait Ode<T: Num> {
     /// `y *= a`
     fn scale_f(&self, y: &mut Self::S, a: f64);
     /// True when the segment has a closed-form solution.
-    fn closed(&self, seg: &Segment<T>) -> bool;
+    fn closed(&self, seg: &Segment<T, C>) -> bool;
     /// Exact step of length `h` on a segment for which `closed` is true.
-    fn exact(&self, seg: &Segment<T>, y: &mut Self::S, h: T);
+    fn exact(&self, seg: &Segment<T, C>, y: &mut Self::S, h: T);
 }
 
-struct TorsionOde<'a> {
-    c: &'a Consts,
+struct TorsionOde<'a, C> {
+    c: &'a Consts<C>,
     closed_form: bool,
 }
 
-impl<T: Num> Ode<T> for TorsionOde<'_> {
+impl<C: Num, T: Scalar<C>> Ode<T, C> for TorsionOde<'_, C> {
     type S = Tors<T>;
     #[inline(always)]
-    fn rhs(&self, seg: &Segment<T>, y: &Tors<T>) -> Tors<T> {
+    fn rhs(&self, seg: &Segment<T, C>, y: &Tors<T>) -> Tors<T> {
         let mut d = Tors::zero();
         bending(
             self.c,
@@ -258,26 +259,26 @@ impl<T: Num> Ode<T> for TorsionOde<'_> {
             y.rs[i] *= a;
         }
     }
-    fn closed(&self, seg: &Segment<T>) -> bool {
+    fn closed(&self, seg: &Segment<T, C>) -> bool {
         self.closed_form && (seg.curved == 0 || seg.n_present == 1)
     }
-    fn exact(&self, seg: &Segment<T>, y: &mut Tors<T>, h: T) {
+    fn exact(&self, seg: &Segment<T, C>, y: &mut Tors<T>, h: T) {
         // straight or single tube: torsions are constant
         advance_twist(seg, &mut y.theta, &y.uz, &mut y.rc, &mut y.rs, h);
     }
 }
 
-struct FullOde<'a, T> {
-    c: &'a Consts,
+struct FullOde<'a, T, C> {
+    c: &'a Consts<C>,
     x: &'a Inputs<T>,
     loaded: bool,
     closed_form: bool,
 }
 
-impl<T: Num> Ode<T> for FullOde<'_, T> {
+impl<C: Num, T: Scalar<C>> Ode<T, C> for FullOde<'_, T, C> {
     type S = State<T>;
     #[inline(always)]
-    fn rhs(&self, seg: &Segment<T>, y: &State<T>) -> State<T> {
+    fn rhs(&self, seg: &Segment<T, C>, y: &State<T>) -> State<T> {
         rhs_full(self.c, seg, self.loaded, self.x, y)
     }
     #[inline(always)]
@@ -339,10 +340,10 @@ impl<T: Num> Ode<T> for FullOde<'_, T> {
         }
         y.energy *= a;
     }
-    fn closed(&self, seg: &Segment<T>) -> bool {
+    fn closed(&self, seg: &Segment<T, C>) -> bool {
         self.closed_form && !self.loaded && (seg.curved == 0 || seg.n_present == 1)
     }
-    fn exact(&self, seg: &Segment<T>, y: &mut State<T>, h: T) {
+    fn exact(&self, seg: &Segment<T, C>, y: &mut State<T>, h: T) {
         if seg.curved == 0 {
             straight_step(self.c, seg, y, h);
         } else {
@@ -353,7 +354,7 @@ impl<T: Num> Ode<T> for FullOde<'_, T> {
 
 /// A piece of [0, tip] on which the set of present and of curved tubes is constant.
 #[derive(Debug, Clone, Copy)]
-pub(crate) struct Segment<T> {
+pub(crate) struct Segment<T, C = f64> {
     pub start: T,
     pub end: T,
     /// Tubes 1..=n_present are present.
@@ -361,7 +362,7 @@ pub(crate) struct Segment<T> {
     /// Bit i set: tube i+1 is on its curved part here.
     pub curved: u8,
     /// Sum of the bending stiffnesses of the present tubes.
-    pub kb_sum: f64,
+    pub kb_sum: C,
 }
 
 /// At most 2N + 1 segments.
@@ -369,10 +370,10 @@ pub(crate) const MAX_SEGMENTS: usize = 2 * MAX_TUBES + 1;
 
 /// Splits [0, tip] at every curve start and tube end inside it. Returns the number of
 /// segments written. Breakpoints closer than 1e-12 m are merged.
-pub(crate) fn segments<T: Num>(
-    c: &Consts,
+pub(crate) fn segments<C: Num, T: Scalar<C>>(
+    c: &Consts<C>,
     beta: &[T; MAX_TUBES],
-    out: &mut [Segment<T>; MAX_SEGMENTS],
+    out: &mut [Segment<T, C>; MAX_SEGMENTS],
 ) -> usize {
     let n = c.n;
     let zero = T::from(0.0);
@@ -410,13 +411,13 @@ pub(crate) fn segments<T: Num>(
         let mid = 0.5 * (re(start) + re(p));
         let mut n_present = 0;
         let mut curved = 0u8;
-        let mut kb_sum = 0.0;
+        let mut kb_sum = C::from(0.0);
         for i in 0..n {
-            let end = re(beta[i]) + c.length[i];
+            let end = re(beta[i]) + re(c.length[i]);
             if end > mid {
                 n_present = i + 1;
                 kb_sum += c.kb[i];
-                if end - c.curved_length[i] < mid && (c.ux[i] != 0.0 || c.uy[i] != 0.0) {
+                if end - re(c.curved_length[i]) < mid && !(c.ux[i].is_zero() && c.uy[i].is_zero()) {
                     curved |= 1 << i;
                 }
             }
@@ -437,8 +438,8 @@ pub(crate) fn segments<T: Num>(
 /// The twist part of an exact step of length `h` with constant torsions: `theta_i += u_iz h`,
 /// and the relative rotations turn by `(u_iz - u_1z) h`.
 #[inline(always)]
-fn advance_twist<T: Num>(
-    seg: &Segment<T>,
+fn advance_twist<C, T: Num>(
+    seg: &Segment<T, C>,
     theta: &mut [T; MAX_TUBES],
     uz: &[T; MAX_TUBES],
     rc: &mut [T; MAX_TUBES],
@@ -468,9 +469,9 @@ type TwistRates<'a, T> = (
 /// of the relative rotations for the present tubes, returns `(u_1x, u_1y)`. `frame_moment` is
 /// `(R^T m)_xy` in the loaded model.
 #[inline(always)]
-fn bending<T: Num>(
-    c: &Consts,
-    seg: &Segment<T>,
+fn bending<C: Num, T: Scalar<C>>(
+    c: &Consts<C>,
+    seg: &Segment<T, C>,
     uz: &[T; MAX_TUBES],
     rc: &[T; MAX_TUBES],
     rs: &[T; MAX_TUBES],
@@ -493,7 +494,7 @@ fn bending<T: Num>(
         sx += mx;
         sy += my;
     }
-    let inv = 1.0 / seg.kb_sum;
+    let inv = C::from(1.0) / seg.kb_sum;
     let ux = sx * inv;
     let uy = sy * inv;
     for i in 0..k {
@@ -515,9 +516,9 @@ fn bending<T: Num>(
 
 /// The full right-hand side: torsions, frame, position, energy (and moment when loaded).
 #[inline(always)]
-fn rhs_full<T: Num>(
-    c: &Consts,
-    seg: &Segment<T>,
+fn rhs_full<C: Num, T: Scalar<C>>(
+    c: &Consts<C>,
+    seg: &Segment<T, C>,
     loaded: bool,
     x: &Inputs<T>,
     y: &State<T>,
@@ -562,7 +563,7 @@ fn rhs_full<T: Num>(
             let uiy = co * uy - s * ux;
             b += (uix * c.ux[i] + uiy * c.uy[i]) * (-2.0) + (c.ux[i] * c.ux[i] + c.uy[i] * c.uy[i]);
         }
-        e += b * (0.5 * c.kb[i]) + y.uz[i] * y.uz[i] * (0.5 * c.kt[i]);
+        e += b * (c.kb[i] * 0.5) + y.uz[i] * y.uz[i] * (c.kt[i] * 0.5);
     }
     d.energy = e;
     if loaded {
@@ -577,7 +578,11 @@ fn rhs_full<T: Num>(
 }
 
 /// Initial state at s = 0.
-pub(crate) fn initial_state<T: Num>(c: &Consts, mode: Mode, x: &Inputs<T>) -> State<T> {
+pub(crate) fn initial_state<C: Num, T: Scalar<C>>(
+    c: &Consts<C>,
+    mode: Mode,
+    x: &Inputs<T>,
+) -> State<T> {
     let mut y = State::<T>::zero();
     let one = T::from(1.0);
     let t = initial_torsion(c, x);
@@ -592,7 +597,7 @@ pub(crate) fn initial_state<T: Num>(c: &Consts, mode: Mode, x: &Inputs<T>) -> St
     // energy of the straight transmissions behind the entry: 1/2 kt psi^2 (-beta)
     let mut e = T::from(0.0);
     for i in 0..c.n {
-        e -= x.psi[i] * x.psi[i] * x.beta[i] * (0.5 * c.kt[i]);
+        e -= x.psi[i] * x.psi[i] * x.beta[i] * (c.kt[i] * 0.5);
     }
     y.energy = e;
     if mode == Mode::Loaded {
@@ -606,7 +611,7 @@ pub(crate) fn initial_state<T: Num>(c: &Consts, mode: Mode, x: &Inputs<T>) -> St
 }
 
 /// Twist and torsion at s = 0: `theta_i(0) = theta_i - beta_i psi_i`, `u_iz(0) = psi_i`.
-pub(crate) fn initial_torsion<T: Num>(c: &Consts, x: &Inputs<T>) -> Tors<T> {
+pub(crate) fn initial_torsion<C: Num, T: Scalar<C>>(c: &Consts<C>, x: &Inputs<T>) -> Tors<T> {
     let mut y = Tors::zero();
     for i in 0..c.n {
         y.uz[i] = x.psi[i];
@@ -632,7 +637,7 @@ pub(crate) struct Controls {
 }
 
 /// Exact step over length `h` of a segment where no present tube is curved (load-free).
-fn straight_step<T: Num>(c: &Consts, seg: &Segment<T>, y: &mut State<T>, h: T) {
+fn straight_step<C: Num, T: Scalar<C>>(c: &Consts<C>, seg: &Segment<T, C>, y: &mut State<T>, h: T) {
     let k = seg.n_present;
     advance_twist(seg, &mut y.theta, &y.uz, &mut y.rc, &mut y.rs, h);
     let (s, co) = (y.uz[0] * h).sin_cos();
@@ -644,14 +649,14 @@ fn straight_step<T: Num>(c: &Consts, seg: &Segment<T>, y: &mut State<T>, h: T) {
     }
     let mut e = T::from(0.0);
     for i in 0..k {
-        e += y.uz[i] * y.uz[i] * (0.5 * c.kt[i]);
+        e += y.uz[i] * y.uz[i] * (c.kt[i] * 0.5);
     }
     y.energy += e * h;
 }
 
 /// Exact step over length `h` where only tube 1 is present and curved (load-free): constant
 /// curvature `(U_x, U_y, u_1z)`, a helix.
-fn helix_step<T: Num>(c: &Consts, y: &mut State<T>, h: T) {
+fn helix_step<C: Num, T: Scalar<C>>(c: &Consts<C>, y: &mut State<T>, h: T) {
     y.theta[0] += y.uz[0] * h;
     let (ux, uy, uz) = (T::from(c.ux[0]), T::from(c.uy[0]), y.uz[0]);
     let w2 = ux * ux + uy * uy + uz * uz;
@@ -706,7 +711,7 @@ fn helix_step<T: Num>(c: &Consts, y: &mut State<T>, h: T) {
     for row in 0..3 {
         y.p[row] += r[0][row] * v[0] + r[1][row] * v[1] + r[2][row] * v[2];
     }
-    y.energy += uz * uz * (0.5 * c.kt[0]) * h;
+    y.energy += uz * uz * (c.kt[0] * 0.5) * h;
 }
 
 /// Extrapolation weights for the midpoint sequence 2, 4, 6, 8 (Lagrange at h^2 = 0).
@@ -727,9 +732,9 @@ fn gbs_weights(cols: usize) -> [f64; 4] {
 }
 
 #[inline(always)]
-fn gbs_step<T: Num, O: Ode<T>>(
+fn gbs_step<C, T: Num, O: Ode<T, C>>(
     o: &O,
-    seg: &Segment<T>,
+    seg: &Segment<T, C>,
     y: &O::S,
     h: T,
     w: &[f64; 4],
@@ -759,7 +764,7 @@ fn gbs_step<T: Num, O: Ode<T>>(
 }
 
 #[inline(always)]
-fn rk4_step<T: Num, O: Ode<T>>(o: &O, seg: &Segment<T>, y: &O::S, h: T) -> O::S {
+fn rk4_step<C, T: Num, O: Ode<T, C>>(o: &O, seg: &Segment<T, C>, y: &O::S, h: T) -> O::S {
     let half = h * 0.5;
     let k1 = o.rhs(seg, y);
     let mut t = *y;
@@ -780,13 +785,13 @@ fn rk4_step<T: Num, O: Ode<T>>(o: &O, seg: &Segment<T>, y: &O::S, h: T) -> O::S 
     out
 }
 
-fn drive<T: Num, O: Ode<T>>(
+fn drive<C, T: Num, O: Ode<T, C>>(
     o: &O,
     ctl: &Controls,
-    segs: &[Segment<T>],
+    segs: &[Segment<T, C>],
     mut y: O::S,
     sample_step: Option<f64>,
-    mut sample: impl FnMut(f64, &O::S),
+    mut sample: impl FnMut(T, &O::S),
 ) -> O::S {
     let cols = match ctl.method {
         Method::Gbs(k) => k.clamp(1, 4),
@@ -794,7 +799,7 @@ fn drive<T: Num, O: Ode<T>>(
     };
     let w = gbs_weights(cols);
     if sample_step.is_some() {
-        sample(0.0, &y);
+        sample(T::from(0.0), &y);
     }
     for seg in segs {
         let len = seg.end - seg.start;
@@ -819,7 +824,7 @@ fn drive<T: Num, O: Ode<T>>(
                 };
             }
             if sample_step.is_some() {
-                let s = re(seg.start) + re(len) * (k + 1) as f64 / steps as f64;
+                let s = seg.start + len * ((k + 1) as f64 / steps as f64);
                 sample(s, &y);
             }
         }
@@ -827,26 +832,27 @@ fn drive<T: Num, O: Ode<T>>(
     y
 }
 
-fn empty_segments<T: Num>() -> [Segment<T>; MAX_SEGMENTS] {
+fn empty_segments<C: Num, T: Num>() -> [Segment<T, C>; MAX_SEGMENTS] {
     [Segment {
         start: T::from(0.0),
         end: T::from(0.0),
         n_present: 0,
         curved: 0,
-        kb_sum: 1.0,
+        kb_sum: C::from(1.0),
     }; MAX_SEGMENTS]
 }
 
-/// Integrates the full state (load-free or loaded) from s = 0 to the tip. `sample(s, state)` is
+/// Integrates the full state (load-free or loaded) from s = 0 to the tip. `sample(s, state)` (`s`
+/// with its derivatives when `T` is dual) is
 /// called at s = 0, after every step and at the tip when `sample_step` is `Some(step)` (steps
 /// are then at most `step` long, also on closed-form segments). Does not allocate.
-pub(crate) fn integrate<T: Num>(
-    c: &Consts,
+pub(crate) fn integrate<C: Num, T: Scalar<C>>(
+    c: &Consts<C>,
     ctl: &Controls,
     mode: Mode,
     x: &Inputs<T>,
     sample_step: Option<f64>,
-    sample: impl FnMut(f64, &State<T>),
+    sample: impl FnMut(T, &State<T>),
 ) -> State<T> {
     let mut segs = empty_segments();
     let ns = segments(c, &x.beta, &mut segs);
@@ -867,7 +873,11 @@ pub(crate) fn integrate<T: Num>(
 }
 
 /// Integrates only twist and torsion (load-free) to the tip. Does not allocate.
-pub(crate) fn integrate_torsion<T: Num>(c: &Consts, ctl: &Controls, x: &Inputs<T>) -> Tors<T> {
+pub(crate) fn integrate_torsion<C: Num, T: Scalar<C>>(
+    c: &Consts<C>,
+    ctl: &Controls,
+    x: &Inputs<T>,
+) -> Tors<T> {
     let mut segs = empty_segments();
     let ns = segments(c, &x.beta, &mut segs);
     let o = TorsionOde {
