@@ -95,6 +95,38 @@ pub enum ModelError {
         /// By how much it is violated (m, positive).
         violation: f64,
     },
+    /// A calibration setting is outside its allowed range (see
+    /// [`crate::calibrate::CalibrationSettings::validate`]).
+    #[error("calibration settings: `{field}` = {value} is invalid: {constraint}")]
+    InvalidCalibrationSetting {
+        /// The offending field (with an index where it is in a list, e.g. `free[2].max`).
+        field: String,
+        /// Its value, as text.
+        value: String,
+        /// What is allowed.
+        constraint: String,
+    },
+    /// A row of calibration data is invalid (see [`crate::calibrate::CalibrationData`]).
+    #[error("calibration data {source_name}, line {line}: {message}")]
+    InvalidData {
+        /// Where the data came from (a file path, or `<data>`).
+        source_name: String,
+        /// 1-based line in the file (the header is line 1); for data built in code, the
+        /// 1-based index of the measurement.
+        line: usize,
+        /// What is wrong, naming the column.
+        message: String,
+    },
+    /// The model has no solution for a measured configuration at the initial parameters.
+    #[error("calibration: configuration `{label}` (line {line}): {message}")]
+    CalibrationModel {
+        /// The configuration's label.
+        label: String,
+        /// Its first line in the data file.
+        line: usize,
+        /// What failed.
+        message: String,
+    },
 }
 
 /// Short alias for results of this crate.

@@ -19,9 +19,13 @@
 //! arrays sized for 6 tubes): [`ivp`], [`ivp_derivatives`], [`solve`], [`follow`],
 //! [`equilibria`], [`tip_jacobian`], [`compliance`]. Nothing in them allocates except
 //! [`backbone`] (into a caller's `Vec`) and [`equilibria`] (its result list).
+//!
+//! [`calibrate()`] (module [`calibrate`]) fits tube parameters to measured tips and backbone
+//! points, with exact Jacobians, standard errors and an identifiability check.
 #![warn(missing_docs)]
 
 pub mod bvp;
+pub mod calibrate;
 pub mod config;
 mod dual;
 pub mod error;
@@ -35,6 +39,7 @@ pub use bvp::{
     ColdStart, Equilibrium, SolveStatus, Stability, compliance, equilibria, follow, solve,
     solve_from, tip_jacobian,
 };
+pub use calibrate::{Calibration, CalibrationData, CalibrationSettings, calibrate};
 pub use config::{LimitsConfig, RobotConfig, TubeConfig};
 pub use error::{ModelError, Result};
 pub use ivp::{

@@ -107,3 +107,21 @@ pub fn assert_tip_jacobian_fd(
         }
     }
 }
+
+/// A standard normal sample (Box-Muller) from a seeded generator.
+pub fn normal(r: &mut ChaCha8Rng) -> f64 {
+    let (u, v): (f64, f64) = (r.random::<f64>().max(1e-300), r.random());
+    (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
+}
+
+/// The Table I robot with its moduli and curvatures scaled per tube by `(E, G, kappa)` factors:
+/// the "true" robot of the calibration tests.
+pub fn scaled_robot(factors: &[(f64, f64, f64)]) -> Robot {
+    let mut cfg = RobotConfig::khadem2020();
+    for (t, (e, g, k)) in cfg.tubes.iter_mut().zip(factors) {
+        t.youngs_modulus_pa *= e;
+        t.shear_modulus_pa *= g;
+        t.curvature_x_1_m *= k;
+    }
+    Robot::new(cfg).expect("valid scaled robot")
+}
