@@ -199,6 +199,11 @@ pub struct DetectionConfig {
     pub centroid: CentroidMethod,
     /// Blob selection. Default `largest`.
     pub selection: BlobSelection,
+    /// After a valid frame, the next frame is searched only in a window around the last marker, of half-width
+    /// `max(this, 4 r + 16)` pixels for a marker of radius r (the whole image when no blob of about that radius,
+    /// within 30 %, is found there);
+    /// 0 = always search the whole image, 0..=4096. Default 96.
+    pub search_half_width_px: u32,
 }
 
 impl Default for DetectionConfig {
@@ -231,6 +236,7 @@ impl Default for DetectionConfig {
             full_fill_ratio: 0.85,
             centroid: CentroidMethod::Auto,
             selection: BlobSelection::Largest,
+            search_half_width_px: 96,
         }
     }
 }
@@ -267,6 +273,13 @@ impl DetectionConfig {
                     ));
                 }
             }
+        }
+        if self.search_half_width_px > 4096 {
+            return Err(TrackError::config(
+                "detection.search_half_width_px",
+                self.search_half_width_px,
+                "0..=4096",
+            ));
         }
         for (name, v) in [
             ("open_radius_px", self.open_radius_px),
@@ -567,6 +580,11 @@ mod tests {
                 "[detection]\nopen_radius_px = 99",
                 "detection.open_radius_px",
                 "0..=50",
+            ),
+            (
+                "[detection]\nsearch_half_width_px = 5000",
+                "detection.search_half_width_px",
+                "0..=4096",
             ),
             (
                 "[triangulation]\nmax_reprojection_px = nan",

@@ -67,6 +67,8 @@ pub struct Detection {
     pub blobs: Vec<Blob>,
     /// Pixels that passed the colour threshold, after clean-up.
     pub mask_pixels: u32,
+    /// The search window `[x, y, width, height]` in pixels when only part of the image was searched.
+    pub window: Option<[i32; 4]>,
 }
 
 impl Detection {
@@ -197,23 +199,70 @@ impl Detector {
         self.detect_in_mask(&mask)
     }
 
+    /// Detects the marker inside the window `[x, y, width, height]` (clipped to the image) only; coordinates
+    /// stay full-image pixels. A marker whose blob touches the window's edge inside the image is not trusted
+    /// (`marker` is `None`): search the whole image then. Errors as [`Detector::detect`].
+    pub fn detect_in_window(&self, bgr: &Mat, window: [i32; 4]) -> Result<Detection, TrackError> {
+        check_bgr(bgr)?;
+        let x0 = window[0].clamp(0, bgr.cols());
+        let y0 = window[1].clamp(0, bgr.rows());
+        let x1 = window[0].saturating_add(window[2]).clamp(x0, bgr.cols());
+        let y1 = window[1].saturating_add(window[3]).clamp(y0, bgr.rows());
+        let rect = Rect::new(x0, y0, x1 - x0, y1 - y0);
+        if rect.width < 3 || rect.height < 3 {
+            return self.detect(bgr);
+        }
+        let view = Mat::roi(bgr, rect)
+            .cv("cutting the search window")?
+            .try_clone()
+            .cv("copying the window")?;
+        let mask = self.mask(&view)?;
+        let mut d = self.analyse(&mask, Point::new(rect.x, rect.y))?;
+        d.window = Some([rect.x, rect.y, rect.width, rect.height]);
+        if let Some(m) = &d.marker {
+            let b = &d.blobs[m.blob];
+            let (mut bx0, mut by0, mut bx1, mut by1) = (i32::MAX, i32::MAX, i32::MIN, i32::MIN);
+            for p in &b.contour {
+                bx0 = bx0.min(p[0]);
+                by0 = by0.min(p[1]);
+                bx1 = bx1.max(p[0]);
+                by1 = by1.max(p[1]);
+            }
+            let cut = (bx0 <= x0 && x0 > 0)
+                || (by0 <= y0 && y0 > 0)
+                || (bx1 >= x1 - 1 && x1 < bgr.cols())
+                || (by1 >= y1 - 1 && y1 < bgr.rows());
+            if cut {
+                d.marker = None;
+            }
+        }
+        Ok(d)
+    }
+
     /// Blob analysis and centroid on a cleaned mask from [`Detector::mask`].
     pub fn detect_in_mask(&self, mask: &Mat) -> Result<Detection, TrackError> {
+        self.analyse(mask, Point::new(0, 0))
+    }
+
+    /// Blob analysis of a mask whose pixel (0, 0) is image pixel `offset`.
+    fn analyse(&self, mask: &Mat, offset: Point) -> Result<Detection, TrackError> {
         let mask_pixels = core::count_non_zero(mask).cv("counting mask pixels")? as u32;
         let mut detection = Detection {
             marker: None,
             blobs: Vec::new(),
             mask_pixels,
+            window: None,
         };
         if mask_pixels == 0 {
             return Ok(detection);
         }
         let mut contours: Vector<Vector<Point>> = Vector::new();
-        imgproc::find_contours_def(
+        imgproc::find_contours(
             mask,
             &mut contours,
             imgproc::RETR_EXTERNAL,
             imgproc::CHAIN_APPROX_NONE,
+            offset,
         )
         .cv("finding contours")?;
         let c = &self.cfg;
@@ -291,7 +340,11 @@ impl Detector {
                 Some(m) => Some(m),
                 // Moments (also the fallback when the outer arc is too short for a circle fit).
                 None => Some(MarkerDetection {
-                    centroid_px: region_centroid(mask, &contours.get(i).cv("reading a contour")?)?,
+                    centroid_px: region_centroid(
+                        mask,
+                        offset,
+                        &contours.get(i).cv("reading a contour")?,
+                    )?,
                     radius_px: blob.enclosing_circle.1,
                     method: CentroidMethod::Moments,
                     blob: i,
@@ -331,10 +384,21 @@ pub fn describe_mat(m: &Mat) -> String {
     format!("{}x{} CV_{depth}C{}", m.cols(), m.rows(), m.channels())
 }
 
-/// Binary-region moments of the blob (its filled outer contour AND the mask), in full-image pixels.
-fn region_centroid(mask: &Mat, contour: &Vector<Point>) -> Result<[f64; 2], TrackError> {
+/// Binary-region moments of the blob (its filled outer contour AND the mask), in full-image pixels; the mask's
+/// pixel (0, 0) is image pixel `offset`.
+fn region_centroid(
+    mask: &Mat,
+    offset: Point,
+    contour: &Vector<Point>,
+) -> Result<[f64; 2], TrackError> {
     let rect = imgproc::bounding_rect(contour).cv("bounding a blob")?;
-    let roi = Mat::roi(mask, rect).cv("cutting the blob region")?;
+    let local = Rect::new(
+        rect.x - offset.x,
+        rect.y - offset.y,
+        rect.width,
+        rect.height,
+    );
+    let roi = Mat::roi(mask, local).cv("cutting the blob region")?;
     let mut filled =
         Mat::new_rows_cols_with_default(rect.height, rect.width, core::CV_8UC1, Scalar::all(0.0))
             .cv("allocating a blob mask")?;

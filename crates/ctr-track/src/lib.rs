@@ -28,6 +28,12 @@
 //! * Capture times are on the tracker's monotonic clock (datagram flag bit 2 = 0); the receiver estimates the
 //!   offset.
 //!
+//! # Real time
+//! After a valid frame each camera is searched only in a window around the last marker (the whole image when the
+//! marker is not found there, in the same frame), and the two images are processed on two threads.
+//! `benches/track.rs` measures [`Tracker::process`] on a 1080p pair: about 7 ms with the window and 140 ms for
+//! whole images on the shared 2-core development machine under load, so 30 fps cameras are followed frame by frame.
+//!
 //! # Building
 //! Needs OpenCV 4 with its headers and clang for the binding generator; on Debian 12:
 //! `apt-get install --no-install-recommends libopencv-dev clang libclang-dev` (OpenCV 4.6). Only the OpenCV

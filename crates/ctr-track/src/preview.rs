@@ -1,6 +1,6 @@
 //! Annotated preview frames: both camera images side by side, every blob outlined (green = chosen marker,
 //! orange = rejected, yellow = plausible but not chosen), the centroid crossed, the triangulated point reprojected
-//! (cyan circle), a 4x magnified inset around each marker, and a status line (frame, valid/lost reason, position
+//! (cyan circle), the search window (grey), a 4x magnified inset around each marker, and a status line (frame, valid/lost reason, position
 //! in mm, residual). Written as PNG files `frame_NNNNNN.png` to a directory, scaled by `preview.scale`.
 
 use crate::capture::StereoFrame;
@@ -96,6 +96,17 @@ fn draw_detection(
     let Some(det) = det else {
         return Ok(());
     };
+    if let Some([x, y, w, h]) = det.window {
+        imgproc::rectangle(
+            img,
+            core::Rect::new(x, y, w, h),
+            Scalar::all(200.0),
+            1,
+            imgproc::LINE_8,
+            0,
+        )
+        .cv("drawing the search window")?;
+    }
     let chosen = det.marker.as_ref().map(|m| m.blob);
     for (i, b) in det.blobs.iter().enumerate() {
         let c = if Some(i) == chosen {

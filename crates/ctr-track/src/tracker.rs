@@ -113,6 +113,9 @@ impl FrameResult {
 #[derive(Debug)]
 pub struct Tracker {
     detectors: [Detector; 2],
+    /// Per camera: the search window `[x, y, w, h]` and the marker radius (px) of the last valid frame.
+    windows: [Option<([i32; 4], f64)>; 2],
+    search_half_width_px: u32,
     rig: StereoRig,
     base_from_camera: Option<Rigid>,
     max_residual_px: f64,
@@ -131,6 +134,8 @@ impl Tracker {
             r.validate("<registration>")?;
         }
         Ok(Tracker {
+            windows: [None, None],
+            search_half_width_px: cfg.detection.search_half_width_px,
             detectors: [
                 Detector::new(cfg.detection.clone())?,
                 Detector::new(cfg.detection.clone())?,
@@ -178,9 +183,10 @@ impl Tracker {
             }
         }
         let [dl, dr] = &mut self.detectors;
+        let [wl, wr] = self.windows;
         let (left, right) = std::thread::scope(|s| {
-            let hl = s.spawn(|| dl.detect(&frame.left));
-            let r = dr.detect(&frame.right);
+            let hl = s.spawn(|| detect_near(dl, &frame.left, wl));
+            let r = detect_near(dr, &frame.right, wr);
             // A panic in OpenCV-wrapping code is a bug, not bad input: propagate it.
             let l = hl.join().unwrap_or_else(|p| std::panic::resume_unwind(p));
             (l, r)
@@ -230,8 +236,46 @@ impl Tracker {
             });
             res.position_m = None;
         }
+        self.windows = [None, None];
+        if res.lost.is_none() && self.search_half_width_px > 0 {
+            for (w, d) in self.windows.iter_mut().zip([&res.left, &res.right]) {
+                if let Some(m) = d.as_ref().and_then(|d| d.marker.as_ref()) {
+                    let half = f64::from(self.search_half_width_px).max(4.0 * m.radius_px + 16.0);
+                    let h = half.round() as i32;
+                    *w = Some((
+                        [
+                            m.centroid_px[0].round() as i32 - h,
+                            m.centroid_px[1].round() as i32 - h,
+                            2 * h + 1,
+                            2 * h + 1,
+                        ],
+                        m.radius_px,
+                    ));
+                }
+            }
+        }
         Ok(res)
     }
+}
+
+/// Detects in the search window when there is one, else (or when no marker of about the last radius is found
+/// there) in the whole image.
+fn detect_near(
+    det: &Detector,
+    img: &opencv::core::Mat,
+    window: Option<([i32; 4], f64)>,
+) -> Result<Detection, TrackError> {
+    if let Some((w, last_radius)) = window {
+        let d = det.detect_in_window(img, w)?;
+        // The marker's image size changes slowly: a blob of another size in the window (a second bead, a
+        // reflection) is not taken for it; the whole image decides then.
+        if let Some(m) = &d.marker
+            && (m.radius_px - last_radius).abs() <= 0.3 * last_radius + 1.0
+        {
+            return Ok(d);
+        }
+    }
+    det.detect(img)
 }
 
 /// Totals of a run.
@@ -281,7 +325,7 @@ pub struct TrackLoop {
     tracker: Tracker,
     sender: TipSender,
     preview: Option<PreviewWriter>,
-    record: Option<csv::Writer<std::fs::File>>,
+    record: Option<(csv::Writer<std::fs::File>, std::path::PathBuf)>,
     report: RunReport,
     residual_sum: f64,
     started: Instant,
@@ -352,7 +396,7 @@ impl TrackLoop {
         let mut w = csv::Writer::from_writer(file);
         w.write_record(RECORD_HEADER)
             .map_err(|e| io(std::io::Error::other(e.to_string())))?;
-        self.record = Some(w);
+        self.record = Some((w, path.to_owned()));
         Ok(self)
     }
 
@@ -420,7 +464,7 @@ impl TrackLoop {
             }
         }
         r.elapsed_s = self.started.elapsed().as_secs_f64();
-        if let Some(w) = &mut self.record {
+        if let Some((w, path)) = &mut self.record {
             let f = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x:.9}"));
             let pos = |i: usize| f(res.position_m.map(|p| p[i]));
             let cam = |i: usize| f(res.triangulation.map(|t| t.position_m[i]));
@@ -452,7 +496,7 @@ impl TrackLoop {
             ];
             w.write_record(&row).map_err(|e| TrackError::Io {
                 action: "writing",
-                path: "record".into(),
+                path: path.clone(),
                 source: std::io::Error::other(e.to_string()),
             })?;
         }
@@ -471,10 +515,10 @@ impl TrackLoop {
                 None => break,
             }
         }
-        if let Some(w) = &mut self.record {
+        if let Some((w, path)) = &mut self.record {
             w.flush().map_err(|source| TrackError::Io {
                 action: "writing",
-                path: "record".into(),
+                path: path.clone(),
                 source,
             })?;
         }
@@ -622,6 +666,50 @@ mod tests {
             "files skip the gate"
         );
         assert!(!t.reports_base_frame());
+    }
+
+    #[test]
+    fn the_next_frame_is_searched_near_the_last_marker_and_a_jump_falls_back_to_the_whole_image() {
+        let mut t = Tracker::new(&TrackConfig::default(), &calibration(), None).unwrap();
+        let d = 1380.0 * 0.08 / 0.28;
+        let at = |index, x: f64, y: f64| StereoFrame {
+            index,
+            capture_time_ns: 0,
+            skew_ns: 0,
+            left: with_disc(frame(1920, 1080, opencv::core::CV_8UC3), x, y),
+            right: with_disc(frame(1920, 1080, opencv::core::CV_8UC3), x - d, y),
+        };
+        let r0 = t.process(&at(0, 960.0, 540.0), false).unwrap();
+        assert!(
+            r0.left.as_ref().unwrap().window.is_none(),
+            "the first frame searches everything"
+        );
+        let r1 = t.process(&at(1, 975.3, 531.6), false).unwrap();
+        let l1 = r1.left.as_ref().unwrap();
+        let w = l1.window.expect("searched in a window");
+        assert!(w[2] < 400 && w[3] < 400, "{w:?}");
+        let c = l1.marker.as_ref().unwrap().centroid_px;
+        assert!(
+            (c[0] - 975.3).abs() < 0.1 && (c[1] - 531.6).abs() < 0.1,
+            "{c:?}"
+        );
+        assert!(r1.position_m.is_some());
+        // A jump far outside the window: found in the whole image in the same frame, not lost.
+        let r2 = t.process(&at(2, 1500.0, 200.0), false).unwrap();
+        assert!(r2.position_m.is_some(), "{:?}", r2.lost);
+        assert!(r2.left.as_ref().unwrap().window.is_none());
+        // With the window off every frame searches the whole image.
+        let cfg = TrackConfig {
+            detection: crate::config::DetectionConfig {
+                search_half_width_px: 0,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let mut full = Tracker::new(&cfg, &calibration(), None).unwrap();
+        full.process(&at(0, 960.0, 540.0), false).unwrap();
+        let r = full.process(&at(1, 961.0, 540.0), false).unwrap();
+        assert!(r.left.unwrap().window.is_none());
     }
 
     #[test]
