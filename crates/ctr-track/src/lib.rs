@@ -29,8 +29,9 @@
 //!   offset.
 //!
 //! # Real time
-//! After a valid frame each camera is searched only in a window around the last marker (the whole image when the
-//! marker is not found there, in the same frame), and the two images are processed on two threads.
+//! After a valid frame each camera is searched only in a window around the last marker (the whole image, in the
+//! same frame, when no blob of the marker's last size is found there), and the two images are processed on two
+//! threads.
 //! `benches/track.rs` measures [`Tracker::process`] on a 1080p pair: about 7 ms with the window and 140 ms for
 //! whole images on the shared 2-core development machine under load, so 30 fps cameras are followed frame by frame.
 //!
@@ -40,7 +41,9 @@
 //! modules used here are bound (core, imgproc, imgcodecs, videoio, calib3d with features2d and flann). The crate is
 //! a workspace member, but the root package (`ctr-control`, what `cargo build` builds) does not depend on it, so a
 //! machine without OpenCV can still build the controller and test the other crates (`cargo test -p ctr-model`);
-//! `scripts/test` installs the packages and then runs the whole workspace, this crate included.
+//! `scripts/test` installs the packages and then runs the whole workspace, this crate included. The root
+//! `Cargo.toml` builds the `opencv` crate (generated FFI glue) at opt-level 1 without debug info in the dev and test
+//! profiles, which cuts its build to about 40 % of the CPU time.
 //!
 //! # Example: track a synthetic marker
 //! ```
