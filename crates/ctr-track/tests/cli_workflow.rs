@@ -220,7 +220,13 @@ fn synth_calibrate_run_register_run_with_preview() {
         "run (base frame)",
     );
     assert!(out.contains("12 datagrams sent"), "{out}");
-    std::thread::sleep(Duration::from_millis(200));
+    // The last frame is valid: wait (bounded) until the receiver thread has taken it, then stop it.
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    while slot.latest().map(|s| s.sequence) != Some((FRAMES - 1) as u32)
+        && std::time::Instant::now() < deadline
+    {
+        std::thread::sleep(Duration::from_millis(5));
+    }
     stop.store(true, Ordering::Relaxed);
     let counters = handle.join().unwrap();
     assert_eq!(counters.accepted, 11, "{counters:?}");

@@ -213,7 +213,13 @@ fn the_tip_receiver_socket_accepts_the_stream() {
     let stop = Arc::new(AtomicBool::new(false));
     let handle = rx.spawn(Arc::clone(&stop));
     let results = run(&rig, l, r, addr, 0);
-    std::thread::sleep(Duration::from_millis(200));
+    // The last frame is valid: wait (bounded) until the receiver thread has taken it, then stop it.
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    while slot.latest().map(|s| s.sequence) != Some(results.len() as u32 - 1)
+        && std::time::Instant::now() < deadline
+    {
+        std::thread::sleep(Duration::from_millis(5));
+    }
     stop.store(true, Ordering::Relaxed);
     let c = handle.join().unwrap();
     let valid = results.iter().filter(|r| r.position_m.is_some()).count() as u64;
