@@ -317,12 +317,16 @@ pub struct TriangulationConfig {
     /// A frame whose RMS reprojection residual exceeds this is flagged lost (the two cameras disagree), pixels.
     /// Default 2.
     pub max_reprojection_px: f64,
+    /// Assumed 1-sigma noise of each centroid coordinate, propagated to the position covariance sent in the
+    /// datagrams (pixels, 0..=10); 0 = send no covariance. Default 0.1.
+    pub centroid_sigma_px: f64,
 }
 
 impl Default for TriangulationConfig {
     fn default() -> Self {
         TriangulationConfig {
             max_reprojection_px: 2.0,
+            centroid_sigma_px: 0.1,
         }
     }
 }
@@ -333,7 +337,15 @@ impl TriangulationConfig {
         positive(
             "triangulation.max_reprojection_px",
             self.max_reprojection_px,
-        )
+        )?;
+        if !(0.0..=10.0).contains(&self.centroid_sigma_px) {
+            return Err(TrackError::config(
+                "triangulation.centroid_sigma_px",
+                self.centroid_sigma_px,
+                "0..=10 pixels",
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -585,6 +597,11 @@ mod tests {
                 "[detection]\nsearch_half_width_px = 5000",
                 "detection.search_half_width_px",
                 "0..=4096",
+            ),
+            (
+                "[triangulation]\ncentroid_sigma_px = -0.5",
+                "triangulation.centroid_sigma_px",
+                "0..=10",
             ),
             (
                 "[triangulation]\nmax_reprojection_px = nan",

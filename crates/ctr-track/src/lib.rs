@@ -25,6 +25,8 @@
 //! * Output frame: the robot base frame when a [`Registration`] is given (the receiver's `tracker_to_base` is then
 //!   the identity), else the camera frame (put the registration into the receiver's `tracker_to_base_*` instead).
 //! * Datagram quality = RMS reprojection residual of the triangulated point, converted to metres at its depth.
+//! * Datagram covariance (flag bit 0) = the triangulation's first-order response to independent centroid noise of
+//!   `triangulation.centroid_sigma_px` per pixel coordinate, in the output frame; absent on lost frames.
 //! * Capture times are on the tracker's monotonic clock (datagram flag bit 2 = 0); the receiver estimates the
 //!   offset.
 //!

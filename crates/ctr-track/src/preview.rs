@@ -308,6 +308,7 @@ mod tests {
             triangulation: None,
             position_m: Some([0.001, -0.002, 0.15]),
             lost: None,
+            covariance_m2: None,
         };
         let s = status_line(&res, true);
         assert!(

@@ -88,6 +88,9 @@ pub struct FrameResult {
     pub position_m: Option<[f64; 3]>,
     /// Why the frame is lost (None = valid).
     pub lost: Option<LostReason>,
+    /// Position covariance in the output frame, upper triangle `xx, xy, xz, yy, yz, zz` (m^2), for valid frames
+    /// when `triangulation.centroid_sigma_px > 0`.
+    pub covariance_m2: Option<[f32; 6]>,
 }
 
 impl FrameResult {
@@ -105,6 +108,7 @@ impl FrameResult {
             triangulation: None,
             position_m: None,
             lost: Some(reason),
+            covariance_m2: None,
         }
     }
 }
@@ -120,6 +124,7 @@ pub struct Tracker {
     base_from_camera: Option<Rigid>,
     max_residual_px: f64,
     max_skew_ns: u64,
+    centroid_sigma_px: f64,
 }
 
 impl Tracker {
@@ -144,6 +149,7 @@ impl Tracker {
             base_from_camera: registration.map(|r| r.base_from_camera),
             max_residual_px: cfg.triangulation.max_reprojection_px,
             max_skew_ns: (cfg.capture.max_pair_skew_ms * 1e6) as u64,
+            centroid_sigma_px: cfg.triangulation.centroid_sigma_px,
         })
     }
 
@@ -200,6 +206,7 @@ impl Tracker {
             triangulation: None,
             position_m: None,
             lost: None,
+            covariance_m2: None,
         };
         let (Some(ml), Some(mr)) = (
             res.left.as_ref().and_then(|d| d.marker.as_ref()),
@@ -235,6 +242,33 @@ impl Tracker {
                 skew_ms: frame.skew_ns as f64 * 1e-6,
             });
             res.position_m = None;
+        }
+        if res.lost.is_none()
+            && self.centroid_sigma_px > 0.0
+            && let (Some(ml), Some(mr)) = (
+                res.left.as_ref().and_then(|d| d.marker.as_ref()),
+                res.right.as_ref().and_then(|d| d.marker.as_ref()),
+            )
+            && let Some(c) =
+                self.rig
+                    .covariance(ml.centroid_px, mr.centroid_px, self.centroid_sigma_px)?
+        {
+            let c = nalgebra::Matrix3::from_fn(|i, j| c[i][j]);
+            let c = match &self.base_from_camera {
+                Some(b) => b.r() * c * b.r().transpose(),
+                None => c,
+            };
+            res.covariance_m2 = Some(
+                [
+                    c[(0, 0)],
+                    c[(0, 1)],
+                    c[(0, 2)],
+                    c[(1, 1)],
+                    c[(1, 2)],
+                    c[(2, 2)],
+                ]
+                .map(|v| v as f32),
+            );
         }
         self.windows = [None, None];
         if res.lost.is_none() && self.search_half_width_px > 0 {
@@ -454,7 +488,7 @@ impl TrackLoop {
             res.capture_time_ns,
             res.position_m,
             res.quality_m(),
-            None,
+            res.covariance_m2,
         )?;
         match self.sender.send_bytes(&d.encode()) {
             Ok(()) => r.sent += 1,

@@ -127,26 +127,9 @@ impl StereoRig {
         left_px: [f64; 2],
         right_px: [f64; 2],
     ) -> Result<Result<Triangulation, TriangulationFailure>, TrackError> {
-        let mut norm = [[0.0; 2]; 2];
-        for (cam, px) in [left_px, right_px].into_iter().enumerate() {
-            let src: Vector<Point2d> = Vector::from_iter([Point2d::new(px[0], px[1])]);
-            let mut dst: Vector<Point2d> = Vector::new();
-            calib3d::undistort_points_def(&src, &mut dst, &self.k[cam], &self.d[cam])
-                .cv("undistorting a centroid")?;
-            let q = dst.get(0).cv("reading an undistorted centroid")?;
-            norm[cam] = [q.x, q.y];
-        }
-        let a =
-            Mat::from_slice_2d(&[[norm[0][0]], [norm[0][1]]]).cv("building triangulation input")?;
-        let b =
-            Mat::from_slice_2d(&[[norm[1][0]], [norm[1][1]]]).cv("building triangulation input")?;
-        let mut x4 = Mat::default();
-        calib3d::triangulate_points(&self.p[0], &self.p[1], &a, &b, &mut x4).cv("triangulating")?;
-        let h = mat_to_vec_f64(&x4, "triangulated point")?;
-        if h.len() != 4 || h[3].abs() < 1e-12 || h.iter().any(|v| !v.is_finite()) {
+        let Some(x) = self.point(left_px, right_px)? else {
             return Ok(Err(TriangulationFailure::AtInfinity));
-        }
-        let x = [h[0] / h[3], h[1] / h[3], h[2] / h[3]];
+        };
         let xr = self.right_from_left.apply(x);
         if x[2] <= 0.0 || xr[2] <= 0.0 {
             return Ok(Err(TriangulationFailure::BehindCamera {
@@ -168,6 +151,66 @@ impl StereoRig {
             residual_m: residual_px * m_per_px,
             reprojected_px: [rl, rr],
         }))
+    }
+
+    /// Undistorts and triangulates (no checks, no residual); `None` at infinity.
+    fn point(&self, left_px: [f64; 2], right_px: [f64; 2]) -> Result<Option<[f64; 3]>, TrackError> {
+        let mut norm = [[0.0; 2]; 2];
+        for (cam, px) in [left_px, right_px].into_iter().enumerate() {
+            let src: Vector<Point2d> = Vector::from_iter([Point2d::new(px[0], px[1])]);
+            let mut dst: Vector<Point2d> = Vector::new();
+            calib3d::undistort_points_def(&src, &mut dst, &self.k[cam], &self.d[cam])
+                .cv("undistorting a centroid")?;
+            let q = dst.get(0).cv("reading an undistorted centroid")?;
+            norm[cam] = [q.x, q.y];
+        }
+        let a =
+            Mat::from_slice_2d(&[[norm[0][0]], [norm[0][1]]]).cv("building triangulation input")?;
+        let b =
+            Mat::from_slice_2d(&[[norm[1][0]], [norm[1][1]]]).cv("building triangulation input")?;
+        let mut x4 = Mat::default();
+        calib3d::triangulate_points(&self.p[0], &self.p[1], &a, &b, &mut x4).cv("triangulating")?;
+        let h = mat_to_vec_f64(&x4, "triangulated point")?;
+        if h.len() != 4 || h[3].abs() < 1e-12 || h.iter().any(|v| !v.is_finite()) {
+            return Ok(None);
+        }
+        Ok(Some([h[0] / h[3], h[1] / h[3], h[2] / h[3]]))
+    }
+
+    /// Position covariance (left-camera frame, m^2) for independent centroid noise of `sigma_px` on each of the
+    /// four pixel coordinates: `sigma^2 J J^T` with the Jacobian of the triangulation by central differences
+    /// (+-0.25 px). `None` when a perturbed pair does not triangulate. Allocates small Mats.
+    pub fn covariance(
+        &self,
+        left_px: [f64; 2],
+        right_px: [f64; 2],
+        sigma_px: f64,
+    ) -> Result<Option<[[f64; 3]; 3]>, TrackError> {
+        const H: f64 = 0.25;
+        let mut c = [[0.0; 3]; 3];
+        for k in 0..4 {
+            let shifted = |d: f64| {
+                let (mut l, mut r) = (left_px, right_px);
+                if k < 2 {
+                    l[k] += d;
+                } else {
+                    r[k - 2] += d;
+                }
+                (l, r)
+            };
+            let (lp, rp) = shifted(H);
+            let (lm, rm) = shifted(-H);
+            let (Some(p), Some(m)) = (self.point(lp, rp)?, self.point(lm, rm)?) else {
+                return Ok(None);
+            };
+            let j = [0, 1, 2].map(|i| (p[i] - m[i]) / (2.0 * H));
+            for a in 0..3 {
+                for b in 0..3 {
+                    c[a][b] += sigma_px * sigma_px * j[a] * j[b];
+                }
+            }
+        }
+        Ok(Some(c))
     }
 
     /// Metres per pixel at a left-camera-frame point (mean of both cameras' `Z / f`).
@@ -246,6 +289,34 @@ mod tests {
         let mpp = rig.metres_per_pixel(t.position_m);
         assert!((t.residual_m - t.residual_px * mpp).abs() < 1e-12);
         assert!((mpp - 0.28 / 1380.0).abs() < 2e-5, "{mpp}");
+    }
+
+    #[test]
+    fn covariance_is_symmetric_depth_dominated_and_scales_with_sigma_squared() {
+        let rig = StereoRig::new(&cal()).unwrap();
+        let p = [0.01, -0.02, 0.28];
+        let l = rig.project(0, &[p]).unwrap()[0];
+        let r = rig.project(1, &[p]).unwrap()[0];
+        let c = rig.covariance(l, r, 0.1).unwrap().unwrap();
+        for a in 0..3 {
+            assert!(c[a][a] > 0.0);
+            for b in 0..3 {
+                assert!((c[a][b] - c[b][a]).abs() < 1e-18);
+                assert!(c[a][b].abs() <= (c[a][a] * c[b][b]).sqrt() * (1.0 + 1e-9));
+            }
+        }
+        assert!(
+            c[2][2] > c[0][0] && c[2][2] > c[1][1],
+            "depth is the least certain: {c:?}"
+        );
+        // Lateral sigma is about sigma_px * Z / f / sqrt(2) (two cameras); depth about Z / B times more.
+        let lateral = c[1][1].sqrt();
+        assert!(
+            (lateral / (0.1 * 0.28 / 1380.0) - 0.71).abs() < 0.2,
+            "{lateral}"
+        );
+        let c2 = rig.covariance(l, r, 0.2).unwrap().unwrap();
+        assert!((c2[2][2] / c[2][2] - 4.0).abs() < 1e-9);
     }
 
     #[test]

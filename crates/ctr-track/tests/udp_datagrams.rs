@@ -7,8 +7,8 @@ mod common;
 
 use common::{dist, true_calibration};
 use ctr_hw::udp::{
-    FLAG_TRACKING_VALID, TipDatagram, TipEvent, TipFilter, TipReceiver, TipReceiverConfig,
-    TipSender,
+    FLAG_COVARIANCE, FLAG_TRACKING_VALID, TipDatagram, TipEvent, TipFilter, TipReceiver,
+    TipReceiverConfig, TipSender,
 };
 use ctr_track::capture::FrameSource;
 use ctr_track::config::TrackConfig;
@@ -153,6 +153,11 @@ fn every_frame_is_one_datagram_that_the_hardware_crate_decodes() {
         let lost = HIDDEN.contains(&i) || i == WRONG_BLOB;
         assert_eq!(d.tracking_valid(), !lost, "frame {i}: {:?}", res.lost);
         assert_eq!(d.flags & FLAG_TRACKING_VALID != 0, res.position_m.is_some());
+        assert_eq!(
+            d.flags & FLAG_COVARIANCE != 0,
+            !lost,
+            "valid frames carry a covariance"
+        );
         let ev = filter
             .accept(
                 bytes,
@@ -165,6 +170,13 @@ fn every_frame_is_one_datagram_that_the_hardware_crate_decodes() {
                 assert!(!lost);
                 let e = dist(s.position_m, truth[i]);
                 assert!(e < 0.5e-3, "frame {i}: base-frame error {:.3} mm", e * 1e3);
+                let c = s.covariance_m2.expect("covariance");
+                let sd = f64::from(c[0] + c[3] + c[5]).sqrt();
+                assert!(sd > 1e-6 && sd < 1e-3, "frame {i}: predicted sd {sd} m");
+                assert!(
+                    e < 6.0 * sd,
+                    "frame {i}: error {e} m vs predicted sd {sd} m"
+                );
                 assert_eq!(s.quality_m, res.quality_m());
                 assert!(
                     s.quality_m > 0.0 && s.quality_m < 1e-4,
