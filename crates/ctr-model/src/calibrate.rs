@@ -600,7 +600,9 @@ fn resolve(robot: &Robot, settings: &CalibrationSettings) -> Result<Vec<Spec>> {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum CalibrationStatus {
-    /// A convergence test was met (gradient, step or cost change below its tolerance).
+    /// A convergence test was met (gradient, step or cost change below its tolerance), or no
+    /// step reduces the cost while a Gauss-Newton step would gain less than 1e-6 of it (the
+    /// resolution of the model evaluations).
     Converged,
     /// No step could reduce the cost any more: the fit is at a minimum to within the model's
     /// numerical resolution (or the model is not smooth there).

@@ -38,6 +38,31 @@ fn clamp(x: &DVector<f64>, lo: &DVector<f64>, hi: &DVector<f64>) -> DVector<f64>
     DVector::from_iterator(x.len(), (0..x.len()).map(|k| x[k].clamp(lo[k], hi[k])))
 }
 
+/// The cost reduction `g^T (A + eps D)^-1 g / 2` that the linear model promises for a nearly
+/// undamped step on the free variables.
+fn gauss_newton_gain(
+    a: &DMatrix<f64>,
+    g: &DVector<f64>,
+    free: &[usize],
+    d: &DVector<f64>,
+    floor: f64,
+) -> f64 {
+    let nf = free.len();
+    let mut m = DMatrix::<f64>::zeros(nf, nf);
+    let mut b = DVector::<f64>::zeros(nf);
+    for (i, &ki) in free.iter().enumerate() {
+        b[i] = g[ki];
+        for (j, &kj) in free.iter().enumerate() {
+            m[(i, j)] = a[(ki, kj)];
+        }
+        m[(i, i)] += 1e-9 * d[ki].max(floor);
+    }
+    match m.cholesky() {
+        Some(c) => 0.5 * b.dot(&c.solve(&b)),
+        None => f64::INFINITY,
+    }
+}
+
 /// Minimises `|r(x)|^2 / 2` on the box from `x0` (inside it), whose residuals and Jacobian are
 /// `first`.
 pub(crate) fn minimize(
@@ -135,7 +160,14 @@ pub(crate) fn minimize(
             }
         }
         let Some((xt, rt, jt, step, pred)) = accepted else {
-            break CalibrationStatus::Stalled;
+            // No step reduced the cost. At a minimum that is expected once the possible
+            // reduction is below the resolution of the model evaluations: converged when even
+            // the (nearly) undamped step promises less than 1e-6 of the cost.
+            break if gauss_newton_gain(&a, &g, &free, &d, floor) <= 1e-6 * cost.max(1e-300) {
+                CalibrationStatus::Converged
+            } else {
+                CalibrationStatus::Stalled
+            };
         };
         let cost_t = 0.5 * rt.norm_squared();
         let actual_rel = (cost - cost_t) / cost;
