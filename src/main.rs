@@ -5,6 +5,8 @@
 //! CTRP v1 datagrams, for labs adapting their tracker).
 
 mod fk;
+mod plot;
+mod sim;
 mod tip_send;
 
 use clap::{Parser, Subcommand};
@@ -23,6 +25,9 @@ enum Command {
     Fk(fk::FkArgs),
     /// Replay a CSV of timed tip positions (`time_s,x_m,y_m,z_m`) as UDP tip datagrams.
     TipSend(tip_send::TipSendArgs),
+    /// Closed-loop steering simulation (NMPC and the Jacobian baselines on a perturbed plant).
+    /// Without a scenario: the built-in default study (paper-circle, every controller).
+    Sim(sim::SimArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -30,6 +35,7 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Fk(args) => fk::run(&args),
         Command::TipSend(args) => tip_send::run(&args),
+        Command::Sim(args) => sim::run(&args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

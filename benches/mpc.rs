@@ -1,0 +1,116 @@
+//! Criterion benches of the controller step the control loop runs: the NMPC (real-time
+//! iteration and converged, K = 5, 10, 20) and the baselines, on the Table I robot following a
+//! moving reference. Each measured step is `step` (feedback) plus `prepare`; the plant's motion
+//! between samples is not timed.
+#![allow(missing_docs)] // criterion_group! generates an undocumented function
+
+use std::time::{Duration, Instant};
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use ctr_model::{Equilibrium, ModelSettings, Robot, follow, solve};
+use ctr_mpc::{Controller, JacobianController, JacobianSettings, Mpc, MpcSettings, SolveMode};
+use nalgebra::Vector3;
+
+struct Loop {
+    robot: Robot,
+    model: ModelSettings,
+    eq: Equilibrium,
+    q: [f64; 6],
+    x0: Vector3<f64>,
+    j: usize,
+    reference: Vec<Vector3<f64>>,
+}
+
+impl Loop {
+    fn new(h: usize) -> Loop {
+        let robot = Robot::khadem2020();
+        let model = ModelSettings::default();
+        let q = [-0.33, -0.25, -0.12, 0.3, -0.2, 0.1];
+        let eq = solve(&robot, &model, &q, None).unwrap();
+        Loop {
+            x0: eq.tip.position,
+            robot,
+            model,
+            eq,
+            q,
+            j: 0,
+            reference: vec![Vector3::zeros(); h + 1],
+        }
+    }
+
+    /// One sample; returns the controller's time.
+    fn sample(&mut self, c: &mut dyn Controller) -> Duration {
+        for (k, r) in self.reference.iter_mut().enumerate() {
+            let t = (self.j + k) as f64 * 0.15;
+            // a 5 mm circle at 2 mm/s
+            let w = 0.4;
+            *r = self.x0 + Vector3::new(5e-3 * ((w * t).cos() - 1.0), 5e-3 * (w * t).sin(), 0.0);
+        }
+        let t0 = Instant::now();
+        let step = c
+            .step(&self.q, &self.eq.tip.position, &self.reference)
+            .unwrap();
+        c.prepare().unwrap();
+        let dt = t0.elapsed();
+        self.eq = follow(&self.robot, &self.model, &self.eq, step.command(), None).unwrap();
+        self.q.copy_from_slice(step.command());
+        self.j += 1;
+        dt
+    }
+}
+
+fn bench_controller(cr: &mut Criterion, name: &str, mut c: Box<dyn Controller>) {
+    let mut l = Loop::new(c.horizon());
+    for _ in 0..5 {
+        l.sample(c.as_mut());
+    }
+    cr.bench_function(name, |b| {
+        b.iter_custom(|iters| {
+            let mut total = Duration::ZERO;
+            for _ in 0..iters {
+                if l.j > 400 {
+                    // restart the circle from the start (warm controller, new plant)
+                    let fresh = Loop::new(c.horizon());
+                    l = fresh;
+                    c.reset();
+                    l.sample(c.as_mut());
+                }
+                total += l.sample(c.as_mut());
+            }
+            total
+        })
+    });
+}
+
+fn mpc(k: usize, mode: SolveMode) -> Box<dyn Controller> {
+    let settings = MpcSettings {
+        horizon: k,
+        mode,
+        deadline_s: 10.0,
+        ..MpcSettings::default()
+    };
+    Box::new(Mpc::new(Robot::khadem2020(), ModelSettings::default(), settings).unwrap())
+}
+
+fn benches(c: &mut Criterion) {
+    bench_controller(c, "mpc_k5_rti", mpc(5, SolveMode::Rti));
+    bench_controller(c, "mpc_k5_converged", mpc(5, SolveMode::Converged));
+    bench_controller(c, "mpc_k10_converged", mpc(10, SolveMode::Converged));
+    bench_controller(c, "mpc_k20_converged", mpc(20, SolveMode::Converged));
+    let model = ModelSettings::default();
+    bench_controller(
+        c,
+        "jacobian_step",
+        Box::new(
+            JacobianController::new(Robot::khadem2020(), model, JacobianSettings::default())
+                .unwrap(),
+        ),
+    );
+}
+
+criterion_group! {
+    name = group;
+    config = Criterion::default().sample_size(20).measurement_time(Duration::from_secs(8));
+    targets = benches
+}
+criterion_main!(group);

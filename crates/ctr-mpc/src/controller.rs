@@ -1,0 +1,185 @@
+//! What every controller (NMPC and baselines) takes and returns.
+
+use ctr_model::MAX_JOINTS;
+use nalgebra::Vector3;
+
+use crate::constraints::Violation;
+use crate::error::Result;
+
+/// Why a step returned a safe hold (the command is the measured joint state).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum HoldReason {
+    /// The QP solver did not return a usable solution.
+    QpFailed(clarabel::solver::SolverStatus),
+    /// The model could not be evaluated at the plan (invalid joints, non-finite values).
+    ModelFailed,
+    /// The nominal model found no equilibrium at the measured joints.
+    NoEquilibrium,
+    /// The tip Jacobian is singular or not finite (baselines).
+    SingularJacobian,
+    /// The command broke a limit when checked right before it left (never expected; the
+    /// optimiser's output is checked independently).
+    LimitCheck(Violation),
+}
+
+impl std::fmt::Display for HoldReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            HoldReason::QpFailed(s) => write!(f, "QP failed ({s:?})"),
+            HoldReason::ModelFailed => write!(f, "model evaluation failed at the plan"),
+            HoldReason::NoEquilibrium => write!(f, "no equilibrium at the measured joints"),
+            HoldReason::SingularJacobian => write!(f, "tip Jacobian singular or not finite"),
+            HoldReason::LimitCheck(v) => write!(f, "limit check: {v}"),
+        }
+    }
+}
+
+/// Outcome of one control step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum StepStatus {
+    /// Converged mode: the SQP met its tolerances.
+    Converged,
+    /// Real-time iteration: one SQP iteration, as designed.
+    Iterated,
+    /// Converged mode: the iteration limit was reached first.
+    MaxIterations,
+    /// Converged mode: the deadline was reached first.
+    Deadline,
+    /// The line search found no decrease; the previous plan was kept (still within limits).
+    NoProgress,
+    /// Baselines: the raw command broke a limit and was clipped (counted as a violation).
+    Clipped,
+    /// Baselines: the command was inside every limit.
+    Ok,
+    /// No usable step: the command holds the measured joints.
+    Hold(HoldReason),
+}
+
+impl StepStatus {
+    /// A short lower-case name (CSV logs).
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            StepStatus::Converged => "converged",
+            StepStatus::Iterated => "iterated",
+            StepStatus::MaxIterations => "max_iterations",
+            StepStatus::Deadline => "deadline",
+            StepStatus::NoProgress => "no_progress",
+            StepStatus::Clipped => "clipped",
+            StepStatus::Ok => "ok",
+            StepStatus::Hold(_) => "hold",
+        }
+    }
+
+    /// True for a safe hold.
+    pub fn is_hold(&self) -> bool {
+        matches!(self, StepStatus::Hold(_))
+    }
+}
+
+/// One step's result: the joint command for the next sample and how it was found.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlStep {
+    /// Joints (2N used).
+    pub n_joints: usize,
+    /// The joint target for the next sample, inside every limit.
+    pub command: [f64; MAX_JOINTS],
+    /// Outcome.
+    pub status: StepStatus,
+    /// SQP iterations (0 for the baselines).
+    pub iterations: usize,
+    /// Interior-point iterations of all QPs of the step.
+    pub qp_iterations: u32,
+    /// KKT residual of the last SQP iterate: max of the stationarity and the boundary-condition
+    /// residuals (0 for the baselines).
+    pub kkt_residual: f64,
+    /// Max-norm of the distal boundary conditions at the commanded step of the plan (1/m); for
+    /// the baselines, of the model's equilibrium at the measured joints.
+    pub bc_residual: f64,
+    /// Wall time of the step, including its preparation (s).
+    pub compute_time_s: f64,
+}
+
+impl ControlStep {
+    /// The command (length 2N).
+    pub fn command(&self) -> &[f64] {
+        &self.command[..self.n_joints]
+    }
+}
+
+/// A tip-position controller.
+pub trait Controller {
+    /// A short name for tables (`mpc-k5`, `jacobian`, `dls`).
+    fn name(&self) -> String;
+    /// Sample period (s).
+    fn sample_time(&self) -> f64;
+    /// How many future reference samples the step reads (the horizon; 1 for the baselines).
+    fn horizon(&self) -> usize;
+    /// One control step: `q_meas` the measured joints (2N), `x_meas` the measured tip (m),
+    /// `reference` the desired tip at `t_0, t_0 + Ts, ..., t_0 + H Ts` (H + 1 entries,
+    /// H = [`Controller::horizon`]).
+    ///
+    /// # Errors
+    /// Wrong lengths or non-finite inputs. Solver trouble is not an error: it is a
+    /// [`StepStatus::Hold`].
+    fn step(
+        &mut self,
+        q_meas: &[f64],
+        x_meas: &Vector3<f64>,
+        reference: &[Vector3<f64>],
+    ) -> Result<ControlStep>;
+    /// Work that may run after the command is out and before the next measurement (the NMPC's
+    /// preparation step). Default: nothing.
+    ///
+    /// # Errors
+    /// None by default.
+    fn prepare(&mut self) -> Result<()> {
+        Ok(())
+    }
+    /// Forgets the plan and the followed branch (e.g. after the robot was moved by hand).
+    fn reset(&mut self);
+}
+
+pub(crate) fn check_inputs(
+    n_joints: usize,
+    q_meas: &[f64],
+    x_meas: &Vector3<f64>,
+    reference: &[Vector3<f64>],
+    horizon: usize,
+) -> Result<()> {
+    use crate::error::MpcError;
+    if q_meas.len() != n_joints {
+        return Err(MpcError::Dimension {
+            argument: "q_meas",
+            expected: n_joints,
+            actual: q_meas.len(),
+        });
+    }
+    if reference.len() != horizon + 1 {
+        return Err(MpcError::Dimension {
+            argument: "reference",
+            expected: horizon + 1,
+            actual: reference.len(),
+        });
+    }
+    if let Some(j) = q_meas.iter().position(|v| !v.is_finite()) {
+        return Err(MpcError::NotFinite {
+            argument: format!("q_meas[{j}]"),
+            value: q_meas[j],
+        });
+    }
+    if let Some(j) = x_meas.iter().position(|v| !v.is_finite()) {
+        return Err(MpcError::NotFinite {
+            argument: format!("x_meas[{j}]"),
+            value: x_meas[j],
+        });
+    }
+    for (k, r) in reference.iter().enumerate() {
+        if let Some(j) = r.iter().position(|v| !v.is_finite()) {
+            return Err(MpcError::NotFinite {
+                argument: format!("reference[{k}][{j}]"),
+                value: r[j],
+            });
+        }
+    }
+    Ok(())
+}

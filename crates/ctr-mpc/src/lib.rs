@@ -1,0 +1,38 @@
+//! `ctr-mpc`: steering a concentric tube robot's tip along a trajectory.
+//!
+//! - [`Mpc`]: the nonlinear MPC of Khadem et al. (T-RO 2020) by sequential quadratic
+//!   programming with Clarabel (shooting: base torsions as decision variables, distal boundary
+//!   conditions as equality constraints, joint and rate limits as linear inequalities),
+//!   in real-time-iteration or converged mode, with an optional stability-margin constraint.
+//! - [`JacobianController`]: the paper's resolved-rate baselines (pseudo-inverse, eq. 19, and
+//!   damped least squares).
+//! - [`simulate`]: the closed-loop simulator on a plant with perturbed moduli that follows its
+//!   equilibrium branch (and snaps when it ends), with the paper's metrics.
+//!
+//! Conventions (those of `ctr-model`): SI units; joints `q = [beta_1..beta_N, theta_1..theta_N]`
+//! (m, rad), tube 1 innermost; base torsions `psi` (1/m); tip positions in the world frame
+//! (entry point at the origin, z along the insertion axis). Every controller's command is
+//! checked against every joint and rate limit right before it is returned; a step that cannot
+//! produce a safe command returns a hold ([`StepStatus::Hold`]) with its reason.
+#![warn(missing_docs)]
+
+pub mod baseline;
+pub mod constraints;
+pub mod controller;
+pub mod error;
+pub mod mpc;
+mod qp;
+pub mod scenario;
+pub mod settings;
+pub mod sim;
+pub mod trajectory;
+
+pub use baseline::JacobianController;
+pub use constraints::{JointConstraints, RowKind, Violation};
+pub use controller::{ControlStep, Controller, HoldReason, StepStatus};
+pub use error::{MpcError, Result};
+pub use mpc::{Mpc, stability_measure};
+pub use scenario::{Origin, PlantConfig, RandomSteps, Scenario, ScenarioConfig};
+pub use settings::{JacobianLaw, JacobianSettings, MpcSettings, SolveMode};
+pub use sim::{ControllerKind, Sample, SimResult, StepMetrics, Summary, simulate};
+pub use trajectory::Trajectory;

@@ -1,0 +1,668 @@
+//! The nonlinear MPC of Khadem et al. (T-RO 2020) by sequential quadratic programming.
+//!
+//! Decision variables `z_k = [q_k (2N), psi_k (N)]`, k = 1..K (shooting: one IVP per step,
+//! the base torsions are unknowns and the distal boundary conditions `e(q_k, psi_k) = 0` are
+//! equality constraints). Cost `sum_k |W^(1/2) (tip(z_k) + d - x_d(t_k))|^2 + sum_k dq_k^T R dq_k`
+//! with the output disturbance `d = x_meas - tip(q_meas, psi_meas)` (psi_meas: the nominal
+//! model's equilibrium on the branch followed along the measured joints). Joint limits and
+//! rate limits are linear inequality rows.
+//!
+//! Each SQP iteration linearises the model exactly (forward-mode derivatives of the IVP),
+//! builds a Gauss-Newton QP with Levenberg damping and elastic slacks on the boundary-condition
+//! rows, solves it with Clarabel (built once, updated in place), and takes a step along it with
+//! an l1-merit backtracking line search. Real-time iteration splits this into
+//! [`Mpc::prepare`] (shift, linearise, assemble matrices) and [`Mpc::feedback`] (measurement in,
+//! one QP, command out).
+
+use std::time::Instant;
+
+use clarabel::solver::SolverStatus;
+use ctr_model::{
+    Equilibrium, IvpDerivatives, MAX_IVP_INPUTS, MAX_JOINTS, MAX_TUBES, ModelSettings, Robot,
+    follow, ivp, ivp_derivatives, solve,
+};
+use nalgebra::{SMatrix, Vector3};
+
+use crate::constraints::JointConstraints;
+use crate::controller::{ControlStep, Controller, HoldReason, StepStatus, check_inputs};
+use crate::error::Result;
+use crate::qp::{Inputs, Layout, Qp, Stage};
+use crate::settings::{MpcSettings, SolveMode};
+
+/// Signed elastic stability measure of `de/dpsi` (the N x N block of `de` at columns 2N..3N):
+/// `sign(det) * sigma_min`, as [`ctr_model::Stability::measure`]. Does not allocate.
+pub fn stability_measure(de: &SMatrix<f64, MAX_TUBES, MAX_IVP_INPUTS>, n: usize) -> f64 {
+    // pad the unused dimensions with a large diagonal: it changes neither the sign of the
+    // determinant nor the smallest singular value
+    let mut m = SMatrix::<f64, MAX_TUBES, MAX_TUBES>::identity() * 1e12;
+    for i in 0..n {
+        for j in 0..n {
+            m[(i, j)] = de[(i, 2 * n + j)];
+        }
+    }
+    let det = m.determinant();
+    let sv = m.singular_values();
+    let smin = sv.iter().cloned().fold(f64::INFINITY, f64::min);
+    if det.is_nan() || smin.is_nan() {
+        return f64::NAN;
+    }
+    det.signum() * smin
+}
+
+/// The merit function's parts at a trial plan.
+#[derive(Debug, Clone, Copy)]
+struct Merit {
+    /// Tracking and step cost (no penalties).
+    cost: f64,
+    /// `cost + mu |e|_1 + mu_s sum max(0, margin - stab)`.
+    phi: f64,
+    /// Max-norm of the boundary conditions over the plan.
+    e_max: f64,
+    /// Max-norm of the first step's boundary conditions.
+    e_first: f64,
+}
+
+/// The NMPC controller: settings, a nominal robot model, and every buffer it needs (allocated
+/// once in [`Mpc::new`]; warm steps do not allocate).
+pub struct Mpc {
+    robot: Robot,
+    model: ModelSettings,
+    settings: MpcSettings,
+    limits: JointConstraints,
+    layout: Layout,
+    r_weight: Vec<f64>,
+    w_sqrt: [f64; 3],
+    /// Plan, K x 3N.
+    z: Vec<f64>,
+    z_trial: Vec<f64>,
+    stages: Vec<Stage>,
+    /// Model tips at the plan (no disturbance).
+    tips: Vec<Vector3<f64>>,
+    /// Boundary conditions at the plan's first step after the last accepted step.
+    e_first: f64,
+    scratch: IvpDerivatives,
+    qp: Qp,
+    meas: Option<Equilibrium>,
+    q0: [f64; MAX_JOINTS],
+    disturbance: Vector3<f64>,
+    reference: Vec<Vector3<f64>>,
+    has_plan: bool,
+    shift_pending: bool,
+    prepared: bool,
+    prepare_time: f64,
+    /// Adaptive Marquardt factor (grows when the line search cuts the step, shrinks when
+    /// full steps are accepted).
+    lm: f64,
+}
+
+impl std::fmt::Debug for Mpc {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Mpc")
+            .field("robot", &self.robot.name())
+            .field("settings", &self.settings)
+            .field("has_plan", &self.has_plan)
+            .finish()
+    }
+}
+
+impl Mpc {
+    /// A controller for `robot` (the nominal model) with validated settings. Allocates every
+    /// buffer (and the QP pattern) here.
+    ///
+    /// # Errors
+    /// Invalid MPC or model settings.
+    pub fn new(robot: Robot, model: ModelSettings, settings: MpcSettings) -> Result<Mpc> {
+        settings.validate()?;
+        model.validate()?;
+        let n = robot.n_tubes();
+        let limits = JointConstraints::new(&robot);
+        let layout = Layout {
+            n,
+            k: settings.horizon,
+            joint_rows: limits.rows().len(),
+            stability: settings.stability_margin > 0.0,
+        };
+        let nz = 3 * n;
+        let mut r_weight = vec![0.0; 2 * n];
+        for j in 0..n {
+            r_weight[j] = settings.translation_step_weight_1_m2;
+            r_weight[n + j] = settings.rotation_step_weight_1_rad2;
+        }
+        let z = vec![0.0; settings.horizon * nz];
+        let q0 = [0.0; MAX_JOINTS];
+        let qp = {
+            let inp = Inputs {
+                layout,
+                limits: &limits,
+                z: &z,
+                q0: &q0[..2 * n],
+                r_weight: &r_weight,
+                damping: settings.levenberg_damping,
+                lm: 0.0,
+                ts: settings.sample_time_s,
+                bc_penalty: settings.bc_penalty,
+                stab_margin: settings.stability_margin,
+                stab_penalty: settings.stability_penalty,
+            };
+            Qp::new(&inp, settings.qp_tolerance, settings.qp_max_iterations)
+        };
+        let w_sqrt = settings.tip_weight_1_m2.map(f64::sqrt);
+        Ok(Mpc {
+            layout,
+            limits,
+            r_weight,
+            w_sqrt,
+            z_trial: z.clone(),
+            z,
+            stages: vec![Stage::default(); settings.horizon],
+            tips: vec![Vector3::zeros(); settings.horizon],
+            e_first: 0.0,
+            scratch: IvpDerivatives::default(),
+            qp,
+            meas: None,
+            q0,
+            disturbance: Vector3::zeros(),
+            reference: vec![Vector3::zeros(); settings.horizon],
+            has_plan: false,
+            shift_pending: false,
+            prepared: false,
+            prepare_time: 0.0,
+            lm: 0.0,
+            robot,
+            model,
+            settings,
+        })
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &MpcSettings {
+        &self.settings
+    }
+
+    /// The nominal robot.
+    pub fn robot(&self) -> &Robot {
+        &self.robot
+    }
+
+    /// Planned joints of step `k` (0-based, k < K; 2N).
+    pub fn plan_q(&self, k: usize) -> &[f64] {
+        let nz = self.layout.nz();
+        &self.z[k * nz..k * nz + 2 * self.layout.n]
+    }
+
+    /// Planned base torsions of step `k` (N).
+    pub fn plan_psi(&self, k: usize) -> &[f64] {
+        let nz = self.layout.nz();
+        &self.z[k * nz + 2 * self.layout.n..(k + 1) * nz]
+    }
+
+    /// Predicted tip of step `k` (model tip plus the disturbance estimate), as of the last
+    /// linearisation.
+    pub fn predicted_tip(&self, k: usize) -> Vector3<f64> {
+        self.tips[k] + self.disturbance
+    }
+
+    /// The current output-disturbance estimate `d` (m).
+    pub fn disturbance(&self) -> Vector3<f64> {
+        self.disturbance
+    }
+
+    /// Assembles the QP from the stages: matrices and vectors, or the vectors only.
+    fn fill_qp(&mut self, matrices: bool) {
+        let Mpc {
+            layout,
+            limits,
+            z,
+            q0,
+            r_weight,
+            settings,
+            stages,
+            qp,
+            lm,
+            ..
+        } = self;
+        let inp = Inputs {
+            layout: *layout,
+            limits,
+            z,
+            q0: &q0[..2 * layout.n],
+            r_weight,
+            damping: settings.levenberg_damping,
+            lm: *lm,
+            ts: settings.sample_time_s,
+            bc_penalty: settings.bc_penalty,
+            stab_margin: settings.stability_margin,
+            stab_penalty: settings.stability_penalty,
+        };
+        if matrices {
+            qp.fill(&inp, stages);
+        } else {
+            qp.fill_vectors(&inp, stages);
+        }
+    }
+
+    /// Linearises the model at every step of the plan and assembles the QP matrices.
+    fn linearise(&mut self) -> Result<()> {
+        let (n, nz) = (self.layout.n, self.layout.nz());
+        for k in 0..self.layout.k {
+            let zk = &self.z[k * nz..(k + 1) * nz];
+            ivp_derivatives(
+                &self.robot,
+                &self.model,
+                &zk[..2 * n],
+                &zk[2 * n..],
+                &mut self.scratch,
+            )?;
+            let st = &mut self.stages[k];
+            let d = &self.scratch;
+            self.tips[k] = d.value.position;
+            for r in 0..3 {
+                for j in 0..nz {
+                    st.jr[(r, j)] = self.w_sqrt[r] * d.dtip[(r, j)];
+                }
+            }
+            for i in 0..n {
+                st.e[i] = d.value.residual[i];
+                for j in 0..nz {
+                    st.de[(i, j)] = d.dresidual[(i, j)];
+                }
+            }
+            st.stab = stability_measure(&d.dresidual, n);
+            if self.layout.stability {
+                // gradient of the measure: forward differences of the exact de/dpsi
+                let base = st.stab;
+                let mut zp = [0.0; MAX_IVP_INPUTS];
+                zp[..nz].copy_from_slice(zk);
+                for j in 0..nz {
+                    let h = if j < n {
+                        1e-7
+                    } else if j < 2 * n {
+                        1e-6
+                    } else {
+                        1e-5
+                    };
+                    zp[j] += h;
+                    ivp_derivatives(
+                        &self.robot,
+                        &self.model,
+                        &zp[..2 * n],
+                        &zp[2 * n..nz],
+                        &mut self.scratch,
+                    )?;
+                    zp[j] -= h;
+                    self.stages[k].dstab[j] =
+                        (stability_measure(&self.scratch.dresidual, n) - base) / h;
+                }
+            }
+        }
+        // (the vectors are filled again with the measurement)
+        self.fill_qp(true);
+        Ok(())
+    }
+
+    /// Preparation step: shifts the plan by one sample (when a command went out since the last
+    /// preparation), linearises the model along it and assembles the QP matrices. Call it after
+    /// the command of a sample is out and before the next measurement; [`Mpc::feedback`] calls
+    /// it itself when it was not called. Does not allocate.
+    ///
+    /// # Errors
+    /// The model rejected the plan (does not happen for plans this controller made).
+    pub fn prepare(&mut self) -> Result<()> {
+        if !self.has_plan || self.prepared {
+            return Ok(());
+        }
+        let t0 = Instant::now();
+        if self.shift_pending {
+            let nz = self.layout.nz();
+            let kk = self.layout.k;
+            self.z.copy_within(nz..kk * nz, 0);
+            self.shift_pending = false;
+        }
+        let r = self.linearise();
+        self.prepared = r.is_ok();
+        self.prepare_time = t0.elapsed().as_secs_f64();
+        r
+    }
+
+    /// Merit function and its parts at `z_trial`; `None` when the model cannot be evaluated.
+    fn merit_trial(&mut self) -> Option<Merit> {
+        let (n, nz, kk) = (self.layout.n, self.layout.nz(), self.layout.k);
+        let mut cost = 0.0;
+        let mut pen = 0.0;
+        let mut e_first = 0.0;
+        let mut e_max = 0.0f64;
+        for k in 0..kk {
+            let zk = &self.z_trial[k * nz..(k + 1) * nz];
+            let (tip, res) = if self.layout.stability {
+                ivp_derivatives(
+                    &self.robot,
+                    &self.model,
+                    &zk[..2 * n],
+                    &zk[2 * n..],
+                    &mut self.scratch,
+                )
+                .ok()?;
+                let s = stability_measure(&self.scratch.dresidual, n);
+                pen +=
+                    self.settings.stability_penalty * (self.settings.stability_margin - s).max(0.0);
+                (self.scratch.value.position, self.scratch.value.residual)
+            } else {
+                let v = ivp(&self.robot, &self.model, &zk[..2 * n], &zk[2 * n..]).ok()?;
+                (v.position, v.residual)
+            };
+            let err = tip + self.disturbance - self.reference[k];
+            for r in 0..3 {
+                let w = self.w_sqrt[r] * err[r];
+                cost += 0.5 * w * w;
+            }
+            let mut emax = 0.0f64;
+            for i in 0..n {
+                pen += self.settings.bc_penalty * res[i].abs();
+                emax = emax.max(res[i].abs());
+            }
+            if k == 0 {
+                e_first = emax;
+            }
+            e_max = e_max.max(emax);
+            for j in 0..2 * n {
+                let prev = if k == 0 {
+                    self.q0[j]
+                } else {
+                    self.z_trial[(k - 1) * nz + j]
+                };
+                let dq = zk[j] - prev;
+                cost += 0.5 * self.r_weight[j] * dq * dq;
+            }
+        }
+        let phi = cost + pen;
+        phi.is_finite().then_some(Merit {
+            cost,
+            phi,
+            e_max,
+            e_first,
+        })
+    }
+
+    fn merit_at_plan(&mut self) -> Option<Merit> {
+        self.z_trial.copy_from_slice(&self.z);
+        self.merit_trial()
+    }
+
+    /// Objective of the QP at its solution minus its value at d = 0 (with the slacks at the
+    /// current violations): the predicted change of the merit function (<= 0).
+    fn predicted_change(&self) -> f64 {
+        let x = self.qp.x();
+        let p = &self.qp.p;
+        let mut quad = 0.0;
+        for c in 0..p.n {
+            for i in p.colptr[c]..p.colptr[c + 1] {
+                let r = p.rowval[i];
+                let v = p.nzval[i] * x[r] * x[c];
+                quad += if r == c { 0.5 * v } else { v };
+            }
+        }
+        let lin: f64 = x.iter().zip(&self.qp.q).map(|(a, b)| a * b).sum();
+        let mut at_zero = 0.0;
+        for st in &self.stages {
+            for i in 0..self.layout.n {
+                at_zero += self.settings.bc_penalty * st.e[i].abs();
+            }
+            if self.layout.stability {
+                at_zero += self.settings.stability_penalty
+                    * (self.settings.stability_margin - st.stab).max(0.0);
+            }
+        }
+        quad + lin - at_zero
+    }
+
+    /// Stationarity `|(P x)_d|_inf` (the QP's multipliers make the Lagrangian gradient equal to
+    /// `-P x`) combined with the boundary-condition residual.
+    fn kkt_residual(&self) -> f64 {
+        let x = self.qp.x();
+        let p = &self.qp.p;
+        let nd = self.layout.k * self.layout.nz();
+        let mut px = [0.0f64; 50 * MAX_IVP_INPUTS];
+        for c in 0..nd {
+            for i in p.colptr[c]..p.colptr[c + 1] {
+                let r = p.rowval[i];
+                if r < nd {
+                    px[r] += p.nzval[i] * x[c];
+                    if r != c {
+                        px[c] += p.nzval[i] * x[r];
+                    }
+                }
+            }
+        }
+        let stat = px[..nd].iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let bc = self
+            .stages
+            .iter()
+            .flat_map(|s| s.e[..self.layout.n].iter())
+            .fold(0.0f64, |m, v| m.max(v.abs()));
+        stat.max(bc)
+    }
+
+    fn hold(&mut self, reason: HoldReason, t0: Instant, iterations: usize) -> ControlStep {
+        // forget the plan: the next step starts from the measured state
+        self.has_plan = false;
+        self.prepared = false;
+        self.shift_pending = false;
+        let nj = 2 * self.layout.n;
+        let mut command = [0.0; MAX_JOINTS];
+        command[..nj].copy_from_slice(&self.q0[..nj]);
+        ControlStep {
+            n_joints: nj,
+            command,
+            status: StepStatus::Hold(reason),
+            iterations,
+            qp_iterations: 0,
+            kkt_residual: f64::NAN,
+            bc_residual: f64::NAN,
+            compute_time_s: t0.elapsed().as_secs_f64() + self.prepare_time,
+        }
+    }
+
+    /// Feedback step: takes the measurement, updates the disturbance estimate, solves the QP(s)
+    /// and returns the joint target for the next sample. `reference` holds the desired tip at
+    /// `t_0, t_0 + Ts, .., t_0 + K Ts` (K + 1 entries; the first is not used by the NMPC).
+    /// Warm steps do not allocate (the first step solves a cold BVP and builds the QP solver).
+    ///
+    /// # Errors
+    /// Wrong lengths or non-finite inputs. Solver failures are safe holds, not errors.
+    pub fn feedback(
+        &mut self,
+        q_meas: &[f64],
+        x_meas: &Vector3<f64>,
+        reference: &[Vector3<f64>],
+    ) -> Result<ControlStep> {
+        let t0 = Instant::now();
+        let (n, nz, kk) = (self.layout.n, self.layout.nz(), self.layout.k);
+        let nj = 2 * n;
+        check_inputs(nj, q_meas, x_meas, reference, kk)?;
+        self.robot.check_joints(q_meas)?;
+        self.q0[..nj].copy_from_slice(q_meas);
+        self.reference[..kk].copy_from_slice(&reference[1..=kk]);
+        // the nominal model's equilibrium along the measured joints
+        let eq = match &self.meas {
+            Some(prev) => follow(&self.robot, &self.model, prev, q_meas, None)?,
+            None => solve(&self.robot, &self.model, q_meas, None)?,
+        };
+        if !eq.status.is_solution() {
+            self.meas = None;
+            return Ok(self.hold(HoldReason::NoEquilibrium, t0, 0));
+        }
+        self.meas = Some(eq);
+        self.disturbance = x_meas - eq.tip.position;
+        if !self.has_plan {
+            for k in 0..kk {
+                self.z[k * nz..k * nz + nj].copy_from_slice(q_meas);
+                self.z[k * nz + nj..(k + 1) * nz].copy_from_slice(eq.psi());
+            }
+            self.has_plan = true;
+            self.prepared = false;
+            self.shift_pending = false;
+            self.prepare_time = 0.0;
+        }
+        if !self.prepared && self.prepare().is_err() {
+            return Ok(self.hold(HoldReason::ModelFailed, t0, 0));
+        }
+        let max_iter = match self.settings.mode {
+            SolveMode::Rti => 1,
+            SolveMode::Converged => self.settings.max_iterations,
+        };
+        let mut status = StepStatus::MaxIterations;
+        let mut iterations = 0;
+        let mut qp_iterations = 0;
+        let mut kkt = f64::NAN;
+        let mut last_iter_time;
+        let Some(mut merit) = self.merit_at_plan() else {
+            return Ok(self.hold(HoldReason::ModelFailed, t0, 0));
+        };
+        for it in 0..max_iter {
+            let ti = Instant::now();
+            if it > 0 && self.linearise().is_err() {
+                return Ok(self.hold(HoldReason::ModelFailed, t0, iterations));
+            }
+            for k in 0..kk {
+                let err = self.tips[k] + self.disturbance - self.reference[k];
+                for r in 0..3 {
+                    self.stages[k].r[r] = self.w_sqrt[r] * err[r];
+                }
+            }
+            self.fill_qp(false);
+            let qp_status = match self.qp.solve() {
+                Ok(s) => s,
+                Err(_) => SolverStatus::NumericalError,
+            };
+            qp_iterations += self.qp.iterations();
+            iterations += 1;
+            if !matches!(qp_status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
+                if it == 0 {
+                    return Ok(self.hold(HoldReason::QpFailed(qp_status), t0, iterations));
+                }
+                status = StepStatus::NoProgress;
+                break;
+            }
+            kkt = self.kkt_residual();
+            let pred = self.predicted_change();
+            // line search on the l1 merit function
+            let mut alpha = 1.0;
+            let mut accepted = None;
+            let mut step_inf = 0.0f64;
+            for j in 0..kk * nz {
+                step_inf = step_inf.max(self.qp.x()[j].abs());
+            }
+            let tries = if self.settings.line_search { 10 } else { 1 };
+            for _ in 0..tries {
+                for j in 0..kk * nz {
+                    self.z_trial[j] = self.z[j] + alpha * self.qp.x()[j];
+                }
+                match self.merit_trial() {
+                    // Armijo on the l1 merit, or (to avoid the Maratos effect near the
+                    // solution) a lower cost without a larger boundary-condition residual
+                    Some(m)
+                        if !self.settings.line_search
+                            || m.phi <= merit.phi + 1e-4 * alpha * pred.min(0.0)
+                            || (m.cost < merit.cost
+                                && m.e_max <= merit.e_max.max(self.settings.bc_tolerance_1_m))
+                            || step_inf * alpha < self.settings.step_tolerance =>
+                    {
+                        accepted = Some(m);
+                        break;
+                    }
+                    _ => alpha *= 0.5,
+                }
+            }
+            let Some(m) = accepted else {
+                status = StepStatus::NoProgress;
+                break;
+            };
+            // the Gauss-Newton model ignores the curvature of the boundary conditions: where it
+            // over-steps (a cut step), damp it (Marquardt); where it is good, relax
+            self.lm = if alpha < 1.0 {
+                (self.lm * 4.0).clamp(1e-3, 1e3)
+            } else if self.lm < 1e-6 {
+                0.0
+            } else {
+                self.lm * 0.3
+            };
+            std::mem::swap(&mut self.z, &mut self.z_trial);
+            let previous = merit;
+            merit = m;
+            last_iter_time = ti.elapsed().as_secs_f64();
+            if self.settings.mode == SolveMode::Rti {
+                status = StepStatus::Iterated;
+                // the plan moved: its linearisation is stale until the next preparation
+                break;
+            }
+            // convergence: a negligible step or a negligible predicted decrease of the merit
+            // function, with the boundary conditions of the whole plan met
+            let small_step = alpha * step_inf <= self.settings.step_tolerance;
+            let small_decrease = -pred <= self.settings.objective_tolerance * previous.phi + 1e-14;
+            if (small_step || small_decrease) && merit.e_max <= self.settings.bc_tolerance_1_m {
+                status = StepStatus::Converged;
+                break;
+            }
+            let elapsed = t0.elapsed().as_secs_f64();
+            if elapsed + last_iter_time > self.settings.deadline_s {
+                status = StepStatus::Deadline;
+                break;
+            }
+        }
+        self.e_first = merit.e_first;
+        // independent check of the command against every limit before it leaves
+        let mut command = [0.0; MAX_JOINTS];
+        command[..nj].copy_from_slice(&self.z[..nj]);
+        if let Some(v) =
+            self.limits
+                .violation(q_meas, &command[..nj], self.settings.sample_time_s, 0.0)
+        {
+            return Ok(self.hold(HoldReason::LimitCheck(v), t0, iterations));
+        }
+        self.shift_pending = true;
+        self.prepared = false;
+        Ok(ControlStep {
+            n_joints: nj,
+            command,
+            status,
+            iterations,
+            qp_iterations,
+            kkt_residual: kkt,
+            bc_residual: merit.e_first,
+            compute_time_s: t0.elapsed().as_secs_f64() + std::mem::take(&mut self.prepare_time),
+        })
+    }
+}
+
+impl Controller for Mpc {
+    fn name(&self) -> String {
+        if self.settings.stability_margin > 0.0 {
+            format!("mpc-k{}-stable", self.settings.horizon)
+        } else {
+            format!("mpc-k{}", self.settings.horizon)
+        }
+    }
+    fn sample_time(&self) -> f64 {
+        self.settings.sample_time_s
+    }
+    fn horizon(&self) -> usize {
+        self.settings.horizon
+    }
+    fn step(
+        &mut self,
+        q_meas: &[f64],
+        x_meas: &Vector3<f64>,
+        reference: &[Vector3<f64>],
+    ) -> Result<ControlStep> {
+        self.feedback(q_meas, x_meas, reference)
+    }
+    fn prepare(&mut self) -> Result<()> {
+        Mpc::prepare(self)
+    }
+    fn reset(&mut self) {
+        self.has_plan = false;
+        self.prepared = false;
+        self.shift_pending = false;
+        self.meas = None;
+    }
+}

@@ -1,0 +1,360 @@
+//! Simulation scenarios (`config/scenarios/*.toml`): the robot, its start, the perturbed plant,
+//! the reference trajectory placed in the workspace, and the controller settings.
+
+use std::path::{Path, PathBuf};
+
+use ctr_model::{ModelSettings, Robot, solve};
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{MpcError, Result, invalid, parse_toml, read_file};
+use crate::settings::MpcSettings;
+use crate::trajectory::Trajectory;
+
+/// The plant of a simulation: the nominal robot with perturbed moduli, sensors.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlantConfig {
+    /// Largest relative error of every tube's Young's and shear modulus, in [0, 0.5]; each is
+    /// drawn uniformly in `[-e, e]` from the seed. Default 0.10 (the paper's +-10%).
+    pub moduli_error: f64,
+    /// Seed of the moduli perturbation and of the measurement noise. Default 1.
+    pub seed: u64,
+    /// Standard deviation of the tip measurement noise per axis (m), >= 0. Default 0.
+    pub noise_std_m: f64,
+    /// Measurement delay (s), >= 0, rounded to whole samples. Default 0.
+    pub delay_s: f64,
+}
+
+impl Default for PlantConfig {
+    fn default() -> Self {
+        PlantConfig {
+            moduli_error: 0.10,
+            seed: 1,
+            noise_std_m: 0.0,
+            delay_s: 0.0,
+        }
+    }
+}
+
+/// Random point-to-point steps: targets are tips of random valid configurations of the nominal
+/// robot (so they are reachable), within `max_distance_m` of the start tip.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RandomSteps {
+    /// Number of targets, 1..=100.
+    pub count: usize,
+    /// Hold time of each target (s), > 0.
+    pub hold_s: f64,
+    /// Largest distance of a target from the start tip (m), > 0.
+    pub max_distance_m: f64,
+    /// Seed of the draw.
+    #[serde(default)]
+    pub seed: u64,
+}
+
+/// Where trajectory positions are measured from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Origin {
+    /// The nominal model's tip at the start joints (default).
+    #[default]
+    StartTip,
+    /// The world frame (entry point at the origin, z along the insertion axis).
+    World,
+}
+
+/// A scenario file as written.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScenarioConfig {
+    /// Short name (used for output files).
+    pub name: String,
+    /// What it shows.
+    #[serde(default)]
+    pub description: String,
+    /// Robot description, relative to the scenario file. Default: the built-in Table I robot.
+    #[serde(default)]
+    pub robot: Option<String>,
+    /// Controller settings file (relative to the scenario file). Default: built-in defaults.
+    #[serde(default)]
+    pub mpc_settings: Option<String>,
+    /// Start joints `[beta (N), theta (N)]` (m, rad), inside every limit.
+    pub start_q: Vec<f64>,
+    /// Sample period of every controller (s). Default 0.15.
+    #[serde(default = "default_ts")]
+    pub sample_time_s: f64,
+    /// Extra simulated time after the trajectory ends (s), >= 0. Default 0.
+    #[serde(default)]
+    pub settle_s: f64,
+    /// Origin of the trajectory's positions. Default `start-tip`.
+    #[serde(default)]
+    pub origin: Origin,
+    /// The plant.
+    #[serde(default)]
+    pub plant: PlantConfig,
+    /// The reference (exactly one of `trajectory` and `random_steps`).
+    #[serde(default)]
+    pub trajectory: Option<Trajectory>,
+    /// Random point-to-point steps instead of a trajectory.
+    #[serde(default)]
+    pub random_steps: Option<RandomSteps>,
+}
+
+fn default_ts() -> f64 {
+    0.15
+}
+
+/// A validated, resolved scenario.
+#[derive(Debug, Clone)]
+pub struct Scenario {
+    /// As written (after overrides).
+    pub config: ScenarioConfig,
+    /// The controllers' (nominal) robot.
+    pub robot: Robot,
+    /// The plant: the robot with perturbed moduli.
+    pub plant: Robot,
+    /// The perturbation factors applied to E and G per tube.
+    pub moduli_scale: (Vec<f64>, Vec<f64>),
+    /// Model settings of both.
+    pub model: ModelSettings,
+    /// MPC settings (sample time set to the scenario's).
+    pub mpc: MpcSettings,
+    /// The trajectory (random steps resolved).
+    pub trajectory: Trajectory,
+    /// World position of the trajectory's origin.
+    pub origin: Vector3<f64>,
+}
+
+impl Scenario {
+    /// Reads a scenario file; relative paths inside it are relative to its folder.
+    ///
+    /// # Errors
+    /// I/O, parse (with line and field) and validation errors.
+    pub fn from_file(path: impl AsRef<Path>) -> Result<Scenario> {
+        let path = path.as_ref();
+        let text = read_file(path)?;
+        let cfg: ScenarioConfig = parse_toml(&text, &path.display().to_string())?;
+        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        Scenario::from_config(cfg, &dir)
+    }
+
+    /// Parses a scenario from TOML text (relative paths against `dir`).
+    ///
+    /// # Errors
+    /// As [`Scenario::from_file`].
+    pub fn from_toml_str(text: &str, dir: &Path) -> Result<Scenario> {
+        let cfg: ScenarioConfig = parse_toml(text, "<scenario>")?;
+        Scenario::from_config(cfg, dir)
+    }
+
+    /// Validates and resolves a configuration.
+    ///
+    /// # Errors
+    /// Invalid fields (named), a start outside the limits or without a stable equilibrium.
+    pub fn from_config(cfg: ScenarioConfig, dir: &Path) -> Result<Scenario> {
+        let resolve = |p: &str| -> PathBuf {
+            let p = Path::new(p);
+            if p.is_absolute() {
+                p.to_path_buf()
+            } else {
+                dir.join(p)
+            }
+        };
+        let robot = match &cfg.robot {
+            Some(p) => Robot::from_toml_file(resolve(p))?,
+            None => Robot::khadem2020(),
+        };
+        let mut mpc = match &cfg.mpc_settings {
+            Some(p) => MpcSettings::from_toml_file(resolve(p))?,
+            None => MpcSettings::default(),
+        };
+        let pl = &cfg.plant;
+        if !(pl.moduli_error >= 0.0 && pl.moduli_error <= 0.5) {
+            return Err(invalid(
+                "scenario",
+                "plant.moduli_error",
+                pl.moduli_error,
+                "must be in [0, 0.5]",
+            ));
+        }
+        if !(pl.noise_std_m >= 0.0 && pl.noise_std_m.is_finite()) {
+            return Err(invalid(
+                "scenario",
+                "plant.noise_std_m",
+                pl.noise_std_m,
+                "must be finite and >= 0",
+            ));
+        }
+        if !(pl.delay_s >= 0.0 && pl.delay_s <= 10.0) {
+            return Err(invalid(
+                "scenario",
+                "plant.delay_s",
+                pl.delay_s,
+                "must be in [0, 10] s",
+            ));
+        }
+        if !(cfg.sample_time_s > 0.0 && cfg.sample_time_s <= 10.0) {
+            return Err(invalid(
+                "scenario",
+                "sample_time_s",
+                cfg.sample_time_s,
+                "must be in (0, 10] s",
+            ));
+        }
+        if !(cfg.settle_s >= 0.0 && cfg.settle_s.is_finite()) {
+            return Err(invalid(
+                "scenario",
+                "settle_s",
+                cfg.settle_s,
+                "must be finite and >= 0",
+            ));
+        }
+        mpc.sample_time_s = cfg.sample_time_s;
+        mpc.validate()?;
+        let n = robot.n_tubes();
+        robot
+            .check_joints(&cfg.start_q)
+            .map_err(|e| MpcError::InvalidStart(e.to_string()))?;
+        let limits = crate::constraints::JointConstraints::new(&robot);
+        if let Some(v) = limits.position_violation(&cfg.start_q, 0.0) {
+            return Err(MpcError::InvalidStart(format!(
+                "start_q breaks a joint limit: {v}"
+            )));
+        }
+        let model = ModelSettings::default();
+        let start = solve(&robot, &model, &cfg.start_q, None)?;
+        if !start.status.is_solution() || !start.stability.is_stable() {
+            return Err(MpcError::InvalidStart(
+                "the nominal model has no stable equilibrium at start_q".into(),
+            ));
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(pl.seed);
+        let e = pl.moduli_error;
+        let es: Vec<f64> = (0..n)
+            .map(|_| 1.0 + rng.random_range(-1.0..=1.0) * e)
+            .collect();
+        let gs: Vec<f64> = (0..n)
+            .map(|_| 1.0 + rng.random_range(-1.0..=1.0) * e)
+            .collect();
+        let plant = robot.with_scaled_moduli(&es, &gs)?;
+        let origin = match cfg.origin {
+            Origin::StartTip => start.tip.position,
+            Origin::World => Vector3::zeros(),
+        };
+        let trajectory = match (&cfg.trajectory, &cfg.random_steps) {
+            (Some(t), None) => t.clone(),
+            (None, Some(rs)) => random_targets(
+                &robot,
+                &model,
+                &cfg.start_q,
+                &start.tip.position,
+                origin,
+                rs,
+            )?,
+            _ => {
+                return Err(invalid(
+                    "scenario",
+                    "trajectory / random_steps",
+                    "both or neither",
+                    "give exactly one of [trajectory] and [random_steps]",
+                ));
+            }
+        };
+        trajectory.validate()?;
+        Ok(Scenario {
+            config: cfg,
+            robot,
+            plant,
+            moduli_scale: (es, gs),
+            model,
+            mpc,
+            trajectory,
+            origin,
+        })
+    }
+
+    /// The desired tip (world frame) at time `t`.
+    pub fn desired(&self, t: f64) -> Vector3<f64> {
+        self.origin + self.trajectory.position(t)
+    }
+
+    /// Simulated time (s): the trajectory plus the settling time.
+    pub fn duration(&self) -> f64 {
+        self.trajectory.duration() + self.config.settle_s
+    }
+
+    /// Number of control samples.
+    pub fn n_samples(&self) -> usize {
+        (self.duration() / self.config.sample_time_s).round() as usize
+    }
+}
+
+fn random_targets(
+    robot: &Robot,
+    model: &ModelSettings,
+    start_q: &[f64],
+    start_tip: &Vector3<f64>,
+    origin: Vector3<f64>,
+    rs: &RandomSteps,
+) -> Result<Trajectory> {
+    if !(1..=100).contains(&rs.count) {
+        return Err(invalid(
+            "scenario",
+            "random_steps.count",
+            rs.count,
+            "must be in 1..=100",
+        ));
+    }
+    if !(rs.max_distance_m > 0.0 && rs.max_distance_m.is_finite()) {
+        return Err(invalid(
+            "scenario",
+            "random_steps.max_distance_m",
+            rs.max_distance_m,
+            "must be > 0",
+        ));
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(rs.seed);
+    let mut points = Vec::new();
+    let n = robot.n_tubes();
+    let limits = crate::constraints::JointConstraints::new(robot);
+    // joints drawn around the start, so that the targets lie in the start's neighbourhood
+    let span = |j: usize| if j < n { 0.02 } else { 1.0 };
+    for _ in 0..5000 {
+        if points.len() == rs.count {
+            break;
+        }
+        let q: Vec<f64> = (0..2 * n)
+            .map(|j| start_q[j] + span(j) * rng.random_range(-1.0..1.0))
+            .collect();
+        if limits.position_violation(&q, 0.0).is_some() {
+            continue;
+        }
+        let eq = solve(robot, model, &q, None)?;
+        if !eq.status.is_solution() || !eq.stability.is_stable() {
+            continue;
+        }
+        let p = eq.tip.position;
+        if (p - start_tip).norm() <= rs.max_distance_m {
+            let rel = p - origin;
+            points.push([rel.x, rel.y, rel.z]);
+        }
+    }
+    if points.len() < rs.count {
+        return Err(invalid(
+            "scenario",
+            "random_steps.max_distance_m",
+            rs.max_distance_m,
+            format!(
+                "only {} reachable targets found within this distance",
+                points.len()
+            ),
+        ));
+    }
+    Ok(Trajectory::Steps {
+        points_m: points,
+        hold_s: rs.hold_s,
+    })
+}

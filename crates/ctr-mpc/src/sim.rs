@@ -1,0 +1,504 @@
+//! The closed-loop simulator: a controller steering the perturbed plant along a scenario's
+//! trajectory, and the paper's metrics.
+//!
+//! Per sample `t_j = j Ts`: the controller gets the plant's joints and its measured tip (with
+//! the scenario's noise and delay), returns a command; its preparation step runs; the plant
+//! follows its equilibrium branch from `q_j` to the command (so it snaps when the branch ends);
+//! the tip error is taken at `t_{j+1}` against `x_d(t_{j+1})`.
+
+use std::io::Write;
+use std::path::Path;
+use std::time::Instant;
+
+use ctr_model::{Equilibrium, follow, solve};
+use nalgebra::Vector3;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use serde::Serialize;
+
+use crate::baseline::JacobianController;
+use crate::constraints::JointConstraints;
+use crate::controller::{Controller, StepStatus};
+use crate::error::{MpcError, Result};
+use crate::mpc::Mpc;
+use crate::scenario::Scenario;
+use crate::settings::{JacobianSettings, MpcSettings};
+
+/// Which controller to simulate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ControllerKind {
+    /// The NMPC with this horizon (the scenario's MPC settings otherwise).
+    Mpc {
+        /// Horizon K.
+        horizon: usize,
+    },
+    /// The NMPC with a stability margin (beyond the paper).
+    MpcStable {
+        /// Horizon K.
+        horizon: usize,
+        /// Margin of the stability measure.
+        margin: f64,
+    },
+    /// Resolved-rate pseudo-inverse (eq. 19).
+    Jacobian,
+    /// Damped least squares.
+    Dls,
+}
+
+impl Scenario {
+    /// Builds the controller `kind` with the scenario's robot and settings.
+    ///
+    /// # Errors
+    /// Invalid settings (e.g. a horizon outside 2..=50).
+    pub fn controller(&self, kind: ControllerKind) -> Result<Box<dyn Controller>> {
+        let ts = self.config.sample_time_s;
+        Ok(match kind {
+            ControllerKind::Mpc { horizon } => Box::new(Mpc::new(
+                self.robot.clone(),
+                self.model,
+                MpcSettings {
+                    horizon,
+                    ..self.mpc.clone()
+                },
+            )?),
+            ControllerKind::MpcStable { horizon, margin } => Box::new(Mpc::new(
+                self.robot.clone(),
+                self.model,
+                MpcSettings {
+                    horizon,
+                    stability_margin: margin,
+                    ..self.mpc.clone()
+                },
+            )?),
+            ControllerKind::Jacobian => Box::new(JacobianController::new(
+                self.robot.clone(),
+                self.model,
+                JacobianSettings {
+                    sample_time_s: ts,
+                    ..JacobianSettings::default()
+                },
+            )?),
+            ControllerKind::Dls => Box::new(JacobianController::new(
+                self.robot.clone(),
+                self.model,
+                JacobianSettings {
+                    sample_time_s: ts,
+                    ..JacobianSettings::dls()
+                },
+            )?),
+        })
+    }
+}
+
+/// One simulated sample (the state after the command of sample `t - Ts` was applied).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Sample {
+    /// Time (s).
+    pub t_s: f64,
+    /// Desired tip (m).
+    pub desired: [f64; 3],
+    /// Actual tip of the plant (m).
+    pub actual: [f64; 3],
+    /// Tip as the controller measured it at the start of the previous sample (m).
+    pub measured: [f64; 3],
+    /// Plant joints (= the command applied).
+    pub q: Vec<f64>,
+    /// Tip error |actual - desired| (m).
+    pub error_m: f64,
+    /// Controller status.
+    pub status: &'static str,
+    /// SQP iterations.
+    pub iterations: usize,
+    /// KKT residual.
+    pub kkt_residual: f64,
+    /// Boundary-condition residual of the controller's model at the command (1/m).
+    pub bc_residual: f64,
+    /// Step compute time (s).
+    pub compute_s: f64,
+    /// The plant snapped during this sample's motion.
+    pub snapped: bool,
+    /// The controller's raw command broke a limit (clipped or held).
+    pub violation: bool,
+    /// Elastic stability measure of the plant's equilibrium.
+    pub stability: f64,
+}
+
+/// Step-response figures of one target of a step scenario.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StepMetrics {
+    /// Target index.
+    pub index: usize,
+    /// Step size (mm).
+    pub size_mm: f64,
+    /// 10% to 90% rise time (s); NaN if never reached.
+    pub rise_s: f64,
+    /// Overshoot beyond the target along the step direction (% of the step).
+    pub overshoot_percent: f64,
+    /// Time until the error stays within 5% of the step (s); NaN if never.
+    pub settling_s: f64,
+    /// Mean error over the last quarter of the hold (mm).
+    pub steady_error_mm: f64,
+}
+
+/// The metrics of a run (paper Sec. V plus compute times).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Summary {
+    /// Scenario name.
+    pub scenario: String,
+    /// Controller name.
+    pub controller: String,
+    /// Horizon (1 for the baselines).
+    pub horizon: usize,
+    /// Plant seed.
+    pub seed: u64,
+    /// Samples simulated.
+    pub samples: usize,
+    /// Mean tip error (mm).
+    pub mean_error_mm: f64,
+    /// Root-mean-square tip error RMSE_x (mm).
+    pub rmse_mm: f64,
+    /// Largest tip error (mm).
+    pub max_error_mm: f64,
+    /// RMSE of the boundary conditions of the controller's model at its commands (1/m), eq. 20.
+    pub rmse_u: f64,
+    /// Largest boundary-condition residual (1/m), eq. 20.
+    pub e_u_max: f64,
+    /// Samples whose raw command broke a joint limit (clipped or held).
+    pub violations: usize,
+    /// Snaps of the plant.
+    pub snaps: usize,
+    /// Safe holds.
+    pub holds: usize,
+    /// Mean compute time per step (ms).
+    pub step_ms_mean: f64,
+    /// 99th percentile (ms).
+    pub step_ms_p99: f64,
+    /// Largest (ms).
+    pub step_ms_max: f64,
+    /// Smallest stability measure of the plant along the run.
+    pub min_stability: f64,
+    /// Step responses (step scenarios only).
+    pub steps: Vec<StepMetrics>,
+}
+
+/// A simulation's time series and summary.
+#[derive(Debug, Clone)]
+pub struct SimResult {
+    /// Per-sample rows.
+    pub samples: Vec<Sample>,
+    /// Metrics.
+    pub summary: Summary,
+    /// Joint limits, for plots: `(min, max)` per joint where there is one (m or rad).
+    pub joint_bounds: Vec<(Option<f64>, Option<f64>)>,
+}
+
+/// Runs `controller` on the scenario's plant. `progress(done, total)` is called after every
+/// sample.
+///
+/// # Errors
+/// A plant start without a stable equilibrium; controller misuse errors.
+pub fn simulate(
+    scenario: &Scenario,
+    controller: &mut dyn Controller,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<SimResult> {
+    let ts = scenario.config.sample_time_s;
+    if (controller.sample_time() - ts).abs() > 1e-12 {
+        return Err(crate::error::invalid(
+            "scenario",
+            "sample_time_s",
+            ts,
+            format!("the controller runs at {} s", controller.sample_time()),
+        ));
+    }
+    let model = scenario.model;
+    let plant = &scenario.plant;
+    let q_start = &scenario.config.start_q;
+    let nj = q_start.len();
+    let mut eq: Equilibrium = solve(plant, &model, q_start, None)?;
+    if !eq.status.is_solution() || !eq.stability.is_stable() {
+        return Err(MpcError::InvalidStart(
+            "the perturbed plant has no stable equilibrium at start_q".into(),
+        ));
+    }
+    let limits = JointConstraints::new(&scenario.robot);
+    let pl = &scenario.config.plant;
+    let mut rng = ChaCha8Rng::seed_from_u64(pl.seed ^ 0x9e37_79b9_7f4a_7c15);
+    let noise = Normal::new(0.0, pl.noise_std_m.max(1e-300)).map_err(|e| {
+        crate::error::invalid(
+            "scenario",
+            "plant.noise_std_m",
+            pl.noise_std_m,
+            e.to_string(),
+        )
+    })?;
+    let delay = (pl.delay_s / ts).round() as usize;
+    let mut history: Vec<Vector3<f64>> = vec![eq.tip.position];
+    let h = controller.horizon();
+    let mut reference = vec![Vector3::zeros(); h + 1];
+    let total = scenario.n_samples();
+    let mut samples = Vec::with_capacity(total);
+    let mut q = q_start.clone();
+    let mut snaps = 0;
+    controller.reset();
+    for j in 0..total {
+        let t = j as f64 * ts;
+        let idx = history.len().saturating_sub(1 + delay);
+        let mut x_meas = history[idx];
+        if pl.noise_std_m > 0.0 {
+            for r in 0..3 {
+                x_meas[r] += noise.sample(&mut rng);
+            }
+        }
+        for (k, r) in reference.iter_mut().enumerate() {
+            *r = scenario.desired(t + k as f64 * ts);
+        }
+        let step = controller.step(&q, &x_meas, &reference)?;
+        let tp = Instant::now();
+        controller.prepare()?;
+        let compute = step.compute_time_s + tp.elapsed().as_secs_f64();
+        let cmd = step.command();
+        let violation = matches!(step.status, StepStatus::Clipped)
+            || limits.violation(&q, cmd, ts, 0.0).is_some();
+        let next = follow(plant, &model, &eq, cmd, None)?;
+        let snapped = next.snaps > 0;
+        snaps += next.snaps;
+        if next.status.is_solution() {
+            eq = next;
+        } else {
+            // the plant always has a state: keep the last iterate but count it
+            eq = next;
+        }
+        q.copy_from_slice(cmd);
+        let actual = eq.tip.position;
+        history.push(actual);
+        let desired = scenario.desired(t + ts);
+        samples.push(Sample {
+            t_s: t + ts,
+            desired: desired.into(),
+            actual: actual.into(),
+            measured: x_meas.into(),
+            q: q.clone(),
+            error_m: (actual - desired).norm(),
+            status: step.status.as_str(),
+            iterations: step.iterations,
+            kkt_residual: step.kkt_residual,
+            bc_residual: step.bc_residual,
+            compute_s: compute,
+            snapped,
+            violation,
+            stability: eq.stability.measure(),
+        });
+        progress(j + 1, total);
+    }
+    let _ = nj;
+    let summary = summarise(scenario, controller, &samples, snaps);
+    let mut joint_bounds = vec![(None, None); nj];
+    let lim = scenario.robot.limits();
+    let n = nj / 2;
+    for i in 0..n {
+        joint_bounds[i].0 = Some(lim.min_base[i]);
+    }
+    joint_bounds[n - 1].1 = Some(-lim.entry_margin);
+    if let Some(r) = &lim.rotation_range {
+        for i in 0..n {
+            joint_bounds[n + i] = (Some(r[i][0]), Some(r[i][1]));
+        }
+    }
+    Ok(SimResult {
+        samples,
+        summary,
+        joint_bounds,
+    })
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((p * (sorted.len() - 1) as f64).ceil() as usize).min(sorted.len() - 1);
+    sorted[i]
+}
+
+fn summarise(
+    scenario: &Scenario,
+    controller: &dyn Controller,
+    samples: &[Sample],
+    snaps: usize,
+) -> Summary {
+    let m = samples.len().max(1) as f64;
+    let errors: Vec<f64> = samples.iter().map(|s| s.error_m).collect();
+    let mean = errors.iter().sum::<f64>() / m;
+    let rmse = (errors.iter().map(|e| e * e).sum::<f64>() / m).sqrt();
+    let max = errors.iter().cloned().fold(0.0, f64::max);
+    let bc: Vec<f64> = samples
+        .iter()
+        .map(|s| s.bc_residual)
+        .filter(|v| v.is_finite())
+        .collect();
+    let rmse_u = (bc.iter().map(|e| e * e).sum::<f64>() / bc.len().max(1) as f64).sqrt();
+    let e_u_max = bc.iter().cloned().fold(0.0, f64::max);
+    let mut times: Vec<f64> = samples.iter().map(|s| s.compute_s * 1e3).collect();
+    times.sort_by(f64::total_cmp);
+    let steps = step_metrics(scenario, samples);
+    Summary {
+        scenario: scenario.config.name.clone(),
+        controller: controller.name(),
+        horizon: controller.horizon(),
+        seed: scenario.config.plant.seed,
+        samples: samples.len(),
+        mean_error_mm: mean * 1e3,
+        rmse_mm: rmse * 1e3,
+        max_error_mm: max * 1e3,
+        rmse_u,
+        e_u_max,
+        violations: samples.iter().filter(|s| s.violation).count(),
+        snaps,
+        holds: samples.iter().filter(|s| s.status == "hold").count(),
+        step_ms_mean: times.iter().sum::<f64>() / m,
+        step_ms_p99: percentile(&times, 0.99),
+        step_ms_max: times.last().cloned().unwrap_or(f64::NAN),
+        min_stability: samples
+            .iter()
+            .map(|s| s.stability)
+            .fold(f64::INFINITY, f64::min),
+        steps,
+    }
+}
+
+fn step_metrics(scenario: &Scenario, samples: &[Sample]) -> Vec<StepMetrics> {
+    let targets = scenario.trajectory.step_targets();
+    let hold = scenario.trajectory.duration() / targets.len().max(1) as f64;
+    let mut out = Vec::new();
+    for (i, (t0, rel)) in targets.iter().enumerate() {
+        let target = scenario.origin + rel;
+        let seg: Vec<&Sample> = samples
+            .iter()
+            .filter(|s| s.t_s > *t0 + 1e-9 && s.t_s <= t0 + hold + 1e-9)
+            .collect();
+        let before = samples
+            .iter()
+            .rev()
+            .find(|s| s.t_s <= *t0 + 1e-9)
+            .map(|s| Vector3::from(s.actual))
+            .unwrap_or_else(|| scenario.origin);
+        let dir = target - before;
+        let size = dir.norm();
+        if seg.is_empty() || size < 1e-9 {
+            continue;
+        }
+        let frac = |s: &Sample| (Vector3::from(s.actual) - before).dot(&dir) / (size * size);
+        let first = |level: f64| {
+            seg.iter()
+                .find(|s| frac(s) >= level)
+                .map(|s| s.t_s - t0)
+                .unwrap_or(f64::NAN)
+        };
+        let rise = first(0.9) - first(0.1);
+        let overshoot = seg
+            .iter()
+            .map(|s| frac(s))
+            .fold(f64::NEG_INFINITY, f64::max);
+        let band = 0.05 * size;
+        let settle = match seg
+            .iter()
+            .rposition(|s| (Vector3::from(s.actual) - target).norm() > band)
+        {
+            None => seg[0].t_s - t0,
+            Some(last) if last + 1 < seg.len() => seg[last + 1].t_s - t0,
+            Some(_) => f64::NAN,
+        };
+        let tail = &seg[seg.len() * 3 / 4..];
+        let steady = tail
+            .iter()
+            .map(|s| (Vector3::from(s.actual) - target).norm())
+            .sum::<f64>()
+            / tail.len().max(1) as f64;
+        out.push(StepMetrics {
+            index: i,
+            size_mm: size * 1e3,
+            rise_s: rise,
+            overshoot_percent: ((overshoot - 1.0) * 100.0).max(0.0),
+            settling_s: settle,
+            steady_error_mm: steady * 1e3,
+        });
+    }
+    out
+}
+
+impl SimResult {
+    /// Writes the time series as CSV: `t_s, desired xyz, actual xyz, measured xyz, q..., error,
+    /// status, iterations, kkt, bc, compute, snapped, violation, stability`.
+    ///
+    /// # Errors
+    /// [`MpcError::Output`] naming the file.
+    pub fn write_csv(&self, path: &Path) -> Result<()> {
+        let out_err = |e: &dyn std::fmt::Display| MpcError::Output {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        };
+        let mut w = csv::Writer::from_path(path).map_err(|e| out_err(&e))?;
+        let nj = self.samples.first().map(|s| s.q.len()).unwrap_or(0);
+        let n = nj / 2;
+        let mut header: Vec<String> = ["t_s", "xd_m", "yd_m", "zd_m", "x_m", "y_m", "z_m"]
+            .iter()
+            .chain(&["x_meas_m", "y_meas_m", "z_meas_m"])
+            .map(|s| s.to_string())
+            .collect();
+        header.extend((1..=n).map(|i| format!("beta{i}_m")));
+        header.extend((1..=n).map(|i| format!("theta{i}_rad")));
+        header.extend(
+            [
+                "error_m",
+                "status",
+                "iterations",
+                "kkt_residual",
+                "bc_residual_1_m",
+                "compute_s",
+                "snapped",
+                "violation",
+                "stability",
+            ]
+            .map(String::from),
+        );
+        w.write_record(&header).map_err(|e| out_err(&e))?;
+        for s in &self.samples {
+            let mut rec: Vec<String> = vec![format!("{:.4}", s.t_s)];
+            for v in s.desired.iter().chain(&s.actual).chain(&s.measured) {
+                rec.push(format!("{v:.9e}"));
+            }
+            for v in &s.q {
+                rec.push(format!("{v:.9e}"));
+            }
+            rec.push(format!("{:.6e}", s.error_m));
+            rec.push(s.status.to_string());
+            rec.push(s.iterations.to_string());
+            rec.push(format!("{:.3e}", s.kkt_residual));
+            rec.push(format!("{:.3e}", s.bc_residual));
+            rec.push(format!("{:.6e}", s.compute_s));
+            rec.push((s.snapped as u8).to_string());
+            rec.push((s.violation as u8).to_string());
+            rec.push(format!("{:.6e}", s.stability));
+            w.write_record(&rec).map_err(|e| out_err(&e))?;
+        }
+        w.flush().map_err(|e| out_err(&e))?;
+        Ok(())
+    }
+
+    /// Writes the summary as pretty JSON.
+    ///
+    /// # Errors
+    /// [`MpcError::Output`] naming the file.
+    pub fn write_json(&self, path: &Path) -> Result<()> {
+        let out_err = |e: &dyn std::fmt::Display| MpcError::Output {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        };
+        let text = serde_json::to_string_pretty(&self.summary).map_err(|e| out_err(&e))?;
+        let mut f = std::fs::File::create(path).map_err(|e| out_err(&e))?;
+        f.write_all(text.as_bytes()).map_err(|e| out_err(&e))?;
+        f.write_all(b"\n").map_err(|e| out_err(&e))?;
+        Ok(())
+    }
+}

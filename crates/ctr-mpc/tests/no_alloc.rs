@@ -1,0 +1,96 @@
+//! Warm NMPC steps (feedback and preparation) and baseline steps do not allocate, except for
+//! one small allocation per QP solve inside Clarabel 0.11 (its profiling timers insert their
+//! sub-timers into a hash map that `solve()` clears first: `timers.rs`, `Timers::reset`); the
+//! test pins that count exactly so that any allocation of ours fails it.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+use ctr_model::{ModelSettings, Robot, solve};
+use ctr_mpc::{Controller, JacobianController, JacobianSettings, Mpc, MpcSettings, SolveMode};
+use nalgebra::Vector3;
+
+struct Counting;
+static COUNTING: AtomicBool = AtomicBool::new(false);
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+#[allow(unsafe_code)]
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// Runs `steps` samples of a moving reference with the plant = the nominal model; counts the
+/// allocations of samples after the first `warm` ones, minus one per QP solve (SQP iteration).
+fn count(c: &mut dyn Controller, warm: usize, steps: usize) -> isize {
+    let robot = Robot::khadem2020();
+    let model = ModelSettings::default();
+    let mut q = [-0.33, -0.25, -0.12, 0.3, -0.2, 0.1];
+    let start = solve(&robot, &model, &q, None).unwrap();
+    let x0 = start.tip.position;
+    let mut eq = start;
+    let h = c.horizon();
+    let mut reference = vec![Vector3::zeros(); h + 1];
+    let mut allocs = 0;
+    for j in 0..warm + steps {
+        for (k, r) in reference.iter_mut().enumerate() {
+            let t = (j + k) as f64 * 0.15;
+            *r = x0 + Vector3::new(1e-3 * t.sin(), 0.5e-3 * t, -0.3e-3 * t);
+        }
+        if j >= warm {
+            ALLOCS.store(0, Ordering::Relaxed);
+            COUNTING.store(true, Ordering::Relaxed);
+        }
+        let step = c.step(&q, &eq.tip.position, &reference).unwrap();
+        let in_step = ALLOCS.load(Ordering::Relaxed);
+        c.prepare().unwrap();
+        COUNTING.store(false, Ordering::Relaxed);
+        if j >= warm {
+            assert_eq!(
+                ALLOCS.load(Ordering::Relaxed),
+                in_step,
+                "the preparation step allocated"
+            );
+            allocs += in_step as isize - step.iterations as isize;
+        }
+        eq = ctr_model::follow(&robot, &model, &eq, step.command(), None).unwrap();
+        assert!(!step.status.is_hold(), "{:?}", step.status);
+        q.copy_from_slice(step.command());
+    }
+    allocs
+}
+
+#[test]
+fn warm_steps_do_not_allocate() {
+    let robot = Robot::khadem2020();
+    let model = ModelSettings::default();
+    for mode in [SolveMode::Rti, SolveMode::Converged] {
+        let settings = MpcSettings {
+            mode,
+            max_iterations: 4,
+            ..MpcSettings::default()
+        };
+        let mut mpc = Mpc::new(robot.clone(), model, settings).unwrap();
+        assert_eq!(count(&mut mpc, 3, 20), 0, "NMPC {mode:?}");
+    }
+    for s in [JacobianSettings::default(), JacobianSettings::dls()] {
+        let mut c = JacobianController::new(robot.clone(), model, s).unwrap();
+        assert_eq!(count(&mut c, 2, 20), 0, "baseline");
+    }
+}

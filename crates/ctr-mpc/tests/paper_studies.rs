@@ -1,0 +1,95 @@
+//! The paper's two simulation studies on the perturbed (+-10% moduli) plant, and the
+//! determinism of seeded runs.
+
+use std::path::PathBuf;
+
+use ctr_mpc::{ControllerKind, Scenario, SimResult, simulate};
+
+fn scenario(name: &str) -> Scenario {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../config/scenarios")
+        .join(format!("{name}.toml"));
+    Scenario::from_file(path).unwrap()
+}
+
+fn run(sc: &Scenario, kind: ControllerKind) -> SimResult {
+    let mut c = sc.controller(kind).unwrap();
+    simulate(sc, c.as_mut(), &mut |_, _| {}).unwrap()
+}
+
+#[test]
+fn paper_linear_mpc_tracks_within_the_papers_error_and_beats_the_baselines() {
+    let sc = scenario("paper-linear");
+    let k5 = run(&sc, ControllerKind::Mpc { horizon: 5 }).summary;
+    // the paper: MPC K=5 0.080 mm mean error; boundary conditions within 5e-4 1/m
+    assert!(k5.mean_error_mm <= 0.08, "{k5:?}");
+    assert!(k5.e_u_max <= 5e-4, "{k5:?}");
+    assert_eq!((k5.violations, k5.snaps, k5.holds), (0, 0, 0), "{k5:?}");
+    for kind in [ControllerKind::Jacobian, ControllerKind::Dls] {
+        let b = run(&sc, kind).summary;
+        assert!(b.mean_error_mm > k5.mean_error_mm, "{b:?} vs {k5:?}");
+        assert!(b.e_u_max <= 5e-4, "{b:?}");
+    }
+}
+
+#[test]
+fn paper_circle_mpc_keeps_every_limit_where_the_jacobian_controllers_break_them() {
+    let sc = scenario("paper-circle");
+    let k5 = run(&sc, ControllerKind::Mpc { horizon: 5 }).summary;
+    assert_eq!((k5.violations, k5.snaps, k5.holds), (0, 0, 0), "{k5:?}");
+    assert!(k5.rmse_mm <= 0.5, "{k5:?}");
+    for kind in [ControllerKind::Jacobian, ControllerKind::Dls] {
+        let b = run(&sc, kind).summary;
+        assert!(b.violations + b.snaps > 0, "{b:?}");
+        assert!(b.rmse_mm > k5.rmse_mm, "{b:?}");
+    }
+}
+
+#[test]
+fn seeded_runs_are_deterministic() {
+    let sc = scenario("steps");
+    for kind in [ControllerKind::Mpc { horizon: 2 }, ControllerKind::Dls] {
+        let a = run(&sc, kind);
+        let b = run(&sc, kind);
+        assert_eq!(a.samples.len(), b.samples.len());
+        for (x, y) in a.samples.iter().zip(&b.samples) {
+            assert_eq!(
+                (x.actual, x.q.clone(), x.status),
+                (y.actual, y.q.clone(), y.status)
+            );
+        }
+        assert!(!a.summary.steps.is_empty());
+    }
+    // another seed perturbs the plant differently
+    let mut cfg = sc.config.clone();
+    cfg.plant.seed += 1;
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../config/scenarios");
+    let other = Scenario::from_config(cfg, &dir).unwrap();
+    assert_ne!(other.moduli_scale, sc.moduli_scale);
+}
+
+#[test]
+fn noise_and_delay_reach_the_controller() {
+    let mut cfg = scenario("paper-linear").config;
+    cfg.plant.noise_std_m = 1e-4;
+    cfg.plant.delay_s = 0.3;
+    cfg.robot = None;
+    cfg.mpc_settings = None;
+    let sc = Scenario::from_config(cfg, std::path::Path::new(".")).unwrap();
+    let r = run(&sc, ControllerKind::Mpc { horizon: 2 });
+    // the measurement of sample 40 is the plant's tip two samples earlier (recorded after the
+    // command of sample 37), plus noise
+    let s = &r.samples[40];
+    let lagged = &r.samples[37];
+    let d: f64 = (0..3)
+        .map(|i| (s.measured[i] - lagged.actual[i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(d > 1e-6 && d < 1e-3, "{d}");
+    assert_eq!(r.summary.violations, 0);
+    assert!(
+        r.samples
+            .iter()
+            .all(|s| s.measured.iter().all(|v| v.is_finite()))
+    );
+}

@@ -1,0 +1,210 @@
+//! `ctr-control sim`: closed-loop steering simulations (the paper's simulation study).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, ValueEnum};
+use ctr_mpc::{ControllerKind, Scenario, SimResult, Summary, simulate};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::plot;
+
+/// The default study: the circle near the workspace limits and instabilities.
+const DEFAULT_SCENARIO: &str = include_str!("../config/scenarios/paper-circle.toml");
+
+/// Stability margin of the `mpc-stable` controller when `--stability-margin` is not given.
+const DEFAULT_MARGIN: f64 = 0.3;
+
+/// Which controller `sim` runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Which {
+    /// The NMPC (horizon from --horizon or the scenario's settings).
+    Mpc,
+    /// The NMPC with the stability-margin constraint (beyond the paper).
+    MpcStable,
+    /// Resolved-rate pseudo-inverse control (paper eq. 19).
+    Jacobian,
+    /// Damped least squares.
+    Dls,
+}
+
+/// Arguments of `sim`.
+#[derive(Args, Debug)]
+pub struct SimArgs {
+    /// Scenario file (TOML). Without it: the built-in default study (`paper-circle`, every
+    /// controller).
+    pub scenario: Option<PathBuf>,
+    /// Controller to run.
+    #[arg(long, value_enum, default_value = "mpc")]
+    pub controller: Which,
+    /// NMPC horizon K (overrides the scenario's controller settings).
+    #[arg(long)]
+    pub horizon: Option<usize>,
+    /// Seed of the plant's moduli perturbation and noise (overrides the scenario).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Stability margin of `mpc-stable` (default 0.3).
+    #[arg(long)]
+    pub stability_margin: Option<f64>,
+    /// Output folder (CSV time series, JSON summary, SVG figure per run).
+    #[arg(long, default_value = "out")]
+    pub out: PathBuf,
+    /// Print the summary as one JSON object (one per line with --compare).
+    #[arg(long)]
+    pub json: bool,
+    /// Run MPC K=2, MPC K=5, Jacobian, DLS and MPC K=5 with the stability margin on the same
+    /// plant and print the comparison table.
+    #[arg(long)]
+    pub compare: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+fn load(args: &SimArgs) -> Result<Scenario> {
+    let mut cfg = match &args.scenario {
+        Some(path) => {
+            let sc = Scenario::from_file(path)
+                .with_context(|| format!("loading scenario {}", path.display()))?;
+            return apply_overrides(sc, args, path.parent().unwrap_or(Path::new(".")));
+        }
+        None => toml::from_str::<ctr_mpc::ScenarioConfig>(DEFAULT_SCENARIO)
+            .context("parsing the built-in default scenario")?,
+    };
+    if let Some(seed) = args.seed {
+        cfg.plant.seed = seed;
+    }
+    Ok(Scenario::from_config(cfg, Path::new("."))?)
+}
+
+fn apply_overrides(sc: Scenario, args: &SimArgs, dir: &Path) -> Result<Scenario> {
+    match args.seed {
+        None => Ok(sc),
+        Some(seed) => {
+            let mut cfg = sc.config.clone();
+            cfg.plant.seed = seed;
+            Ok(Scenario::from_config(cfg, dir)?)
+        }
+    }
+}
+
+fn kind(which: Which, horizon: usize, margin: f64) -> ControllerKind {
+    match which {
+        Which::Mpc => ControllerKind::Mpc { horizon },
+        Which::MpcStable => ControllerKind::MpcStable { horizon, margin },
+        Which::Jacobian => ControllerKind::Jacobian,
+        Which::Dls => ControllerKind::Dls,
+    }
+}
+
+fn run_one(sc: &Scenario, k: ControllerKind, quiet: bool, out: &Path) -> Result<SimResult> {
+    let mut controller = sc.controller(k)?;
+    let name = controller.name();
+    let bar = if quiet {
+        ProgressBar::hidden()
+    } else {
+        let b = ProgressBar::new(sc.n_samples() as u64);
+        b.set_style(
+            ProgressStyle::with_template("{prefix:>12} [{bar:40}] {pos}/{len} samples {msg}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> "),
+        );
+        b.set_prefix(name.clone());
+        b
+    };
+    let result = simulate(sc, controller.as_mut(), &mut |done, _| {
+        bar.set_position(done as u64)
+    })
+    .with_context(|| format!("simulating {} with {name}", sc.config.name))?;
+    bar.finish_with_message(format!("mean error {:.3} mm", result.summary.mean_error_mm));
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let stem = out.join(format!("{}-{}", sc.config.name, name));
+    result.write_csv(&stem.with_extension("csv"))?;
+    result.write_json(&stem.with_extension("json"))?;
+    plot::write_svg(sc, &result, &stem.with_extension("svg"))?;
+    Ok(result)
+}
+
+fn table(rows: &[Summary]) -> String {
+    let mut s = format!(
+        "{:<14} {:>9} {:>9} {:>9} {:>10} {:>10} {:>5} {:>5} {:>8} {:>8}\n",
+        "controller",
+        "mean mm",
+        "rmse mm",
+        "max mm",
+        "rmse_u",
+        "e_u_max",
+        "viol",
+        "snaps",
+        "ms mean",
+        "ms p99"
+    );
+    for r in rows {
+        s.push_str(&format!(
+            "{:<14} {:>9.4} {:>9.4} {:>9.4} {:>10.2e} {:>10.2e} {:>5} {:>5} {:>8.2} {:>8.2}\n",
+            r.controller,
+            r.mean_error_mm,
+            r.rmse_mm,
+            r.max_error_mm,
+            r.rmse_u,
+            r.e_u_max,
+            r.violations,
+            r.snaps,
+            r.step_ms_mean,
+            r.step_ms_p99
+        ));
+    }
+    s
+}
+
+/// Runs `sim`.
+pub fn run(args: &SimArgs) -> Result<()> {
+    let sc = load(args)?;
+    let horizon = args.horizon.unwrap_or(sc.mpc.horizon);
+    let margin = args.stability_margin.unwrap_or(DEFAULT_MARGIN);
+    if !(margin.is_finite() && margin > 0.0) {
+        bail!("--stability-margin must be a positive number, got {margin}");
+    }
+    let compare = args.compare || args.scenario.is_none();
+    let kinds: Vec<ControllerKind> = if compare {
+        vec![
+            ControllerKind::Mpc { horizon: 2 },
+            ControllerKind::Mpc { horizon: 5 },
+            ControllerKind::Jacobian,
+            ControllerKind::Dls,
+            ControllerKind::MpcStable { horizon: 5, margin },
+        ]
+    } else {
+        vec![kind(args.controller, horizon, margin)]
+    };
+    let quiet = args.quiet || args.json;
+    let mut rows = Vec::new();
+    for k in kinds {
+        let r = run_one(&sc, k, quiet, &args.out)?;
+        if args.json {
+            let mut v = serde_json::to_value(&r.summary)?;
+            if let Some(o) = v.as_object_mut() {
+                o.remove("steps");
+                if !r.summary.steps.is_empty() {
+                    o.insert("steps".into(), serde_json::to_value(&r.summary.steps)?);
+                }
+            }
+            println!("{}", serde_json::to_string(&v)?);
+        }
+        rows.push(r.summary);
+    }
+    if compare {
+        let path = args.out.join(format!("{}-compare.json", sc.config.name));
+        std::fs::write(&path, serde_json::to_string_pretty(&rows)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    if !args.json {
+        println!(
+            "scenario {} ({}), plant seed {}",
+            sc.config.name, sc.config.description, sc.config.plant.seed
+        );
+        print!("{}", table(&rows));
+        println!("outputs in {}", args.out.display());
+    }
+    Ok(())
+}
