@@ -326,18 +326,21 @@ fn newton<const D: usize>(
     z0: SVector<f64, D>,
     max_iter: usize,
 ) -> NewtonOut<D> {
-    newton_monitored(p, pt, z0, max_iter, false)
+    newton_monitored(p, pt, z0, max_iter, false, None)
 }
 
 /// Damped Newton. With `monitor`, it gives up as soon as the full steps stop contracting
 /// (a step longer than half the previous one): the corrector of a continuation must not wander
-/// off to another branch.
+/// off to another branch. With `tether = (z_a, d)`, it also gives up as soon as an iterate is
+/// farther than `d` (max-norm) from `z_a` (a continuation step that moves that far is refused
+/// anyway, so its iterations would be wasted).
 fn newton_monitored<const D: usize>(
     p: &Problem,
     pt: &Point,
     z0: SVector<f64, D>,
     max_iter: usize,
     monitor: bool,
+    tether: Option<(&SVector<f64, D>, f64)>,
 ) -> NewtonOut<D> {
     let tol = p.settings.bvp_tolerance;
     let mut z = z0;
@@ -405,7 +408,8 @@ fn newton_monitored<const D: usize>(
             }
             t *= 0.5;
         }
-        if !accepted {
+        let off = tether.is_some_and(|(za, d)| (z - za).amax() > d && r.amax() >= tol);
+        if !accepted || off {
             return NewtonOut {
                 z,
                 r,
@@ -522,10 +526,18 @@ fn continuation<const D: usize>(
             Some((zp, dlp)) => z + (z - zp) * (dl / dlp),
             None => z,
         };
-        let out = newton_monitored(p, &target, z_pred, 8, true);
+        let out = newton_monitored(
+            p,
+            &target,
+            z_pred,
+            8,
+            true,
+            Some((&z, st.max_continuation_move)),
+        );
         iterations += out.iterations;
+        let moved = (out.z - z).amax();
         let ok = out.converged
-            && (out.z - z).amax() <= st.max_continuation_move
+            && moved <= st.max_continuation_move
             && stability_det(&out.jac, n, p.loaded).signum() == sign0;
         if ok {
             prev = Some((z, dl));
@@ -533,8 +545,14 @@ fn continuation<const D: usize>(
             r = out.r;
             jac = out.jac;
             lam += dl;
+            let used = dl;
             if out.iterations <= 3 {
                 dl = (dl * 2.0).min(st.max_continuation_step);
+            }
+            // aim the next step at 80% of the largest move the branch allows
+            if moved > 0.0 {
+                let fit = used * 0.8 * st.max_continuation_move / moved;
+                dl = dl.min(fit.max(4.0 * st.min_continuation_step));
             }
             continue;
         }
