@@ -4,6 +4,7 @@
 //! along the rows as a robot moves) and `tip-send` (replays a CSV of timed tip positions as
 //! CTRP v1 datagrams, for labs adapting their tracker).
 
+mod calibrate;
 mod fk;
 mod plot;
 mod sim;
@@ -28,6 +29,9 @@ enum Command {
     /// Closed-loop steering simulation (NMPC and the Jacobian baselines on a perturbed plant).
     /// Without a scenario: the built-in default study (paper-circle, every controller).
     Sim(sim::SimArgs),
+    /// Fit tube parameters (E, G, curvature, lengths, base frame) to measured tips and
+    /// backbone points; writes a calibrated robot description.
+    Calibrate(calibrate::CalibrateArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -36,6 +40,7 @@ fn main() -> std::process::ExitCode {
         Command::Fk(args) => fk::run(&args),
         Command::TipSend(args) => tip_send::run(&args),
         Command::Sim(args) => sim::run(&args),
+        Command::Calibrate(args) => calibrate::run(&args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

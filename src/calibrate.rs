@@ -1,0 +1,119 @@
+//! `ctr-control calibrate`: fit a robot description to measured tips and backbone points.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use ctr_model::{CalibrationData, CalibrationSettings, Robot, calibrate};
+
+/// Arguments of `calibrate`.
+#[derive(Args, Debug)]
+pub struct CalibrateArgs {
+    /// Nominal robot description (TOML): the starting point and everything that is not fitted.
+    #[arg(long)]
+    pub robot: PathBuf,
+    /// Measurements (CSV): columns config,kind,beta1..betaN,theta1..thetaN,x,y,z and optionally
+    /// fx,fy,fz; one measured point per row, kind `tip` or `backbone` (see the README).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Where to write the calibrated robot description (TOML).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Calibration settings (TOML): free parameters and bounds, weights, base frame. Default:
+    /// E of tubes 2..N, G and curvature of every tube.
+    #[arg(long)]
+    pub settings: Option<PathBuf>,
+    /// Where to write the full report (TOML). Default: OUT with the extension `report.toml`.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Leave out invalid data rows (listed in the report) instead of stopping at the first.
+    #[arg(long)]
+    pub skip_bad_rows: bool,
+}
+
+fn write(path: &Path, text: &str) -> Result<()> {
+    if let Some(dir) = path.parent()
+        && !dir.as_os_str().is_empty()
+    {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+}
+
+/// Runs the calibration and writes the calibrated description and the report.
+pub fn run(args: &CalibrateArgs) -> Result<()> {
+    let robot = Robot::from_toml_file(&args.robot).context("loading the robot description")?;
+    let settings = match &args.settings {
+        Some(p) => CalibrationSettings::from_toml_file(p).context("loading the settings")?,
+        None => CalibrationSettings::default(),
+    };
+    let data = CalibrationData::from_csv_file(&robot, &args.data, args.skip_bad_rows)
+        .context("reading the calibration data")?;
+    let (tips, points) = data.count_points();
+    eprintln!(
+        "calibrate: {} configurations ({tips} tips, {points} backbone points){}",
+        data.measurements.len(),
+        if data.rejected.is_empty() {
+            String::new()
+        } else {
+            format!(", {} rows left out", data.rejected.len())
+        }
+    );
+    for r in &data.rejected {
+        eprintln!("  left out line {}: {}", r.line, r.reason);
+    }
+    let t0 = Instant::now();
+    let cal = calibrate(&robot, &data, &settings).context("calibrating")?;
+    let secs = t0.elapsed().as_secs_f64();
+    let report = args
+        .report
+        .clone()
+        .unwrap_or_else(|| args.out.with_extension("report.toml"));
+    write(&args.out, &cal.robot_toml())?;
+    write(&report, &cal.report_toml())?;
+    eprintln!(
+        "calibrate: {} after {} iterations ({} model evaluations, {secs:.1} s)",
+        cal.status.as_str(),
+        cal.iterations,
+        cal.evaluations
+    );
+    let mm = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{:.3} mm", v * 1e3));
+    eprintln!(
+        "  RMS tip error {} -> {}, RMS backbone distance {} -> {}, residual scale {:.3}",
+        mm(cal.initial_rms_tip_error_m),
+        mm(cal.rms_tip_error_m),
+        mm(cal.initial_rms_backbone_m),
+        mm(cal.rms_backbone_m),
+        cal.residual_scale
+    );
+    eprintln!(
+        "  {:<20} {:>14} {:>14} {:>12}  {:.0}% interval",
+        "parameter",
+        "initial",
+        "fitted",
+        "std. error",
+        100.0 * settings.confidence_level
+    );
+    for p in &cal.parameters {
+        let (se, ci) = match (p.standard_error, p.confidence_interval) {
+            (Some(e), Some([a, b])) => (format!("{e:.3e}"), format!("[{a:.5e}, {b:.5e}]")),
+            _ if p.at_bound => ("-".to_string(), "at a bound".to_string()),
+            _ if !p.identifiable => ("-".to_string(), "NOT IDENTIFIABLE".to_string()),
+            _ => ("-".to_string(), "-".to_string()),
+        };
+        eprintln!(
+            "  {:<20} {:>14.6e} {:>14.6e} {:>12}  {ci} {}",
+            p.name, p.initial, p.value, se, p.unit
+        );
+    }
+    for w in &cal.warnings {
+        eprintln!("warning: {w}");
+    }
+    eprintln!(
+        "calibrate: wrote {} and {}",
+        args.out.display(),
+        report.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,138 @@
+//! End-to-end: `ctr-control calibrate` on the shipped sample data, and on bad data.
+use std::process::Command;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_ctr-control"))
+}
+
+fn root() -> &'static str {
+    env!("CARGO_MANIFEST_DIR")
+}
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("ctr-cal-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn calibrates_the_sample_data_close_to_the_robot_they_came_from() {
+    let dir = tmp("sample");
+    let out = dir.join("calibrated.toml");
+    let o = bin()
+        .arg("calibrate")
+        .args([
+            "--robot",
+            &format!("{}/config/robots/khadem2020.toml", root()),
+        ])
+        .args([
+            "--data",
+            &format!("{}/config/samples/calibration_khadem2020.csv", root()),
+        ])
+        .args([
+            "--settings",
+            &format!("{}/config/samples/calibration_settings.toml", root()),
+        ])
+        .args(["--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    println!("{err}");
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("converged"), "{err}");
+    // the calibrated description loads and is close to the truth of the generator
+    let fitted = ctr_model::Robot::from_toml_file(&out).unwrap();
+    let truth = ctr_model::Robot::from_toml_file(format!(
+        "{}/config/samples/calibration_khadem2020_truth.toml",
+        root()
+    ))
+    .unwrap();
+    let nominal = ctr_model::Robot::khadem2020();
+    for i in 0..3 {
+        let (f, t, n) = (
+            &fitted.config().tubes[i],
+            &truth.config().tubes[i],
+            &nominal.config().tubes[i],
+        );
+        for (name, a, b, c) in [
+            (
+                "E",
+                f.youngs_modulus_pa,
+                t.youngs_modulus_pa,
+                n.youngs_modulus_pa,
+            ),
+            (
+                "G",
+                f.shear_modulus_pa,
+                t.shear_modulus_pa,
+                n.shear_modulus_pa,
+            ),
+            (
+                "kappa",
+                f.curvature_x_1_m,
+                t.curvature_x_1_m,
+                n.curvature_x_1_m,
+            ),
+        ] {
+            let rel = (a - b).abs() / b;
+            println!(
+                "tube {} {name}: fitted {a:.5e} truth {b:.5e} nominal {c:.5e}",
+                i + 1
+            );
+            assert!(rel < 0.03, "tube {} {name}: {rel}", i + 1);
+        }
+    }
+    let report = std::fs::read_to_string(dir.join("calibrated.report.toml")).unwrap();
+    assert!(report.contains("[[parameters]]") && report.contains("standard_error"));
+    assert!(report.contains("[[residuals]]"));
+    let text = std::fs::read_to_string(&out).unwrap();
+    assert!(text.starts_with("# Calibrated robot description"), "{text}");
+}
+
+#[test]
+fn bad_rows_stop_the_run_with_their_line_or_are_left_out() {
+    let dir = tmp("bad");
+    let data = dir.join("bad.csv");
+    std::fs::write(
+        &data,
+        "config,kind,beta1,beta2,beta3,theta1,theta2,theta3,x,y,z\n\
+         a,tip,-0.25,-0.2,-0.1,0.3,-0.5,1.0,-0.0184,0.0243,0.2627\n\
+         b,tip,-0.25,-0.2,-0.1,NaN,-0.5,1.0,0.01,0.02,0.2\n\
+         c,tip,-0.1,-0.2,-0.1,0.3,-0.5,1.0,0.01,0.02,0.2\n\
+         d,tip,-0.3,-0.25,-0.15,0.0,0.0,0.0,0.0,-0.03,0.2\n",
+    )
+    .unwrap();
+    let run = |extra: &[&str]| {
+        bin()
+            .arg("calibrate")
+            .args([
+                "--robot",
+                &format!("{}/config/robots/khadem2020.toml", root()),
+            ])
+            .args(["--data", data.to_str().unwrap()])
+            .args(["--out", dir.join("out.toml").to_str().unwrap()])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let o = run(&[]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("line 3") && err.contains("theta1") && err.contains("not finite"),
+        "{err}"
+    );
+    let o = run(&["--skip-bad-rows"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("left out line 3") && err.contains("left out line 4"),
+        "{err}"
+    );
+    assert!(err.contains("beta_1 <= beta_2"), "{err}");
+    let report = std::fs::read_to_string(dir.join("out.report.toml")).unwrap();
+    assert!(
+        report.contains("[[rejected_rows]]") && report.contains("line = 4"),
+        "{report}"
+    );
+}
