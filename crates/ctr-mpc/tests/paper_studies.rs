@@ -47,7 +47,9 @@ fn paper_circle_mpc_keeps_every_limit_where_the_jacobian_controllers_break_them(
 
 #[test]
 fn seeded_runs_are_deterministic() {
-    let sc = scenario("steps");
+    let mut sc = scenario("steps");
+    // a deadline makes the iteration count depend on the machine's speed: take it out
+    sc.mpc.deadline_s = 100.0;
     for kind in [ControllerKind::Mpc { horizon: 2 }, ControllerKind::Dls] {
         let a = run(&sc, kind);
         let b = run(&sc, kind);
