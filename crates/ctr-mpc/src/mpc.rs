@@ -78,8 +78,6 @@ pub struct Mpc {
     stages: Vec<Stage>,
     /// Model tips at the plan (no disturbance).
     tips: Vec<Vector3<f64>>,
-    /// Boundary conditions at the plan's first step after the last accepted step.
-    e_first: f64,
     scratch: IvpDerivatives,
     qp: Qp,
     meas: Option<Equilibrium>,
@@ -156,7 +154,6 @@ impl Mpc {
             z,
             stages: vec![Stage::default(); settings.horizon],
             tips: vec![Vector3::zeros(); settings.horizon],
-            e_first: 0.0,
             scratch: IvpDerivatives::default(),
             qp,
             meas: None,
@@ -609,7 +606,6 @@ impl Mpc {
                 break;
             }
         }
-        self.e_first = merit.e_first;
         // independent check of the command against every limit before it leaves
         let mut command = [0.0; MAX_JOINTS];
         command[..nj].copy_from_slice(&self.z[..nj]);

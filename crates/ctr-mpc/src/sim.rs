@@ -264,12 +264,8 @@ pub fn simulate(
         let next = follow(plant, &model, &eq, cmd, None)?;
         let snapped = next.snaps > 0;
         snaps += next.snaps;
-        if next.status.is_solution() {
-            eq = next;
-        } else {
-            // the plant always has a state: keep the last iterate but count it
-            eq = next;
-        }
+        // the plant always has a state (a failed solve keeps its last iterate)
+        eq = next;
         q.copy_from_slice(cmd);
         let actual = eq.tip.position;
         history.push(actual);
@@ -292,7 +288,6 @@ pub fn simulate(
         });
         progress(j + 1, total);
     }
-    let _ = nj;
     let summary = summarise(scenario, controller, &samples, snaps);
     let mut joint_bounds = vec![(None, None); nj];
     let lim = scenario.robot.limits();

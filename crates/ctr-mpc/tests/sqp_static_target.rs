@@ -3,7 +3,6 @@
 
 use ctr_model::{ModelSettings, Robot, follow, solve};
 use ctr_mpc::{Controller, Mpc, MpcSettings, StepStatus};
-use nalgebra::Vector3;
 
 #[test]
 fn converges_to_a_reachable_static_target() {
@@ -43,5 +42,4 @@ fn converges_to_a_reachable_static_target() {
         .zip(eq.psi())
         .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
     assert!(psi_err < 1e-6, "plan psi vs equilibrium {psi_err:e}");
-    let _ = Vector3::<f64>::zeros();
 }
