@@ -312,13 +312,52 @@ impl Mpc {
         if self.shift_pending {
             let nz = self.layout.nz();
             let kk = self.layout.k;
+            // the stage shifted out is the command that went out
+            let mut sent = [0.0; MAX_IVP_INPUTS];
+            sent[..nz].copy_from_slice(&self.z[..nz]);
             self.z.copy_within(nz..kk * nz, 0);
             self.shift_pending = false;
+            let mut shifted = [0.0; MAX_IVP_INPUTS];
+            shifted[..nz].copy_from_slice(&self.z[(kk - 1) * nz..]);
+            self.extrapolate_last_stage(&sent[..nz]);
+            if self.linearise().is_ok() {
+                self.prepared = true;
+                self.prepare_time = t0.elapsed().as_secs_f64();
+                return Ok(());
+            }
+            // the model rejected the extrapolation: start the last stage where it was
+            self.z[(kk - 1) * nz..].copy_from_slice(&shifted[..nz]);
         }
         let r = self.linearise();
         self.prepared = r.is_ok();
         self.prepare_time = t0.elapsed().as_secs_f64();
         r
+    }
+
+    /// Warm start of the last stage after the shift: linear extrapolation from the two stages
+    /// before it (`sent` is the stage shifted out, used when K = 2), its joints clipped to the
+    /// limits and rates around the stage before. A plan that follows a smooth reference then
+    /// starts one sample ahead instead of one sample behind at its end.
+    fn extrapolate_last_stage(&mut self, sent: &[f64]) {
+        let (nj, nz, kk) = (2 * self.layout.n, self.layout.nz(), self.layout.k);
+        let mut next = [0.0; MAX_IVP_INPUTS];
+        {
+            let before = if kk >= 3 {
+                &self.z[(kk - 3) * nz..(kk - 2) * nz]
+            } else {
+                sent
+            };
+            let last = &self.z[(kk - 2) * nz..(kk - 1) * nz];
+            for j in 0..nz {
+                next[j] = 2.0 * last[j] - before[j];
+            }
+            if !next[..nz].iter().all(|v| v.is_finite()) {
+                return;
+            }
+            self.limits
+                .clip(&last[..nj], &mut next[..nj], self.settings.sample_time_s);
+        }
+        self.z[(kk - 1) * nz..kk * nz].copy_from_slice(&next[..nz]);
     }
 
     /// Merit function and its parts at `z_trial`; `None` when the model cannot be evaluated.
@@ -596,7 +635,15 @@ impl Mpc {
             // function, with the boundary conditions of the whole plan met
             let small_step = alpha * step_inf <= self.settings.step_tolerance;
             let small_decrease = -pred <= self.settings.objective_tolerance * previous.phi + 1e-14;
-            if (small_step || small_decrease) && merit.e_max <= self.settings.bc_tolerance_1_m {
+            // or a full step that changed the objective by a negligible fraction: what is left
+            // then are the directions the objective does not see (the Gauss-Newton model lacks
+            // the boundary conditions' curvature there and would only creep along them)
+            let small_change = alpha >= 1.0
+                && (previous.cost - merit.cost).abs()
+                    <= self.settings.objective_tolerance * previous.cost;
+            if (small_step || small_decrease || small_change)
+                && merit.e_max <= self.settings.bc_tolerance_1_m
+            {
                 status = StepStatus::Converged;
                 break;
             }

@@ -41,7 +41,8 @@ pub struct MpcSettings {
     /// Convergence: max-norm of the SQP step (joint units and 1/m), > 0. Default 1e-9.
     pub step_tolerance: f64,
     /// Convergence: the QP's predicted decrease of the merit function is at most this fraction
-    /// of the merit function, in (0, 1). Default 1e-4.
+    /// of the merit function, or a full step changed the objective by at most this fraction of
+    /// it, in (0, 1). Default 1e-4.
     pub objective_tolerance: f64,
     /// Convergence: max-norm of the distal boundary conditions of the plan (1/m), > 0.
     /// Default 1e-9.
