@@ -1420,6 +1420,62 @@ pub fn simulate(
     })
 }
 
+/// Backbone samples of an equilibrium of `robot`, with or without a tip wrench: from the entry
+/// point (s = 0) to the tip, at most `step` metres apart and at every segment boundary, with
+/// the frame of tube 1 and every tube's torsion and twist (as [`crate::backbone`], which
+/// covers the load-free case from `(q, psi)` only). With a wrench, the integration carries the
+/// internal moment from the solution's entry moment [`Equilibrium::moment0`], as the loaded
+/// BVP and the calibration's point-to-curve residuals do; the last sample is the tip of `eq`
+/// (with a wrench, to the integrator's accuracy: the samples split its steps).
+/// Clears `out` and appends; allocates only if `out` lacks capacity.
+///
+/// # Errors
+/// [`ModelError::Dimension`] for a solution of a robot with another number of tubes, the
+/// joint checks of [`Robot::check_joints`], and [`ModelError::InvalidSetting`] for a step that
+/// is not finite and > 0.
+pub fn equilibrium_backbone(
+    robot: &Robot,
+    settings: &ModelSettings,
+    eq: &crate::Equilibrium,
+    step: f64,
+    out: &mut Vec<crate::BackbonePoint>,
+) -> Result<()> {
+    let n = robot.n_tubes();
+    if eq.n != n {
+        return Err(ModelError::Dimension {
+            argument: "equilibrium tubes",
+            expected: n,
+            actual: eq.n,
+        });
+    }
+    robot.check_joints(eq.q())?;
+    crate::ivp::check_step(step)?;
+    let mut x = crate::kinematics::Inputs::zeros();
+    x.beta[..n].copy_from_slice(&eq.q()[..n]);
+    x.theta[..n].copy_from_slice(&eq.q()[n..2 * n]);
+    x.psi[..n].copy_from_slice(eq.psi());
+    let mode = if eq.loaded() {
+        x.m0 = eq.moment0;
+        for k in 0..3 {
+            x.force[k] = eq.wrench.force[k];
+            x.moment[k] = eq.wrench.moment[k];
+        }
+        crate::kinematics::Mode::Loaded
+    } else {
+        crate::kinematics::Mode::Full
+    };
+    out.clear();
+    crate::kinematics::integrate(
+        &robot.consts,
+        &crate::ivp::controls(settings),
+        mode,
+        &x,
+        Some(step),
+        |s, y| out.push(crate::ivp::point(crate::kinematics::re(s), y)),
+    );
+    Ok(())
+}
+
 /// `R_0 R_x(a) R_y(b) R_z(c)` and its derivatives with respect to `(a, b, c)`.
 pub(crate) fn base_rotation(r0: &Matrix3<f64>, abc: [f64; 3]) -> (Matrix3<f64>, [Matrix3<f64>; 3]) {
     let rx = Rotation3::from_axis_angle(&Vector3::x_axis(), abc[0]).into_inner();
@@ -1439,6 +1495,59 @@ pub(crate) fn base_rotation(r0: &Matrix3<f64>, abc: [f64; 3]) -> (Matrix3<f64>, 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn equilibrium_backbone_load_free_and_loaded() {
+        let robot = Robot::khadem2020();
+        let ms = ModelSettings::default();
+        let q = [-0.25, -0.2, -0.1, 0.3, -0.5, 1.0];
+        // load-free: the samples of `backbone` from (q, psi)
+        let eq = crate::solve(&robot, &ms, &q, None).unwrap();
+        let mut a = Vec::new();
+        equilibrium_backbone(&robot, &ms, &eq, 2e-3, &mut a).unwrap();
+        let mut b = Vec::new();
+        crate::backbone(&robot, &ms, &q, eq.psi(), 2e-3, &mut b).unwrap();
+        assert_eq!(a, b);
+        // loaded: ends at the loaded tip, and a tiny load barely moves the curve
+        let w = crate::Wrench {
+            force: Vector3::new(0.05, -0.03, 0.02),
+            moment: Vector3::new(0.0, 0.0, 1e-4),
+        };
+        let eq = crate::solve(&robot, &ms, &q, Some(&w)).unwrap();
+        assert!(eq.status.is_solution() && eq.loaded());
+        equilibrium_backbone(&robot, &ms, &eq, 2e-3, &mut a).unwrap();
+        let last = a.last().unwrap();
+        assert!((last.position - eq.tip.position).norm() < 1e-7, "{last:?}");
+        assert!((last.rotation - eq.tip.rotation).norm() < 1e-6);
+        assert_eq!(a[0].s, 0.0);
+        assert!(
+            a.windows(2)
+                .all(|p| p[1].s > p[0].s && p[1].s - p[0].s <= 2e-3 + 1e-12)
+        );
+        let free_tip = b.last().unwrap().position;
+        assert!(
+            (last.position - free_tip).norm() > 1e-4,
+            "the load moves the tip"
+        );
+        let tiny = crate::Wrench::force(Vector3::new(1e-7, 0.0, 0.0));
+        let eq = crate::solve(&robot, &ms, &q, Some(&tiny)).unwrap();
+        equilibrium_backbone(&robot, &ms, &eq, 2e-3, &mut a).unwrap();
+        assert_eq!(a.len(), b.len());
+        for (p, r) in a.iter().zip(&b) {
+            assert!((p.position - r.position).norm() < 1e-7);
+        }
+        // errors: another robot's solution, a bad step
+        let e = equilibrium_backbone(&robot, &ms, &eq, 0.0, &mut a).unwrap_err();
+        assert!(e.to_string().contains("backbone_step"), "{e}");
+        let two = Robot::new(RobotConfig {
+            tubes: robot.config().tubes[..2].to_vec(),
+            ..robot.config().clone()
+        });
+        if let Ok(two) = two {
+            let e = equilibrium_backbone(&two, &ms, &eq, 1e-3, &mut a).unwrap_err();
+            assert!(matches!(e, ModelError::Dimension { .. }), "{e}");
+        }
+    }
 
     #[test]
     fn base_rotation_derivatives_match_finite_differences() {
