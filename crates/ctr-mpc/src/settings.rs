@@ -228,8 +228,16 @@ pub struct JacobianSettings {
     pub sample_time_s: f64,
     /// Proportional gain Kp (1/s, times the identity), >= 0. Default 2 (the paper's).
     pub gain_1_s: f64,
-    /// DLS damping Lambda (joint-space units), > 0. Default 0.45 (the paper's).
+    /// DLS damping Lambda, > 0, in the units of the Jacobian set by `length_unit_m`.
+    /// Default 0.45 (the paper's).
     pub damping: f64,
+    /// Unit of length (m) in which tip positions and tube translations enter the
+    /// pseudo-inverse and the damping, in [1e-6, 1]. Default 1e-3: millimetres, the units in
+    /// which the paper's Lambda = 0.45 and its "DLS tracks like the Jacobian controller" hold
+    /// (in metres the lateral singular values of J are about 0.03 m/rad, so Lambda = 0.45
+    /// would all but stop lateral motion). It also weights the pseudo-inverse's minimum-norm
+    /// choice between translating and rotating the tubes.
+    pub length_unit_m: f64,
 }
 
 impl Default for JacobianSettings {
@@ -239,6 +247,7 @@ impl Default for JacobianSettings {
             sample_time_s: 0.15,
             gain_1_s: 2.0,
             damping: 0.45,
+            length_unit_m: 1e-3,
         }
     }
 }
@@ -250,6 +259,50 @@ impl JacobianSettings {
             law: JacobianLaw::DampedLeastSquares,
             ..Default::default()
         }
+    }
+
+    /// Parses settings from TOML text and validates them; fields the text leaves out take
+    /// the values of [`JacobianSettings::default`].
+    ///
+    /// # Errors
+    /// As [`JacobianSettings::from_toml_str_over`].
+    pub fn from_toml_str(text: &str, source_name: &str) -> Result<Self> {
+        Self::from_toml_str_over(text, source_name, &JacobianSettings::default())
+    }
+
+    /// Parses settings from TOML text over `base` (fields the text leaves out keep `base`'s
+    /// values, e.g. over [`JacobianSettings::dls`]) and validates them.
+    ///
+    /// # Errors
+    /// [`crate::MpcError::Parse`] with line, column and field (syntax, unknown field, wrong
+    /// type), or the error of [`Self::validate`].
+    pub fn from_toml_str_over(
+        text: &str,
+        source_name: &str,
+        base: &JacobianSettings,
+    ) -> Result<Self> {
+        // syntax, unknown fields and types first, so that errors carry their line
+        let _: JacobianSettings = parse_toml(text, source_name)?;
+        let given: toml::Table = parse_toml(text, source_name)?;
+        let internal = |e: &dyn std::fmt::Display| crate::MpcError::Parse {
+            source_name: source_name.to_string(),
+            message: e.to_string(),
+        };
+        let mut table = toml::Table::try_from(base).map_err(|e| internal(&e))?;
+        table.extend(given);
+        let s: JacobianSettings = table.try_into().map_err(|e| internal(&e))?;
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// Reads, parses and validates a settings file over `base` (see
+    /// [`JacobianSettings::from_toml_str_over`]).
+    ///
+    /// # Errors
+    /// [`crate::MpcError::Io`], or as [`JacobianSettings::from_toml_str_over`].
+    pub fn from_toml_file_over(path: impl AsRef<Path>, base: &JacobianSettings) -> Result<Self> {
+        let path = path.as_ref();
+        Self::from_toml_str_over(&read_file(path)?, &path.display().to_string(), base)
     }
 
     /// Checks every field against its allowed range.
@@ -284,6 +337,14 @@ impl JacobianSettings {
                 "must be finite and > 0",
             ));
         }
+        if !(self.length_unit_m >= 1e-6 && self.length_unit_m <= 1.0) {
+            return Err(invalid(
+                "jacobian",
+                "length_unit_m",
+                self.length_unit_m,
+                "must be in [1e-6, 1] m",
+            ));
+        }
         Ok(())
     }
 }
@@ -302,6 +363,41 @@ mod tests {
         j.validate().unwrap();
         assert_eq!(j.damping, 0.45);
         assert_eq!(j.gain_1_s, 2.0);
+    }
+
+    #[test]
+    fn jacobian_settings_from_toml_over_a_base() {
+        let s = JacobianSettings::from_toml_str("gain_1_s = 3.0\n", "<t>").unwrap();
+        assert_eq!(s.law, JacobianLaw::PseudoInverse);
+        assert_eq!(s.gain_1_s, 3.0);
+        let s = JacobianSettings::from_toml_str_over(
+            "gain_1_s = 3.0\n",
+            "<t>",
+            &JacobianSettings::dls(),
+        )
+        .unwrap();
+        assert_eq!(s.law, JacobianLaw::DampedLeastSquares);
+        assert_eq!((s.gain_1_s, s.damping), (3.0, 0.45));
+        let s = JacobianSettings::from_toml_str_over(
+            "law = \"pseudo-inverse\"\n",
+            "<t>",
+            &JacobianSettings::dls(),
+        )
+        .unwrap();
+        assert_eq!(s.law, JacobianLaw::PseudoInverse);
+        let e = JacobianSettings::from_toml_str("\ngain = 1\n", "<t>")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("line 2") && e.contains("gain"), "{e}");
+        let e = JacobianSettings::from_toml_str("damping = -1.0\n", "<t>")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("damping") && e.contains("> 0"), "{e}");
+        let e =
+            JacobianSettings::from_toml_file_over("/nonexistent/j.toml", &JacobianSettings::dls())
+                .unwrap_err()
+                .to_string();
+        assert!(e.contains("/nonexistent/j.toml"), "{e}");
     }
 
     #[test]
