@@ -4,16 +4,24 @@
 //! from two bases (`InvalidJointError(CtrError, ValueError)`); this module imports them once and
 //! builds instances carrying the Rust error's message and its data as attributes.
 //!
-//! | Rust (`ctr_model::ModelError`)                     | Python                        |
+//! | Rust                                               | Python                        |
 //! |----------------------------------------------------|-------------------------------|
-//! | `Parse`, `Io`, `TubeCount`, `InvalidTube`, `InvalidLimit`, `InvalidSetting` | `ctr.ConfigError` |
-//! | `InvalidJoint`                                     | `ctr.InvalidJointError`       |
-//! | `NotFinite`                                        | `ctr.NotFiniteError`          |
-//! | `Dimension`                                        | `ctr.DimensionError`          |
+//! | `ModelError::{Parse, Io, TubeCount, InvalidTube, InvalidLimit, InvalidSetting, InvalidCalibrationSetting}` | `ctr.ConfigError` |
+//! | `ModelError::InvalidJoint`                         | `ctr.InvalidJointError`       |
+//! | `ModelError::NotFinite`, `MpcError::NotFinite`     | `ctr.NotFiniteError`          |
+//! | `ModelError::Dimension`, `MpcError::Dimension`     | `ctr.DimensionError`          |
+//! | `ModelError::InvalidData`                          | `ctr.CalibrationDataError`    |
+//! | `ModelError::CalibrationModel`                     | `ctr.CalibrationError`        |
+//! | `MpcError::{Parse, Io, InvalidSetting}`            | `ctr.ConfigError`             |
+//! | `MpcError::Model(e)`                               | as `e`                        |
+//! | `MpcError::InvalidStart`                           | `ctr.InvalidStartError`       |
+//! | `MpcError::Qp`                                     | `ctr.SolverError`             |
+//! | `MpcError::Output`                                 | `ctr.OutputError`             |
 //! | anything added later (`#[non_exhaustive]`)         | `ctr.CtrError`                |
 //! | an unconverged solve where a solution is required  | `ctr.ConvergenceError`        |
 
 use ctr_model::ModelError;
+use ctr_mpc::MpcError;
 use pyo3::prelude::*;
 use pyo3::sync::PyOnceLock;
 use pyo3::types::{PyDict, PyType};
@@ -32,11 +40,22 @@ pub enum Error {
     /// A solve did not converge where a converged solution is required (message, row of a
     /// batch if any).
     Convergence(String, Option<usize>),
+    /// An error of the MPC crate (controllers, scenarios, the simulator).
+    Mpc(MpcError),
 }
 
 impl From<ModelError> for Error {
     fn from(e: ModelError) -> Self {
         Error::Model(e)
+    }
+}
+
+impl From<MpcError> for Error {
+    fn from(e: MpcError) -> Self {
+        match e {
+            MpcError::Model(m) => Error::Model(m),
+            other => Error::Mpc(other),
+        }
     }
 }
 
@@ -71,6 +90,11 @@ exception_class!(invalid_joint_error, "InvalidJointError");
 exception_class!(not_finite_error, "NotFiniteError");
 exception_class!(dimension_error, "DimensionError");
 exception_class!(convergence_error, "ConvergenceError");
+exception_class!(calibration_data_error, "CalibrationDataError");
+exception_class!(calibration_error, "CalibrationError");
+exception_class!(invalid_start_error, "InvalidStartError");
+exception_class!(solver_error, "SolverError");
+exception_class!(output_error, "OutputError");
 
 /// Builds `cls(message)` with the given attributes set on the instance.
 fn instance(cls: &Bound<'_, PyType>, message: String, attrs: &Bound<'_, PyDict>) -> PyErr {
@@ -150,6 +174,24 @@ fn model_error(py: Python<'_>, e: &ModelError, row: Option<usize>) -> PyResult<P
             attrs.set_item("actual", actual)?;
             dimension_error(py)?
         }
+        ModelError::InvalidCalibrationSetting { field, value, .. } => {
+            attrs.set_item("source", "calibration settings")?;
+            attrs.set_item("field", field)?;
+            attrs.set_item("value", value)?;
+            config_error(py)?
+        }
+        ModelError::InvalidData {
+            source_name, line, ..
+        } => {
+            attrs.set_item("source", source_name)?;
+            attrs.set_item("line", line)?;
+            calibration_data_error(py)?
+        }
+        ModelError::CalibrationModel { label, line, .. } => {
+            attrs.set_item("label", label)?;
+            attrs.set_item("line", line)?;
+            calibration_error(py)?
+        }
         _ => ctr_error(py)?,
     };
     let message = match row {
@@ -159,8 +201,80 @@ fn model_error(py: Python<'_>, e: &ModelError, row: Option<usize>) -> PyResult<P
     Ok(instance(cls, message, &attrs))
 }
 
+/// `name[i][j]` to `("name", i)` or `("name", (i, j))`; `(text, None)` without an index.
+fn split_index<'py>(py: Python<'py>, text: &str) -> PyResult<(String, Bound<'py, PyAny>)> {
+    let Some(open) = text.find('[') else {
+        return Ok((text.to_string(), py.None().into_bound(py)));
+    };
+    let idx: Vec<usize> = text[open..]
+        .split(['[', ']'])
+        .filter(|p| !p.is_empty())
+        .filter_map(|p| p.parse().ok())
+        .collect();
+    let index = match idx.as_slice() {
+        [i] => i.into_pyobject(py)?.into_any(),
+        _ => pyo3::types::PyTuple::new(py, &idx)?.into_any(),
+    };
+    Ok((text[..open].to_string(), index))
+}
+
+fn mpc_error(py: Python<'_>, e: &MpcError) -> PyResult<PyErr> {
+    let attrs = PyDict::new(py);
+    attrs.set_item("row", py.None())?;
+    let cls = match e {
+        MpcError::Model(m) => return model_error(py, m, None),
+        MpcError::Parse { source_name, .. } => {
+            attrs.set_item("source", source_name)?;
+            attrs.set_item("field", py.None())?;
+            config_error(py)?
+        }
+        MpcError::Io { path, .. } => {
+            attrs.set_item("source", path)?;
+            attrs.set_item("field", py.None())?;
+            config_error(py)?
+        }
+        MpcError::InvalidSetting {
+            section,
+            field,
+            value,
+            ..
+        } => {
+            attrs.set_item("source", section)?;
+            attrs.set_item("field", field)?;
+            attrs.set_item("value", value)?;
+            config_error(py)?
+        }
+        MpcError::Dimension {
+            argument,
+            expected,
+            actual,
+        } => {
+            attrs.set_item("argument", argument)?;
+            attrs.set_item("expected", expected)?;
+            attrs.set_item("actual", actual)?;
+            dimension_error(py)?
+        }
+        MpcError::NotFinite { argument, value } => {
+            let (name, index) = split_index(py, argument)?;
+            attrs.set_item("argument", name)?;
+            attrs.set_item("index", index)?;
+            attrs.set_item("value", value)?;
+            not_finite_error(py)?
+        }
+        MpcError::InvalidStart(_) => invalid_start_error(py)?,
+        MpcError::Qp(_) => solver_error(py)?,
+        MpcError::Output { path, .. } => {
+            attrs.set_item("path", path)?;
+            output_error(py)?
+        }
+        _ => ctr_error(py)?,
+    };
+    Ok(instance(cls, e.to_string(), &attrs))
+}
+
 fn to_pyerr(py: Python<'_>, e: Error) -> PyResult<PyErr> {
     match e {
+        Error::Mpc(e) => mpc_error(py, &e),
         Error::Model(e) => model_error(py, &e, None),
         Error::Row(row, e) => model_error(py, &e, Some(row)),
         Error::Convergence(msg, row) => {
@@ -178,5 +292,83 @@ fn to_pyerr(py: Python<'_>, e: Error) -> PyResult<PyErr> {
 impl From<Error> for PyErr {
     fn from(e: Error) -> PyErr {
         Python::attach(|py| to_pyerr(py, e).unwrap_or_else(|failure| failure))
+    }
+}
+
+/// Raises the Python exception of one example of each Rust error variant (for the tests of the
+/// mapping, including the variants no input of the Python API can reach, such as `Qp`).
+/// `variant`: `model.<Variant>` or `mpc.<Variant>`; `ValueError` for an unknown name.
+#[pyfunction]
+pub fn _raise_error(variant: &str) -> PyResult<()> {
+    let model = |v: &str| -> Option<ModelError> {
+        Some(match v {
+            "InvalidCalibrationSetting" => ModelError::InvalidCalibrationSetting {
+                field: "free[0].max".into(),
+                value: "1".into(),
+                constraint: "must be > min".into(),
+            },
+            "InvalidData" => ModelError::InvalidData {
+                source_name: "data.csv".into(),
+                line: 7,
+                message: "column `x`: not a number".into(),
+            },
+            "CalibrationModel" => ModelError::CalibrationModel {
+                label: "c3".into(),
+                line: 9,
+                message: "no equilibrium".into(),
+            },
+            "NotFinite" => ModelError::NotFinite {
+                argument: "q",
+                index: 2,
+                value: f64::NAN,
+            },
+            _ => return None,
+        })
+    };
+    let mpc = |v: &str| -> Option<MpcError> {
+        Some(match v {
+            "Model" => MpcError::Model(model("NotFinite")?),
+            "Parse" => MpcError::Parse {
+                source_name: "s.toml".into(),
+                message: "line 1".into(),
+            },
+            "Io" => MpcError::Io {
+                path: "s.toml".into(),
+                message: "not found".into(),
+            },
+            "InvalidSetting" => MpcError::InvalidSetting {
+                section: "mpc",
+                field: "horizon".into(),
+                value: "1".into(),
+                constraint: "must be in 2..=50".into(),
+            },
+            "Dimension" => MpcError::Dimension {
+                argument: "q_meas",
+                expected: 6,
+                actual: 5,
+            },
+            "NotFinite" => MpcError::NotFinite {
+                argument: "reference[3][1]".into(),
+                value: f64::INFINITY,
+            },
+            "InvalidStart" => MpcError::InvalidStart("start_q breaks a joint limit".into()),
+            "Qp" => MpcError::Qp("bad pattern".into()),
+            "Output" => MpcError::Output {
+                path: "/out/x.csv".into(),
+                message: "denied".into(),
+            },
+            _ => return None,
+        })
+    };
+    let err = match variant.split_once('.') {
+        Some(("model", v)) => model(v).map(Error::Model),
+        Some(("mpc", v)) => mpc(v).map(Error::from),
+        _ => None,
+    };
+    match err {
+        Some(e) => Err(e.into()),
+        None => Err(pyo3::exceptions::PyValueError::new_err(format!(
+            "`variant`: unknown error variant {variant:?}"
+        ))),
     }
 }

@@ -15,23 +15,36 @@
 //! - [`model`]: `ctr.Robot` and the model calls of `ctr_model` (single and batch).
 //! - [`solution`]: result objects (`Solution`, `SolutionBatch`, `IvpResult`, `IvpBatch`,
 //!   `Backbone`).
-//!
-//! A later part (controllers and the closed-loop simulator of `ctr-mpc`, calibration) adds
-//! its own module next to these and registers its classes in [`_ctr`] below.
+//! - [`control`]: the controllers of `ctr_mpc` (`Mpc`, `JacobianController`,
+//!   `DlsController`) and their `ControlStep`.
+//! - [`sim`]: `simulate` (the closed-loop simulator) and `SimResult`, `read_scenario`.
+//! - [`calibrate`]: `Robot.calibrate` and `Calibration`, `simulate_calibration_data`.
 #![warn(missing_docs)]
 
+pub mod calibrate;
+pub mod control;
 pub mod convert;
 pub mod errors;
 pub mod model;
+pub mod sim;
 pub mod solution;
 
 use pyo3::prelude::*;
 
-/// Native part of the `ctr` package: concentric tube robot kinematics from Rust.
+/// Native part of the `ctr` package: concentric tube robot kinematics, calibration, control
+/// and simulation from Rust.
 #[pymodule]
 pub mod _ctr {
     #[pymodule_export]
+    use crate::calibrate::{Calibration, simulate_calibration_data};
+    #[pymodule_export]
+    use crate::control::{ControlStep, PyDlsController, PyJacobianController, PyMpc};
+    #[pymodule_export]
+    use crate::errors::_raise_error;
+    #[pymodule_export]
     use crate::model::PyRobot;
+    #[pymodule_export]
+    use crate::sim::{SimResult, read_scenario, simulate_py};
     #[pymodule_export]
     use crate::solution::_solution_from_state;
     #[pymodule_export]

@@ -702,6 +702,31 @@ impl PyRobot {
         out(py, &[m, 3, 3], data)
     }
 
+    /// Fits tube parameters (per tube E, G, precurvature, straight length; optionally the
+    /// robot's pose in the measurement frame) to measured tips and unordered backbone points
+    /// by bounded Levenberg-Marquardt (`ctr_model::calibrate`), starting from this robot.
+    ///
+    /// `data`: the CSV file of `ctr-control calibrate` (errors name the line and column; with
+    /// `skip_bad_rows` bad rows are left out and listed in `rejected_rows`), or a dict with
+    /// `q` (M, 2N), `tip` (M, 3), optional `backbone` ((M, P, 3) or a list of M (P_j, 3)
+    /// arrays), `force` (M, 3) (N, robot frame) and `labels` (M str); errors name the
+    /// argument and row. `free`: the parameters to fit, as names (`"youngs_modulus[2]"`,
+    /// `"shear_modulus[1]"`, `"curvature[3]"`, `"straight_length[1]"`, `"base_position_x"`,
+    /// `"base_rotation_z"`, ...) or dicts with `parameter`, `tube`, `min`, `max`; default: the
+    /// settings' `free`, else E of tubes 2..N and G and curvature of every tube. `settings`: a
+    /// dict of `CalibrationSettings` fields, a TOML file or None. Runs without the GIL.
+    #[pyo3(signature = (data, free=None, settings=None, skip_bad_rows=false))]
+    fn calibrate(
+        &self,
+        py: Python<'_>,
+        data: &Bound<'_, PyAny>,
+        free: Option<&Bound<'_, PyAny>>,
+        settings: Option<&Bound<'_, PyAny>>,
+        skip_bad_rows: bool,
+    ) -> PyResult<crate::calibrate::Calibration> {
+        crate::calibrate::calibrate(py, &self.model, data, free, settings, skip_bad_rows)
+    }
+
     fn __eq__(&self, other: &Bound<'_, PyAny>) -> bool {
         match other.cast::<PyRobot>() {
             Ok(o) => {

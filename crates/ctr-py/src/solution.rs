@@ -4,13 +4,14 @@
 
 use std::sync::Arc;
 
+use ctr_model::calibrate::equilibrium_backbone;
 use ctr_model::{
     BackbonePoint, ColdStart, Equilibrium, IvpSolution, MAX_TUBES, SolveStatus, Stability,
     backbone, follow, solve,
 };
 use nalgebra::{Matrix3, Vector3};
 use numpy::PyArrayDyn;
-use pyo3::exceptions::{PyIndexError, PyNotImplementedError, PyValueError};
+use pyo3::exceptions::{PyIndexError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyIterator, PyList, PyTuple};
 
@@ -288,31 +289,19 @@ impl Solution {
         self.eq.loaded()
     }
 
-    /// Backbone positions (M, 3), at most `step` metres apart, from the entry to the tip.
-    /// Load-free solutions only.
+    /// Backbone positions (M, 3), at most `step` metres apart, from the entry to the tip
+    /// (with the tip wrench, for a loaded solution).
     #[pyo3(signature = (step=1e-3))]
     fn backbone<'py>(&self, py: Python<'py>, step: f64) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
         let b = self.frames(py, step)?;
         out(py, &[b.points.len(), 3], b.positions())
     }
 
-    /// Backbone samples with frames, torsions and twists along s (see `Backbone`).
-    /// Load-free solutions only.
+    /// Backbone samples with frames, torsions and twists along s (see `Backbone`); for a
+    /// loaded solution, of the loaded equilibrium (its last sample is `tip`).
     #[pyo3(signature = (step=1e-3))]
     fn frames(&self, py: Python<'_>, step: f64) -> PyResult<Backbone> {
-        if self.eq.loaded() {
-            return Err(PyNotImplementedError::new_err(
-                "the backbone of a loaded solution: ctr-model exposes the load-free backbone \
-                 only (the tip pose of a loaded solution is `tip`/`rotation`)",
-            ));
-        }
-        Backbone::compute(
-            py,
-            self.model.clone(),
-            self.eq.q().to_vec(),
-            self.eq.psi().to_vec(),
-            step,
-        )
+        Backbone::of_solution(py, self.model.clone(), self.eq, step)
     }
 
     /// The tip Jacobian d(tip)/dq (3, 2N) at this solution; `ConvergenceError` if unconverged.
@@ -706,6 +695,33 @@ impl Backbone {
             .detach(move || {
                 let mut pts = Vec::new();
                 backbone(&model.robot, &model.settings, &q, &psi, step, &mut pts).map(|()| pts)
+            })
+            .map_err(Error::from)?;
+        Ok(Backbone { n, points })
+    }
+
+    /// The backbone of a solution, loaded or not (`ctr_model::calibrate::equilibrium_backbone`),
+    /// with samples at most `step` apart.
+    pub fn of_solution(
+        py: Python<'_>,
+        model: Arc<Model>,
+        eq: Equilibrium,
+        step: f64,
+    ) -> PyResult<Backbone> {
+        check_step(step)?;
+        let samples = model.robot.tip_arclength(eq.q()) / step;
+        if samples > MAX_BACKBONE_POINTS {
+            return Err(PyValueError::new_err(format!(
+                "`step`: {step} m gives {samples:.0} samples along the backbone, more than \
+                 {MAX_BACKBONE_POINTS:.0}; use a larger step"
+            )));
+        }
+        let n = model.robot.n_tubes();
+        let points = py
+            .detach(move || {
+                let mut pts = Vec::new();
+                equilibrium_backbone(&model.robot, &model.settings, &eq, step, &mut pts)
+                    .map(|()| pts)
             })
             .map_err(Error::from)?;
         Ok(Backbone { n, points })

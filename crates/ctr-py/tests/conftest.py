@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import csv
+import os
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 import pytest
@@ -32,3 +34,51 @@ def read_csv(path: Path) -> tuple[list[str], list[list[str]]]:
     with path.open(newline="") as f:
         rows = list(csv.reader(f))
     return rows[0], [r for r in rows[1:] if r]
+
+
+SCENARIOS = REPO / "config" / "scenarios"
+CONTROLLERS = REPO / "config" / "controllers"
+
+# A short version of the paper's linear scenario (1.5 s, 10 samples: 1.5 mm along the same
+# diagonal at the same 1 mm/s), with the paper's NMPC settings but a deadline that never binds,
+# so that a run does not depend on the machine's speed.
+SHORT_SCENARIO = """
+name = "short-linear"
+description = "paper-linear, first 1.5 s"
+robot = "{robot}"
+mpc_settings = "short-mpc.toml"
+start_q = [-0.330, -0.250, -0.120, 0.300, -0.200, 0.100]
+sample_time_s = 0.15
+
+[plant]
+moduli_error = 0.10
+seed = 1
+
+[trajectory]
+type = "linear"
+to_m = [0.0015, 0.0015, 0.0015]
+duration_s = 1.5
+"""
+
+
+@pytest.fixture(scope="session")
+def short_scenario(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("scenario")
+    paper = (CONTROLLERS / "paper.toml").read_text()
+    assert "deadline_s = 0.1\n" in paper
+    (d / "short-mpc.toml").write_text(paper.replace("deadline_s = 0.1\n", "deadline_s = 100.0\n"))
+    path = d / "short-linear.toml"
+    path.write_text(SHORT_SCENARIO.format(robot=ROBOT_TOML.as_posix()))
+    return path
+
+
+def ctr_control_binary() -> Optional[Path]:
+    """The `ctr-control` binary built from this tree: $CTR_CONTROL, else the newest of the
+    release and debug builds in $CARGO_TARGET_DIR and ./target (`scripts/test` builds the
+    debug one by `cargo test` before it runs pytest)."""
+    if os.environ.get("CTR_CONTROL"):
+        return Path(os.environ["CTR_CONTROL"])
+    targets = {Path(os.environ.get("CARGO_TARGET_DIR", REPO / "target")), REPO / "target"}
+    found = [t / profile / "ctr-control" for t in targets for profile in ("release", "debug")
+             if (t / profile / "ctr-control").is_file()]
+    return max(found, key=lambda p: p.stat().st_mtime) if found else None

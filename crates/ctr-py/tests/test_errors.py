@@ -233,8 +233,9 @@ def test_backbone_step(robot: ctr.Robot, q0: np.ndarray) -> None:
     with pytest.raises(ctr.InvalidJointError):
         robot.backbone([-0.1, -0.2, -0.3, 0, 0, 0], sol.psi, 1e-3)
     loaded = robot.solve(q0, wrench=[0.01, 0, 0, 0, 0, 0])
-    with pytest.raises(NotImplementedError, match="loaded"):
-        loaded.backbone()
+    for step in (0.0, math.nan):
+        with pytest.raises(ValueError, match="`step`"):
+            loaded.backbone(step)
 
 
 def test_other_argument_checks(robot: ctr.Robot, q0: np.ndarray) -> None:
@@ -283,3 +284,60 @@ def test_no_panic_on_wild_inputs(robot: ctr.Robot) -> None:
         assert isinstance(robot.solve(valid, psi0=psi).converged, bool)
         assert isinstance(robot.solve_ivp(valid, psi).energy, float)
     assert errors > 0
+
+
+# ---- the mapping of every Rust error variant (calibration, controllers, simulator) ----------
+
+def test_new_classes_in_the_hierarchy() -> None:
+    for cls in (ctr.CalibrationDataError, ctr.CalibrationError, ctr.InvalidStartError,
+                ctr.SolverError, ctr.OutputError):
+        assert issubclass(cls, ctr.CtrError)
+    assert issubclass(ctr.CalibrationDataError, ValueError)
+    assert issubclass(ctr.InvalidStartError, ValueError)
+    assert issubclass(ctr.CalibrationError, RuntimeError)
+    assert issubclass(ctr.SolverError, RuntimeError)
+    assert issubclass(ctr.OutputError, OSError)
+
+
+MAPPING = [
+    ("model.InvalidCalibrationSetting", ctr.ConfigError,
+     {"field": "free[0].max", "value": "1", "source": "calibration settings"},
+     "calibration settings: `free[0].max` = 1 is invalid: must be > min"),
+    ("model.InvalidData", ctr.CalibrationDataError, {"source": "data.csv", "line": 7},
+     "calibration data data.csv, line 7: column `x`: not a number"),
+    ("model.CalibrationModel", ctr.CalibrationError, {"label": "c3", "line": 9},
+     "calibration: configuration `c3` (line 9): no equilibrium"),
+    ("mpc.Model", ctr.NotFiniteError, {"argument": "q", "index": 2},
+     "`q[2]` is not finite (NaN)"),
+    ("mpc.Parse", ctr.ConfigError, {"source": "s.toml", "field": None}, "s.toml: line 1"),
+    ("mpc.Io", ctr.ConfigError, {"source": "s.toml"}, "cannot read s.toml: not found"),
+    ("mpc.InvalidSetting", ctr.ConfigError,
+     {"source": "mpc", "field": "horizon", "value": "1"},
+     "mpc: field `horizon` = 1 is invalid: must be in 2..=50"),
+    ("mpc.Dimension", ctr.DimensionError,
+     {"argument": "q_meas", "expected": 6, "actual": 5}, "`q_meas` has length 5, expected 6"),
+    ("mpc.NotFinite", ctr.NotFiniteError, {"argument": "reference", "index": (3, 1)},
+     "`reference[3][1]` is not finite (inf)"),
+    ("mpc.InvalidStart", ctr.InvalidStartError, {},
+     "scenario start: start_q breaks a joint limit"),
+    ("mpc.Qp", ctr.SolverError, {}, "QP solver setup failed: bad pattern"),
+    ("mpc.Output", ctr.OutputError, {"path": "/out/x.csv"}, "cannot write /out/x.csv: denied"),
+]
+
+
+@pytest.mark.parametrize(("variant", "cls", "attrs", "message"), MAPPING,
+                         ids=[m[0] for m in MAPPING])
+def test_every_variant_maps_to_its_class(variant: str, cls: type, attrs: dict,
+                                         message: str) -> None:
+    with pytest.raises(cls) as e:
+        ctr._ctr._raise_error(variant)
+    assert str(e.value) == message and e.value.message == message
+    assert type(e.value) is cls
+    for k, v in attrs.items():
+        assert getattr(e.value, k) == v, k
+    assert e.value.row is None
+
+
+def test_raise_error_rejects_unknown_variants() -> None:
+    with pytest.raises(ValueError, match="unknown error variant"):
+        ctr._ctr._raise_error("mpc.Nope")

@@ -39,3 +39,28 @@ def test_workspace_map_example(tmp_path: Path, robot: ctr.Robot) -> None:
     row = robot.follow(np.array([[*betas, 0.0, angles[4], t] for t in angles]))
     np.testing.assert_array_equal(data["stability_map"][4], row.stability)
     assert summary["min_stability"] == pytest.approx(float(data["stability"].min()))
+
+
+def test_paper_simulation_example(tmp_path: Path) -> None:
+    """The paper's simulation figures (paper-linear and paper-circle; NMPC, Jacobian, DLS),
+    shortened to 1.5 s of each trajectory; its summaries are those of `ctr.simulate`."""
+    script = REPO / "examples" / "paper_simulation.py"
+    res = subprocess.run([sys.executable, str(script), "--quick", "--output", str(tmp_path)],
+                         capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out["quick"] is True
+    for name in ("paper-linear", "paper-circle"):
+        assert (tmp_path / f"{name}.png").stat().st_size > 20000, name
+        runs = out["summaries"][name]
+        assert [r["controller"] for r in runs] == ["mpc-k5", "jacobian", "dls"]
+        assert all(r["samples"] == 10 for r in runs)
+        assert json.loads((tmp_path / f"{name}.json").read_text()) == runs
+    # the jacobian run of the shortened line, again through the module
+    sc = ctr.read_scenario(REPO / "config" / "scenarios" / "paper-linear.toml")
+    sc["trajectory"]["to_m"] = [v * 1.5 / 20.0 for v in sc["trajectory"]["to_m"]]
+    sc["trajectory"]["duration_s"] = 1.5
+    again = ctr.simulate(sc, controller="jacobian").summary
+    ours = out["summaries"]["paper-linear"][1]
+    for k in ("mean_error_mm", "max_error_mm", "rmse_u", "violations", "snaps"):
+        assert again[k] == pytest.approx(ours[k], rel=1e-12), k

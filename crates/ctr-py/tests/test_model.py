@@ -267,3 +267,24 @@ def test_module_constants() -> None:
     assert ctr.MAX_TUBES == 6
     assert isinstance(ctr.__version__, str) and ctr.__version__.count(".") == 2
     assert DATA.is_dir()
+
+
+def test_backbone_of_a_loaded_solution(robot: ctr.Robot, q0: np.ndarray) -> None:
+    """`Solution.backbone` / `frames` of a solution with a tip wrench sample the loaded
+    equilibrium (ctr_model::calibrate::equilibrium_backbone): from the entry to the loaded tip."""
+    free = robot.solve(q0)
+    w = np.array([0.05, -0.03, 0.02, 0.0, 0.0, 1e-4])
+    loaded = robot.solve(q0, wrench=w)
+    assert loaded.converged and loaded.loaded
+    b = loaded.frames(2e-3)
+    p = b.position
+    np.testing.assert_allclose(p[0], np.zeros(3), atol=1e-15)
+    np.testing.assert_allclose(p[-1], loaded.tip, atol=1e-7)
+    np.testing.assert_allclose(b.rotation[-1], loaded.rotation, atol=1e-6)
+    assert np.all(np.diff(b.s) > 0) and np.all(np.diff(b.s) <= 2e-3 + 1e-12)
+    assert b.torsion.shape == (len(b), 3) and b.twist.shape == (len(b), 3)
+    np.testing.assert_array_equal(loaded.backbone(2e-3), p)
+    assert np.linalg.norm(p[-1] - free.tip) > 1e-4  # the load bends the robot
+    # a vanishing load gives the load-free backbone
+    tiny = robot.solve(q0, wrench=[1e-7, 0, 0, 0, 0, 0])
+    np.testing.assert_allclose(tiny.backbone(2e-3), free.backbone(2e-3), atol=1e-7)

@@ -56,8 +56,11 @@ def test_plot_robot_from_robot_and_q_and_errors(robot: ctr.Robot, q0: np.ndarray
         ctr.plot.plot_robot("robot")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="3-D axes"):
         ctr.plot.plot_robot(robot, q0, ax=plt.figure().add_subplot())  # type: ignore[arg-type]
-    with pytest.raises(NotImplementedError):
-        ctr.plot.plot_robot(robot.solve(q0, wrench=[0.01, 0, 0, 0, 0, 0]))
+    # a loaded solution draws its loaded backbone, ending at its tip
+    loaded = robot.solve(q0, wrench=[0.01, 0, 0, 0, 0, 0])
+    ax = ctr.plot.plot_robot(loaded)
+    inner = [ln for ln in ax.get_lines() if ln.get_label().startswith("tube 1")][0]
+    np.testing.assert_allclose(np.array(inner.get_data_3d()).T[-1], loaded.tip, atol=1e-7)
     with pytest.raises(ValueError, match="`colors`"):
         ctr.plot.plot_robot(robot, q0, colors=["r"])
     plt.close("all")
@@ -89,4 +92,73 @@ def test_plot_robots_and_tips(robot: ctr.Robot) -> None:
         ctr.plot.plot_tips(np.zeros((3, 2)))
     with pytest.raises(ValueError, match="`values`"):
         ctr.plot.plot_tips(batch.tip, np.zeros(4))
+    plt.close("all")
+
+
+# ---- tracking results (Figs. 5 and 6 of the paper) ------------------------------------------
+
+@pytest.fixture(scope="module")
+def sims(short_scenario: Path) -> list[ctr.SimResult]:
+    return [ctr.simulate(short_scenario, controller=c) for c in ("mpc", "jacobian")]
+
+
+def test_plot_tracking_and_error(sims: list[ctr.SimResult], tmp_path: Path) -> None:
+    r = sims[0]
+    ax = ctr.plot.plot_tracking(r)
+    ctr.plot.plot_tracking(sims[1], ax=ax)
+    labels = [ln.get_label() for ln in ax.get_lines()]
+    assert labels == ["desired", "mpc-k5", "jacobian"]  # the desired path drawn once
+    np.testing.assert_allclose(np.array(ax.get_lines()[1].get_data_3d()).T, r.actual * 1e3)
+    np.testing.assert_allclose(np.array(ax.get_lines()[0].get_data_3d()).T, r.desired * 1e3)
+    assert ax.get_xlabel() == "x (mm)"
+    ax2 = ctr.plot.plot_tracking_error(r, label="K = 5")
+    line = ax2.get_lines()[0]
+    np.testing.assert_allclose(line.get_ydata(), r.error * 1e3)
+    np.testing.assert_allclose(line.get_xdata(), r.t)
+    assert line.get_label() == "K = 5" and ax2.get_ylabel() == "tip error (mm)"
+    ax.figure.savefig(tmp_path / "track.png")
+    assert (tmp_path / "track.png").stat().st_size > 5000
+    with pytest.raises(TypeError, match="`result`"):
+        ctr.plot.plot_tracking("run")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="2-D axes"):
+        ctr.plot.plot_tracking_error(r, ax=ax)
+    plt.close("all")
+
+
+def test_plot_joints_with_limits(sims: list[ctr.SimResult]) -> None:
+    r = sims[0]
+    axes = ctr.plot.plot_joints(r)
+    assert len(axes) == 6
+    assert [a.get_ylabel() for a in axes] == ctr.plot.joint_names(6)
+    data = axes[0].get_lines()[0]
+    np.testing.assert_allclose(data.get_xdata(), np.concatenate([[0.0], r.t]))
+    np.testing.assert_allclose(data.get_ydata(),
+                               np.concatenate([[r.start_q[0]], r.q[:, 0]]) * 1e3)
+    np.testing.assert_allclose(axes[5].get_lines()[0].get_ydata()[1:], np.degrees(r.q[:, 5]))
+    # limits: the lower bound of every translation, the entry margin of the outer tube
+    b = r.joint_bounds
+    lim0 = [ln.get_ydata()[0] for ln in axes[0].get_lines()[1:]]
+    assert lim0 == [pytest.approx(b[0, 0] * 1e3)]
+    lim2 = sorted(ln.get_ydata()[0] for ln in axes[2].get_lines()[1:])
+    assert lim2 == [pytest.approx(b[2, 0] * 1e3), pytest.approx(b[2, 1] * 1e3)]
+    # a second run into the same axes adds its line, not the limits again
+    ctr.plot.plot_joints(sims[1], axes=axes)
+    assert len(axes[2].get_lines()) == 4
+    with pytest.raises(ValueError, match="`axes`"):
+        ctr.plot.plot_joints(r, axes=axes[:3])
+    plt.close("all")
+
+
+def test_plot_simulation_figure(sims: list[ctr.SimResult], tmp_path: Path) -> None:
+    fig = ctr.plot.plot_simulation(sims, labels=["NMPC", "Jacobian"])
+    assert len(fig.axes) == 2 + 6
+    assert fig.axes[0].name == "3d"
+    fig.savefig(tmp_path / "sim.png")
+    assert (tmp_path / "sim.png").stat().st_size > 20000
+    with pytest.raises(ValueError, match="`labels`"):
+        ctr.plot.plot_simulation(sims, labels=["one"])
+    with pytest.raises(ValueError, match="at least one"):
+        ctr.plot.plot_simulation([])
+    with pytest.raises(TypeError, match=r"`results\[1\]`"):
+        ctr.plot.plot_simulation([sims[0], "x"])  # type: ignore[list-item]
     plt.close("all")

@@ -93,10 +93,14 @@ def test_mypy_catches_a_wrong_use(tmp_path: Path) -> None:
     bad.write_text("import ctr\n"
                    "r = ctr.Robot.khadem2020()\n"
                    "x: str = r.solve([0.0] * 6).residual\n"
-                   "r.solve([0.0] * 6, psi=None)\n")
+                   "r.solve([0.0] * 6, psi=None)\n"
+                   "n: str = ctr.Mpc(r).horizon\n"
+                   "ctr.simulate('s.toml', controler='mpc')\n")
     cmd = [sys.executable, "-m", "mypy", "--strict", "--no-incremental",
            "--cache-dir", os.devnull, str(bad)]
     res = subprocess.run(cmd, capture_output=True, text=True, env=mypy_env())
     assert res.returncode == 1
     assert 'Incompatible types in assignment (expression has type "float"' in res.stdout
     assert 'Unexpected keyword argument "psi"' in res.stdout
+    assert 'Unexpected keyword argument "controler"' in res.stdout
+    assert 'expression has type "int", variable has type "str"' in res.stdout

@@ -1,4 +1,5 @@
-"""Concentric tube robot kinematics (Khadem et al., T-RO 2020) from Rust, with numpy in and out.
+"""Concentric tube robot kinematics, calibration, control and simulation (Khadem et al.,
+T-RO 2020) from Rust, with numpy in and out.
 
 Conventions (as the Rust crate ``ctr-model``): SI units; tube 1 is the innermost; joints
 ``q = [beta_1..beta_N, theta_1..theta_N]`` (m, rad); tip wrenches
@@ -15,39 +16,67 @@ the insertion axis). Arrays are float64.
 from __future__ import annotations
 
 from ._errors import (
+    CalibrationDataError,
+    CalibrationError,
     ConfigError,
     ConvergenceError,
     CtrError,
     DimensionError,
     InvalidJointError,
+    InvalidStartError,
     NotFiniteError,
+    OutputError,
+    SolverError,
 )
 from ._ctr import (
     MAX_TUBES,
     Backbone,
+    Calibration,
+    ControlStep,
+    DlsController,
     IvpBatch,
     IvpResult,
+    JacobianController,
+    Mpc,
     Robot,
+    SimResult,
     Solution,
     SolutionBatch,
     __version__,
+    read_scenario,
+    simulate,
+    simulate_calibration_data,
 )
 from ._sweep import sweep
 
 __all__ = [
     "MAX_TUBES",
     "Backbone",
+    "Calibration",
+    "CalibrationDataError",
+    "CalibrationError",
     "ConfigError",
+    "ControlStep",
     "ConvergenceError",
     "CtrError",
     "DimensionError",
+    "DlsController",
     "InvalidJointError",
+    "InvalidStartError",
     "IvpBatch",
     "IvpResult",
+    "JacobianController",
+    "Mpc",
     "NotFiniteError",
+    "OutputError",
     "Robot",
+    "SimResult",
     "Solution",
     "SolutionBatch",
+    "SolverError",
     "__version__",
+    "read_scenario",
+    "simulate",
+    "simulate_calibration_data",
     "sweep",
 ]

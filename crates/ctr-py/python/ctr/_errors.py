@@ -1,13 +1,14 @@
 """The exception hierarchy of ``ctr``.
 
-Every error of the Rust model is raised as a subclass of :class:`CtrError`, with the Rust
-message and the error's data as attributes (``None`` where not applicable). ``row`` is the
-0-based row of a batch or path the error occurred in.
+Every error of the Rust crates (model, calibration, controllers, simulator) is raised as a
+subclass of :class:`CtrError`, with the Rust message and the error's data as attributes
+(``None`` where not applicable). ``row`` is the 0-based row of a batch, path or data array the
+error occurred in.
 """
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import Optional, Tuple, Union
 
 
 class CtrError(Exception):
@@ -21,12 +22,15 @@ class CtrError(Exception):
 
 
 class ConfigError(CtrError):
-    """A robot description or model settings could not be read, parsed or validated."""
+    """A robot description, scenario or settings (model, controller, calibration) could not be
+    read, parsed or validated. ``source``: the file or section, ``field``: the offending field,
+    ``value``: its value (a number, or the text of the value for controller and calibration
+    settings)."""
 
     source: Optional[str] = None
     field: Optional[str] = None
     tube: Optional[int] = None
-    value: Optional[float] = None
+    value: Union[float, str, None] = None
 
 
 class InvalidJointError(CtrError, ValueError):
@@ -37,10 +41,11 @@ class InvalidJointError(CtrError, ValueError):
 
 
 class NotFiniteError(CtrError, ValueError):
-    """An input value is NaN or infinite."""
+    """An input value is NaN or infinite. ``index``: its index in ``argument`` (a tuple for a
+    2-D argument such as a controller's ``reference``)."""
 
     argument: Optional[str] = None
-    index: Optional[int] = None
+    index: Union[int, Tuple[int, ...], None] = None
     value: Optional[float] = None
 
 
@@ -56,6 +61,39 @@ class ConvergenceError(CtrError, RuntimeError):
     """A solve did not converge where a converged solution is required (Jacobian, compliance)."""
 
 
+class CalibrationDataError(CtrError, ValueError):
+    """A row of calibration data is invalid: ``source`` (the file, or ``<data>``) and ``line``
+    (1-based line of the file, header = 1; for data given in code, the 1-based
+    measurement)."""
+
+    source: Optional[str] = None
+    line: Optional[int] = None
+
+
+class CalibrationError(CtrError, RuntimeError):
+    """The model has no equilibrium for a measured configuration (``label``, ``line``) at the
+    initial parameters."""
+
+    label: Optional[str] = None
+    line: Optional[int] = None
+
+
+class InvalidStartError(CtrError, ValueError):
+    """The start of a simulation scenario is not a valid, limit-respecting, stable robot
+    state."""
+
+
+class SolverError(CtrError, RuntimeError):
+    """The QP solver refused the problem data (a bug in the controller, reported instead of a
+    crash)."""
+
+
+class OutputError(CtrError, OSError):
+    """Writing an output file (simulation CSV or JSON) failed; ``path``: the file."""
+
+    path: Optional[str] = None
+
+
 __all__ = [
     "CtrError",
     "ConfigError",
@@ -63,4 +101,9 @@ __all__ = [
     "NotFiniteError",
     "DimensionError",
     "ConvergenceError",
+    "CalibrationDataError",
+    "CalibrationError",
+    "InvalidStartError",
+    "SolverError",
+    "OutputError",
 ]

@@ -1,17 +1,21 @@
-"""``ctr.plot``: figures of robot shapes (matplotlib, an optional dependency:
-``pip install './crates/ctr-py[plot]'``).
+"""``ctr.plot``: figures of robot shapes and of closed-loop tracking results (matplotlib, an
+optional dependency: ``pip install './crates/ctr-py[plot]'``).
 
-Every function draws into a given 3-D axes (``ax``) or a new figure, and returns the axes.
+Shape functions draw into a given 3-D axes (``ax``) or a new figure and return the axes. The
+tracking functions take ``ctr.simulate`` results, as the paper's Figs. 5 and 6: the desired
+and actual tip paths (``plot_tracking``), the tip error over time (``plot_tracking_error``),
+the joints with their limits (``plot_joints``), or all three in one figure
+(``plot_simulation``).
 """
 
 from __future__ import annotations
 
-from typing import Any, Optional, Sequence, Union
+from typing import Any, List, Optional, Sequence, Union
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._ctr import Robot, Solution
+from ._ctr import Robot, SimResult, Solution
 
 # matplotlib's 3-D axes (mpl_toolkits.mplot3d.axes3d.Axes3D) ship no type information
 Axes3D = Any
@@ -178,4 +182,173 @@ def plot_tips(
     return ax
 
 
-__all__ = ["plot_robot", "plot_robots", "plot_tips", "tube_segments", "set_equal_aspect"]
+def _results(results: Union[SimResult, Sequence[SimResult]]) -> List[SimResult]:
+    rs = [results] if isinstance(results, SimResult) else list(results)
+    if not rs:
+        raise ValueError("`results`: expected at least one ctr.SimResult")
+    for k, r in enumerate(rs):
+        if not isinstance(r, SimResult):
+            raise TypeError(f"`results[{k}]`: expected a ctr.SimResult, got {type(r).__name__}")
+    return rs
+
+
+def _check_result(result: SimResult) -> None:
+    if not isinstance(result, SimResult):
+        raise TypeError(f"`result`: expected a ctr.SimResult, got {type(result).__name__}")
+    if len(result) == 0:
+        raise ValueError("`result`: the simulation has no samples")
+
+
+def plot_tracking(
+    result: SimResult,
+    *,
+    ax: Optional[Axes3D] = None,
+    label: Optional[str] = None,
+    color: Optional[str] = None,
+    desired: bool = True,
+) -> Axes3D:
+    """Draws the actual tip path of a simulation in 3-D (in mm), and the desired path (black,
+    dashed) unless ``desired=False`` or the axes already show one; as the paper's tracking
+    figures. ``label``: the legend entry (default: the controller's name). Call it once per
+    result to compare controllers in one axes. Returns the axes."""
+    _check_result(result)
+    ax = _axes(ax)
+    mm = 1e3
+    d, a = result.desired * mm, result.actual * mm
+    if desired and "desired" not in ax.get_legend_handles_labels()[1]:
+        ax.plot(d[:, 0], d[:, 1], d[:, 2], "k--", lw=1.0, label="desired")
+    ax.plot(a[:, 0], a[:, 1], a[:, 2], color=color, lw=1.2,
+            label=result.controller if label is None else label)
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_zlabel("z (mm)")
+    set_equal_aspect(ax, np.concatenate([d, a]))
+    ax.legend(loc="upper left", fontsize="small")
+    return ax
+
+
+def plot_tracking_error(
+    result: SimResult,
+    *,
+    ax: Optional[Any] = None,
+    label: Optional[str] = None,
+    color: Optional[str] = None,
+) -> Any:
+    """Draws the tip error |actual - desired| of a simulation over time (mm vs s) into a 2-D
+    axes (or a new figure), marking samples where the plant snapped. Returns the axes."""
+    _check_result(result)
+    if ax is None:
+        ax = _pyplot().figure().add_subplot()
+    elif getattr(ax, "name", None) == "3d":
+        raise ValueError("`ax`: expected a 2-D axes")
+    t, e = result.t, result.error * 1e3
+    line = ax.plot(t, e, color=color, lw=1.2,
+                   label=result.controller if label is None else label)[0]
+    snapped = result.snapped
+    if snapped.any():
+        ax.plot(t[snapped], e[snapped], "x", color=line.get_color(), ms=6,
+                label=f"{line.get_label()}: snap")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("tip error (mm)")
+    ax.legend(fontsize="small")
+    return ax
+
+
+def joint_names(n_joints: int) -> List[str]:
+    """Axis labels of the joints ``beta_1..beta_N`` (mm) and ``theta_1..theta_N`` (deg)."""
+    n = n_joints // 2
+    return ([f"beta_{i + 1} (mm)" for i in range(n)]
+            + [f"theta_{i + 1} (deg)" for i in range(n)])
+
+
+def plot_joints(
+    result: SimResult,
+    *,
+    axes: Optional[Sequence[Any]] = None,
+    label: Optional[str] = None,
+    color: Optional[str] = None,
+    limits: bool = True,
+) -> List[Any]:
+    """Draws every joint of a simulation over time (translations in mm, rotations in deg),
+    from the start joints at t = 0, with the joint limits as red dashed lines (``limits``);
+    as the paper's joint figures. ``axes``: 2N 2-D axes to draw into (default: a new figure
+    with one row per tube, translations left, rotations right). Returns the axes."""
+    _check_result(result)
+    q = np.vstack([result.start_q[None, :], result.q])
+    t = np.concatenate([[0.0], result.t])
+    nj = q.shape[1]
+    n = nj // 2
+    if axes is None:
+        fig = _pyplot().figure(figsize=(9.0, 2.2 * n))
+        grid = fig.subplots(n, 2, sharex=True, squeeze=False)
+        axes_list = [grid[i, 0] for i in range(n)] + [grid[i, 1] for i in range(n)]
+    else:
+        axes_list = list(axes)
+        if len(axes_list) != nj:
+            raise ValueError(f"`axes`: expected {nj} axes (one per joint), got {len(axes_list)}")
+    scale = np.array([1e3] * n + [180.0 / np.pi] * n)
+    bounds = result.joint_bounds * scale[:, None]
+    names = joint_names(nj)
+    for j, ax in enumerate(axes_list):
+        ax.plot(t, q[:, j] * scale[j], color=color, lw=1.2,
+                label=result.controller if label is None else label)
+        if limits:
+            for b in bounds[j]:
+                if np.isfinite(b) and not any(
+                        getattr(ln, "_ctr_limit", None) == float(b) for ln in ax.get_lines()):
+                    ln = ax.axhline(float(b), color="r", ls="--", lw=0.8)
+                    ln._ctr_limit = float(b)  # drawn once per axes
+        ax.set_ylabel(names[j])
+    for ax in (axes_list[n - 1], axes_list[nj - 1]):
+        ax.set_xlabel("t (s)")
+    axes_list[0].legend(fontsize="small")
+    return axes_list
+
+
+def plot_simulation(
+    results: Union[SimResult, Sequence[SimResult]],
+    *,
+    title: Optional[str] = None,
+    labels: Optional[Sequence[str]] = None,
+) -> Any:
+    """One figure of one or several simulations of the same scenario (e.g. MPC, Jacobian and
+    DLS), as the paper's Figs. 5 and 6: the desired and actual tip paths in 3-D, the tip errors
+    over time, and every joint with its limits. Returns the figure."""
+    rs = _results(results)
+    if labels is not None and len(labels) != len(rs):
+        raise ValueError(f"`labels`: expected {len(rs)} labels, got {len(labels)}")
+    nj = rs[0].q.shape[1]
+    for k, r in enumerate(rs):
+        if r.q.shape[1] != nj or r.scenario != rs[0].scenario:
+            raise ValueError(f"`results[{k}]`: a run of another scenario or robot")
+    n = nj // 2
+    plt = _pyplot()
+    fig = plt.figure(figsize=(13.0, 2.4 * max(n, 2) + 1.0))
+    grid = fig.add_gridspec(max(n, 2), 4)
+    ax3 = fig.add_subplot(grid[: max(n, 2) // 2 + max(n, 2) % 2, :2], projection="3d")
+    axe = fig.add_subplot(grid[max(n, 2) // 2 + max(n, 2) % 2:, :2])
+    jax = [fig.add_subplot(grid[i, 2]) for i in range(n)] + [
+        fig.add_subplot(grid[i, 3]) for i in range(n)]
+    for k, r in enumerate(rs):
+        lab = None if labels is None else labels[k]
+        c = f"C{k % 10}"
+        plot_tracking(r, ax=ax3, label=lab, color=c)
+        plot_tracking_error(r, ax=axe, label=lab, color=c)
+        plot_joints(r, axes=jax, label=lab, color=c)
+    fig.suptitle(title if title is not None else f"{rs[0].scenario}")
+    fig.tight_layout()
+    return fig
+
+
+__all__ = [
+    "plot_robot",
+    "plot_robots",
+    "plot_tips",
+    "tube_segments",
+    "set_equal_aspect",
+    "plot_tracking",
+    "plot_tracking_error",
+    "plot_joints",
+    "plot_simulation",
+    "joint_names",
+]

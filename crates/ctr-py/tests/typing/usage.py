@@ -4,7 +4,7 @@ Each annotation states what the stub promises; a wrong stub makes mypy fail."""
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List, Optional, Tuple, Union
 
 import numpy as np
 from numpy.typing import NDArray
@@ -108,6 +108,106 @@ def use_errors() -> None:
         print(e.argument, e.index, e.value)
     except ctr.DimensionError as e:
         print(e.argument, e.expected, e.actual)
+    except ctr.CalibrationDataError as e:
+        line: Optional[int] = e.line
+        print(line, e.source)
+    except ctr.CalibrationError as e:
+        print(e.label, e.line)
+    except ctr.OutputError as e:
+        path: Optional[str] = e.path
+        print(path)
+    except (ctr.InvalidStartError, ctr.SolverError) as e:
+        print(e.message)
     except (ctr.ConvergenceError, ctr.CtrError) as e:
         message: str = e.message
         print(message)
+    try:
+        ctr._ctr._raise_error("mpc.NotFinite")
+    except ctr.NotFiniteError as e:
+        index: Union[int, Tuple[int, ...], None] = e.index
+        value: Union[float, str, None] = ctr.ConfigError("x").value
+        print(index, value)
+
+
+def use_controllers(robot: ctr.Robot, q: F64, x: F64) -> None:
+    mpc = ctr.Mpc(robot, {"horizon": 5})
+    mpc = ctr.Mpc(robot, "config/controllers/paper.toml")
+    mpc = ctr.Mpc(robot)
+    k: int = mpc.horizon
+    ts: float = mpc.sample_time
+    ref = np.tile(x, (k + 1, 1))
+    step: ctr.ControlStep = mpc.step(q, x, ref)
+    command: F64 = step.command
+    status: str = step.status
+    reason: Optional[str] = step.hold_reason
+    counts: int = step.iterations + step.qp_iterations
+    numbers: float = step.kkt_residual + step.bc_residual + step.compute_time_s
+    plan: Optional[F64] = step.plan_q
+    psi: Optional[F64] = step.plan_psi
+    predicted: Optional[F64] = step.predicted_tip
+    mpc.prepare()
+    mpc.reset()
+    d: F64 = mpc.disturbance
+    settings: Dict[str, Any] = mpc.settings
+    print(ts, command, status, reason, counts, numbers, plan, psi, predicted, d, settings,
+          mpc.name, mpc.robot)
+    baselines: List[Union[ctr.JacobianController, ctr.DlsController]] = [
+        ctr.JacobianController(robot, {"gain_1_s": 2.0}), ctr.DlsController(robot, None)]
+    for b in baselines:
+        s2: ctr.ControlStep = b.step(q, x, ref[:2])
+        b.prepare()
+        b.reset()
+        print(s2, b.name, b.horizon, b.sample_time, b.settings, b.robot)
+
+
+def use_simulation(path: str) -> None:
+    run: ctr.SimResult = ctr.simulate(path, controller="mpc", horizon=5, seed=1,
+                                      stability_margin=None, mpc_settings={"mode": "rti"})
+    scenario: Dict[str, Any] = ctr.read_scenario(path)
+    run = ctr.simulate(scenario, controller="dls", base_dir=".")
+    arrays: F64 = (run.t + run.error + run.kkt_residual + run.bc_residual + run.compute_time_s
+                   + run.stability)
+    xyz: F64 = run.desired + run.actual + run.measured
+    joints: F64 = run.q + run.start_q + run.joint_bounds.sum()
+    flags: NDArray[np.bool_] = run.snapped | run.violation
+    iterations: NDArray[np.int64] = run.iterations
+    statuses: List[str] = run.status
+    summary: Dict[str, Any] = run.summary
+    names: str = run.scenario + run.controller
+    ts: float = run.sample_time
+    run.write_csv("out.csv")
+    run.write_json("out.json")
+    print(arrays, xyz, joints, flags, iterations, statuses, summary, names, ts, len(run))
+    ax = ctr.plot.plot_tracking(run, label="dls", color="C1", desired=True)
+    ax2 = ctr.plot.plot_tracking_error(run)
+    axes: List[Any] = ctr.plot.plot_joints(run, limits=True)
+    fig: Any = ctr.plot.plot_simulation([run, run], title="x", labels=["a", "b"])
+    labels: List[str] = ctr.plot.joint_names(6)
+    print(ax, ax2, axes, fig, labels)
+
+
+def use_calibration(robot: ctr.Robot, q: F64) -> None:
+    data: Dict[str, Any] = ctr.simulate_calibration_data(
+        robot, q, force=None, tip_noise_m=2e-4, backbone_points=3, backbone_noise_m=5e-4,
+        base_frame={"position_m": [0.0, 0.0, 0.0]}, seed=1)
+    fit: ctr.Calibration = robot.calibrate(data, free=["youngs_modulus[2]",
+                                                       {"parameter": "curvature", "tube": 1}],
+                                           settings={"max_iterations": 10})
+    fit = robot.calibrate("data.csv", settings="settings.toml", skip_bad_rows=True)
+    values: F64 = fit.values + fit.initial + fit.standard_errors + fit.confidence_intervals[:, 0]
+    flags: NDArray[np.bool_] = fit.identifiable & ~fit.at_bound
+    names: List[str] = fit.names
+    params: List[Dict[str, Any]] = fit.parameters + fit.residuals + fit.rejected_rows
+    errors: F64 = fit.tip_errors + fit.initial_tip_errors + fit.base_position_m
+    rms: Optional[float] = fit.rms_tip_error_m or fit.initial_rms_tip_error_m
+    bb: Optional[float] = fit.rms_backbone_m or fit.initial_rms_backbone_m
+    stats: float = fit.residual_scale + fit.degrees_of_freedom + fit.iterations + fit.evaluations
+    ident: Dict[str, Any] = fit.identifiability
+    ok: bool = fit.is_identifiable
+    warnings: List[str] = fit.warnings
+    status: str = fit.status
+    calibrated: ctr.Robot = fit.robot
+    text: str = fit.robot_toml() + fit.report_toml()
+    fit.write_toml("calibrated.toml")
+    print(values, flags, names, params, errors, rms, bb, stats, ident, ok, warnings, status,
+          calibrated, text, fit.base_rotation_rad)
