@@ -2,11 +2,14 @@
 //!
 //! Subcommands: `fk` (batch forward kinematics of joint configurations, with branch following
 //! along the rows as a robot moves) and `tip-send` (replays a CSV of timed tip positions as
-//! CTRP v1 datagrams, for labs adapting their tracker).
+//! CTRP v1 datagrams, for labs adapting their tracker), `sim` (closed-loop simulation studies),
+//! `calibrate` (model calibration) and `run` (the robot-PC control loop, or its
+//! software-in-the-loop rehearsal with `--sim`).
 
 mod calibrate;
 mod fk;
 mod plot;
+mod run;
 mod sim;
 mod tip_send;
 
@@ -32,11 +35,17 @@ enum Command {
     /// Fit tube parameters (E, G, curvature, lengths, base frame) to measured tips and
     /// backbone points; writes a calibrated robot description.
     Calibrate(calibrate::CalibrateArgs),
+    /// The robot-PC control loop: tip over UDP, joints from the EPOS4 drives, NMPC, drive
+    /// commands, with start-up checks, safety reactions and logs. `--sim` runs it against
+    /// simulated drives, robot and tracker. Exit status: 0 completed, 1 refused, 3 aborted by
+    /// a fault reaction, 4 interrupted.
+    Run(run::RunArgs),
 }
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Run(args) => return run::main(&args),
         Command::Fk(args) => fk::run(&args),
         Command::TipSend(args) => tip_send::run(&args),
         Command::Sim(args) => sim::run(&args),

@@ -316,7 +316,11 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[i]
 }
 
-fn summarise(
+/// The metrics of a run from its samples: mean/RMSE/max tip error (of `actual` against
+/// `desired`), boundary-condition RMSE and maximum, violations, holds, compute-time statistics,
+/// smallest stability and (step scenarios) step responses. Used by [`simulate`] and by callers
+/// that ran the controller on other plants (e.g. the robot PC's loop). Allocates.
+pub fn summarise(
     scenario: &Scenario,
     controller: &dyn Controller,
     samples: &[Sample],

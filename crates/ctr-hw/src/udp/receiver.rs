@@ -397,6 +397,12 @@ impl TipReceiver {
         self.filter.slot()
     }
 
+    /// The instant the receiver was created: [`TipSample::received`] is measured from it (lets a
+    /// controller on another thread compare sample receive times with its own clock).
+    pub fn origin(&self) -> Instant {
+        self.origin
+    }
+
     /// Time since the receiver was created (the clock of [`TipSample::received`]).
     pub fn now(&self) -> Duration {
         self.origin.elapsed()

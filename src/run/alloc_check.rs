@@ -1,0 +1,111 @@
+//! The steady-state loop does not allocate: a counting global allocator (this test binary
+//! only) counts the allocations of the controller thread within each warm sample and of the
+//! I/O thread within each warm SYNC cycle, during a software-in-the-loop run of the shipped
+//! `config/sim-pc.toml` (10 ms real-time-iteration NMPC, in-process simulated drives and
+//! tracker). Clarabel 0.11 allocates exactly one profiling-timer entry per QP solve (its
+//! `Timers::reset`), as ctr-mpc's own no_alloc test documents: the controller thread's count is
+//! reduced by one per SQP iteration (one QP each), and must then be zero.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
+
+struct Counting;
+
+thread_local! {
+    static ON: Cell<bool> = const { Cell::new(false) };
+    static COUNT: Cell<i64> = const { Cell::new(0) };
+}
+
+fn note() {
+    // try_with: no panic during thread teardown.
+    let _ = ON.try_with(|on| {
+        if on.get() {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+        }
+    });
+}
+
+#[allow(unsafe_code)]
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        note();
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        note();
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+static CTRL_EXCESS: AtomicI64 = AtomicI64::new(0);
+static CTRL_SAMPLES: AtomicU64 = AtomicU64::new(0);
+static IO_ALLOCS: AtomicI64 = AtomicI64::new(0);
+static IO_CYCLES: AtomicU64 = AtomicU64::new(0);
+
+fn ctrl_probe(_k: u64, iterations: Option<usize>) {
+    match iterations {
+        None => {
+            COUNT.with(|c| c.set(0));
+            ON.with(|o| o.set(true));
+        }
+        Some(it) => {
+            ON.with(|o| o.set(false));
+            let n = COUNT.with(|c| c.get());
+            CTRL_EXCESS.fetch_add(n - it as i64, Ordering::Relaxed);
+            CTRL_SAMPLES.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+}
+
+fn io_probe(_c: u64, start: bool) {
+    if start {
+        COUNT.with(|c| c.set(0));
+        ON.with(|o| o.set(true));
+    } else {
+        ON.with(|o| o.set(false));
+        IO_ALLOCS.fetch_add(COUNT.with(|c| c.get()), Ordering::Relaxed);
+        IO_CYCLES.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+#[test]
+fn steady_state_loop_does_not_allocate() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let log = std::env::temp_dir().join(format!("ctr-alloc-{}.csv", std::process::id()));
+    let ov = super::config::Overrides {
+        sim: true,
+        duration_s: Some(3.0),
+        log_csv: Some(log),
+        ..Default::default()
+    };
+    let cfg = super::config::RunConfig::load(&root.join("config/sim-pc.toml"), &ov).unwrap();
+    let flags = super::Flags {
+        sigint: Arc::new(AtomicBool::new(false)),
+        sigterm: Arc::new(AtomicBool::new(false)),
+        stop_now: Arc::new(AtomicBool::new(false)),
+    };
+    let code = super::run_with_probe(&cfg, true, false, None, &flags, (ctrl_probe, io_probe)).unwrap();
+    assert_eq!(code, super::EXIT_COMPLETED);
+    let samples = CTRL_SAMPLES.load(Ordering::Relaxed);
+    let cycles = IO_CYCLES.load(Ordering::Relaxed);
+    assert!(samples > 200 && cycles > 150, "samples {samples}, cycles {cycles}");
+    assert_eq!(
+        CTRL_EXCESS.load(Ordering::Relaxed),
+        0,
+        "controller thread allocations beyond one per QP solve over {samples} samples"
+    );
+    assert_eq!(
+        IO_ALLOCS.load(Ordering::Relaxed),
+        0,
+        "I/O thread allocations over {cycles} cycles"
+    );
+}

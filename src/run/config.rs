@@ -1,0 +1,702 @@
+//! The run configuration (`config/robot-pc.toml`, `config/sim-pc.toml`): what to load, how the
+//! joints map onto the drive axes, the tracker, the safety reactions and the software-in-the-loop
+//! simulation. Everything is loaded and checked here, before anything moves.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, anyhow, bail};
+use ctr_hw::udp::TipReceiverConfig;
+use ctr_hw::{AxisKind, HardwareConfig, InterfaceConfig};
+use ctr_mpc::{ControllerKind, MpcSettings, Scenario, SolveMode};
+use serde::{Deserialize, Serialize};
+
+use super::reference::Reference;
+
+/// Which controller the loop runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum ControllerChoice {
+    /// The NMPC (settings from the scenario or `mpc_settings`).
+    Mpc,
+    /// The NMPC with the stability-margin constraint.
+    MpcStable,
+    /// Resolved-rate pseudo-inverse (paper eq. 19).
+    Jacobian,
+    /// Damped least squares.
+    Dls,
+}
+
+/// NMPC solve mode override.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum ModeChoice {
+    /// Real-time iteration: one SQP iteration per sample, split into preparation and feedback.
+    Rti,
+    /// Iterate to convergence or to the settings' deadline every sample.
+    Converged,
+}
+
+/// How the SIL loop reaches the simulated drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum SilTransport {
+    /// The simulated EPOS4 network in this process, stepped in real time.
+    InProcess,
+    /// The simulated network served by a socketcand hub on 127.0.0.1 (the CAN text path).
+    Socketcand,
+}
+
+/// One joint of `q = [beta_1..beta_N, theta_1..theta_N]` and the axis that moves it:
+/// `q_j = offset + (invert ? -1 : 1) * axis_position`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointConfig {
+    /// Joint name, `beta1..betaN` then `theta1..thetaN`, in that order.
+    pub name: String,
+    /// Name of the hardware axis (`axes[].name` of the hardware file).
+    pub axis: String,
+    /// Joint value at axis position zero (m or rad). Default 0.
+    #[serde(default)]
+    pub offset: f64,
+    /// The axis moves against the joint. Default false.
+    #[serde(default)]
+    pub invert: bool,
+}
+
+/// Supervision and reactions (independent of the optimiser).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetyConfig {
+    /// A tip sample older than this (receive age plus estimated latency) is stale: the loop holds
+    /// the measured joints until fresh samples return (ms). Default 150.
+    pub tracker_stale_ms: f64,
+    /// Stale for longer than this: the tracker is lost, quick stop and end (ms). Default 1000.
+    pub tracker_lost_ms: f64,
+    /// Start-up: time allowed for the first valid tip sample (ms). Default 3000.
+    pub tracker_startup_ms: f64,
+    /// Consecutive samples whose controller step failed (hold status or error) or whose command
+    /// the safety check refused before a quick stop ends the run. Default 3.
+    pub max_consecutive_holds: u32,
+    /// Tolerance of the pre-send limit check (m or rad): at least the encoder resolution.
+    /// Default 1e-6.
+    pub limit_tolerance: f64,
+    /// Start-up: largest distance between the measured tip and the model's tip at the measured
+    /// joints (m): a larger one means a wrong registration or joint map. Default 0.01.
+    pub start_tip_mismatch_m: f64,
+    /// Time given to the quick-stop ramps before the drives are disabled (ms). Default 500.
+    pub quick_stop_hold_ms: u32,
+    /// The I/O thread quick-stops on its own when the controller has posted no command for this
+    /// long (ms); catches a hung or dead controller thread. Default 1000 or 4 sample periods,
+    /// whichever is longer.
+    pub controller_watchdog_ms: f64,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        SafetyConfig {
+            tracker_stale_ms: 150.0,
+            tracker_lost_ms: 1000.0,
+            tracker_startup_ms: 3000.0,
+            max_consecutive_holds: 3,
+            limit_tolerance: 1e-6,
+            start_tip_mismatch_m: 0.01,
+            quick_stop_hold_ms: 500,
+            controller_watchdog_ms: 1000.0,
+        }
+    }
+}
+
+/// A fault injected into a software-in-the-loop run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum FaultKind {
+    /// The drive raises EMCY 0x2310 (over-current) and goes to Fault.
+    DriveFault,
+    /// The drive stops producing its heartbeat (0x1017 = 0) while its PDOs go on.
+    HeartbeatLoss,
+    /// The drive reboots (unexpected boot-up, configuration lost).
+    DriveReboot,
+    /// The tracker sends nothing for `duration_s`.
+    TrackerSilence,
+    /// The tracker sends malformed datagrams (bad CRC, short, bad magic) for `duration_s`.
+    MalformedDatagrams,
+    /// The tracker's datagrams arrive 300 ms late for `duration_s`.
+    StaleDatagrams,
+    /// The reference becomes NaN (a corrupted trajectory).
+    NanReference,
+}
+
+/// One scheduled fault.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FaultConfig {
+    /// What.
+    pub kind: FaultKind,
+    /// When, seconds after the start of the motion.
+    pub at_s: f64,
+    /// How long (tracker faults), s. Default 1.
+    #[serde(default = "one")]
+    pub duration_s: f64,
+    /// Which drive (drive faults). Default 3.
+    #[serde(default = "three")]
+    pub node: u8,
+}
+
+fn one() -> f64 {
+    1.0
+}
+fn three() -> u8 {
+    3
+}
+
+/// The software-in-the-loop simulation (used when the hardware interface is `sim` or `--sim`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SilConfig {
+    /// How the loop reaches the simulated drives. Default `in-process`.
+    pub transport: SilTransport,
+    /// Simulated tracker frame rate (Hz), 1..=1000. Default 30 (the paper's cameras).
+    pub tracker_rate_hz: f64,
+    /// Tracker noise per axis (m, standard deviation), >= 0. Default 2e-5.
+    pub tracker_noise_std_m: f64,
+    /// Capture-to-send latency of the simulated tracker (ms), >= 0. Default 10.
+    pub tracker_latency_ms: f64,
+    /// Probability that a frame is lost (no datagram), in [0, 0.9]. Default 0.02.
+    pub tracker_dropout: f64,
+    /// Rate at which the simulated robot's shape follows the drives (Hz), 10..=1000. Default 100.
+    pub plant_rate_hz: f64,
+    /// Seed of the tracker noise and dropouts. Default 1.
+    pub seed: u64,
+    /// Faults to inject.
+    pub faults: Vec<FaultConfig>,
+}
+
+impl Default for SilConfig {
+    fn default() -> Self {
+        SilConfig {
+            transport: SilTransport::InProcess,
+            tracker_rate_hz: 30.0,
+            tracker_noise_std_m: 2e-5,
+            tracker_latency_ms: 10.0,
+            tracker_dropout: 0.02,
+            plant_rate_hz: 100.0,
+            seed: 1,
+            faults: Vec::new(),
+        }
+    }
+}
+
+/// The run file as written. Paths are relative to the file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunFile {
+    /// Scenario: robot, controller settings, start joints, reference trajectory (and, for the
+    /// software-in-the-loop run, the perturbed plant).
+    pub scenario: String,
+    /// Hardware description (ctr-hw's TOML: interface, node ids, axis scales, limits).
+    pub hardware: String,
+    /// Controller. Default `mpc`.
+    #[serde(default = "default_controller")]
+    pub controller: ControllerChoice,
+    /// NMPC settings file, replacing the scenario's. Optional.
+    #[serde(default)]
+    pub mpc_settings: Option<String>,
+    /// NMPC mode override. Optional.
+    #[serde(default)]
+    pub mode: Option<ModeChoice>,
+    /// Sample period (s), a whole multiple of the hardware's SYNC period. Default: the
+    /// scenario's.
+    #[serde(default)]
+    pub sample_time_s: Option<f64>,
+    /// CSV of timed tip waypoints (`t_s,x_m,y_m,z_m`, robot base frame) replacing the
+    /// scenario's trajectory. Optional.
+    #[serde(default)]
+    pub reference_csv: Option<String>,
+    /// Stop after this much of the reference (s). Default: the whole reference plus settling.
+    #[serde(default)]
+    pub duration_s: Option<f64>,
+    /// Per-sample CSV log. Default `out/run.csv`.
+    #[serde(default = "default_log")]
+    pub log_csv: String,
+    /// The joints in `q` order and their axes.
+    pub joints: Vec<JointConfig>,
+    /// The UDP tip receiver (ctr-hw's validation settings).
+    #[serde(default)]
+    pub tracker: TipReceiverConfig,
+    /// Supervision and reactions.
+    #[serde(default)]
+    pub safety: SafetyConfig,
+    /// Software in the loop.
+    #[serde(default)]
+    pub sil: SilConfig,
+}
+
+fn default_controller() -> ControllerChoice {
+    ControllerChoice::Mpc
+}
+fn default_log() -> String {
+    "out/run.csv".into()
+}
+
+/// Command-line overrides of the run file.
+#[derive(Debug, Clone, Default)]
+pub struct Overrides {
+    /// Run against the simulated drives and tracker whatever the hardware interface says.
+    pub sim: bool,
+    /// SIL transport.
+    pub sil_transport: Option<SilTransport>,
+    /// Controller.
+    pub controller: Option<ControllerChoice>,
+    /// NMPC mode.
+    pub mode: Option<ModeChoice>,
+    /// Sample period (s).
+    pub sample_time_s: Option<f64>,
+    /// Run length (s).
+    pub duration_s: Option<f64>,
+    /// CSV log path.
+    pub log_csv: Option<PathBuf>,
+    /// Reference CSV.
+    pub reference_csv: Option<PathBuf>,
+    /// Tracker UDP bind address.
+    pub tracker_bind: Option<String>,
+    /// Extra faults.
+    pub faults: Vec<FaultConfig>,
+}
+
+/// The joint <-> axis map, validated.
+#[derive(Debug, Clone, Copy)]
+pub struct JointMap {
+    /// Joints (2N).
+    pub n_joints: usize,
+    /// Axis index of each joint.
+    pub axis: [usize; ctr_model::MAX_JOINTS],
+    /// Offset per joint.
+    pub offset: [f64; ctr_model::MAX_JOINTS],
+    /// Sign per joint (+1 or -1).
+    pub sign: [f64; ctr_model::MAX_JOINTS],
+}
+
+impl JointMap {
+    /// Joint value from an axis position.
+    pub fn joint(&self, j: usize, axis_pos: f64) -> f64 {
+        self.offset[j] + self.sign[j] * axis_pos
+    }
+    /// Axis position for joint value `q`.
+    pub fn axis_pos(&self, j: usize, q: f64) -> f64 {
+        (q - self.offset[j]) * self.sign[j]
+    }
+}
+
+/// Everything the run needs, loaded and checked.
+pub struct RunConfig {
+    /// The file the run was read from.
+    pub path: PathBuf,
+    /// As written, after overrides.
+    pub file: RunFile,
+    /// Scenario (robot, plant, settings, trajectory).
+    pub scenario: Scenario,
+    /// Hardware.
+    pub hardware: HardwareConfig,
+    /// Controller kind.
+    pub controller: ControllerKind,
+    /// Reference.
+    pub reference: Reference,
+    /// Joint map.
+    pub map: JointMap,
+    /// Sample period (s).
+    pub ts: f64,
+    /// SYNC cycles per sample.
+    pub syncs_per_sample: u32,
+    /// SYNC cycle in which the commands of a sample are due (1 = the first SYNC after the
+    /// sample's measurement).
+    pub command_syncs: u32,
+    /// Samples to run.
+    pub n_samples: usize,
+    /// True for a software-in-the-loop run.
+    pub sil: bool,
+    /// Per-sample CSV log path.
+    pub log_csv: PathBuf,
+}
+
+fn resolve(dir: &Path, p: &str) -> PathBuf {
+    let p = Path::new(p);
+    if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        dir.join(p)
+    }
+}
+
+/// Reads a TOML file into `T`, with the file, line and field of any error.
+fn read_toml<T: serde::de::DeserializeOwned>(path: &Path, what: &str) -> Result<T> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading the {what} file {}", path.display()))?;
+    toml::from_str(&text).map_err(|e| {
+        let line = e
+            .span()
+            .map(|s| text[..s.start.min(text.len())].lines().count().max(1));
+        match line {
+            Some(l) => anyhow!("{} (line {l}): {}", path.display(), e.message()),
+            None => anyhow!("{}: {}", path.display(), e.message()),
+        }
+    })
+}
+
+fn finite_pos(field: &str, v: f64) -> Result<()> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        bail!("{field} = {v}: must be finite and > 0")
+    }
+}
+
+impl RunConfig {
+    /// Loads the run file at `path`, applies `ov`, loads and checks everything it names.
+    ///
+    /// # Errors
+    /// Missing files, parse errors (file, line, field), invalid values (field and allowed
+    /// range), hardware limits that contradict the robot's, a joint map that does not fit the
+    /// robot or the axes, a sample period that is no multiple of the SYNC period.
+    pub fn load(path: &Path, ov: &Overrides) -> Result<RunConfig> {
+        let mut file: RunFile = read_toml(path, "run configuration")?;
+        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        if let Some(c) = ov.controller {
+            file.controller = c;
+        }
+        if let Some(m) = ov.mode {
+            file.mode = Some(m);
+        }
+        if let Some(t) = ov.sample_time_s {
+            file.sample_time_s = Some(t);
+        }
+        if let Some(d) = ov.duration_s {
+            file.duration_s = Some(d);
+        }
+        if let Some(t) = ov.sil_transport {
+            file.sil.transport = t;
+        }
+        if let Some(b) = &ov.tracker_bind {
+            file.tracker.bind = b.clone();
+        }
+        file.sil.faults.extend(ov.faults.iter().copied());
+        let log_csv = match &ov.log_csv {
+            Some(p) => p.clone(),
+            None => resolve(&dir, &file.log_csv),
+        };
+        // Scenario, with the sample period and the NMPC settings of the run.
+        let sc_path = resolve(&dir, &file.scenario);
+        let mut scenario = Scenario::from_file(&sc_path)
+            .with_context(|| format!("loading the scenario {}", sc_path.display()))?;
+        if let Some(ts) = file.sample_time_s {
+            finite_pos("sample_time_s", ts)?;
+            let mut cfg = scenario.config.clone();
+            cfg.sample_time_s = ts;
+            let sdir = sc_path.parent().map(Path::to_path_buf).unwrap_or_default();
+            scenario = Scenario::from_config(cfg, &sdir)
+                .with_context(|| format!("scenario {} with sample_time_s = {ts}", sc_path.display()))?;
+        }
+        let ts = scenario.config.sample_time_s;
+        if let Some(p) = &file.mpc_settings {
+            let p = resolve(&dir, p);
+            let mut s = MpcSettings::from_toml_file(&p)
+                .with_context(|| format!("loading the NMPC settings {}", p.display()))?;
+            s.sample_time_s = ts;
+            scenario.mpc = s;
+        }
+        if let Some(m) = file.mode {
+            scenario.mpc.mode = match m {
+                ModeChoice::Rti => SolveMode::Rti,
+                ModeChoice::Converged => SolveMode::Converged,
+            };
+        }
+        scenario.mpc.sample_time_s = ts;
+        scenario
+            .mpc
+            .validate()
+            .context("NMPC settings of the run")?;
+        let horizon = scenario.mpc.horizon;
+        let controller = match file.controller {
+            ControllerChoice::Mpc => ControllerKind::Mpc { horizon },
+            ControllerChoice::MpcStable => ControllerKind::MpcStable {
+                horizon,
+                margin: if scenario.mpc.stability_margin > 0.0 {
+                    scenario.mpc.stability_margin
+                } else {
+                    0.3
+                },
+            },
+            ControllerChoice::Jacobian => ControllerKind::Jacobian,
+            ControllerChoice::Dls => ControllerKind::Dls,
+        };
+        // Hardware.
+        let hw_path = resolve(&dir, &file.hardware);
+        let mut hardware: HardwareConfig = read_toml(&hw_path, "hardware")?;
+        hardware
+            .validate()
+            .with_context(|| format!("hardware file {}", hw_path.display()))?;
+        let sil = ov.sim || hardware.interface == InterfaceConfig::Sim;
+        if sil {
+            hardware.interface = InterfaceConfig::Sim;
+        }
+        // Timing.
+        let sync_s = f64::from(hardware.sync_period_ms) * 1e-3;
+        let ratio = ts / sync_s;
+        if (ratio - ratio.round()).abs() > 1e-6 || ratio.round() < 1.0 {
+            bail!(
+                "sample_time_s = {ts} s is not a whole multiple of the hardware's sync_period_ms = {} ms",
+                hardware.sync_period_ms
+            );
+        }
+        let syncs_per_sample = ratio.round() as u32;
+        let command_syncs = match (controller, scenario.mpc.mode) {
+            (ControllerKind::Mpc { .. } | ControllerKind::MpcStable { .. }, SolveMode::Converged) => {
+                (((scenario.mpc.deadline_s + 0.005) / sync_s).ceil() as u32 + 1)
+                    .clamp(1, syncs_per_sample)
+            }
+            _ => 1,
+        };
+        // Tracker, safety, SIL.
+        file.tracker
+            .validate()
+            .map_err(|e| anyhow!("[tracker] of {}: {e}", path.display()))?;
+        let s = &file.safety;
+        for (name, v) in [
+            ("safety.tracker_stale_ms", s.tracker_stale_ms),
+            ("safety.tracker_lost_ms", s.tracker_lost_ms),
+            ("safety.tracker_startup_ms", s.tracker_startup_ms),
+            ("safety.limit_tolerance", s.limit_tolerance),
+            ("safety.start_tip_mismatch_m", s.start_tip_mismatch_m),
+            ("safety.controller_watchdog_ms", s.controller_watchdog_ms),
+        ] {
+            finite_pos(name, v)?;
+        }
+        if s.tracker_lost_ms < s.tracker_stale_ms {
+            bail!(
+                "safety.tracker_lost_ms = {} must be >= safety.tracker_stale_ms = {}",
+                s.tracker_lost_ms,
+                s.tracker_stale_ms
+            );
+        }
+        if s.max_consecutive_holds == 0 || s.max_consecutive_holds > 1000 {
+            bail!(
+                "safety.max_consecutive_holds = {}: must be in 1..=1000",
+                s.max_consecutive_holds
+            );
+        }
+        if s.limit_tolerance > 1e-3 {
+            bail!(
+                "safety.limit_tolerance = {}: must be <= 1e-3 (m or rad)",
+                s.limit_tolerance
+            );
+        }
+        if !(10..=10_000).contains(&s.quick_stop_hold_ms) {
+            bail!(
+                "safety.quick_stop_hold_ms = {}: must be in 10..=10000",
+                s.quick_stop_hold_ms
+            );
+        }
+        let sl = &file.sil;
+        if !(sl.tracker_rate_hz >= 1.0 && sl.tracker_rate_hz <= 1000.0) {
+            bail!("sil.tracker_rate_hz = {}: must be in [1, 1000]", sl.tracker_rate_hz);
+        }
+        if !(sl.plant_rate_hz >= 10.0 && sl.plant_rate_hz <= 1000.0) {
+            bail!("sil.plant_rate_hz = {}: must be in [10, 1000]", sl.plant_rate_hz);
+        }
+        if !(sl.tracker_noise_std_m >= 0.0 && sl.tracker_noise_std_m < 0.01) {
+            bail!("sil.tracker_noise_std_m = {}: must be in [0, 0.01)", sl.tracker_noise_std_m);
+        }
+        if !(sl.tracker_latency_ms >= 0.0 && sl.tracker_latency_ms <= 1000.0) {
+            bail!("sil.tracker_latency_ms = {}: must be in [0, 1000]", sl.tracker_latency_ms);
+        }
+        if !(sl.tracker_dropout >= 0.0 && sl.tracker_dropout <= 0.9) {
+            bail!("sil.tracker_dropout = {}: must be in [0, 0.9]", sl.tracker_dropout);
+        }
+        for (i, f) in sl.faults.iter().enumerate() {
+            if !(f.at_s.is_finite() && f.at_s >= 0.0) {
+                bail!("sil.faults[{i}].at_s = {}: must be finite and >= 0", f.at_s);
+            }
+            finite_pos(&format!("sil.faults[{i}].duration_s"), f.duration_s)?;
+            if !hardware.axes.iter().any(|a| a.node_id == f.node) {
+                bail!(
+                    "sil.faults[{i}].node = {}: not a node of the hardware file",
+                    f.node
+                );
+            }
+        }
+        if !sl.faults.is_empty() && !sil {
+            bail!("sil.faults are only allowed in a software-in-the-loop run (--sim or interface kind = \"sim\")");
+        }
+        // Joint map and limits against the robot.
+        let map = check_joint_map(&file.joints, &hardware, &scenario, ts)?;
+        // Reference.
+        let reference = match ov.reference_csv.clone().or_else(|| {
+            file.reference_csv.as_ref().map(|p| resolve(&dir, p))
+        }) {
+            Some(p) => Reference::from_csv(&p)?,
+            None => Reference::Scenario,
+        };
+        let full = match &reference {
+            Reference::Scenario => scenario.duration(),
+            Reference::Waypoints(w) => w.duration(),
+        };
+        let duration = match file.duration_s {
+            Some(d) => {
+                finite_pos("duration_s", d)?;
+                d.min(full)
+            }
+            None => full,
+        };
+        let n_samples = ((duration / ts).round() as usize).max(1);
+        Ok(RunConfig {
+            path: path.to_path_buf(),
+            file,
+            scenario,
+            hardware,
+            controller,
+            reference,
+            map,
+            ts,
+            syncs_per_sample,
+            command_syncs,
+            n_samples,
+            sil,
+            log_csv,
+        })
+    }
+
+    /// The desired tip (robot base frame) at time `t` of the run.
+    pub fn desired(&self, t: f64) -> nalgebra::Vector3<f64> {
+        match &self.reference {
+            Reference::Scenario => self.scenario.desired(t),
+            Reference::Waypoints(w) => w.position(t),
+        }
+    }
+}
+
+/// Per-joint box of the robot's joint limits (m or rad; infinite where unbounded): the
+/// strokes, the entry margin and the carriage gaps give each `beta_i` a range.
+pub fn robot_joint_box(robot: &ctr_model::Robot) -> Vec<(f64, f64)> {
+    let n = robot.n_tubes();
+    let lim = robot.limits();
+    let mut b = Vec::with_capacity(2 * n);
+    for i in 0..n {
+        let hi = -lim.entry_margin - (n - 1 - i) as f64 * lim.collar_gap;
+        b.push((lim.min_base[i], hi));
+    }
+    for i in 0..n {
+        match &lim.rotation_range {
+            Some(r) => b.push((r[i][0], r[i][1])),
+            None => b.push((f64::NEG_INFINITY, f64::INFINITY)),
+        }
+    }
+    b
+}
+
+fn check_joint_map(
+    joints: &[JointConfig],
+    hw: &HardwareConfig,
+    sc: &Scenario,
+    ts: f64,
+) -> Result<JointMap> {
+    let robot = &sc.robot;
+    let n = robot.n_tubes();
+    let nj = 2 * n;
+    if joints.len() != nj {
+        bail!(
+            "joints: {} entries, the robot has {nj} joints (beta1..beta{n}, theta1..theta{n})",
+            joints.len()
+        );
+    }
+    if hw.axes.len() != nj {
+        bail!(
+            "hardware axes: {} axes, the robot has {nj} joints: every joint needs exactly one axis",
+            hw.axes.len()
+        );
+    }
+    let mut map = JointMap {
+        n_joints: nj,
+        axis: [0; ctr_model::MAX_JOINTS],
+        offset: [0.0; ctr_model::MAX_JOINTS],
+        sign: [1.0; ctr_model::MAX_JOINTS],
+    };
+    let bx = robot_joint_box(robot);
+    let lim = robot.limits();
+    for (j, jc) in joints.iter().enumerate() {
+        let want = if j < n {
+            format!("beta{}", j + 1)
+        } else {
+            format!("theta{}", j - n + 1)
+        };
+        if jc.name != want {
+            bail!(
+                "joints[{j}].name = {:?}: expected {want:?} (joints in q order: beta1..beta{n}, theta1..theta{n})",
+                jc.name
+            );
+        }
+        let Some(ai) = hw.axes.iter().position(|a| a.name == jc.axis) else {
+            let names: Vec<&str> = hw.axes.iter().map(|a| a.name.as_str()).collect();
+            bail!(
+                "joints[{j}].axis = {:?}: no such axis in the hardware file (axes: {})",
+                jc.axis,
+                names.join(", ")
+            );
+        };
+        if let Some(k) = joints[..j].iter().position(|o| o.axis == jc.axis) {
+            bail!("joints[{j}].axis = {:?}: already used by joints[{k}]", jc.axis);
+        }
+        if !jc.offset.is_finite() {
+            bail!("joints[{j}].offset = {}: must be finite", jc.offset);
+        }
+        let a = &hw.axes[ai];
+        let kind_ok = if j < n {
+            a.kind == AxisKind::Translation
+        } else {
+            a.kind == AxisKind::Rotation
+        };
+        if !kind_ok {
+            bail!(
+                "joints[{j}] ({want}) is driven by axis {:?} of kind {:?}: {want} needs a {} axis",
+                a.name,
+                a.kind,
+                if j < n { "translation" } else { "rotation" }
+            );
+        }
+        map.axis[j] = ai;
+        map.offset[j] = jc.offset;
+        map.sign[j] = if jc.invert { -1.0 } else { 1.0 };
+        // The axis travel, in joint units, must contain every value the robot allows.
+        let (p, q) = (map.joint(j, a.position_min), map.joint(j, a.position_max));
+        let (lo, hi) = (p.min(q), p.max(q));
+        let (rlo, rhi) = bx[j];
+        let tol = 1e-9;
+        if rlo < lo - tol || rhi > hi + tol {
+            if rlo.is_finite() && rhi.is_finite() {
+                bail!(
+                    "hardware axis {:?} (axes[{ai}]) covers {want} in [{lo:.6}, {hi:.6}], but the robot allows {want} in [{rlo:.6}, {rhi:.6}]: the axis limits must contain the robot's joint limits (or narrow the robot's limits)",
+                    a.name
+                );
+            }
+        }
+        let start = sc.config.start_q[j];
+        if start < lo || start > hi {
+            bail!(
+                "scenario start_q[{j}] ({want}) = {start}: outside the travel [{lo:.6}, {hi:.6}] of axis {:?}",
+                a.name
+            );
+        }
+        let rate = if j < n {
+            lim.max_translation_rate
+        } else {
+            lim.max_rotation_rate
+        };
+        if a.max_speed < rate {
+            bail!(
+                "hardware axis {:?}: max_speed = {} is below the robot's rate limit {rate} for {want}: the drive could not follow the controller",
+                a.name,
+                a.max_speed
+            );
+        }
+        let _ = ts;
+    }
+    Ok(map)
+}

@@ -1,0 +1,331 @@
+//! The controller thread: one sample every `Ts`. At the start of sample `k` (the SYNC of cycle
+//! `k * syncs_per_sample`) the I/O thread has taken the measurement (joint feedback sampled by
+//! the drives at that SYNC, the newest tip sample); this thread runs the controller's feedback
+//! step, the safety check, posts the command (due for the next SYNC, or later for converged
+//! NMPC), waits until the command is out and then runs the preparation step for the next
+//! sample.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::SyncSender;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use ctr_model::MAX_JOINTS;
+use ctr_mpc::{Controller, StepStatus};
+use nalgebra::Vector3;
+
+use super::config::{FaultKind, JointMap, RunConfig};
+use super::io::{Command, Exchange, IoEnd, MAX_AXES};
+use super::log::{Event, LogMsg, Row};
+use super::safety::Safety;
+use super::sil::Truth;
+
+/// Samples after which the loop counts as warm (for the allocation probe).
+pub const STEADY: u64 = 20;
+
+/// How the controller thread ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum LoopEnd {
+    /// Every sample ran.
+    Completed,
+    /// SIGINT or SIGTERM.
+    Interrupted(&'static str),
+    /// The drives stopped (fault, EMCY, heartbeat, boot-up, feedback loss).
+    DriveStop(String),
+    /// No valid tip sample for longer than the tracker-lost time.
+    TrackerLost {
+        /// Age of the newest sample (ms).
+        age_ms: f64,
+    },
+    /// The reference is not finite.
+    BadReference {
+        /// Time (s).
+        t_s: f64,
+    },
+    /// Too many consecutive failed steps or refused commands.
+    ControllerFailed(String),
+    /// The I/O thread ended on its own.
+    Io(IoEnd),
+}
+
+/// Counters of the run.
+#[derive(Debug, Clone, Default)]
+pub struct LoopStats {
+    /// Samples run.
+    pub samples: u64,
+    /// Missed deadlines (command posted after its SYNC deadline).
+    pub misses: u64,
+    /// Samples held because the tracker was stale.
+    pub tracker_holds: u64,
+    /// Failed controller steps (hold status or error).
+    pub failed_steps: u64,
+    /// Commands refused by the safety layer.
+    pub refused: u64,
+}
+
+/// What the controller thread needs.
+pub struct LoopCtx<'a> {
+    /// Configuration.
+    pub cfg: &'a RunConfig,
+    /// Controller.
+    pub ctrl: &'a mut dyn Controller,
+    /// Safety check.
+    pub safety: &'a Safety,
+    /// Exchange with the I/O thread.
+    pub ex: &'a Exchange,
+    /// Log channel.
+    pub log: &'a SyncSender<LogMsg>,
+    /// Signal flags (SIGINT, SIGTERM).
+    pub sigint: &'a AtomicBool,
+    /// SIGTERM.
+    pub sigterm: &'a AtomicBool,
+    /// Receiver clock origin (tip sample times are measured from it).
+    pub rx_origin: Instant,
+    /// SIL truth.
+    pub truth: Option<Arc<Mutex<Truth>>>,
+    /// Allocation probe (tests): called with `None` at the start of every steady-state sample
+    /// and with the SQP iterations of its step at its end (Clarabel allocates one timer entry
+    /// per QP solve).
+    pub probe: fn(u64, Option<usize>),
+}
+
+fn to_joints(map: &JointMap, axis_pos: &[f64; MAX_AXES], q: &mut [f64; MAX_JOINTS]) {
+    for j in 0..map.n_joints {
+        q[j] = map.joint(j, axis_pos[map.axis[j]]);
+    }
+}
+
+/// Runs the samples. Allocates only before the first sample (and Clarabel's one timer entry
+/// per QP solve); the steady state does not.
+pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
+    let cfg = c.cfg;
+    let map = &cfg.map;
+    let nj = map.n_joints;
+    let ts = cfg.ts;
+    let n = u64::from(cfg.syncs_per_sample);
+    let d = u64::from(cfg.command_syncs);
+    let sync = Duration::from_millis(u64::from(cfg.hardware.sync_period_ms));
+    let guard = Duration::from_micros(500);
+    let s = &cfg.file.safety;
+    let nan_at = cfg
+        .file
+        .sil
+        .faults
+        .iter()
+        .filter(|f| f.kind == FaultKind::NanReference)
+        .map(|f| f.at_s)
+        .fold(f64::INFINITY, f64::min);
+    let h = c.ctrl.horizon();
+    let mut reference = vec![Vector3::zeros(); h + 1];
+    let mut q_meas = [0.0; MAX_JOINTS];
+    let mut q_cmd = [0.0; MAX_JOINTS];
+    let mut consecutive = 0u32;
+    let mut was_stale = false;
+    let mut prepare_ms = 0.0;
+    let mut last_seq: Option<u32> = None;
+    let wait = Duration::from_secs_f64(ts * 4.0 + 1.0);
+    let start = Instant::now();
+    let mut last_snaps = c
+        .truth
+        .as_ref()
+        .map_or(0, |t| t.lock().unwrap_or_else(|p| p.into_inner()).snaps);
+    for k in 0..cfg.n_samples as u64 {
+        let (snap, io_end) = c.ex.wait_cycle(k * n, wait);
+        if k >= STEADY {
+            (c.probe)(k, None);
+        }
+        if let Some(e) = io_end {
+            return LoopEnd::Io(e);
+        }
+        if c.sigint.load(Ordering::Relaxed) {
+            return LoopEnd::Interrupted("SIGINT");
+        }
+        if c.sigterm.load(Ordering::Relaxed) {
+            return LoopEnd::Interrupted("SIGTERM");
+        }
+        if let Some(e) = snap.stop {
+            return LoopEnd::DriveStop(format!(
+                "axis {} (node {}): {}",
+                e.axis, e.node, e.cause
+            ));
+        }
+        stats.samples = k + 1;
+        let t = k as f64 * ts;
+        to_joints(map, &snap.axis_pos, &mut q_meas);
+        // The tip: its age at the sample's SYNC (receive age plus the estimated latency).
+        let (x_meas, age_ms, arrival) = match snap.tip {
+            Some(tip) => {
+                let rx_at = c.rx_origin + tip.received;
+                // The latency figure counts each datagram once: at the first sample that uses it.
+                let new = last_seq != Some(tip.sequence);
+                last_seq = Some(tip.sequence);
+                let age = snap.sync_at.saturating_duration_since(rx_at) + tip.latency;
+                (
+                    Vector3::from(tip.position_m),
+                    age.as_secs_f64() * 1e3,
+                    new.then_some(rx_at),
+                )
+            }
+            None => (Vector3::repeat(f64::NAN), f64::INFINITY, None),
+        };
+        if age_ms > s.tracker_lost_ms {
+            return LoopEnd::TrackerLost { age_ms };
+        }
+        let stale = age_ms > s.tracker_stale_ms;
+        for (i, r) in reference.iter_mut().enumerate() {
+            let tt = t + i as f64 * ts;
+            *r = if tt >= nan_at {
+                Vector3::repeat(f64::NAN)
+            } else {
+                cfg.desired(tt)
+            };
+        }
+        if reference.iter().any(|r| r.iter().any(|v| !v.is_finite())) {
+            return LoopEnd::BadReference { t_s: t };
+        }
+        let t_step = Instant::now();
+        let mut status: &'static str;
+        let (mut iterations, mut bc, mut kkt) = (0, f64::NAN, f64::NAN);
+        let mut failed = false;
+        let mut event = None;
+        if stale {
+            stats.tracker_holds += 1;
+            if !was_stale {
+                let _ = c.log.try_send(LogMsg::Event {
+                    sample: k,
+                    event: Event::TrackerStale { age_ms },
+                });
+            }
+            was_stale = true;
+            q_cmd[..nj].copy_from_slice(&q_meas[..nj]);
+            status = "hold-tracker";
+        } else {
+            if was_stale {
+                // The plan is outdated after a hold: start over from the measurement.
+                c.ctrl.reset();
+                was_stale = false;
+                let _ = c.log.try_send(LogMsg::Event {
+                    sample: k,
+                    event: Event::TrackerBack,
+                });
+            }
+            match c.ctrl.step(&q_meas[..nj], &x_meas, &reference) {
+                Ok(step) => {
+                    status = step.status.as_str();
+                    iterations = step.iterations;
+                    bc = step.bc_residual;
+                    kkt = step.kkt_residual;
+                    q_cmd[..nj].copy_from_slice(step.command());
+                    if let StepStatus::Hold(r) = step.status {
+                        failed = true;
+                        event = Some(Event::StepHold(r));
+                    }
+                }
+                Err(_) => {
+                    status = "error";
+                    failed = true;
+                    event = Some(Event::StepError);
+                    q_cmd[..nj].copy_from_slice(&q_meas[..nj]);
+                }
+            }
+        }
+        let solve_ms = t_step.elapsed().as_secs_f64() * 1e3;
+        let mut refused = false;
+        if let Err(r) = c.safety.check(&q_meas[..nj], &q_cmd[..nj]) {
+            let _ = c.log.try_send(LogMsg::Event {
+                sample: k,
+                event: Event::Refused(r),
+            });
+            refused = true;
+            stats.refused += 1;
+            q_cmd[..nj].copy_from_slice(&q_meas[..nj]);
+            status = "refused";
+        }
+        if failed {
+            stats.failed_steps += 1;
+        }
+        if let Some(event) = event {
+            let _ = c.log.try_send(LogMsg::Event { sample: k, event });
+        }
+        if failed || refused {
+            consecutive += 1;
+        } else {
+            consecutive = 0;
+        }
+        let mut axis_target = [0.0; MAX_AXES];
+        for j in 0..nj {
+            axis_target[map.axis[j]] = map.axis_pos(j, q_cmd[j]);
+        }
+        // Deadline: posted before the SYNC it is due for (minus the I/O thread's guard).
+        let deadline = snap.sync_at + sync * (d as u32) - guard;
+        let posted = Instant::now();
+        c.ex.post(Command {
+            sample: k,
+            axis_target,
+            tip_arrival: if stale { None } else { arrival },
+        });
+        let slack_s = if posted <= deadline {
+            (deadline - posted).as_secs_f64()
+        } else {
+            -(posted - deadline).as_secs_f64()
+        };
+        if slack_s < 0.0 {
+            stats.misses += 1;
+            let _ = c.log.try_send(LogMsg::Miss {
+                sample: k,
+                slack_s,
+            });
+        }
+        let (x_true, stability, snapped) = match &c.truth {
+            Some(tr) => {
+                let g = *tr.lock().unwrap_or_else(|p| p.into_inner());
+                let snapped = g.snaps > last_snaps;
+                last_snaps = g.snaps;
+                (g.tip, g.stability, snapped)
+            }
+            None => ([f64::NAN; 3], f64::NAN, false),
+        };
+        let _ = c.log.try_send(LogMsg::Row(Row {
+            k,
+            t_s: t,
+            wall_s: start.elapsed().as_secs_f64(),
+            x_meas: if stale {
+                [f64::NAN; 3]
+            } else {
+                x_meas.into()
+            },
+            x_des: reference[0].into(),
+            x_true,
+            tip_age_ms: age_ms,
+            n_joints: nj,
+            q_meas,
+            q_cmd,
+            solve_ms,
+            prepare_ms,
+            status,
+            iterations,
+            bc_residual: bc,
+            kkt_residual: kkt,
+            slack_ms: slack_s * 1e3,
+            refused,
+            snapped,
+            stability,
+        }));
+        if consecutive >= s.max_consecutive_holds {
+            return LoopEnd::ControllerFailed(format!(
+                "{consecutive} consecutive samples without a usable command (last status {status})"
+            ));
+        }
+        // Commands out, then the preparation step for the next sample.
+        c.ex.wait_applied(k, wait);
+        let tp = Instant::now();
+        if !stale && c.ctrl.prepare().is_err() {
+            consecutive += 1;
+        }
+        prepare_ms = tp.elapsed().as_secs_f64() * 1e3;
+        if k >= STEADY {
+            (c.probe)(k, Some(iterations));
+        }
+    }
+    LoopEnd::Completed
+}

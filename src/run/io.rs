@@ -1,0 +1,425 @@
+//! The I/O thread: owns the drives, runs one SYNC cycle per SYNC period, publishes the
+//! measurement of every cycle (joint feedback and the newest tip sample), hands the
+//! controller's commands to the drives, and performs the end of the run (disable, or quick stop
+//! then disable). It never exits with the drives enabled: every path ends in
+//! [`ctr_hw::Robot::shutdown`], also when the controller thread dies (watchdog) or this thread
+//! panics (drop guard).
+//!
+//! The controller thread and this one meet in an [`Exchange`] (a mutex and a condition
+//! variable around plain `Copy` data): nothing in the steady-state cycle allocates.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::SyncSender;
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use ctr_hw::driver::{CycleStatus, StopEvent};
+use ctr_hw::udp::{TipSample, TipSlot};
+use ctr_hw::{CanTransport, Frame, HwError, Robot};
+
+use super::log::LogMsg;
+
+/// Most axes the loop handles.
+pub const MAX_AXES: usize = 16;
+
+/// A transport wrapper that records when the last frame and the last SYNC went out (wall
+/// clock), for the deadline clock and the latency figure. Adds no allocation.
+pub struct Timed<T> {
+    inner: T,
+    last_send: Instant,
+    last_sync: Instant,
+}
+
+impl<T> Timed<T> {
+    /// Wraps `inner`.
+    pub fn new(inner: T) -> Self {
+        let now = Instant::now();
+        Timed {
+            inner,
+            last_send: now,
+            last_sync: now,
+        }
+    }
+    /// When the last frame was sent.
+    pub fn last_send(&self) -> Instant {
+        self.last_send
+    }
+    /// When the last SYNC was sent.
+    pub fn last_sync(&self) -> Instant {
+        self.last_sync
+    }
+}
+
+impl<T: CanTransport> CanTransport for Timed<T> {
+    fn send(&mut self, frame: &Frame) -> Result<(), HwError> {
+        let r = self.inner.send(frame);
+        let now = Instant::now();
+        self.last_send = now;
+        if frame.id() == 0x080 {
+            self.last_sync = now;
+        }
+        r
+    }
+    fn recv(&mut self, timeout: Duration) -> Result<Option<Frame>, HwError> {
+        self.inner.recv(timeout)
+    }
+    fn now(&self) -> Duration {
+        self.inner.now()
+    }
+}
+
+/// The drive driver as the loop uses it.
+pub type Drives = Robot<Timed<Box<dyn CanTransport + Send>>>;
+
+/// The measurement of one SYNC cycle.
+#[derive(Debug, Clone, Copy)]
+pub struct Snapshot {
+    /// Cycle number since the I/O thread started (0 = the cycle before the first sample).
+    pub cycle: u64,
+    /// When the cycle's SYNC went out (the drives sampled their positions then).
+    pub sync_at: Instant,
+    /// Axis positions (rad or m), TPDO feedback of this cycle.
+    pub axis_pos: [f64; MAX_AXES],
+    /// The newest valid tip sample at the end of the cycle.
+    pub tip: Option<TipSample>,
+    /// The drives' stop event, if any.
+    pub stop: Option<StopEvent>,
+}
+
+/// A command for the drives.
+#[derive(Debug, Clone, Copy)]
+pub struct Command {
+    /// Sample number.
+    pub sample: u64,
+    /// Axis targets (rad or m).
+    pub axis_target: [f64; MAX_AXES],
+    /// Arrival time of the tip datagram the command was computed from.
+    pub tip_arrival: Option<Instant>,
+}
+
+/// How the run ends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Finish {
+    /// Orderly: disable the drives.
+    Disable,
+    /// Quick stop of all axes, give the ramps time, then disable.
+    QuickStop,
+}
+
+/// Why the I/O thread ended on its own.
+#[derive(Debug, Clone, PartialEq)]
+pub enum IoEnd {
+    /// Asked to finish.
+    Finished,
+    /// The controller posted no command within the watchdog time.
+    Watchdog,
+    /// A transport error (bus-off, I/O).
+    Transport(String),
+    /// A command the driver refused (would be a bug of the safety layer).
+    CommandRefused(String),
+}
+
+struct Shared {
+    snap: Snapshot,
+    cmd: Option<Command>,
+    /// (sample, due cycle) of the command the I/O thread waits for.
+    awaiting: Option<(u64, u64)>,
+    /// Last cycle that carried a command, and its sample.
+    applied: Option<(u64, u64)>,
+    finish: Option<Finish>,
+    done: Option<IoEnd>,
+    last_post: Instant,
+    /// The I/O thread published its first snapshot.
+    started: bool,
+}
+
+/// Where the controller thread and the I/O thread meet.
+pub struct Exchange {
+    m: Mutex<Shared>,
+    cv: Condvar,
+}
+
+fn lock(m: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+impl Exchange {
+    /// A new exchange with an empty first snapshot.
+    pub fn new() -> Arc<Exchange> {
+        let now = Instant::now();
+        Arc::new(Exchange {
+            m: Mutex::new(Shared {
+                snap: Snapshot {
+                    cycle: 0,
+                    sync_at: now,
+                    axis_pos: [0.0; MAX_AXES],
+                    tip: None,
+                    stop: None,
+                },
+                cmd: None,
+                awaiting: None,
+                applied: None,
+                finish: None,
+                done: None,
+                last_post: now,
+                started: false,
+            }),
+            cv: Condvar::new(),
+        })
+    }
+
+    /// Waits until cycle `cycle` was published (or the I/O thread ended, or `timeout`); returns
+    /// the newest snapshot and the I/O thread's end, if it ended. Does not allocate.
+    pub fn wait_cycle(&self, cycle: u64, timeout: Duration) -> (Snapshot, Option<IoEnd>) {
+        let end = Instant::now() + timeout;
+        let mut g = lock(&self.m);
+        loop {
+            if (g.started && g.snap.cycle >= cycle) || g.done.is_some() {
+                break;
+            }
+            let left = end.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                break;
+            }
+            g = self.cv.wait_timeout(g, left).map_or_else(|p| p.into_inner().0, |r| r.0);
+        }
+        (g.snap, g.done.clone())
+    }
+
+    /// Posts the command of a sample (replacing an unsent one).
+    pub fn post(&self, c: Command) {
+        let mut g = lock(&self.m);
+        g.cmd = Some(c);
+        g.last_post = Instant::now();
+        drop(g);
+        self.cv.notify_all();
+    }
+
+    /// Waits until a cycle carried the command of `sample` or later (or `timeout`).
+    pub fn wait_applied(&self, sample: u64, timeout: Duration) {
+        let end = Instant::now() + timeout;
+        let mut g = lock(&self.m);
+        while g.applied.is_none_or(|(s, _)| s < sample) && g.done.is_none() {
+            let left = end.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                break;
+            }
+            g = self.cv.wait_timeout(g, left).map_or_else(|p| p.into_inner().0, |r| r.0);
+        }
+    }
+
+    /// Asks the I/O thread to end the run.
+    pub fn finish(&self, f: Finish) {
+        let mut g = lock(&self.m);
+        if g.finish != Some(Finish::QuickStop) {
+            g.finish = Some(f);
+        }
+        drop(g);
+        self.cv.notify_all();
+    }
+}
+
+/// Timing of the I/O thread.
+#[derive(Debug, Clone, Copy)]
+pub struct IoParams {
+    /// SYNC period.
+    pub sync: Duration,
+    /// SYNC cycles per sample.
+    pub syncs_per_sample: u32,
+    /// The command of a sample is due for the SYNC this many cycles after the sample's.
+    pub command_syncs: u32,
+    /// Commands must be posted this long before the SYNC they are due for.
+    pub guard: Duration,
+    /// Controller watchdog.
+    pub watchdog: Duration,
+    /// Quick-stop ramp time before disabling.
+    pub quick_stop_hold: Duration,
+    /// Allocation probe (tests): `true` at the start and `false` at the end of every
+    /// steady-state cycle.
+    pub probe: fn(u64, bool),
+}
+
+/// What the I/O thread reports at its end.
+#[derive(Debug, Clone)]
+pub struct IoReport {
+    /// How it ended.
+    pub end: IoEnd,
+    /// Cycles run.
+    pub cycles: u64,
+    /// Commands that missed the SYNC they were due for (applied later).
+    pub late_commands: u64,
+    /// The drives' first stop event.
+    pub stop: Option<StopEvent>,
+    /// The shutdown went through (drives disabled, NMT pre-operational).
+    pub shutdown_ok: bool,
+    /// The shutdown's error, if any.
+    pub shutdown_error: Option<String>,
+}
+
+/// Owns the drives; on drop (also on a panic) disables them if that was not done.
+struct Guard {
+    robot: Drives,
+    shut: bool,
+}
+
+impl Guard {
+    fn shutdown(&mut self, quick: bool, hold: Duration) -> Result<(), HwError> {
+        if self.shut {
+            return Ok(());
+        }
+        self.shut = true;
+        if quick {
+            self.robot.request_stop();
+            // Give the ramps time; transport errors end it early.
+            let _ = self.robot.hold_for(hold);
+        }
+        self.robot.shutdown()
+    }
+}
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        if !self.shut {
+            let _ = self.shutdown(true, Duration::from_millis(300));
+        }
+    }
+}
+
+fn snapshot(robot: &Drives, cycle: u64, slot: &TipSlot) -> Snapshot {
+    let fb = robot.feedback();
+    let mut axis_pos = [0.0; MAX_AXES];
+    for (a, f) in axis_pos.iter_mut().zip(fb) {
+        *a = f.position;
+    }
+    Snapshot {
+        cycle,
+        sync_at: robot.bus().last_sync(),
+        axis_pos,
+        tip: slot.latest(),
+        stop: robot.stop_event(),
+    }
+}
+
+/// Runs the I/O thread body (call on its own thread). `robot` must be brought up; `stop_now`
+/// set by the signal handler makes the I/O thread quick-stop at once, without waiting for the
+/// controller.
+pub fn io_main(
+    robot: Drives,
+    ex: Arc<Exchange>,
+    slot: Arc<TipSlot>,
+    p: IoParams,
+    log: SyncSender<LogMsg>,
+    stop_now: Arc<AtomicBool>,
+) -> IoReport {
+    let mut g = Guard { robot, shut: false };
+    let n_axes = g.robot.feedback().len();
+    let mut cycle: u64 = 0;
+    let mut late = 0u64;
+    let mut in_flight: Option<Command> = None;
+    let mut end = IoEnd::Finished;
+    {
+        let mut s = lock(&ex.m);
+        s.snap = snapshot(&g.robot, 0, &slot);
+        s.awaiting = Some((0, u64::from(p.command_syncs)));
+        s.last_post = Instant::now();
+        s.started = true;
+    }
+    ex.cv.notify_all();
+    let finish = loop {
+        // Before the next cycle: the command due for it (wait for it if it is due now).
+        let next = cycle + 1;
+        let steady = next > 100;
+        if steady {
+            (p.probe)(next, true);
+        }
+        let deadline = g.robot.bus().last_sync() + p.sync;
+        let mut s = lock(&ex.m);
+        if let Some((_, due)) = s.awaiting
+            && due == next
+        {
+            while s.cmd.is_none() && s.finish.is_none() {
+                let left = (deadline.checked_sub(p.guard).unwrap_or(deadline))
+                    .saturating_duration_since(Instant::now());
+                if left.is_zero() {
+                    break;
+                }
+                s = ex
+                    .cv
+                    .wait_timeout(s, left)
+                    .map_or_else(|e| e.into_inner().0, |r| r.0);
+            }
+        }
+        if let Some(f) = s.finish {
+            break f;
+        }
+        let cmd = s.cmd.take();
+        if let Some(c) = &cmd
+            && let Some((k, due)) = s.awaiting
+            && c.sample >= k
+        {
+            if next > due {
+                late += 1;
+            }
+            s.awaiting = None;
+        }
+        let silent = s.last_post.elapsed();
+        drop(s);
+        if stop_now.load(Ordering::Relaxed) {
+            break Finish::QuickStop;
+        }
+        if silent > p.watchdog {
+            end = IoEnd::Watchdog;
+            break Finish::QuickStop;
+        }
+        if let Some(c) = cmd {
+            if let Err(e) = g.robot.command_positions(&c.axis_target[..n_axes]) {
+                end = IoEnd::CommandRefused(e.to_string());
+                break Finish::QuickStop;
+            }
+            in_flight = Some(c);
+        }
+        let st = g.robot.cycle();
+        cycle = next;
+        let mut s = lock(&ex.m);
+        if let Some(c) = in_flight.take() {
+            s.applied = Some((c.sample, cycle));
+            if let Some(a) = c.tip_arrival {
+                let sent = g.robot.bus().last_send();
+                let _ = log.try_send(LogMsg::Latency {
+                    latency_s: sent.saturating_duration_since(a).as_secs_f64(),
+                });
+            }
+        }
+        s.snap = snapshot(&g.robot, cycle, &slot);
+        if cycle.is_multiple_of(u64::from(p.syncs_per_sample)) {
+            let k = cycle / u64::from(p.syncs_per_sample);
+            s.awaiting = Some((k, cycle + u64::from(p.command_syncs)));
+        }
+        drop(s);
+        ex.cv.notify_all();
+        if steady {
+            (p.probe)(cycle, false);
+        }
+        match st {
+            Ok(CycleStatus::Running) | Ok(CycleStatus::Stopped(_)) => {}
+            Err(e) => {
+                end = IoEnd::Transport(e.to_string());
+                break Finish::QuickStop;
+            }
+        }
+    };
+    let stop = g.robot.stop_event();
+    let r = g.shutdown(finish == Finish::QuickStop, p.quick_stop_hold);
+    let mut s = lock(&ex.m);
+    s.done = Some(end.clone());
+    drop(s);
+    ex.cv.notify_all();
+    IoReport {
+        end,
+        cycles: cycle,
+        late_commands: late,
+        stop: stop.or(g.robot.stop_event()),
+        shutdown_ok: r.is_ok(),
+        shutdown_error: r.err().map(|e| e.to_string()),
+    }
+}

@@ -1,0 +1,316 @@
+//! Logging: the structured event log (`tracing`, to stderr), the per-sample CSV log and the
+//! operator's status line, written by a logger thread. The control and I/O threads hand it
+//! plain `Copy` messages through a bounded channel (`try_send`: they never block and never
+//! allocate; a full channel drops the row and counts it).
+
+use std::io::{IsTerminal, Write};
+use std::path::PathBuf;
+use std::sync::mpsc::Receiver;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use ctr_model::MAX_JOINTS;
+
+/// Capacity of the log channel (rows).
+pub const LOG_CAPACITY: usize = 8192;
+
+/// One sample of the loop.
+#[derive(Debug, Clone, Copy)]
+pub struct Row {
+    /// Sample number.
+    pub k: u64,
+    /// Reference time (s).
+    pub t_s: f64,
+    /// Wall time since the start of the motion (s).
+    pub wall_s: f64,
+    /// Measured tip (m, base frame); NaN while the tracker is stale.
+    pub x_meas: [f64; 3],
+    /// Desired tip (m).
+    pub x_des: [f64; 3],
+    /// True tip of the simulated robot (m; NaN on hardware).
+    pub x_true: [f64; 3],
+    /// Age of the tip sample at the start of the sample (ms).
+    pub tip_age_ms: f64,
+    /// Joints.
+    pub n_joints: usize,
+    /// Measured joints.
+    pub q_meas: [f64; MAX_JOINTS],
+    /// Commanded joints.
+    pub q_cmd: [f64; MAX_JOINTS],
+    /// Controller step time (feedback step, ms).
+    pub solve_ms: f64,
+    /// Preparation step time of the previous sample (ms).
+    pub prepare_ms: f64,
+    /// Status (`iterated`, `converged`, ..., `hold`, `hold-tracker`, `refused`).
+    pub status: &'static str,
+    /// SQP iterations.
+    pub iterations: usize,
+    /// Boundary-condition residual (1/m).
+    pub bc_residual: f64,
+    /// KKT residual.
+    pub kkt_residual: f64,
+    /// Time left before the command's SYNC when it was posted (ms; negative = missed).
+    pub slack_ms: f64,
+    /// The command was refused by the safety layer.
+    pub refused: bool,
+    /// Simulated robot: snapped since the last sample.
+    pub snapped: bool,
+    /// Simulated robot: stability measure (NaN on hardware).
+    pub stability: f64,
+}
+
+/// A message to the logger thread.
+#[derive(Debug, Clone, Copy)]
+pub enum LogMsg {
+    /// A sample.
+    Row(Row),
+    /// Datagram arrival to the last CAN frame of the cycle that carried the sample's commands.
+    Latency {
+        /// Seconds.
+        latency_s: f64,
+    },
+    /// A missed command deadline.
+    Miss {
+        /// Sample.
+        sample: u64,
+        /// Slack (s, negative).
+        slack_s: f64,
+    },
+    /// An event of the loop (one log line each).
+    Event {
+        /// Sample.
+        sample: u64,
+        /// What.
+        event: Event,
+    },
+    /// End of the run.
+    Done,
+}
+
+/// Loop events that are logged by the logger thread (so that the loop never formats text).
+#[derive(Debug, Clone, Copy)]
+pub enum Event {
+    /// The tip sample became stale: the loop holds the measured joints.
+    TrackerStale {
+        /// Age (ms).
+        age_ms: f64,
+    },
+    /// Fresh tip samples again: the controller resumes from the measurement.
+    TrackerBack,
+    /// The safety layer refused a command (the sample holds).
+    Refused(super::safety::Refusal),
+    /// The controller step returned a safe hold; the sample holds the measured joints.
+    StepHold(ctr_mpc::HoldReason),
+    /// The controller step returned an error; the sample holds.
+    StepError,
+}
+
+/// What the logger thread collected.
+#[derive(Debug, Default)]
+pub struct LogReport {
+    /// Samples in the ctr-mpc form, for the summary.
+    pub samples: Vec<ctr_mpc::Sample>,
+    /// Latencies (s).
+    pub latencies: Vec<f64>,
+    /// Missed deadlines.
+    pub misses: u64,
+    /// RMSE of the measured tip against the desired tip (mm; fresh samples only).
+    pub rmse_measured_mm: f64,
+    /// A CSV write error, if any.
+    pub csv_error: Option<String>,
+}
+
+/// Sets up the event log on stderr (`RUST_LOG` or `level`).
+pub fn init_tracing(level: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(level));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .with_ansi(std::io::stderr().is_terminal())
+        .try_init();
+}
+
+fn header(nj: usize, sil: bool) -> Vec<String> {
+    let n = nj / 2;
+    let mut h: Vec<String> = ["sample", "t_s", "wall_s", "x_m", "y_m", "z_m", "xd_m", "yd_m", "zd_m"]
+        .map(String::from)
+        .to_vec();
+    if sil {
+        h.extend(["x_true_m", "y_true_m", "z_true_m"].map(String::from));
+    }
+    h.push("tip_age_ms".into());
+    for kind in ["meas", "cmd"] {
+        h.extend((1..=n).map(|i| format!("beta{i}_{kind}_m")));
+        h.extend((1..=n).map(|i| format!("theta{i}_{kind}_rad")));
+    }
+    h.extend(
+        [
+            "solve_ms",
+            "prepare_ms",
+            "status",
+            "iterations",
+            "bc_residual_1_m",
+            "kkt_residual",
+            "deadline_slack_ms",
+            "error_mm",
+        ]
+        .map(String::from),
+    );
+    h
+}
+
+/// Spawns the logger thread: CSV to `path`, status line on stderr when `status_line` (a few
+/// times per second), events through `tracing`.
+pub fn spawn_logger(
+    path: PathBuf,
+    n_joints: usize,
+    sil: bool,
+    status_line: bool,
+    total_s: f64,
+    rx: Receiver<LogMsg>,
+) -> anyhow::Result<JoinHandle<LogReport>> {
+    if let Some(dir) = path.parent()
+        && !dir.as_os_str().is_empty()
+    {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| anyhow::anyhow!("creating the log folder {}: {e}", dir.display()))?;
+    }
+    let mut w = csv::Writer::from_path(&path)
+        .map_err(|e| anyhow::anyhow!("creating the CSV log {}: {e}", path.display()))?;
+    w.write_record(header(n_joints, sil))
+        .map_err(|e| anyhow::anyhow!("writing the CSV log {}: {e}", path.display()))?;
+    let status_line = status_line && std::io::stderr().is_terminal();
+    Ok(std::thread::Builder::new()
+        .name("ctr-log".into())
+        .spawn(move || {
+            let mut rep = LogReport::default();
+            let mut last_status = Instant::now();
+            let mut sq = 0.0;
+            let mut nsq = 0usize;
+            let mut rec: Vec<String> = Vec::new();
+            let err = |rep: &mut LogReport, e: csv::Error| {
+                if rep.csv_error.is_none() {
+                    tracing::error!(file = %path.display(), error = %e, "CSV log write failed");
+                    rep.csv_error = Some(e.to_string());
+                }
+            };
+            while let Ok(m) = rx.recv() {
+                match m {
+                    LogMsg::Done => break,
+                    LogMsg::Latency { latency_s, .. } => rep.latencies.push(latency_s),
+                    LogMsg::Event { sample, event } => match event {
+                        Event::TrackerStale { age_ms } => tracing::warn!(
+                            sample,
+                            age_ms,
+                            "tracker stale: holding the measured joints until fresh tip samples arrive"
+                        ),
+                        Event::TrackerBack => {
+                            tracing::info!(sample, "tracker fresh again: control resumes")
+                        }
+                        Event::Refused(r) => tracing::warn!(
+                            sample,
+                            refusal = %r,
+                            "safety layer refused the command: holding the measured joints"
+                        ),
+                        Event::StepHold(reason) => tracing::warn!(
+                            sample,
+                            reason = %reason,
+                            "controller step held: holding the measured joints"
+                        ),
+                        Event::StepError => tracing::warn!(
+                            sample,
+                            "controller step failed with an error: holding the measured joints"
+                        ),
+                    },
+                    LogMsg::Miss { sample, slack_s } => {
+                        rep.misses += 1;
+                        if rep.misses <= 10 || rep.misses.is_multiple_of(100) {
+                            tracing::warn!(
+                                sample,
+                                slack_ms = slack_s * 1e3,
+                                missed = rep.misses,
+                                "deadline missed: the command was posted after its SYNC deadline"
+                            );
+                        }
+                    }
+                    LogMsg::Row(r) => {
+                        let nj = r.n_joints;
+                        let d = nalgebra::Vector3::from(r.x_des);
+                        let meas = nalgebra::Vector3::from(r.x_meas);
+                        let truth = nalgebra::Vector3::from(r.x_true);
+                        let actual = if sil { truth } else { meas };
+                        let err_m = (actual - d).norm();
+                        if meas.iter().all(|v| v.is_finite()) {
+                            sq += (meas - d).norm_squared();
+                            nsq += 1;
+                        }
+                        rec.clear();
+                        rec.push(r.k.to_string());
+                        rec.push(format!("{:.4}", r.t_s));
+                        rec.push(format!("{:.6}", r.wall_s));
+                        let push3 = |rec: &mut Vec<String>, v: &[f64; 3]| {
+                            for x in v {
+                                rec.push(format!("{x:.9e}"));
+                            }
+                        };
+                        push3(&mut rec, &r.x_meas);
+                        push3(&mut rec, &r.x_des);
+                        if sil {
+                            push3(&mut rec, &r.x_true);
+                        }
+                        rec.push(format!("{:.3}", r.tip_age_ms));
+                        for v in r.q_meas[..nj].iter().chain(&r.q_cmd[..nj]) {
+                            rec.push(format!("{v:.9e}"));
+                        }
+                        rec.push(format!("{:.4}", r.solve_ms));
+                        rec.push(format!("{:.4}", r.prepare_ms));
+                        rec.push(r.status.to_string());
+                        rec.push(r.iterations.to_string());
+                        rec.push(format!("{:.3e}", r.bc_residual));
+                        rec.push(format!("{:.3e}", r.kkt_residual));
+                        rec.push(format!("{:.4}", r.slack_ms));
+                        rec.push(format!("{:.6}", err_m * 1e3));
+                        if let Err(e) = w.write_record(&rec) {
+                            err(&mut rep, e);
+                        }
+                        rep.samples.push(ctr_mpc::Sample {
+                            t_s: r.t_s,
+                            desired: r.x_des,
+                            actual: actual.into(),
+                            measured: r.x_meas,
+                            q: r.q_meas[..nj].to_vec(),
+                            error_m: err_m,
+                            status: r.status,
+                            iterations: r.iterations,
+                            kkt_residual: r.kkt_residual,
+                            bc_residual: r.bc_residual,
+                            compute_s: (r.solve_ms + r.prepare_ms) * 1e-3,
+                            snapped: r.snapped,
+                            violation: r.refused,
+                            stability: r.stability,
+                        });
+                        if status_line && last_status.elapsed() >= Duration::from_millis(250) {
+                            last_status = Instant::now();
+                            let mut e = std::io::stderr();
+                            let _ = write!(
+                                e,
+                                "\r\x1b[2K[{:6.1}/{:.1} s] error {:7.3} mm  solve {:6.2} ms  {:<12} misses {}",
+                                r.t_s, total_s, err_m * 1e3, r.solve_ms, r.status, rep.misses
+                            );
+                            let _ = e.flush();
+                        }
+                    }
+                }
+            }
+            if status_line {
+                eprintln!();
+            }
+            if let Err(e) = w.flush() {
+                err(&mut rep, csv::Error::from(e));
+            }
+            rep.rmse_measured_mm = (sq / nsq.max(1) as f64).sqrt() * 1e3;
+            rep
+        })?)
+}

@@ -1,0 +1,402 @@
+//! Software in the loop: the simulated EPOS4 network of ctr-hw (in this process, stepped in
+//! real time, or served by a socketcand hub on 127.0.0.1 so the loop goes through the CAN text
+//! path), a simulated robot (the scenario's perturbed plant, following its equilibrium branch
+//! and snapping where it ends) moved by the simulated drives' actual positions, and a simulated
+//! tracker that sends real CTRP datagrams over UDP on 127.0.0.1 with the configured rate,
+//! noise, latency and dropouts. Faults are injected on schedule.
+
+use std::collections::VecDeque;
+use std::net::SocketAddr;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use ctr_hw::sim::SimDriveConfig;
+use ctr_hw::socketcand::{SocketcandBus, SocketcandHub};
+use ctr_hw::udp::TipSender;
+use ctr_hw::{CanTransport, Frame, HwError, SimNetwork};
+use ctr_model::{Equilibrium, follow, solve};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+use super::config::{FaultKind, RunConfig, SilTransport};
+
+/// The in-process simulated network as a real-time transport: its virtual time is the wall
+/// time since it was built. Steady state does not allocate.
+pub struct RealtimeSim {
+    net: Arc<Mutex<SimNetwork>>,
+    origin: Instant,
+}
+
+impl CanTransport for RealtimeSim {
+    fn send(&mut self, frame: &Frame) -> Result<(), HwError> {
+        let t = self.origin.elapsed();
+        let mut n = self.net.lock().unwrap_or_else(|p| p.into_inner());
+        n.advance_to(t);
+        n.send(frame)
+    }
+
+    fn recv(&mut self, timeout: Duration) -> Result<Option<Frame>, HwError> {
+        let end = Instant::now() + timeout;
+        loop {
+            {
+                let t = self.origin.elapsed();
+                let mut n = self.net.lock().unwrap_or_else(|p| p.into_inner());
+                n.advance_to(t);
+                if let Some(f) = n.pop_ready() {
+                    return Ok(Some(f));
+                }
+                // a zero-timeout receive reports an injected bus-off
+                if let Some(f) = n.recv(Duration::ZERO)? {
+                    return Ok(Some(f));
+                }
+            }
+            let now = Instant::now();
+            if now >= end {
+                return Ok(None);
+            }
+            std::thread::sleep((end - now).min(Duration::from_micros(200)));
+        }
+    }
+
+    fn now(&self) -> Duration {
+        self.origin.elapsed()
+    }
+}
+
+/// Access to the simulated network wherever it runs.
+#[derive(Clone)]
+pub enum SimAccess {
+    /// In this process.
+    InProcess(Arc<Mutex<SimNetwork>>),
+    /// Behind the socketcand hub.
+    Hub(Arc<SocketcandHub>),
+}
+
+impl SimAccess {
+    /// Runs `f` on the network.
+    pub fn with<R>(&self, f: impl FnOnce(&mut SimNetwork) -> R) -> Option<R> {
+        match self {
+            SimAccess::InProcess(n) => {
+                let mut g = n.lock().unwrap_or_else(|p| p.into_inner());
+                Some(f(&mut g))
+            }
+            SimAccess::Hub(h) => h.with_sim(f),
+        }
+    }
+}
+
+/// The true state of the simulated robot.
+#[derive(Debug, Clone, Copy)]
+pub struct Truth {
+    /// Tip (m).
+    pub tip: [f64; 3],
+    /// Stability measure.
+    pub stability: f64,
+    /// Snaps so far.
+    pub snaps: usize,
+}
+
+/// The running simulation: threads and shared state.
+pub struct Sil {
+    /// The network.
+    pub access: SimAccess,
+    /// Truth, updated at the plant rate.
+    pub truth: Arc<Mutex<Truth>>,
+    /// Start of the motion (set by the loop; faults are timed from it).
+    pub motion_start: Arc<Mutex<Option<Instant>>>,
+    stop: Arc<AtomicBool>,
+    threads: Vec<JoinHandle<()>>,
+}
+
+impl Drop for Sil {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Builds the simulated network with the drives at the scenario's start joints.
+fn network(cfg: &RunConfig) -> Result<SimNetwork> {
+    let hw = &cfg.hardware;
+    let mut drives = Vec::new();
+    for (i, a) in hw.axes.iter().enumerate() {
+        let s = a.scale()?;
+        let j = (0..cfg.map.n_joints)
+            .find(|&j| cfg.map.axis[j] == i)
+            .context("axis without joint")?;
+        let mut d = SimDriveConfig::new(a.node_id, a.encoder_inc_per_rev);
+        let span = a.position_max - a.position_min;
+        d.hard_stops_inc = (
+            s.to_inc(i, a.position_min - 0.05 * span)?,
+            s.to_inc(i, a.position_max + 0.05 * span)?,
+        );
+        d.initial_position_inc = s.to_inc(i, cfg.map.axis_pos(j, cfg.scenario.config.start_q[j]))?;
+        drives.push(d);
+    }
+    Ok(SimNetwork::new(&drives))
+}
+
+impl Sil {
+    /// Starts the simulated network and returns it with the transport the loop uses, plus the
+    /// simulated robot and tracker threads (sending to `tracker_target`).
+    ///
+    /// # Errors
+    /// No stable plant equilibrium at the start, socket errors.
+    pub fn start(
+        cfg: &RunConfig,
+        tracker_target: SocketAddr,
+    ) -> Result<(Sil, Box<dyn CanTransport + Send>)> {
+        let net = network(cfg)?;
+        let (access, bus): (SimAccess, Box<dyn CanTransport + Send>) = match cfg.file.sil.transport
+        {
+            SilTransport::InProcess => {
+                let n = Arc::new(Mutex::new(net));
+                let bus = RealtimeSim {
+                    net: Arc::clone(&n),
+                    origin: Instant::now(),
+                };
+                (SimAccess::InProcess(n), Box::new(bus))
+            }
+            SilTransport::Socketcand => {
+                let mut hub = SocketcandHub::bind("127.0.0.1:0", "can0")?;
+                hub.attach_sim(net);
+                let bus = SocketcandBus::connect(hub.addr(), "can0", Duration::from_secs(5))?;
+                (SimAccess::Hub(Arc::new(hub)), Box::new(bus))
+            }
+        };
+        let sc = &cfg.scenario;
+        let eq = solve(&sc.plant, &sc.model, &sc.config.start_q, None)?;
+        if !eq.status.is_solution() {
+            anyhow::bail!("the simulated robot has no equilibrium at the scenario's start_q");
+        }
+        let truth = Arc::new(Mutex::new(Truth {
+            tip: eq.tip.position.into(),
+            stability: eq.stability.measure(),
+            snaps: 0,
+        }));
+        let motion_start = Arc::new(Mutex::new(None));
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut sil = Sil {
+            access,
+            truth,
+            motion_start,
+            stop,
+            threads: Vec::new(),
+        };
+        sil.spawn_plant(cfg, eq)?;
+        sil.spawn_tracker(cfg, tracker_target)?;
+        Ok((sil, bus))
+    }
+
+    fn spawn_plant(&mut self, cfg: &RunConfig, mut eq: Equilibrium) -> Result<()> {
+        let access = self.access.clone();
+        let truth = Arc::clone(&self.truth);
+        let stop = Arc::clone(&self.stop);
+        let start = Arc::clone(&self.motion_start);
+        let plant = cfg.scenario.plant.clone();
+        let model = cfg.scenario.model;
+        let period = Duration::from_secs_f64(1.0 / cfg.file.sil.plant_rate_hz);
+        let faults: Vec<_> = cfg
+            .file
+            .sil
+            .faults
+            .iter()
+            .filter(|f| {
+                matches!(
+                    f.kind,
+                    FaultKind::DriveFault | FaultKind::HeartbeatLoss | FaultKind::DriveReboot
+                )
+            })
+            .copied()
+            .collect();
+        let cfg2 = RunConfigView::new(cfg);
+        self.threads.push(
+            std::thread::Builder::new()
+                .name("sil-plant".into())
+                .spawn(move || {
+                    let mut q = vec![0.0; cfg2.n_joints];
+                    let mut done = vec![false; faults.len()];
+                    let mut next = Instant::now();
+                    while !stop.load(Ordering::Relaxed) {
+                        next += period;
+                        let t0 = *start.lock().unwrap_or_else(|p| p.into_inner());
+                        let ok = access
+                            .with(|n| {
+                                if let Some(t0) = t0 {
+                                    let t = t0.elapsed().as_secs_f64();
+                                    for (i, f) in faults.iter().enumerate() {
+                                        if !done[i] && t >= f.at_s {
+                                            done[i] = true;
+                                            tracing::warn!(fault = ?f.kind, node = f.node, at_s = t, "SIL: injecting fault");
+                                            match f.kind {
+                                                FaultKind::DriveFault => n.raise_emcy(f.node, 0x2310),
+                                                FaultKind::HeartbeatLoss => {
+                                                    // The drive goes on with its PDOs but stops its heartbeat (0x1017 = 0).
+                                                    if let Some(d) = n.drive_mut(f.node) {
+                                                        d.set_object(0x1017, 0, 0);
+                                                    }
+                                                }
+                                                FaultKind::DriveReboot => n.reboot(f.node),
+                                                _ => {}
+                                            }
+                                        }
+                                    }
+                                }
+                                cfg2.joints(n, &mut q)
+                            })
+                            .unwrap_or(false);
+                        if ok
+                            && let Ok(next_eq) = follow(&plant, &model, &eq, &q, None)
+                        {
+                            let snapped = next_eq.snaps;
+                            eq = next_eq;
+                            let mut g = truth.lock().unwrap_or_else(|p| p.into_inner());
+                            g.tip = eq.tip.position.into();
+                            g.stability = eq.stability.measure();
+                            g.snaps += snapped;
+                        }
+                        let now = Instant::now();
+                        if next > now {
+                            std::thread::sleep(next - now);
+                        } else {
+                            next = now;
+                        }
+                    }
+                })?,
+        );
+        Ok(())
+    }
+
+    fn spawn_tracker(&mut self, cfg: &RunConfig, target: SocketAddr) -> Result<()> {
+        let sl = cfg.file.sil.clone();
+        let truth = Arc::clone(&self.truth);
+        let stop = Arc::clone(&self.stop);
+        let start = Arc::clone(&self.motion_start);
+        let mut sender = TipSender::new(target, 1)?;
+        let rx = &cfg.file.tracker;
+        // The simulated tracker reports in the tracker frame: invert the receiver's registration.
+        let r = rx.tracker_to_base_rotation;
+        let tr = rx.tracker_to_base_translation_m;
+        self.threads.push(
+            std::thread::Builder::new()
+                .name("sil-tracker".into())
+                .spawn(move || {
+                    let period = Duration::from_secs_f64(1.0 / sl.tracker_rate_hz);
+                    let mut rng = ChaCha8Rng::seed_from_u64(sl.seed);
+                    let noise = Normal::new(0.0, sl.tracker_noise_std_m.max(1e-300))
+                        .unwrap_or_else(|_| Normal::new(0.0, 1e-300).expect("valid"));
+                    let latency = Duration::from_secs_f64(sl.tracker_latency_ms * 1e-3);
+                    let mut queue: VecDeque<(Instant, [u8; 80])> = VecDeque::new();
+                    let mut next = Instant::now();
+                    let mut frame = 0u64;
+                    while !stop.load(Ordering::Relaxed) {
+                        let now = Instant::now();
+                        while queue.front().is_some_and(|(t, _)| *t <= now) {
+                            if let Some((_, b)) = queue.pop_front() {
+                                let _ = sender.send_bytes(&b);
+                            }
+                        }
+                        if now >= next {
+                            next += period;
+                            frame += 1;
+                            let t = start
+                                .lock()
+                                .unwrap_or_else(|p| p.into_inner())
+                                .map(|t0| t0.elapsed().as_secs_f64());
+                            let active = |k: FaultKind| {
+                                t.is_some_and(|t| {
+                                    sl.faults
+                                        .iter()
+                                        .any(|f| f.kind == k && t >= f.at_s && t < f.at_s + f.duration_s)
+                                })
+                            };
+                            let tip = truth.lock().unwrap_or_else(|p| p.into_inner()).tip;
+                            let capture = sender.clock_ns();
+                            if active(FaultKind::TrackerSilence) {
+                                continue;
+                            }
+                            if sl.tracker_dropout > 0.0 && rng.random::<f64>() < sl.tracker_dropout {
+                                continue;
+                            }
+                            let mut p = [0.0; 3];
+                            for (i, pi) in p.iter_mut().enumerate() {
+                                // tracker frame: R^T (p_base - t)
+                                *pi = (0..3).map(|k| r[k][i] * (tip[k] - tr[k])).sum::<f64>();
+                                if sl.tracker_noise_std_m > 0.0 {
+                                    *pi += noise.sample(&mut rng);
+                                }
+                            }
+                            let Ok(d) = sender.next_datagram(capture, Some(p), f32::NAN, None) else {
+                                continue;
+                            };
+                            let mut b = d.encode();
+                            let mut send_at = now + latency;
+                            if active(FaultKind::MalformedDatagrams) {
+                                match frame % 3 {
+                                    0 => b[40] ^= 0x5A, // CRC mismatch
+                                    1 => b[0] = b'X',   // bad magic
+                                    _ => {
+                                        let _ = sender.send_bytes(&b[..40]); // short
+                                        continue;
+                                    }
+                                }
+                            }
+                            if active(FaultKind::StaleDatagrams) {
+                                send_at += Duration::from_millis(300);
+                            }
+                            queue.push_back((send_at, b));
+                        }
+                        let wake = queue.front().map_or(next, |(t, _)| (*t).min(next));
+                        let now = Instant::now();
+                        if wake > now {
+                            std::thread::sleep((wake - now).min(Duration::from_millis(2)));
+                        }
+                    }
+                })?,
+        );
+        Ok(())
+    }
+}
+
+/// The part of the run configuration the plant thread needs (owned, `Send`).
+struct RunConfigView {
+    n_joints: usize,
+    map: super::config::JointMap,
+    axes: Vec<(u8, ctr_hw::AxisScale)>,
+}
+
+impl RunConfigView {
+    fn new(cfg: &RunConfig) -> RunConfigView {
+        RunConfigView {
+            n_joints: cfg.map.n_joints,
+            map: cfg.map,
+            axes: cfg
+                .hardware
+                .axes
+                .iter()
+                .filter_map(|a| a.scale().ok().map(|s| (a.node_id, s)))
+                .collect(),
+        }
+    }
+
+    /// Joint values from the simulated drives' actual positions; false if a drive is missing.
+    fn joints(&self, net: &SimNetwork, q: &mut [f64]) -> bool {
+        for j in 0..self.n_joints {
+            let Some(&(node, s)) = self.axes.get(self.map.axis[j]) else {
+                return false;
+            };
+            let Some(d) = net.drive(node) else {
+                return false;
+            };
+            q[j] = self.map.joint(j, s.from_inc(d.position_inc()));
+        }
+        true
+    }
+}
+

@@ -1,0 +1,329 @@
+//! End-to-end tests of `ctr-control run` in software-in-the-loop mode: the real loop (CAN frames
+//! and PDOs to simulated EPOS4 drives, unit conversion, CTRP datagrams over UDP on 127.0.0.1,
+//! the deadline clock) against the simulated robot and tracker, with fault injection, and the
+//! configuration checks that refuse a run before anything moves.
+//!
+//! The SIL runs are real-time runs of a few seconds each; they run one at a time (a lock) so
+//! that the 2-core CI machine is not oversubscribed. No test asserts on timing.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_ctr-control"));
+    c.current_dir(env!("CARGO_MANIFEST_DIR"));
+    c.env("RUST_LOG", "info");
+    c
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("ctr-run-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d.join(name)
+}
+
+struct Out {
+    code: i32,
+    stdout: String,
+    stderr: String,
+}
+
+fn run(args: &[&str], log: &Path) -> Out {
+    let _g = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let o = bin()
+        .arg("run")
+        .args(args)
+        .arg("--quiet")
+        .arg("--log")
+        .arg(log)
+        .output()
+        .unwrap();
+    Out {
+        code: o.status.code().unwrap_or(-1),
+        stdout: String::from_utf8_lossy(&o.stdout).into_owned(),
+        stderr: String::from_utf8_lossy(&o.stderr).into_owned(),
+    }
+}
+
+fn sil(extra: &[&str], name: &str) -> Out {
+    let log = tmp(&format!("{name}.csv"));
+    let mut a = vec!["--config", "config/sim-pc.toml", "--sim"];
+    a.extend_from_slice(extra);
+    run(&a, &log)
+}
+
+/// Every run that got moving ends with the drives disabled: the driver's shutdown went through
+/// and no simulated drive is left in Operation enabled.
+fn assert_drives_safe(o: &Out) {
+    assert!(
+        o.stderr.contains("drives disabled, NMT pre-operational"),
+        "no orderly shutdown:\n{}",
+        o.stderr
+    );
+    assert!(
+        o.stderr.contains("SIL check: no simulated drive is left enabled"),
+        "a drive was left enabled:\n{}",
+        o.stderr
+    );
+}
+
+fn summary(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// The paper-circle scenario, 10 ms real-time-iteration NMPC, in-process simulated drives, 30 Hz
+/// tracker with 20 um noise, 10 ms latency and 2 % dropouts. The MPC alone (ctr-control sim,
+/// 150 ms, converged) reaches RMSE 0.073 mm on the whole circle; here the first 12 s are run and
+/// the true-tip RMSE must stay below 0.5 mm: the margin covers the tracker's noise, its
+/// 30 Hz sample-and-hold plus latency (about 25 ms of lag on a tip moving at 1.6 mm/s, 0.04 mm),
+/// the drives' profile lag, and deadline misses on a loaded 2-core machine.
+#[test]
+fn sil_tracks_paper_circle_at_10_ms() {
+    let js = tmp("circle10.json");
+    let o = sil(
+        &["--duration", "12", "--summary-json", js.to_str().unwrap(), "--latency-report"],
+        "circle10",
+    );
+    assert_eq!(o.code, 0, "{}\n{}", o.stdout, o.stderr);
+    assert_drives_safe(&o);
+    let v = summary(&js);
+    let rmse = v["summary"]["rmse_mm"].as_f64().unwrap();
+    assert!(rmse < 0.5, "RMSE {rmse} mm\n{}", o.stdout);
+    assert_eq!(v["samples"].as_u64(), Some(1200));
+    assert!(o.stdout.contains("latency datagram arrival"), "{}", o.stdout);
+    let csv = std::fs::read_to_string(tmp("circle10.csv")).unwrap();
+    let header = csv.lines().next().unwrap();
+    for col in [
+        "t_s",
+        "x_m",
+        "xd_m",
+        "x_true_m",
+        "beta1_meas_m",
+        "theta3_cmd_rad",
+        "solve_ms",
+        "status",
+        "iterations",
+        "bc_residual_1_m",
+        "deadline_slack_ms",
+    ] {
+        assert!(header.split(',').any(|h| h == col), "missing column {col}: {header}");
+    }
+    assert_eq!(csv.lines().count(), 1201);
+}
+
+/// The paper's timing (150 ms, SQP to convergence within the 0.1 s deadline) through the
+/// socketcand hub on 127.0.0.1, so every frame goes through the CAN text path.
+#[test]
+fn sil_tracks_paper_circle_at_150_ms_over_socketcand() {
+    let js = tmp("circle150.json");
+    let o = sil(
+        &[
+            "--sil-transport",
+            "socketcand",
+            "--sample-time",
+            "0.15",
+            "--mode",
+            "converged",
+            "--duration",
+            "12",
+            "--summary-json",
+            js.to_str().unwrap(),
+        ],
+        "circle150",
+    );
+    assert_eq!(o.code, 0, "{}\n{}", o.stdout, o.stderr);
+    assert_drives_safe(&o);
+    let rmse = summary(&js)["summary"]["rmse_mm"].as_f64().unwrap();
+    assert!(rmse < 0.5, "RMSE {rmse} mm\n{}", o.stdout);
+}
+
+fn fault(spec: &str, name: &str) -> Out {
+    sil(&["--duration", "4", "--inject", spec], name)
+}
+
+#[test]
+fn drive_fault_quick_stops_and_exits_3() {
+    let o = fault("drive-fault@1.5:3", "fault");
+    assert_eq!(o.code, 3, "{}", o.stderr);
+    assert!(o.stderr.contains("drive stop: all axes quick-stopped"), "{}", o.stderr);
+    assert!(o.stderr.contains("node 3"), "{}", o.stderr);
+    assert_drives_safe(&o);
+}
+
+#[test]
+fn heartbeat_loss_quick_stops_and_exits_3() {
+    let o = fault("heartbeat-loss@1.5:2", "heartbeat");
+    assert_eq!(o.code, 3, "{}", o.stderr);
+    assert!(o.stderr.contains("heartbeat lost"), "{}", o.stderr);
+    assert_drives_safe(&o);
+}
+
+#[test]
+fn drive_reboot_quick_stops_and_exits_3() {
+    let o = fault("drive-reboot@1.5:5", "reboot");
+    assert_eq!(o.code, 3, "{}", o.stderr);
+    assert!(o.stderr.contains("unexpected boot-up"), "{}", o.stderr);
+    assert_drives_safe(&o);
+}
+
+#[test]
+fn tracker_silence_holds_then_quick_stops() {
+    let o = fault("tracker-silence@1.5+5", "silence");
+    assert_eq!(o.code, 3, "{}", o.stderr);
+    assert!(o.stderr.contains("tracker stale: holding"), "{}", o.stderr);
+    assert!(o.stderr.contains("tracker lost: quick stop"), "{}", o.stderr);
+    assert_drives_safe(&o);
+}
+
+#[test]
+fn malformed_datagrams_are_rejected_and_the_loop_holds_then_resumes() {
+    let o = fault("malformed-datagrams@1.5+0.6", "malformed");
+    assert_eq!(o.code, 0, "{}", o.stderr);
+    assert!(o.stderr.contains("tracker stale: holding"), "{}", o.stderr);
+    assert!(o.stderr.contains("tracker fresh again"), "{}", o.stderr);
+    for r in ["Crc", "Magic", "Size"] {
+        assert!(o.stdout.contains(&format!("{r}: ")), "{r} not counted:\n{}", o.stdout);
+    }
+    assert_drives_safe(&o);
+}
+
+#[test]
+fn stale_datagrams_are_rejected_and_the_loop_holds_then_resumes() {
+    let o = fault("stale-datagrams@1.5+0.3", "stale");
+    assert_eq!(o.code, 0, "{}", o.stderr);
+    assert!(o.stderr.contains("tracker stale: holding"), "{}", o.stderr);
+    assert!(o.stdout.contains("Stale: "), "{}", o.stdout);
+    assert_drives_safe(&o);
+}
+
+#[test]
+fn nan_in_the_reference_quick_stops_and_exits_3() {
+    let o = fault("nan-reference@1.5", "nan");
+    assert_eq!(o.code, 3, "{}", o.stderr);
+    assert!(o.stderr.contains("reference not finite"), "{}", o.stderr);
+    assert_drives_safe(&o);
+}
+
+#[test]
+fn sigint_quick_stops_disables_and_exits_4() {
+    let _g = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let log = tmp("sigint.csv");
+    let mut child = bin()
+        .args(["run", "--config", "config/sim-pc.toml", "--sim", "--quiet", "--duration", "30", "--log"])
+        .arg(&log)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let mut lines = BufReader::new(stderr).lines();
+    let mut text = String::new();
+    let t0 = Instant::now();
+    for l in lines.by_ref() {
+        let l = l.unwrap();
+        text.push_str(&l);
+        text.push('\n');
+        if l.contains("start-up checks passed") {
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(60), "no start:\n{text}");
+    }
+    std::thread::sleep(Duration::from_millis(800));
+    let st = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(st.success());
+    for l in lines {
+        text.push_str(&l.unwrap());
+        text.push('\n');
+    }
+    let code = child.wait().unwrap().code();
+    assert_eq!(code, Some(4), "{text}");
+    assert!(text.contains("interrupted: quick stop"), "{text}");
+    assert!(text.contains("drives disabled, NMT pre-operational"), "{text}");
+    assert!(text.contains("SIL check: no simulated drive is left enabled"), "{text}");
+}
+
+fn refused(config: &Path, what: &str) {
+    let log = tmp("refused.csv");
+    let o = bin()
+        .args(["run", "--config"])
+        .arg(config)
+        .args(["--sim", "--quiet", "--log"])
+        .arg(&log)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains(what), "expected {what:?} in:\n{err}");
+    assert!(!err.contains("drives configured"), "something moved:\n{err}");
+}
+
+/// Writes a variant of config/sim-pc.toml (and optionally of its hardware file) in a temp
+/// folder, with paths pointing back at the repository's config folder.
+fn variant(name: &str, edit_run: impl Fn(String) -> String, edit_hw: impl Fn(String) -> String) -> PathBuf {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+    let dir = tmp(name);
+    std::fs::create_dir_all(&dir).unwrap();
+    let hw = std::fs::read_to_string(root.join("hardware/sim-epos4.toml")).unwrap();
+    std::fs::write(dir.join("hw.toml"), edit_hw(hw)).unwrap();
+    let run = std::fs::read_to_string(root.join("sim-pc.toml")).unwrap();
+    let run = run
+        .replace(
+            "scenarios/paper-circle.toml",
+            root.join("scenarios/paper-circle.toml").to_str().unwrap(),
+        )
+        .replace("hardware/sim-epos4.toml", dir.join("hw.toml").to_str().unwrap());
+    let p = dir.join("run.toml");
+    std::fs::write(&p, edit_run(run)).unwrap();
+    p
+}
+
+#[test]
+fn config_errors_are_refused_before_anything_moves() {
+    refused(Path::new("config/does-not-exist.toml"), "does-not-exist.toml");
+    let unknown = variant("unknown", |s| s.replace("[safety]", "[safety]\nbogus_field = 1"), |h| h);
+    refused(&unknown, "bogus_field");
+    let narrow = variant("narrow", |s| s, |h| h.replacen("position_min = -0.51", "position_min = -0.40", 1));
+    refused(&narrow, "the axis limits must contain the robot's joint limits");
+    let kind = variant(
+        "kind",
+        |s| s.replacen("axis = \"tube1_translation\"", "axis = \"tube1_rotation\"", 1),
+        |h| h,
+    );
+    refused(&kind, "needs a translation axis");
+    let slow = variant("slow", |s| s, |h| h.replacen("max_speed = 0.02 ", "max_speed = 0.005 ", 1));
+    refused(&slow, "below the robot's rate limit");
+    let period = variant("period", |s| s.replace("sample_time_s = 0.01 ", "sample_time_s = 0.015 "), |h| h);
+    refused(&period, "not a whole multiple");
+    let bad_hw = variant("badhw", |s| s, |h| h.replacen("node_id = 2", "node_id = 1", 1));
+    refused(&bad_hw, "node_id");
+    let csv = tmp("nan-ref.csv");
+    std::fs::write(&csv, "t_s,x_m,y_m,z_m\n0,0,0,0.1\n1,nan,0,0.1\n").unwrap();
+    let o = bin()
+        .args(["run", "--config", "config/sim-pc.toml", "--sim", "--check", "--reference"])
+        .arg(&csv)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("waypoint 2"));
+}
+
+#[test]
+fn shipped_configs_validate() {
+    for cfg in ["config/robot-pc.toml", "config/sim-pc.toml"] {
+        let o = bin().args(["run", "--config", cfg, "--check"]).output().unwrap();
+        assert!(
+            o.status.success(),
+            "{cfg}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        assert!(String::from_utf8_lossy(&o.stdout).contains("is valid"));
+    }
+}
