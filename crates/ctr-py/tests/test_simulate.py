@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import ctr
-from conftest import SCENARIOS, ctr_control_binary
+from conftest import REPO, SCENARIOS, ctr_control_binary
 
 # compute times differ between runs; every other summary number is reproducible
 TIMING = {"step_ms_mean", "step_ms_p99", "step_ms_max"}
@@ -83,6 +83,10 @@ def test_agrees_with_the_command_line(short_scenario: Path, runs: Dict[str, ctr.
     exe = ctr_control_binary()
     if exe is None:
         pytest.skip("no ctr-control binary (cargo build) to compare with")
+    newest = max(p.stat().st_mtime for d in ("src", "crates/ctr-mpc/src", "crates/ctr-model/src")
+                 for p in (REPO / d).rglob("*.rs"))
+    if exe.stat().st_mtime < newest:
+        pytest.skip(f"{exe} is older than the Rust sources (cargo build it to compare)")
     for controller in ("mpc", "jacobian", "dls"):
         out = tmp_path / controller
         res = subprocess.run([str(exe), "sim", str(short_scenario), "--controller", controller,
@@ -181,9 +185,11 @@ def test_simulate_errors(short_scenario: Path, tmp_path: Path,
 
 def test_simulate_releases_the_gil(short_scenario: Path) -> None:
     done = threading.Event()
+    longer = ctr.read_scenario(short_scenario)  # 8 times the short line: 80 samples
+    longer["trajectory"].update(duration_s=12.0, to_m=[0.012] * 3)
 
     def work() -> None:
-        ctr.simulate(short_scenario, controller="mpc")
+        ctr.simulate(longer, controller="mpc")
         done.set()
 
     t = threading.Thread(target=work)
