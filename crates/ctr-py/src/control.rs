@@ -135,13 +135,27 @@ fn jacobian_settings(
     Ok(s)
 }
 
+/// The NMPC's plan after a step (row-major).
+struct Plan {
+    /// Horizon K.
+    k: usize,
+    /// Tubes N.
+    n: usize,
+    /// Planned joints, K x 2N.
+    q: Vec<f64>,
+    /// Planned base torsions, K x N.
+    psi: Vec<f64>,
+    /// Predicted tips, K x 3.
+    tips: Vec<f64>,
+}
+
 /// The result of one control step (`ctr_mpc::ControlStep`), with the NMPC's plan after it.
 #[pyclass(frozen, module = "ctr._ctr", name = "ControlStep")]
 pub struct ControlStep {
     step: RustStep,
     hold_reason: Option<String>,
-    /// Planned joints (K x 2N) and base torsions (K x N), predicted tips (K x 3); NMPC only.
-    plan: Option<(usize, usize, Vec<f64>, Vec<f64>, Vec<f64>)>,
+    /// NMPC only.
+    plan: Option<Plan>,
 }
 
 impl ControlStep {
@@ -158,7 +172,7 @@ impl ControlStep {
             let tips = (0..k)
                 .flat_map(|i| convert::vec3(&m.predicted_tip(i)))
                 .collect();
-            (k, n, q, psi, tips)
+            Plan { k, n, q, psi, tips }
         });
         ControlStep {
             step,
@@ -225,7 +239,7 @@ impl ControlStep {
     fn plan_q<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyArrayDyn<f64>>>> {
         self.plan
             .as_ref()
-            .map(|(k, n, q, _, _)| out(py, &[*k, 2 * n], q.clone()))
+            .map(|p| out(py, &[p.k, 2 * p.n], p.q.clone()))
             .transpose()
     }
 
@@ -234,7 +248,7 @@ impl ControlStep {
     fn plan_psi<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyArrayDyn<f64>>>> {
         self.plan
             .as_ref()
-            .map(|(k, n, _, p, _)| out(py, &[*k, *n], p.clone()))
+            .map(|p| out(py, &[p.k, p.n], p.psi.clone()))
             .transpose()
     }
 
@@ -244,7 +258,7 @@ impl ControlStep {
     fn predicted_tip<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyArrayDyn<f64>>>> {
         self.plan
             .as_ref()
-            .map(|(k, _, _, _, t)| out(py, &[*k, 3], t.clone()))
+            .map(|p| out(py, &[p.k, 3], p.tips.clone()))
             .transpose()
     }
 
