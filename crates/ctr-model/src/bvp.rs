@@ -22,7 +22,7 @@ use nalgebra::{SMatrix, SVector};
 
 use crate::error::{ModelError, Result};
 use crate::ivp::{IvpSolution, MAX_JOINTS, Wrench, controls, solution_of};
-use crate::kinematics::{Dual, Inputs, Mode, Num, Scalar, integrate, integrate_torsion};
+use crate::kinematics::{Dual, Inputs, Mode, Num, Scalar, integrate_n, integrate_torsion};
 use crate::robot::{MAX_TUBES, Robot};
 use crate::settings::ModelSettings;
 
@@ -197,7 +197,7 @@ impl Problem<'_> {
     }
 
     /// Residual and its Jacobian with respect to the unknowns `z`.
-    fn eval<const D: usize>(
+    fn eval<const D: usize, const N: usize>(
         &self,
         pt: &Point,
         z: &SVector<f64, D>,
@@ -210,7 +210,7 @@ impl Problem<'_> {
         let mut jac = SMatrix::<f64, D, D>::zeros();
         if !self.loaded {
             let xd = x.lift::<D>(n, [None, None, Some(0), None, None, None]);
-            let y = integrate_torsion(c, &controls(self.settings), &xd);
+            let y = integrate_torsion::<_, _, N>(c, &controls(self.settings), &xd);
             for i in 0..n {
                 r[i] = y.uz[i].re;
                 jac.set_row(i, &grad(&y.uz[i]).transpose());
@@ -218,7 +218,7 @@ impl Problem<'_> {
         } else {
             x.m0 = [z[n], z[n + 1]];
             let xd = x.lift::<D>(n, [None, None, Some(0), Some(n), None, None]);
-            let y = integrate(
+            let y = integrate_n::<_, _, N>(
                 c,
                 &controls(self.settings),
                 Mode::Loaded,
@@ -241,8 +241,8 @@ fn grad<const D: usize>(x: &Dual<D>) -> SVector<f64, D> {
 }
 
 /// Loaded residuals: `e_2..e_N`, then `(m(tip) - M) / kb_total` (world x, y, z).
-pub(crate) fn loaded_residual<C: Num, T: Scalar<C>>(
-    y: &crate::kinematics::State<T>,
+pub(crate) fn loaded_residual<C: Num, T: Scalar<C>, const N: usize>(
+    y: &crate::kinematics::State<T, N>,
     x: &Inputs<T>,
     n: usize,
     kb_total: C,
@@ -320,13 +320,13 @@ struct NewtonOut<const D: usize> {
     converged: bool,
 }
 
-fn newton<const D: usize>(
+fn newton<const D: usize, const N: usize>(
     p: &Problem,
     pt: &Point,
     z0: SVector<f64, D>,
     max_iter: usize,
 ) -> NewtonOut<D> {
-    newton_monitored(p, pt, z0, max_iter, false, None)
+    newton_monitored::<D, N>(p, pt, z0, max_iter, false, None)
 }
 
 /// Damped Newton. With `monitor`, it gives up as soon as the full steps stop contracting
@@ -334,7 +334,7 @@ fn newton<const D: usize>(
 /// off to another branch. With `tether = (z_a, d)`, it also gives up as soon as an iterate is
 /// farther than `d` (max-norm) from `z_a` (a continuation step that moves that far is refused
 /// anyway, so its iterations would be wasted).
-fn newton_monitored<const D: usize>(
+fn newton_monitored<const D: usize, const N: usize>(
     p: &Problem,
     pt: &Point,
     z0: SVector<f64, D>,
@@ -344,7 +344,7 @@ fn newton_monitored<const D: usize>(
 ) -> NewtonOut<D> {
     let tol = p.settings.bvp_tolerance;
     let mut z = z0;
-    let (mut r, mut jac) = p.eval(pt, &z);
+    let (mut r, mut jac) = p.eval::<D, N>(pt, &z);
     let mut iterations = 0;
     let mut prev_step = f64::INFINITY;
     loop {
@@ -397,7 +397,7 @@ fn newton_monitored<const D: usize>(
         let mut accepted = false;
         for _ in 0..12 {
             let zt = z + dz * t;
-            let (rt, jt) = p.eval(pt, &zt);
+            let (rt, jt) = p.eval::<D, N>(pt, &zt);
             let rtn = rt.norm();
             if rtn.is_finite() && (rtn <= (1.0 - 1e-4 * t) * r0 || rt.amax() < tol) {
                 z = zt;
@@ -491,7 +491,7 @@ struct ContOut<const D: usize> {
 }
 
 /// Follows the solution `z0` (at `a`) along the straight path `a -> b`.
-fn continuation<const D: usize>(
+fn continuation<const D: usize, const N: usize>(
     p: &Problem,
     a: &Point,
     b: &Point,
@@ -499,7 +499,7 @@ fn continuation<const D: usize>(
 ) -> ContOut<D> {
     let n = p.n();
     let st = p.settings;
-    let first = newton(p, a, z0, st.max_newton_iterations);
+    let first = newton::<D, N>(p, a, z0, st.max_newton_iterations);
     let mut iterations = first.iterations;
     let mut z = first.z;
     let mut r = first.r;
@@ -526,7 +526,7 @@ fn continuation<const D: usize>(
             Some((zp, dlp)) => z + (z - zp) * (dl / dlp),
             None => z,
         };
-        let out = newton_monitored(
+        let out = newton_monitored::<D, N>(
             p,
             &target,
             z_pred,
@@ -563,7 +563,7 @@ fn continuation<const D: usize>(
         // The branch ends near lam: a fold. Find the stable solution it jumps to just past it.
         let lam_land = (lam + 2.0 * st.min_continuation_step).min(1.0);
         let land_pt = Point::lerp(a, b, lam_land, n);
-        match land::<D>(p, &land_pt, &z, &jac, sign0) {
+        match land::<D, N>(p, &land_pt, &z, &jac, sign0) {
             Some(l) => {
                 iterations += l.iterations;
                 snaps += 1;
@@ -598,7 +598,7 @@ fn continuation<const D: usize>(
 
 /// Searches the stable solution nearest to `z` at `pt` (just past a fold of the branch through
 /// `z`), starting Newton along the null direction of the singular Jacobian.
-fn land<const D: usize>(
+fn land<const D: usize, const N: usize>(
     p: &Problem,
     pt: &Point,
     z: &SVector<f64, D>,
@@ -621,7 +621,7 @@ fn land<const D: usize>(
     for t in [0.05, 0.1, 0.2, 0.4, 0.8, 1.6, 3.2] {
         for sgn in [1.0, -1.0] {
             let z0 = z + v * (sgn * t * scale);
-            let out = newton(p, pt, z0, p.settings.max_newton_iterations);
+            let out = newton::<D, N>(p, pt, z0, p.settings.max_newton_iterations);
             if !out.converged || stability_det(&out.jac, n, p.loaded).signum() != sign0 {
                 continue;
             }
@@ -641,7 +641,7 @@ fn land<const D: usize>(
             cold_landing: false,
             ..*p
         };
-        let e = solve_dim::<D>(&inner, pt, Start::Cold);
+        let e = solve_dim::<D, N>(&inner, pt, Start::Cold);
         if e.status.is_solution() && e.stability.is_stable() {
             let mut z0 = SVector::<f64, D>::zeros();
             for i in 0..n {
@@ -651,7 +651,7 @@ fn land<const D: usize>(
                 z0[n] = e.moment0[0];
                 z0[n + 1] = e.moment0[1];
             }
-            let out = newton(p, pt, z0, p.settings.max_newton_iterations);
+            let out = newton::<D, N>(p, pt, z0, p.settings.max_newton_iterations);
             if out.converged {
                 best = Some(out);
             }
@@ -679,7 +679,7 @@ fn check_inputs(robot: &Robot, q: &[f64], wrench: Option<&Wrench>) -> Result<Poi
     Ok(Point { q: qq, wrench: w })
 }
 
-fn finish<const D: usize>(
+fn finish<const D: usize, const N: usize>(
     p: &Problem,
     pt: &Point,
     z: &SVector<f64, D>,
@@ -697,7 +697,7 @@ fn finish<const D: usize>(
     } else {
         Mode::Full
     };
-    let y = integrate(c, &controls(p.settings), mode, &x, None, |_, _| {});
+    let y = integrate_n::<_, _, N>(c, &controls(p.settings), mode, &x, None, |_, _| {});
     let mut tip = solution_of(n, &y);
     if p.loaded {
         // e_1 of the loaded problem: tube 1's torsion against the tip moment's twisting part
@@ -758,7 +758,7 @@ fn aligned_offsets(robot: &Robot, q: &[f64]) -> ([f64; MAX_TUBES], [f64; MAX_TUB
 
 /// Load-free cold solve by continuation from the aligned configuration; tries the other
 /// winding of each tube when the first way meets a fold.
-fn cold_free<const D: usize>(
+fn cold_free<const D: usize, const N: usize>(
     p: &Problem,
     target: &Point,
 ) -> (Point, SVector<f64, D>, ContOut<D>, ColdStart) {
@@ -771,7 +771,7 @@ fn cold_free<const D: usize>(
             a.q[n + i] = aligned[i];
             b.q[n + i] = aligned[i] + dd[i];
         }
-        let out = continuation::<D>(p, &a, &b, SVector::zeros());
+        let out = continuation::<D, N>(p, &a, &b, SVector::zeros());
         (b, out)
     };
     let (b0, first) = run(&d);
@@ -808,7 +808,11 @@ fn cold_free<const D: usize>(
     (b, out.z, out, how)
 }
 
-fn solve_dim<const D: usize>(p: &Problem, target: &Point, start: Start) -> Equilibrium {
+fn solve_dim<const D: usize, const N: usize>(
+    p: &Problem,
+    target: &Point,
+    start: Start,
+) -> Equilibrium {
     let n = p.n();
     let st = p.settings;
     match start {
@@ -817,9 +821,9 @@ fn solve_dim<const D: usize>(p: &Problem, target: &Point, start: Start) -> Equil
             for (i, v) in g.iter().enumerate().take(D) {
                 z0[i] = *v;
             }
-            let out = newton(p, target, z0, st.max_newton_iterations);
+            let out = newton::<D, N>(p, target, z0, st.max_newton_iterations);
             if out.converged {
-                return finish(
+                return finish::<D, N>(
                     p,
                     target,
                     &out.z,
@@ -829,21 +833,21 @@ fn solve_dim<const D: usize>(p: &Problem, target: &Point, start: Start) -> Equil
                 );
             }
             // fall back to a cold solve, and say so in `start`
-            let mut e = solve_dim::<D>(p, target, Start::Cold);
+            let mut e = solve_dim::<D, N>(p, target, Start::Cold);
             e.iterations += out.iterations;
             e
         }
         Start::Cold if !p.loaded => {
             // the continuation ends at `target` up to whole turns of the tubes, which change
             // nothing: report the solution at the caller's joints
-            let (_, z, out, how) = cold_free::<D>(p, target);
+            let (_, z, out, how) = cold_free::<D, N>(p, target);
             let status = match (out.reached, out.snaps) {
                 (false, _) => SolveStatus::NotConverged,
                 _ => SolveStatus::Converged,
             };
             // a cold solve jumps nowhere: snaps on the way from the aligned state are only how it
             // got here, the solution itself is a stable equilibrium at `target`
-            finish(
+            finish::<D, N>(
                 p,
                 target,
                 &z,
@@ -861,18 +865,18 @@ fn solve_dim<const D: usize>(p: &Problem, target: &Point, start: Start) -> Equil
             let mut unloaded = *target;
             unloaded.wrench = Wrench::default();
             let e0 = match n {
-                1 => solve_dim::<1>(&free, &unloaded, Start::Cold),
-                2 => solve_dim::<2>(&free, &unloaded, Start::Cold),
-                3 => solve_dim::<3>(&free, &unloaded, Start::Cold),
-                4 => solve_dim::<4>(&free, &unloaded, Start::Cold),
-                5 => solve_dim::<5>(&free, &unloaded, Start::Cold),
-                _ => solve_dim::<6>(&free, &unloaded, Start::Cold),
+                1 => solve_dim::<1, 1>(&free, &unloaded, Start::Cold),
+                2 => solve_dim::<2, 2>(&free, &unloaded, Start::Cold),
+                3 => solve_dim::<3, 3>(&free, &unloaded, Start::Cold),
+                4 => solve_dim::<4, 4>(&free, &unloaded, Start::Cold),
+                5 => solve_dim::<5, 5>(&free, &unloaded, Start::Cold),
+                _ => solve_dim::<6, 6>(&free, &unloaded, Start::Cold),
             };
             let mut z0 = SVector::<f64, D>::zeros();
             for i in 0..n {
                 z0[i] = e0.psi[i];
             }
-            let out = continuation::<D>(p, &unloaded, target, z0);
+            let out = continuation::<D, N>(p, &unloaded, target, z0);
             let status = if out.reached {
                 if out.snaps > 0 {
                     SolveStatus::Snapped
@@ -882,7 +886,7 @@ fn solve_dim<const D: usize>(p: &Problem, target: &Point, start: Start) -> Equil
             } else {
                 SolveStatus::NotConverged
             };
-            finish(
+            finish::<D, N>(
                 p,
                 target,
                 &out.z,
@@ -897,18 +901,18 @@ fn solve_dim<const D: usize>(p: &Problem, target: &Point, start: Start) -> Equil
 macro_rules! by_unknowns {
     ($n:expr, $loaded:expr, $f:ident, $($arg:expr),*) => {
         match ($n, $loaded) {
-            (1, false) => $f::<1>($($arg),*),
-            (2, false) => $f::<2>($($arg),*),
-            (3, false) => $f::<3>($($arg),*),
-            (4, false) => $f::<4>($($arg),*),
-            (5, false) => $f::<5>($($arg),*),
-            (_, false) => $f::<6>($($arg),*),
-            (1, true) => $f::<3>($($arg),*),
-            (2, true) => $f::<4>($($arg),*),
-            (3, true) => $f::<5>($($arg),*),
-            (4, true) => $f::<6>($($arg),*),
-            (5, true) => $f::<7>($($arg),*),
-            (_, true) => $f::<8>($($arg),*),
+            (1, false) => $f::<1, 1>($($arg),*),
+            (2, false) => $f::<2, 2>($($arg),*),
+            (3, false) => $f::<3, 3>($($arg),*),
+            (4, false) => $f::<4, 4>($($arg),*),
+            (5, false) => $f::<5, 5>($($arg),*),
+            (_, false) => $f::<6, 6>($($arg),*),
+            (1, true) => $f::<3, 1>($($arg),*),
+            (2, true) => $f::<4, 2>($($arg),*),
+            (3, true) => $f::<5, 3>($($arg),*),
+            (4, true) => $f::<6, 4>($($arg),*),
+            (5, true) => $f::<7, 5>($($arg),*),
+            (_, true) => $f::<8, 6>($($arg),*),
         }
     };
 }
@@ -997,7 +1001,11 @@ pub fn solve_from(
     ))
 }
 
-fn follow_dim<const D: usize>(p: &Problem, from: &Equilibrium, to: &Point) -> Equilibrium {
+fn follow_dim<const D: usize, const N: usize>(
+    p: &Problem,
+    from: &Equilibrium,
+    to: &Point,
+) -> Equilibrium {
     let n = p.n();
     let a = Point {
         q: from.q,
@@ -1011,13 +1019,13 @@ fn follow_dim<const D: usize>(p: &Problem, from: &Equilibrium, to: &Point) -> Eq
         z0[n] = from.moment0[0];
         z0[n + 1] = from.moment0[1];
     }
-    let out = continuation::<D>(p, &a, to, z0);
+    let out = continuation::<D, N>(p, &a, to, z0);
     let status = match (out.reached, out.snaps) {
         (false, _) => SolveStatus::NotConverged,
         (true, 0) => SolveStatus::Converged,
         _ => SolveStatus::Snapped,
     };
-    finish(
+    finish::<D, N>(
         p,
         to,
         &out.z,
@@ -1062,7 +1070,7 @@ pub fn follow(
     Ok(by_unknowns!(n, loaded, follow_dim, &p, from, &to))
 }
 
-fn multi_dim<const D: usize>(
+fn multi_dim<const D: usize, const N: usize>(
     p: &Problem,
     pt: &Point,
     starts: &[SVector<f64, MAX_UNKNOWNS>],
@@ -1074,7 +1082,7 @@ fn multi_dim<const D: usize>(
         for i in 0..D {
             z0[i] = s[i];
         }
-        let out = newton(p, pt, z0, p.settings.max_newton_iterations.max(50));
+        let out = newton::<D, N>(p, pt, z0, p.settings.max_newton_iterations.max(50));
         if !out.converged {
             continue;
         }
@@ -1082,7 +1090,7 @@ fn multi_dim<const D: usize>(
             .iter()
             .any(|e| (0..n).all(|i| (e.psi[i] - out.z[i]).abs() < 1e-6 * (1.0 + out.z[i].abs())));
         if !dup {
-            found.push(finish(
+            found.push(finish::<D, N>(
                 p,
                 pt,
                 &out.z,
@@ -1154,7 +1162,7 @@ pub fn equilibria(
 // ---------------------------------------------------------------------------------------------
 // Derivatives at a solution
 
-fn jac_free<const D: usize>(
+fn jac_free<const D: usize, const N: usize>(
     robot: &Robot,
     settings: &ModelSettings,
     eq: &Equilibrium,
@@ -1168,7 +1176,7 @@ fn jac_free<const D: usize>(
     .inputs(n);
     x.psi[..n].copy_from_slice(eq.psi());
     let xd = x.lift::<D>(n, [Some(0), Some(n), Some(2 * n), None, None, None]);
-    let y = integrate(
+    let y = integrate_n::<_, _, N>(
         &robot.consts,
         &controls(settings),
         Mode::Full,
@@ -1205,7 +1213,7 @@ fn jac_free<const D: usize>(
 }
 
 /// Directions for loaded derivatives: `[q (2N), z (N+2), force (3)]`, D = 3N + 5.
-fn jac_loaded<const D: usize>(
+fn jac_loaded<const D: usize, const N: usize>(
     robot: &Robot,
     settings: &ModelSettings,
     eq: &Equilibrium,
@@ -1230,7 +1238,7 @@ fn jac_loaded<const D: usize>(
             None,
         ],
     );
-    let y = integrate(
+    let y = integrate_n::<_, _, N>(
         &robot.consts,
         &controls(settings),
         Mode::Loaded,
@@ -1285,12 +1293,12 @@ fn jac_loaded<const D: usize>(
 macro_rules! by_3n_plus5 {
     ($n:expr, $f:ident, $($arg:expr),*) => {
         match $n {
-            1 => $f::<8>($($arg),*),
-            2 => $f::<11>($($arg),*),
-            3 => $f::<14>($($arg),*),
-            4 => $f::<17>($($arg),*),
-            5 => $f::<20>($($arg),*),
-            _ => $f::<23>($($arg),*),
+            1 => $f::<8, 1>($($arg),*),
+            2 => $f::<11, 2>($($arg),*),
+            3 => $f::<14, 3>($($arg),*),
+            4 => $f::<17, 4>($($arg),*),
+            5 => $f::<20, 5>($($arg),*),
+            _ => $f::<23, 6>($($arg),*),
         }
     };
 }
@@ -1326,12 +1334,12 @@ pub fn tip_jacobian(
         return Ok(by_3n_plus5!(robot.n_tubes(), jac_loaded, robot, settings, eq).0);
     }
     Ok(match robot.n_tubes() {
-        1 => jac_free::<3>(robot, settings, eq),
-        2 => jac_free::<6>(robot, settings, eq),
-        3 => jac_free::<9>(robot, settings, eq),
-        4 => jac_free::<12>(robot, settings, eq),
-        5 => jac_free::<15>(robot, settings, eq),
-        _ => jac_free::<18>(robot, settings, eq),
+        1 => jac_free::<3, 1>(robot, settings, eq),
+        2 => jac_free::<6, 2>(robot, settings, eq),
+        3 => jac_free::<9, 3>(robot, settings, eq),
+        4 => jac_free::<12, 4>(robot, settings, eq),
+        5 => jac_free::<15, 5>(robot, settings, eq),
+        _ => jac_free::<18, 6>(robot, settings, eq),
     })
 }
 

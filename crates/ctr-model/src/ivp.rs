@@ -8,7 +8,7 @@ use nalgebra::{Matrix3, SMatrix, Vector3};
 
 use crate::error::{ModelError, Result};
 use crate::kinematics::{
-    Controls, Inputs, Method, Mode, Num, State, integrate, integrate_torsion, re,
+    Controls, Inputs, Method, Mode, Num, State, integrate, integrate_n, integrate_torsion, re,
 };
 use crate::robot::{MAX_TUBES, Robot, check_finite};
 use crate::settings::ModelSettings;
@@ -17,6 +17,20 @@ use crate::settings::ModelSettings;
 pub const MAX_JOINTS: usize = 2 * MAX_TUBES;
 /// Largest number of IVP inputs with derivatives: `[q (2N), psi (N)]`.
 pub const MAX_IVP_INPUTS: usize = 3 * MAX_TUBES;
+
+/// Dispatches on the number of tubes to a state sized `N`.
+macro_rules! by_n {
+    ($n:expr, $f:ident, $($arg:expr),*) => {
+        match $n {
+            1 => $f::<1>($($arg),*),
+            2 => $f::<2>($($arg),*),
+            3 => $f::<3>($($arg),*),
+            4 => $f::<4>($($arg),*),
+            5 => $f::<5>($($arg),*),
+            _ => $f::<6>($($arg),*),
+        }
+    };
+}
 
 /// An external wrench at the tip of tube 1, world frame.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -154,11 +168,11 @@ pub(crate) fn inputs(n: usize, q: &[f64], psi: &[f64]) -> Inputs<f64> {
     x
 }
 
-pub(crate) fn rotation_of<T: Num>(s: &State<T>) -> Matrix3<f64> {
+pub(crate) fn rotation_of<T: Num, const N: usize>(s: &State<T, N>) -> Matrix3<f64> {
     Matrix3::from_fn(|i, j| re(s.r[j][i]))
 }
 
-pub(crate) fn position_of<T: Num>(s: &State<T>) -> Vector3<f64> {
+pub(crate) fn position_of<T: Num, const N: usize>(s: &State<T, N>) -> Vector3<f64> {
     Vector3::new(re(s.p[0]), re(s.p[1]), re(s.p[2]))
 }
 
@@ -191,15 +205,35 @@ pub(crate) fn ivp_unchecked(
     q: &[f64],
     psi: &[f64],
 ) -> IvpSolution {
+    by_n!(robot.n_tubes(), ivp_n, robot, settings, q, psi)
+}
+
+fn ivp_n<const N: usize>(
+    robot: &Robot,
+    settings: &ModelSettings,
+    q: &[f64],
+    psi: &[f64],
+) -> IvpSolution {
     let c = &robot.consts;
-    let n = c.n;
-    let x = inputs(n, q, psi);
-    let y = integrate(c, &controls(settings), Mode::Full, &x, None, |_, _| {});
-    solution_of(n, &y)
+    let x = inputs(N, q, psi);
+    let y = integrate_n::<_, _, N>(c, &controls(settings), Mode::Full, &x, None, |_, _| {});
+    solution_of(N, &y)
+}
+
+fn residual_n<const N: usize>(
+    robot: &Robot,
+    settings: &ModelSettings,
+    q: &[f64],
+    psi: &[f64],
+    out: &mut [f64],
+) {
+    let x = inputs(N, q, psi);
+    let y = integrate_torsion::<_, _, N>(&robot.consts, &controls(settings), &x);
+    out.copy_from_slice(&y.uz);
 }
 
 /// The IVP result read off a state at the tip (real parts): residuals are the frozen torsions.
-pub(crate) fn solution_of<T: Num>(n: usize, y: &State<T>) -> IvpSolution {
+pub(crate) fn solution_of<T: Num, const N: usize>(n: usize, y: &State<T, N>) -> IvpSolution {
     let mut residual = [0.0; MAX_TUBES];
     for i in 0..n {
         residual[i] = re(y.uz[i]);
@@ -209,7 +243,7 @@ pub(crate) fn solution_of<T: Num>(n: usize, y: &State<T>) -> IvpSolution {
         position: position_of(y),
         rotation: rotation_of(y),
         residual,
-        energy: re(y.energy),
+        energy: y.energy,
     }
 }
 
@@ -234,13 +268,11 @@ pub fn residual(
             actual: out.len(),
         });
     }
-    let x = inputs(n, q, psi);
-    let y = integrate_torsion(&robot.consts, &controls(settings), &x);
-    out.copy_from_slice(&y.uz[..n]);
+    by_n!(n, residual_n, robot, settings, q, psi, out);
     Ok(())
 }
 
-fn derivs_dim<const D: usize>(
+fn derivs_dim<const D: usize, const N: usize>(
     robot: &Robot,
     settings: &ModelSettings,
     q: &[f64],
@@ -248,9 +280,9 @@ fn derivs_dim<const D: usize>(
     out: &mut IvpDerivatives,
 ) {
     let c = &robot.consts;
-    let n = c.n;
+    let n = N;
     let x = inputs(n, q, psi).lift::<D>(n, [Some(0), Some(n), Some(2 * n), None, None, None]);
-    let y = integrate(c, &controls(settings), Mode::Full, &x, None, |_, _| {});
+    let y = integrate_n::<_, _, N>(c, &controls(settings), Mode::Full, &x, None, |_, _| {});
     out.value = solution_of(n, &y);
     out.dtip.fill(0.0);
     out.dresidual.fill(0.0);
@@ -268,16 +300,17 @@ fn derivs_dim<const D: usize>(
     }
 }
 
-/// Dispatches on the number of tubes to a monomorphised derivative width `D = 3N`.
+/// Dispatches on the number of tubes to a monomorphised derivative width `D = 3N` and state
+/// size `N`.
 macro_rules! by_3n {
     ($n:expr, $f:ident, $($arg:expr),*) => {
         match $n {
-            1 => $f::<3>($($arg),*),
-            2 => $f::<6>($($arg),*),
-            3 => $f::<9>($($arg),*),
-            4 => $f::<12>($($arg),*),
-            5 => $f::<15>($($arg),*),
-            _ => $f::<18>($($arg),*),
+            1 => $f::<3, 1>($($arg),*),
+            2 => $f::<6, 2>($($arg),*),
+            3 => $f::<9, 3>($($arg),*),
+            4 => $f::<12, 4>($($arg),*),
+            5 => $f::<15, 5>($($arg),*),
+            _ => $f::<18, 6>($($arg),*),
         }
     };
 }
@@ -344,12 +377,12 @@ pub(crate) fn check_step(step: f64) -> Result<()> {
     }
 }
 
-pub(crate) fn point<T: Num>(s: f64, y: &State<T>) -> BackbonePoint {
+pub(crate) fn point<T: Num, const N: usize>(s: f64, y: &State<T, N>) -> BackbonePoint {
     let mut torsion = [0.0; MAX_TUBES];
     let mut twist = [0.0; MAX_TUBES];
-    for i in 0..MAX_TUBES {
+    for i in 0..N.min(MAX_TUBES) {
         torsion[i] = re(y.uz[i]);
-        twist[i] = re(y.theta[i]);
+        twist[i] = y.theta[i];
     }
     BackbonePoint {
         s,

@@ -132,65 +132,79 @@ impl Inputs<f64> {
     }
 }
 
-/// The integrated state at some arc length.
+/// The number of tubes the loops of a state sized `N` run over: `N` itself when the state is
+/// sized for the robot (the fast paths, where the count is a compile-time constant), else the
+/// robot's count (`N = MAX_TUBES`: the general paths, for any robot).
+#[inline(always)]
+pub(crate) fn tubes<C, const N: usize>(c: &Consts<C>) -> usize {
+    if N == MAX_TUBES {
+        c.n
+    } else {
+        debug_assert_eq!(N, c.n);
+        N
+    }
+}
+
+/// The integrated state at some arc length, sized for `N` tubes (entries past the robot's
+/// count unused when `N = MAX_TUBES`).
+///
+/// Twist angles and energy feed no other equation: they are plain values (the real parts of
+/// what a dual computation would give, bit for bit), so derivative passes do not carry them.
 #[derive(Debug, Clone, Copy)]
-pub(crate) struct State<T> {
-    /// Absolute twist angle of each tube.
-    pub theta: [T; MAX_TUBES],
+pub(crate) struct State<T, const N: usize = MAX_TUBES> {
+    /// Absolute twist angle of each tube (value only).
+    pub theta: [f64; N],
     /// Torsion `u_iz` of each tube (frozen after the tube's end: then it is `e_i`).
-    pub uz: [T; MAX_TUBES],
+    pub uz: [T; N],
     /// `cos(theta_i - theta_1)`, integrated with the rest so that the right-hand side needs no
-    /// trigonometry (entry 0 is 1).
-    pub rc: [T; MAX_TUBES],
-    /// `sin(theta_i - theta_1)` (entry 0 is 0).
-    pub rs: [T; MAX_TUBES],
+    /// trigonometry (entry 0 is 1 and never changes).
+    pub rc: [T; N],
+    /// `sin(theta_i - theta_1)` (entry 0 is 0 and never changes).
+    pub rs: [T; N],
     /// Backbone frame, column-major: `r[j]` is column j.
     pub r: [[T; 3]; 3],
     /// Backbone position.
     pub p: [T; 3],
     /// Internal moment (world frame), loaded mode.
     pub m: [T; 3],
-    /// Elastic energy accumulated from s = 0.
-    pub energy: T,
+    /// Elastic energy accumulated from s = 0 (value only).
+    pub energy: f64,
 }
 
-impl<T: Num> State<T> {
+impl<T: Num, const N: usize> State<T, N> {
     fn zero() -> Self {
         let z = T::from(0.0);
         State {
-            theta: [z; MAX_TUBES],
-            uz: [z; MAX_TUBES],
-            rc: [z; MAX_TUBES],
-            rs: [z; MAX_TUBES],
+            theta: [0.0; N],
+            uz: [z; N],
+            rc: [z; N],
+            rs: [z; N],
             r: [[z; 3]; 3],
             p: [z; 3],
             m: [z; 3],
-            energy: z,
+            energy: 0.0,
         }
     }
 }
 
-/// The twist/torsion part of the state alone (the load-free boundary conditions need only it).
+/// The torsion part of the state alone (the load-free boundary conditions need only it).
 #[derive(Debug, Clone, Copy)]
-pub(crate) struct Tors<T> {
-    /// Absolute twist angle of each tube.
-    pub theta: [T; MAX_TUBES],
+pub(crate) struct Tors<T, const N: usize = MAX_TUBES> {
     /// Torsion of each tube (frozen after the tube's end).
-    pub uz: [T; MAX_TUBES],
+    pub uz: [T; N],
     /// `cos(theta_i - theta_1)`.
-    pub rc: [T; MAX_TUBES],
+    pub rc: [T; N],
     /// `sin(theta_i - theta_1)`.
-    pub rs: [T; MAX_TUBES],
+    pub rs: [T; N],
 }
 
-impl<T: Num> Tors<T> {
+impl<T: Num, const N: usize> Tors<T, N> {
     fn zero() -> Self {
         let z = T::from(0.0);
         Tors {
-            theta: [z; MAX_TUBES],
-            uz: [z; MAX_TUBES],
-            rc: [z; MAX_TUBES],
-            rs: [z; MAX_TUBES],
+            uz: [z; N],
+            rc: [z; N],
+            rs: [z; N],
         }
     }
 }
@@ -211,16 +225,17 @@ pub(crate) trait Ode<T: Num, C> {
     fn exact(&self, seg: &Segment<T, C>, y: &mut Self::S, h: T);
 }
 
-struct TorsionOde<'a, C> {
+struct TorsionOde<'a, C, const N: usize> {
     c: &'a Consts<C>,
     closed_form: bool,
 }
 
-impl<C: Num, T: Scalar<C>> Ode<T, C> for TorsionOde<'_, C> {
-    type S = Tors<T>;
+impl<C: Num, T: Scalar<C>, const N: usize> Ode<T, C> for TorsionOde<'_, C, N> {
+    type S = Tors<T, N>;
     #[inline(always)]
-    fn rhs(&self, seg: &Segment<T, C>, y: &Tors<T>) -> Tors<T> {
+    fn rhs(&self, seg: &Segment<T, C>, y: &Tors<T, N>) -> Tors<T, N> {
         let mut d = Tors::zero();
+        let mut dtheta = [0.0; N];
         bending(
             self.c,
             seg,
@@ -228,33 +243,39 @@ impl<C: Num, T: Scalar<C>> Ode<T, C> for TorsionOde<'_, C> {
             &y.rc,
             &y.rs,
             None,
-            (&mut d.theta, &mut d.uz, &mut d.rc, &mut d.rs),
+            (&mut dtheta, &mut d.uz, &mut d.rc, &mut d.rs),
         );
         d
     }
     #[inline(always)]
-    fn axpy(&self, y: &mut Tors<T>, a: T, k: &Tors<T>) {
-        for i in 0..self.c.n {
-            y.theta[i] += a * k.theta[i];
+    fn axpy(&self, y: &mut Tors<T, N>, a: T, k: &Tors<T, N>) {
+        let n = tubes::<C, N>(self.c);
+        for i in 0..n {
             y.uz[i] += a * k.uz[i];
+        }
+        for i in 1..n {
             y.rc[i] += a * k.rc[i];
             y.rs[i] += a * k.rs[i];
         }
     }
     #[inline(always)]
-    fn axpy_f(&self, y: &mut Tors<T>, a: f64, k: &Tors<T>) {
-        for i in 0..self.c.n {
-            y.theta[i] += k.theta[i] * a;
+    fn axpy_f(&self, y: &mut Tors<T, N>, a: f64, k: &Tors<T, N>) {
+        let n = tubes::<C, N>(self.c);
+        for i in 0..n {
             y.uz[i] += k.uz[i] * a;
+        }
+        for i in 1..n {
             y.rc[i] += k.rc[i] * a;
             y.rs[i] += k.rs[i] * a;
         }
     }
     #[inline(always)]
-    fn scale_f(&self, y: &mut Tors<T>, a: f64) {
-        for i in 0..self.c.n {
-            y.theta[i] *= a;
+    fn scale_f(&self, y: &mut Tors<T, N>, a: f64) {
+        let n = tubes::<C, N>(self.c);
+        for i in 0..n {
             y.uz[i] *= a;
+        }
+        for i in 1..n {
             y.rc[i] *= a;
             y.rs[i] *= a;
         }
@@ -262,30 +283,34 @@ impl<C: Num, T: Scalar<C>> Ode<T, C> for TorsionOde<'_, C> {
     fn closed(&self, seg: &Segment<T, C>) -> bool {
         self.closed_form && (seg.curved == 0 || seg.n_present == 1)
     }
-    fn exact(&self, seg: &Segment<T, C>, y: &mut Tors<T>, h: T) {
+    fn exact(&self, seg: &Segment<T, C>, y: &mut Tors<T, N>, h: T) {
         // straight or single tube: torsions are constant
-        advance_twist(seg, &mut y.theta, &y.uz, &mut y.rc, &mut y.rs, h);
+        advance_twist(seg, None, &y.uz, &mut y.rc, &mut y.rs, h);
     }
 }
 
-struct FullOde<'a, T, C> {
+struct FullOde<'a, T, C, const N: usize> {
     c: &'a Consts<C>,
     x: &'a Inputs<T>,
     loaded: bool,
     closed_form: bool,
 }
 
-impl<C: Num, T: Scalar<C>> Ode<T, C> for FullOde<'_, T, C> {
-    type S = State<T>;
+impl<C: Num, T: Scalar<C>, const N: usize> Ode<T, C> for FullOde<'_, T, C, N> {
+    type S = State<T, N>;
     #[inline(always)]
-    fn rhs(&self, seg: &Segment<T, C>, y: &State<T>) -> State<T> {
+    fn rhs(&self, seg: &Segment<T, C>, y: &State<T, N>) -> State<T, N> {
         rhs_full(self.c, seg, self.loaded, self.x, y)
     }
     #[inline(always)]
-    fn axpy(&self, y: &mut State<T>, a: T, k: &State<T>) {
-        for i in 0..self.c.n {
-            y.theta[i] += a * k.theta[i];
+    fn axpy(&self, y: &mut State<T, N>, a: T, k: &State<T, N>) {
+        let n = tubes::<C, N>(self.c);
+        let ar = re(a);
+        for i in 0..n {
+            y.theta[i] += ar * k.theta[i];
             y.uz[i] += a * k.uz[i];
+        }
+        for i in 1..n {
             y.rc[i] += a * k.rc[i];
             y.rs[i] += a * k.rs[i];
         }
@@ -295,7 +320,7 @@ impl<C: Num, T: Scalar<C>> Ode<T, C> for FullOde<'_, T, C> {
             }
             y.p[j] += a * k.p[j];
         }
-        y.energy += a * k.energy;
+        y.energy += ar * k.energy;
         if self.loaded {
             for j in 0..3 {
                 y.m[j] += a * k.m[j];
@@ -303,10 +328,13 @@ impl<C: Num, T: Scalar<C>> Ode<T, C> for FullOde<'_, T, C> {
         }
     }
     #[inline(always)]
-    fn axpy_f(&self, y: &mut State<T>, a: f64, k: &State<T>) {
-        for i in 0..self.c.n {
+    fn axpy_f(&self, y: &mut State<T, N>, a: f64, k: &State<T, N>) {
+        let n = tubes::<C, N>(self.c);
+        for i in 0..n {
             y.theta[i] += k.theta[i] * a;
             y.uz[i] += k.uz[i] * a;
+        }
+        for i in 1..n {
             y.rc[i] += k.rc[i] * a;
             y.rs[i] += k.rs[i] * a;
         }
@@ -324,10 +352,13 @@ impl<C: Num, T: Scalar<C>> Ode<T, C> for FullOde<'_, T, C> {
         }
     }
     #[inline(always)]
-    fn scale_f(&self, y: &mut State<T>, a: f64) {
-        for i in 0..self.c.n {
+    fn scale_f(&self, y: &mut State<T, N>, a: f64) {
+        let n = tubes::<C, N>(self.c);
+        for i in 0..n {
             y.theta[i] *= a;
             y.uz[i] *= a;
+        }
+        for i in 1..n {
             y.rc[i] *= a;
             y.rs[i] *= a;
         }
@@ -343,7 +374,7 @@ impl<C: Num, T: Scalar<C>> Ode<T, C> for FullOde<'_, T, C> {
     fn closed(&self, seg: &Segment<T, C>) -> bool {
         self.closed_form && !self.loaded && (seg.curved == 0 || seg.n_present == 1)
     }
-    fn exact(&self, seg: &Segment<T, C>, y: &mut State<T>, h: T) {
+    fn exact(&self, seg: &Segment<T, C>, y: &mut State<T, N>, h: T) {
         if seg.curved == 0 {
             straight_step(self.c, seg, y, h);
         } else {
@@ -438,52 +469,58 @@ pub(crate) fn segments<C: Num, T: Scalar<C>>(
 /// The twist part of an exact step of length `h` with constant torsions: `theta_i += u_iz h`,
 /// and the relative rotations turn by `(u_iz - u_1z) h`.
 #[inline(always)]
-fn advance_twist<C, T: Num>(
+fn advance_twist<C, T: Num, const N: usize>(
     seg: &Segment<T, C>,
-    theta: &mut [T; MAX_TUBES],
-    uz: &[T; MAX_TUBES],
-    rc: &mut [T; MAX_TUBES],
-    rs: &mut [T; MAX_TUBES],
+    theta: Option<&mut [f64; N]>,
+    uz: &[T; N],
+    rc: &mut [T; N],
+    rs: &mut [T; N],
     h: T,
 ) {
-    for i in 0..seg.n_present {
-        theta[i] += uz[i] * h;
-        if i > 0 {
-            let (s, co) = ((uz[i] - uz[0]) * h).sin_cos();
-            let (c0, s0) = (rc[i], rs[i]);
-            rc[i] = c0 * co - s0 * s;
-            rs[i] = s0 * co + c0 * s;
+    if let Some(theta) = theta {
+        for i in 0..seg.n_present {
+            theta[i] += re(uz[i]) * re(h);
         }
+    }
+    for i in 1..seg.n_present {
+        let (s, co) = ((uz[i] - uz[0]) * h).sin_cos();
+        let (c0, s0) = (rc[i], rs[i]);
+        rc[i] = c0 * co - s0 * s;
+        rs[i] = s0 * co + c0 * s;
     }
 }
 
-/// Rates of the twist part: `(theta', u_z', cos', sin')`.
-type TwistRates<'a, T> = (
-    &'a mut [T; MAX_TUBES],
-    &'a mut [T; MAX_TUBES],
-    &'a mut [T; MAX_TUBES],
-    &'a mut [T; MAX_TUBES],
+/// Rates of the twist part: `(theta', u_z', cos', sin')` (twist rates are values only).
+type TwistRates<'a, T, const N: usize> = (
+    &'a mut [f64; N],
+    &'a mut [T; N],
+    &'a mut [T; N],
+    &'a mut [T; N],
 );
 
 /// Bending of tube 1 and the torsion equations: writes `theta_i' = u_iz`, `u_iz'` and the rates
 /// of the relative rotations for the present tubes, returns `(u_1x, u_1y)`. `frame_moment` is
-/// `(R^T m)_xy` in the loaded model.
+/// `(R^T m)_xy` in the loaded model. Tube 1's relative rotation is the identity: its terms are
+/// written without it (the same numbers, fewer operations).
 #[inline(always)]
-fn bending<C: Num, T: Scalar<C>>(
+fn bending<C: Num, T: Scalar<C>, const N: usize>(
     c: &Consts<C>,
     seg: &Segment<T, C>,
-    uz: &[T; MAX_TUBES],
-    rc: &[T; MAX_TUBES],
-    rs: &[T; MAX_TUBES],
+    uz: &[T; N],
+    rc: &[T; N],
+    rs: &[T; N],
     frame_moment: Option<(T, T)>,
-    d: TwistRates<'_, T>,
+    d: TwistRates<'_, T, N>,
 ) -> (T, T) {
     let (dtheta, duz, drc, drs) = d;
     let k = seg.n_present;
     let zero = T::from(0.0);
-    let mut sx = zero;
-    let mut sy = zero;
-    for i in 0..k {
+    let (mut sx, mut sy) = if seg.curved & 1 != 0 {
+        (T::from(c.ux[0] * c.kb[0]), T::from(c.uy[0] * c.kb[0]))
+    } else {
+        (zero, zero)
+    };
+    for i in 1..k {
         if seg.curved & (1 << i) != 0 {
             let (s, co) = (rs[i], rc[i]);
             sx += (co * c.ux[i] - s * c.uy[i]) * c.kb[i];
@@ -498,12 +535,15 @@ fn bending<C: Num, T: Scalar<C>>(
     let ux = sx * inv;
     let uy = sy * inv;
     for i in 0..k {
-        dtheta[i] = uz[i];
-        if i > 0 {
-            let da = uz[i] - uz[0];
-            drc[i] = -rs[i] * da;
-            drs[i] = rc[i] * da;
-        }
+        dtheta[i] = re(uz[i]);
+    }
+    if seg.curved & 1 != 0 {
+        duz[0] = (ux * c.uy[0] - uy * c.ux[0]) * c.ratio[0];
+    }
+    for i in 1..k {
+        let da = uz[i] - uz[0];
+        drc[i] = -rs[i] * da;
+        drs[i] = rc[i] * da;
         if seg.curved & (1 << i) != 0 {
             let (s, co) = (rs[i], rc[i]);
             let uix = co * ux + s * uy;
@@ -516,16 +556,15 @@ fn bending<C: Num, T: Scalar<C>>(
 
 /// The full right-hand side: torsions, frame, position, energy (and moment when loaded).
 #[inline(always)]
-fn rhs_full<C: Num, T: Scalar<C>>(
+fn rhs_full<C: Num, T: Scalar<C>, const N: usize>(
     c: &Consts<C>,
     seg: &Segment<T, C>,
     loaded: bool,
     x: &Inputs<T>,
-    y: &State<T>,
-) -> State<T> {
+    y: &State<T, N>,
+) -> State<T, N> {
     let k = seg.n_present;
-    let zero = T::from(0.0);
-    let mut d = State::<T>::zero();
+    let mut d = State::<T, N>::zero();
     let r = &y.r;
     let fm = if loaded {
         // bending moment in the frame of tube 1: (R^T m)_xy
@@ -552,18 +591,24 @@ fn rhs_full<C: Num, T: Scalar<C>>(
         d.r[2][i] = r[0][i] * uy - r[1][i] * ux;
         d.p[i] = r[2][i];
     }
-    // energy density: sum over present tubes of 1/2 kb |u_i,xy - U_i|^2 + 1/2 kt u_iz^2
+    // energy density (values): sum over present tubes of 1/2 kb |u_i,xy - U_i|^2 + 1/2 kt u_iz^2
+    let (ux, uy) = (re(ux), re(uy));
     let u2 = ux * ux + uy * uy;
-    let mut e = zero;
+    let mut e = 0.0;
     for i in 0..k {
         let mut b = u2;
         if seg.curved & (1 << i) != 0 {
-            let (s, co) = (y.rs[i], y.rc[i]);
-            let uix = co * ux + s * uy;
-            let uiy = co * uy - s * ux;
-            b += (uix * c.ux[i] + uiy * c.uy[i]) * (-2.0) + (c.ux[i] * c.ux[i] + c.uy[i] * c.uy[i]);
+            let (cx, cy) = (re(c.ux[i]), re(c.uy[i]));
+            let (uix, uiy) = if i == 0 {
+                (ux, uy)
+            } else {
+                let (s, co) = (re(y.rs[i]), re(y.rc[i]));
+                (co * ux + s * uy, co * uy - s * ux)
+            };
+            b += (uix * cx + uiy * cy) * (-2.0) + (cx * cx + cy * cy);
         }
-        e += b * (c.kb[i] * 0.5) + y.uz[i] * y.uz[i] * (c.kt[i] * 0.5);
+        let uzi = re(y.uz[i]);
+        e += b * (re(c.kb[i]) * 0.5) + uzi * uzi * (re(c.kt[i]) * 0.5);
     }
     d.energy = e;
     if loaded {
@@ -578,31 +623,35 @@ fn rhs_full<C: Num, T: Scalar<C>>(
 }
 
 /// Initial state at s = 0.
-pub(crate) fn initial_state<C: Num, T: Scalar<C>>(
+pub(crate) fn initial_state<C: Num, T: Scalar<C>, const N: usize>(
     c: &Consts<C>,
     mode: Mode,
     x: &Inputs<T>,
-) -> State<T> {
-    let mut y = State::<T>::zero();
+) -> State<T, N> {
+    let n = tubes::<C, N>(c);
+    let mut y = State::<T, N>::zero();
     let one = T::from(1.0);
-    let t = initial_torsion(c, x);
-    y.theta = t.theta;
+    let t = initial_torsion::<C, T, N>(c, x);
+    for i in 0..n {
+        y.theta[i] = re(x.theta[i]) - re(x.beta[i]) * re(x.psi[i]);
+    }
     y.uz = t.uz;
     y.rc = t.rc;
     y.rs = t.rs;
-    let (s, co) = y.theta[0].sin_cos();
+    let (s, co) = (x.theta[0] - x.beta[0] * x.psi[0]).sin_cos();
     y.r[0] = [co, s, T::from(0.0)];
     y.r[1] = [-s, co, T::from(0.0)];
     y.r[2] = [T::from(0.0), T::from(0.0), one];
     // energy of the straight transmissions behind the entry: 1/2 kt psi^2 (-beta)
-    let mut e = T::from(0.0);
-    for i in 0..c.n {
-        e -= x.psi[i] * x.psi[i] * x.beta[i] * (c.kt[i] * 0.5);
+    let mut e = 0.0;
+    for i in 0..n {
+        let psi = re(x.psi[i]);
+        e -= psi * psi * re(x.beta[i]) * (re(c.kt[i]) * 0.5);
     }
     y.energy = e;
     if mode == Mode::Loaded {
         let mut mz = T::from(0.0);
-        for i in 0..c.n {
+        for i in 0..n {
             mz += x.psi[i] * c.kt[i];
         }
         y.m = [x.m0[0] * c.kb_total, x.m0[1] * c.kb_total, mz];
@@ -610,16 +659,22 @@ pub(crate) fn initial_state<C: Num, T: Scalar<C>>(
     y
 }
 
-/// Twist and torsion at s = 0: `theta_i(0) = theta_i - beta_i psi_i`, `u_iz(0) = psi_i`.
-pub(crate) fn initial_torsion<C: Num, T: Scalar<C>>(c: &Consts<C>, x: &Inputs<T>) -> Tors<T> {
+/// Torsion and relative rotations at s = 0: `theta_i(0) = theta_i - beta_i psi_i`,
+/// `u_iz(0) = psi_i`.
+pub(crate) fn initial_torsion<C: Num, T: Scalar<C>, const N: usize>(
+    c: &Consts<C>,
+    x: &Inputs<T>,
+) -> Tors<T, N> {
+    let n = tubes::<C, N>(c);
     let mut y = Tors::zero();
-    for i in 0..c.n {
+    let mut theta = [T::from(0.0); N];
+    for i in 0..n {
         y.uz[i] = x.psi[i];
-        y.theta[i] = x.theta[i] - x.beta[i] * x.psi[i];
+        theta[i] = x.theta[i] - x.beta[i] * x.psi[i];
     }
     y.rc[0] = T::from(1.0);
-    for i in 1..c.n {
-        let (s, co) = (y.theta[i] - y.theta[0]).sin_cos();
+    for i in 1..n {
+        let (s, co) = (theta[i] - theta[0]).sin_cos();
         y.rc[i] = co;
         y.rs[i] = s;
     }
@@ -637,9 +692,14 @@ pub(crate) struct Controls {
 }
 
 /// Exact step over length `h` of a segment where no present tube is curved (load-free).
-fn straight_step<C: Num, T: Scalar<C>>(c: &Consts<C>, seg: &Segment<T, C>, y: &mut State<T>, h: T) {
+fn straight_step<C: Num, T: Scalar<C>, const N: usize>(
+    c: &Consts<C>,
+    seg: &Segment<T, C>,
+    y: &mut State<T, N>,
+    h: T,
+) {
     let k = seg.n_present;
-    advance_twist(seg, &mut y.theta, &y.uz, &mut y.rc, &mut y.rs, h);
+    advance_twist(seg, Some(&mut y.theta), &y.uz, &mut y.rc, &mut y.rs, h);
     let (s, co) = (y.uz[0] * h).sin_cos();
     let r = y.r;
     for i in 0..3 {
@@ -647,17 +707,18 @@ fn straight_step<C: Num, T: Scalar<C>>(c: &Consts<C>, seg: &Segment<T, C>, y: &m
         y.r[1][i] = r[1][i] * co - r[0][i] * s;
         y.p[i] += r[2][i] * h;
     }
-    let mut e = T::from(0.0);
+    let mut e = 0.0;
     for i in 0..k {
-        e += y.uz[i] * y.uz[i] * (c.kt[i] * 0.5);
+        let uzi = re(y.uz[i]);
+        e += uzi * uzi * (re(c.kt[i]) * 0.5);
     }
-    y.energy += e * h;
+    y.energy += e * re(h);
 }
 
 /// Exact step over length `h` where only tube 1 is present and curved (load-free): constant
 /// curvature `(U_x, U_y, u_1z)`, a helix.
-fn helix_step<C: Num, T: Scalar<C>>(c: &Consts<C>, y: &mut State<T>, h: T) {
-    y.theta[0] += y.uz[0] * h;
+fn helix_step<C: Num, T: Scalar<C>, const N: usize>(c: &Consts<C>, y: &mut State<T, N>, h: T) {
+    y.theta[0] += re(y.uz[0]) * re(h);
     let (ux, uy, uz) = (T::from(c.ux[0]), T::from(c.uy[0]), y.uz[0]);
     let w2 = ux * ux + uy * uy + uz * uz;
     let t2 = w2 * h * h;
@@ -711,7 +772,8 @@ fn helix_step<C: Num, T: Scalar<C>>(c: &Consts<C>, y: &mut State<T>, h: T) {
     for row in 0..3 {
         y.p[row] += r[0][row] * v[0] + r[1][row] * v[1] + r[2][row] * v[2];
     }
-    y.energy += uz * uz * (c.kt[0] * 0.5) * h;
+    let uzr = re(uz);
+    y.energy += uzr * uzr * (re(c.kt[0]) * 0.5) * re(h);
 }
 
 /// Extrapolation weights for the midpoint sequence 2, 4, 6, 8 (Lagrange at h^2 = 0).
@@ -745,19 +807,23 @@ fn gbs_step<C, T: Num, O: Ode<T, C>>(
     for (j, &nj) in GBS_SEQ.iter().enumerate().take(cols) {
         let hs = h * (1.0 / nj as f64);
         let h2 = hs * 2.0;
-        let mut z = [*y, *y];
-        o.axpy(&mut z[1], hs, &f0);
-        let mut cur = 1;
-        for _ in 1..nj {
-            let f = o.rhs(seg, &z[cur]);
-            o.axpy(&mut z[1 - cur], h2, &f);
-            cur = 1 - cur;
+        // modified midpoint with nj substeps: `a` holds the even, `b` the odd points
+        let mut a = *y;
+        let mut b = *y;
+        o.axpy(&mut b, hs, &f0);
+        for _ in 1..nj / 2 {
+            let f = o.rhs(seg, &b);
+            o.axpy(&mut a, h2, &f);
+            let f = o.rhs(seg, &a);
+            o.axpy(&mut b, h2, &f);
         }
+        let f = o.rhs(seg, &b);
+        o.axpy(&mut a, h2, &f);
         if j == 0 {
-            out = z[cur];
+            out = a;
             o.scale_f(&mut out, w[0]);
         } else {
-            o.axpy_f(&mut out, w[j], &z[cur]);
+            o.axpy_f(&mut out, w[j], &a);
         }
     }
     out
@@ -842,10 +908,10 @@ fn empty_segments<C: Num, T: Num>() -> [Segment<T, C>; MAX_SEGMENTS] {
     }; MAX_SEGMENTS]
 }
 
-/// Integrates the full state (load-free or loaded) from s = 0 to the tip. `sample(s, state)` (`s`
-/// with its derivatives when `T` is dual) is
-/// called at s = 0, after every step and at the tip when `sample_step` is `Some(step)` (steps
-/// are then at most `step` long, also on closed-form segments). Does not allocate.
+/// Integrates the full state (load-free or loaded) from s = 0 to the tip, for any robot.
+/// `sample(s, state)` (`s` with its derivatives when `T` is dual) is called at s = 0, after
+/// every step and at the tip when `sample_step` is `Some(step)` (steps are then at most `step`
+/// long, also on closed-form segments). Does not allocate.
 pub(crate) fn integrate<C: Num, T: Scalar<C>>(
     c: &Consts<C>,
     ctl: &Controls,
@@ -854,9 +920,22 @@ pub(crate) fn integrate<C: Num, T: Scalar<C>>(
     sample_step: Option<f64>,
     sample: impl FnMut(T, &State<T>),
 ) -> State<T> {
+    integrate_n::<C, T, MAX_TUBES>(c, ctl, mode, x, sample_step, sample)
+}
+
+/// As [`integrate`], with the state sized for `N` tubes: `N` must be the robot's tube count
+/// (or `MAX_TUBES`, which serves any robot).
+pub(crate) fn integrate_n<C: Num, T: Scalar<C>, const N: usize>(
+    c: &Consts<C>,
+    ctl: &Controls,
+    mode: Mode,
+    x: &Inputs<T>,
+    sample_step: Option<f64>,
+    sample: impl FnMut(T, &State<T, N>),
+) -> State<T, N> {
     let mut segs = empty_segments();
     let ns = segments(c, &x.beta, &mut segs);
-    let o = FullOde {
+    let o = FullOde::<T, C, N> {
         c,
         x,
         loaded: mode == Mode::Loaded,
@@ -866,23 +945,31 @@ pub(crate) fn integrate<C: Num, T: Scalar<C>>(
         &o,
         ctl,
         &segs[..ns],
-        initial_state(c, mode, x),
+        initial_state::<C, T, N>(c, mode, x),
         sample_step,
         sample,
     )
 }
 
-/// Integrates only twist and torsion (load-free) to the tip. Does not allocate.
-pub(crate) fn integrate_torsion<C: Num, T: Scalar<C>>(
+/// Integrates only torsion and relative rotations (load-free) to the tip, with the state sized
+/// for `N` tubes (the robot's count, or `MAX_TUBES`). Does not allocate.
+pub(crate) fn integrate_torsion<C: Num, T: Scalar<C>, const N: usize>(
     c: &Consts<C>,
     ctl: &Controls,
     x: &Inputs<T>,
-) -> Tors<T> {
+) -> Tors<T, N> {
     let mut segs = empty_segments();
     let ns = segments(c, &x.beta, &mut segs);
-    let o = TorsionOde {
+    let o = TorsionOde::<C, N> {
         c,
         closed_form: ctl.closed_form,
     };
-    drive(&o, ctl, &segs[..ns], initial_torsion(c, x), None, |_, _| {})
+    drive(
+        &o,
+        ctl,
+        &segs[..ns],
+        initial_torsion::<C, T, N>(c, x),
+        None,
+        |_, _| {},
+    )
 }
