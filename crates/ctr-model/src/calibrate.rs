@@ -1517,8 +1517,9 @@ mod tests {
         assert!(eq.status.is_solution() && eq.loaded());
         equilibrium_backbone(&robot, &ms, &eq, 2e-3, &mut a).unwrap();
         let last = a.last().unwrap();
-        assert!((last.position - eq.tip.position).norm() < 1e-7, "{last:?}");
-        assert!((last.rotation - eq.tip.rotation).norm() < 1e-6);
+        // (to the integrator's accuracy: the samples are extra step boundaries)
+        assert!((last.position - eq.tip.position).norm() < 1e-6, "{last:?}");
+        assert!((last.rotation - eq.tip.rotation).norm() < 1e-5);
         assert_eq!(a[0].s, 0.0);
         assert!(
             a.windows(2)
@@ -1534,7 +1535,7 @@ mod tests {
         equilibrium_backbone(&robot, &ms, &eq, 2e-3, &mut a).unwrap();
         assert_eq!(a.len(), b.len());
         for (p, r) in a.iter().zip(&b) {
-            assert!((p.position - r.position).norm() < 1e-7);
+            assert!((p.position - r.position).norm() < 1e-6);
         }
         // errors: another robot's solution, a bad step
         let e = equilibrium_backbone(&robot, &ms, &eq, 0.0, &mut a).unwrap_err();

@@ -279,12 +279,13 @@ def test_backbone_of_a_loaded_solution(robot: ctr.Robot, q0: np.ndarray) -> None
     b = loaded.frames(2e-3)
     p = b.position
     np.testing.assert_allclose(p[0], np.zeros(3), atol=1e-15)
-    np.testing.assert_allclose(p[-1], loaded.tip, atol=1e-7)
-    np.testing.assert_allclose(b.rotation[-1], loaded.rotation, atol=1e-6)
+    # to the integrator's accuracy (the samples are extra step boundaries)
+    np.testing.assert_allclose(p[-1], loaded.tip, atol=1e-6)
+    np.testing.assert_allclose(b.rotation[-1], loaded.rotation, atol=1e-5)
     assert np.all(np.diff(b.s) > 0) and np.all(np.diff(b.s) <= 2e-3 + 1e-12)
     assert b.torsion.shape == (len(b), 3) and b.twist.shape == (len(b), 3)
     np.testing.assert_array_equal(loaded.backbone(2e-3), p)
     assert np.linalg.norm(p[-1] - free.tip) > 1e-4  # the load bends the robot
     # a vanishing load gives the load-free backbone
     tiny = robot.solve(q0, wrench=[1e-7, 0, 0, 0, 0, 0])
-    np.testing.assert_allclose(tiny.backbone(2e-3), free.backbone(2e-3), atol=1e-7)
+    np.testing.assert_allclose(tiny.backbone(2e-3), free.backbone(2e-3), atol=1e-6)

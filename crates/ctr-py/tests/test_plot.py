@@ -60,7 +60,7 @@ def test_plot_robot_from_robot_and_q_and_errors(robot: ctr.Robot, q0: np.ndarray
     loaded = robot.solve(q0, wrench=[0.01, 0, 0, 0, 0, 0])
     ax = ctr.plot.plot_robot(loaded)
     inner = [ln for ln in ax.get_lines() if ln.get_label().startswith("tube 1")][0]
-    np.testing.assert_allclose(np.array(inner.get_data_3d()).T[-1], loaded.tip, atol=1e-7)
+    np.testing.assert_allclose(np.array(inner.get_data_3d()).T[-1], loaded.tip, atol=1e-6)
     with pytest.raises(ValueError, match="`colors`"):
         ctr.plot.plot_robot(robot, q0, colors=["r"])
     plt.close("all")
