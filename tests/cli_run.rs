@@ -66,7 +66,8 @@ fn assert_drives_safe(o: &Out) {
         o.stderr
     );
     assert!(
-        o.stderr.contains("SIL check: no simulated drive is left enabled"),
+        o.stderr
+            .contains("SIL check: no simulated drive is left enabled"),
         "a drive was left enabled:\n{}",
         o.stderr
     );
@@ -86,7 +87,13 @@ fn summary(path: &Path) -> serde_json::Value {
 fn sil_tracks_paper_circle_at_10_ms() {
     let js = tmp("circle10.json");
     let o = sil(
-        &["--duration", "12", "--summary-json", js.to_str().unwrap(), "--latency-report"],
+        &[
+            "--duration",
+            "12",
+            "--summary-json",
+            js.to_str().unwrap(),
+            "--latency-report",
+        ],
         "circle10",
     );
     assert_eq!(o.code, 0, "{}\n{}", o.stdout, o.stderr);
@@ -95,7 +102,11 @@ fn sil_tracks_paper_circle_at_10_ms() {
     let rmse = v["summary"]["rmse_mm"].as_f64().unwrap();
     assert!(rmse < 0.5, "RMSE {rmse} mm\n{}", o.stdout);
     assert_eq!(v["samples"].as_u64(), Some(1200));
-    assert!(o.stdout.contains("latency datagram arrival"), "{}", o.stdout);
+    assert!(
+        o.stdout.contains("latency datagram arrival"),
+        "{}",
+        o.stdout
+    );
     let csv = std::fs::read_to_string(tmp("circle10.csv")).unwrap();
     let header = csv.lines().next().unwrap();
     for col in [
@@ -111,7 +122,10 @@ fn sil_tracks_paper_circle_at_10_ms() {
         "bc_residual_1_m",
         "deadline_slack_ms",
     ] {
-        assert!(header.split(',').any(|h| h == col), "missing column {col}: {header}");
+        assert!(
+            header.split(',').any(|h| h == col),
+            "missing column {col}: {header}"
+        );
     }
     assert_eq!(csv.lines().count(), 1201);
 }
@@ -150,7 +164,11 @@ fn fault(spec: &str, name: &str) -> Out {
 fn drive_fault_quick_stops_and_exits_3() {
     let o = fault("drive-fault@1.5:3", "fault");
     assert_eq!(o.code, 3, "{}", o.stderr);
-    assert!(o.stderr.contains("drive stop: all axes quick-stopped"), "{}", o.stderr);
+    assert!(
+        o.stderr.contains("drive stop: all axes quick-stopped"),
+        "{}",
+        o.stderr
+    );
     assert!(o.stderr.contains("node 3"), "{}", o.stderr);
     assert_drives_safe(&o);
 }
@@ -176,7 +194,11 @@ fn tracker_silence_holds_then_quick_stops() {
     let o = fault("tracker-silence@1.5+5", "silence");
     assert_eq!(o.code, 3, "{}", o.stderr);
     assert!(o.stderr.contains("tracker stale: holding"), "{}", o.stderr);
-    assert!(o.stderr.contains("tracker lost: quick stop"), "{}", o.stderr);
+    assert!(
+        o.stderr.contains("tracker lost: quick stop"),
+        "{}",
+        o.stderr
+    );
     assert_drives_safe(&o);
 }
 
@@ -187,7 +209,11 @@ fn malformed_datagrams_are_rejected_and_the_loop_holds_then_resumes() {
     assert!(o.stderr.contains("tracker stale: holding"), "{}", o.stderr);
     assert!(o.stderr.contains("tracker fresh again"), "{}", o.stderr);
     for r in ["Crc", "Magic", "Size"] {
-        assert!(o.stdout.contains(&format!("{r}: ")), "{r} not counted:\n{}", o.stdout);
+        assert!(
+            o.stdout.contains(&format!("{r}: ")),
+            "{r} not counted:\n{}",
+            o.stdout
+        );
     }
     assert_drives_safe(&o);
 }
@@ -214,7 +240,16 @@ fn sigint_quick_stops_disables_and_exits_4() {
     let _g = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let log = tmp("sigint.csv");
     let mut child = bin()
-        .args(["run", "--config", "config/sim-pc.toml", "--sim", "--quiet", "--duration", "30", "--log"])
+        .args([
+            "run",
+            "--config",
+            "config/sim-pc.toml",
+            "--sim",
+            "--quiet",
+            "--duration",
+            "30",
+            "--log",
+        ])
         .arg(&log)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
@@ -246,8 +281,14 @@ fn sigint_quick_stops_disables_and_exits_4() {
     let code = child.wait().unwrap().code();
     assert_eq!(code, Some(4), "{text}");
     assert!(text.contains("interrupted: quick stop"), "{text}");
-    assert!(text.contains("drives disabled, NMT pre-operational"), "{text}");
-    assert!(text.contains("SIL check: no simulated drive is left enabled"), "{text}");
+    assert!(
+        text.contains("drives disabled, NMT pre-operational"),
+        "{text}"
+    );
+    assert!(
+        text.contains("SIL check: no simulated drive is left enabled"),
+        "{text}"
+    );
 }
 
 fn refused(config: &Path, what: &str) {
@@ -262,12 +303,19 @@ fn refused(config: &Path, what: &str) {
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(1), "{err}");
     assert!(err.contains(what), "expected {what:?} in:\n{err}");
-    assert!(!err.contains("drives configured"), "something moved:\n{err}");
+    assert!(
+        !err.contains("drives configured"),
+        "something moved:\n{err}"
+    );
 }
 
 /// Writes a variant of config/sim-pc.toml (and optionally of its hardware file) in a temp
 /// folder, with paths pointing back at the repository's config folder.
-fn variant(name: &str, edit_run: impl Fn(String) -> String, edit_hw: impl Fn(String) -> String) -> PathBuf {
+fn variant(
+    name: &str,
+    edit_run: impl Fn(String) -> String,
+    edit_hw: impl Fn(String) -> String,
+) -> PathBuf {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
     let dir = tmp(name);
     std::fs::create_dir_all(&dir).unwrap();
@@ -279,7 +327,10 @@ fn variant(name: &str, edit_run: impl Fn(String) -> String, edit_hw: impl Fn(Str
             "scenarios/paper-circle.toml",
             root.join("scenarios/paper-circle.toml").to_str().unwrap(),
         )
-        .replace("hardware/sim-epos4.toml", dir.join("hw.toml").to_str().unwrap());
+        .replace(
+            "hardware/sim-epos4.toml",
+            dir.join("hw.toml").to_str().unwrap(),
+        );
     let p = dir.join("run.toml");
     std::fs::write(&p, edit_run(run)).unwrap();
     p
@@ -287,27 +338,66 @@ fn variant(name: &str, edit_run: impl Fn(String) -> String, edit_hw: impl Fn(Str
 
 #[test]
 fn config_errors_are_refused_before_anything_moves() {
-    refused(Path::new("config/does-not-exist.toml"), "does-not-exist.toml");
-    let unknown = variant("unknown", |s| s.replace("[safety]", "[safety]\nbogus_field = 1"), |h| h);
+    refused(
+        Path::new("config/does-not-exist.toml"),
+        "does-not-exist.toml",
+    );
+    let unknown = variant(
+        "unknown",
+        |s| s.replace("[safety]", "[safety]\nbogus_field = 1"),
+        |h| h,
+    );
     refused(&unknown, "bogus_field");
-    let narrow = variant("narrow", |s| s, |h| h.replacen("position_min = -0.51", "position_min = -0.40", 1));
-    refused(&narrow, "the axis limits must contain the robot's joint limits");
+    let narrow = variant(
+        "narrow",
+        |s| s,
+        |h| h.replacen("position_min = -0.51", "position_min = -0.40", 1),
+    );
+    refused(
+        &narrow,
+        "the axis limits must contain the robot's joint limits",
+    );
     let kind = variant(
         "kind",
-        |s| s.replacen("axis = \"tube1_translation\"", "axis = \"tube1_rotation\"", 1),
+        |s| {
+            s.replacen(
+                "axis = \"tube1_translation\"",
+                "axis = \"tube1_rotation\"",
+                1,
+            )
+        },
         |h| h,
     );
     refused(&kind, "needs a translation axis");
-    let slow = variant("slow", |s| s, |h| h.replacen("max_speed = 0.02 ", "max_speed = 0.005 ", 1));
+    let slow = variant(
+        "slow",
+        |s| s,
+        |h| h.replacen("max_speed = 0.02 ", "max_speed = 0.005 ", 1),
+    );
     refused(&slow, "below the robot's rate limit");
-    let period = variant("period", |s| s.replace("sample_time_s = 0.01 ", "sample_time_s = 0.015 "), |h| h);
+    let period = variant(
+        "period",
+        |s| s.replace("sample_time_s = 0.01 ", "sample_time_s = 0.015 "),
+        |h| h,
+    );
     refused(&period, "not a whole multiple");
-    let bad_hw = variant("badhw", |s| s, |h| h.replacen("node_id = 2", "node_id = 1", 1));
+    let bad_hw = variant(
+        "badhw",
+        |s| s,
+        |h| h.replacen("node_id = 2", "node_id = 1", 1),
+    );
     refused(&bad_hw, "node_id");
     let csv = tmp("nan-ref.csv");
     std::fs::write(&csv, "t_s,x_m,y_m,z_m\n0,0,0,0.1\n1,nan,0,0.1\n").unwrap();
     let o = bin()
-        .args(["run", "--config", "config/sim-pc.toml", "--sim", "--check", "--reference"])
+        .args([
+            "run",
+            "--config",
+            "config/sim-pc.toml",
+            "--sim",
+            "--check",
+            "--reference",
+        ])
         .arg(&csv)
         .output()
         .unwrap();
@@ -318,7 +408,10 @@ fn config_errors_are_refused_before_anything_moves() {
 #[test]
 fn shipped_configs_validate() {
     for cfg in ["config/robot-pc.toml", "config/sim-pc.toml"] {
-        let o = bin().args(["run", "--config", cfg, "--check"]).output().unwrap();
+        let o = bin()
+            .args(["run", "--config", cfg, "--check"])
+            .output()
+            .unwrap();
         assert!(
             o.status.success(),
             "{cfg}: {}",

@@ -93,11 +93,15 @@ fn steady_state_loop_does_not_allocate() {
         sigterm: Arc::new(AtomicBool::new(false)),
         stop_now: Arc::new(AtomicBool::new(false)),
     };
-    let code = super::run_with_probe(&cfg, true, false, None, &flags, (ctrl_probe, io_probe)).unwrap();
+    let code =
+        super::run_with_probe(&cfg, true, false, None, &flags, (ctrl_probe, io_probe)).unwrap();
     assert_eq!(code, super::EXIT_COMPLETED);
     let samples = CTRL_SAMPLES.load(Ordering::Relaxed);
     let cycles = IO_CYCLES.load(Ordering::Relaxed);
-    assert!(samples > 200 && cycles > 150, "samples {samples}, cycles {cycles}");
+    assert!(
+        samples > 200 && cycles > 150,
+        "samples {samples}, cycles {cycles}"
+    );
     assert_eq!(
         CTRL_EXCESS.load(Ordering::Relaxed),
         0,

@@ -392,8 +392,9 @@ impl RunConfig {
             let mut cfg = scenario.config.clone();
             cfg.sample_time_s = ts;
             let sdir = sc_path.parent().map(Path::to_path_buf).unwrap_or_default();
-            scenario = Scenario::from_config(cfg, &sdir)
-                .with_context(|| format!("scenario {} with sample_time_s = {ts}", sc_path.display()))?;
+            scenario = Scenario::from_config(cfg, &sdir).with_context(|| {
+                format!("scenario {} with sample_time_s = {ts}", sc_path.display())
+            })?;
         }
         let ts = scenario.config.sample_time_s;
         if let Some(p) = &file.mpc_settings {
@@ -449,10 +450,11 @@ impl RunConfig {
         }
         let syncs_per_sample = ratio.round() as u32;
         let command_syncs = match (controller, scenario.mpc.mode) {
-            (ControllerKind::Mpc { .. } | ControllerKind::MpcStable { .. }, SolveMode::Converged) => {
-                (((scenario.mpc.deadline_s + 0.005) / sync_s).ceil() as u32 + 1)
-                    .clamp(1, syncs_per_sample)
-            }
+            (
+                ControllerKind::Mpc { .. } | ControllerKind::MpcStable { .. },
+                SolveMode::Converged,
+            ) => (((scenario.mpc.deadline_s + 0.005) / sync_s).ceil() as u32 + 1)
+                .clamp(1, syncs_per_sample),
             _ => 1,
         };
         // Tracker, safety, SIL.
@@ -497,19 +499,34 @@ impl RunConfig {
         }
         let sl = &file.sil;
         if !(sl.tracker_rate_hz >= 1.0 && sl.tracker_rate_hz <= 1000.0) {
-            bail!("sil.tracker_rate_hz = {}: must be in [1, 1000]", sl.tracker_rate_hz);
+            bail!(
+                "sil.tracker_rate_hz = {}: must be in [1, 1000]",
+                sl.tracker_rate_hz
+            );
         }
         if !(sl.plant_rate_hz >= 10.0 && sl.plant_rate_hz <= 1000.0) {
-            bail!("sil.plant_rate_hz = {}: must be in [10, 1000]", sl.plant_rate_hz);
+            bail!(
+                "sil.plant_rate_hz = {}: must be in [10, 1000]",
+                sl.plant_rate_hz
+            );
         }
         if !(sl.tracker_noise_std_m >= 0.0 && sl.tracker_noise_std_m < 0.01) {
-            bail!("sil.tracker_noise_std_m = {}: must be in [0, 0.01)", sl.tracker_noise_std_m);
+            bail!(
+                "sil.tracker_noise_std_m = {}: must be in [0, 0.01)",
+                sl.tracker_noise_std_m
+            );
         }
         if !(sl.tracker_latency_ms >= 0.0 && sl.tracker_latency_ms <= 1000.0) {
-            bail!("sil.tracker_latency_ms = {}: must be in [0, 1000]", sl.tracker_latency_ms);
+            bail!(
+                "sil.tracker_latency_ms = {}: must be in [0, 1000]",
+                sl.tracker_latency_ms
+            );
         }
         if !(sl.tracker_dropout >= 0.0 && sl.tracker_dropout <= 0.9) {
-            bail!("sil.tracker_dropout = {}: must be in [0, 0.9]", sl.tracker_dropout);
+            bail!(
+                "sil.tracker_dropout = {}: must be in [0, 0.9]",
+                sl.tracker_dropout
+            );
         }
         for (i, f) in sl.faults.iter().enumerate() {
             if !(f.at_s.is_finite() && f.at_s >= 0.0) {
@@ -524,14 +541,18 @@ impl RunConfig {
             }
         }
         if !sl.faults.is_empty() && !sil {
-            bail!("sil.faults are only allowed in a software-in-the-loop run (--sim or interface kind = \"sim\")");
+            bail!(
+                "sil.faults are only allowed in a software-in-the-loop run (--sim or interface kind = \"sim\")"
+            );
         }
         // Joint map and limits against the robot.
         let map = check_joint_map(&file.joints, &hardware, &scenario, ts)?;
         // Reference.
-        let reference = match ov.reference_csv.clone().or_else(|| {
-            file.reference_csv.as_ref().map(|p| resolve(&dir, p))
-        }) {
+        let reference = match ov
+            .reference_csv
+            .clone()
+            .or_else(|| file.reference_csv.as_ref().map(|p| resolve(&dir, p)))
+        {
             Some(p) => Reference::from_csv(&p)?,
             None => Reference::Scenario,
         };
@@ -642,7 +663,10 @@ fn check_joint_map(
             );
         };
         if let Some(k) = joints[..j].iter().position(|o| o.axis == jc.axis) {
-            bail!("joints[{j}].axis = {:?}: already used by joints[{k}]", jc.axis);
+            bail!(
+                "joints[{j}].axis = {:?}: already used by joints[{k}]",
+                jc.axis
+            );
         }
         if !jc.offset.is_finite() {
             bail!("joints[{j}].offset = {}: must be finite", jc.offset);

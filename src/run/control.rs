@@ -134,20 +134,17 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
         if k >= STEADY {
             (c.probe)(k, None);
         }
-        if let Some(e) = io_end {
-            return LoopEnd::Io(e);
-        }
         if c.sigint.load(Ordering::Relaxed) {
             return LoopEnd::Interrupted("SIGINT");
         }
         if c.sigterm.load(Ordering::Relaxed) {
             return LoopEnd::Interrupted("SIGTERM");
         }
+        if let Some(e) = io_end {
+            return LoopEnd::Io(e);
+        }
         if let Some(e) = snap.stop {
-            return LoopEnd::DriveStop(format!(
-                "axis {} (node {}): {}",
-                e.axis, e.node, e.cause
-            ));
+            return LoopEnd::DriveStop(format!("axis {} (node {}): {}", e.axis, e.node, e.cause));
         }
         stats.samples = k + 1;
         let t = k as f64 * ts;
@@ -271,10 +268,7 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
         };
         if slack_s < 0.0 {
             stats.misses += 1;
-            let _ = c.log.try_send(LogMsg::Miss {
-                sample: k,
-                slack_s,
-            });
+            let _ = c.log.try_send(LogMsg::Miss { sample: k, slack_s });
         }
         let (x_true, stability, snapped) = match &c.truth {
             Some(tr) => {
@@ -289,11 +283,7 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
             k,
             t_s: t,
             wall_s: start.elapsed().as_secs_f64(),
-            x_meas: if stale {
-                [f64::NAN; 3]
-            } else {
-                x_meas.into()
-            },
+            x_meas: if stale { [f64::NAN; 3] } else { x_meas.into() },
             x_des: reference[0].into(),
             x_true,
             tip_age_ms: age_ms,

@@ -181,7 +181,10 @@ impl Exchange {
             if left.is_zero() {
                 break;
             }
-            g = self.cv.wait_timeout(g, left).map_or_else(|p| p.into_inner().0, |r| r.0);
+            g = self
+                .cv
+                .wait_timeout(g, left)
+                .map_or_else(|p| p.into_inner().0, |r| r.0);
         }
         (g.snap, g.done.clone())
     }
@@ -204,7 +207,10 @@ impl Exchange {
             if left.is_zero() {
                 break;
             }
-            g = self.cv.wait_timeout(g, left).map_or_else(|p| p.into_inner().0, |r| r.0);
+            g = self
+                .cv
+                .wait_timeout(g, left)
+                .map_or_else(|p| p.into_inner().0, |r| r.0);
         }
     }
 

@@ -134,9 +134,11 @@ pub fn init_tracing(level: &str) {
 
 fn header(nj: usize, sil: bool) -> Vec<String> {
     let n = nj / 2;
-    let mut h: Vec<String> = ["sample", "t_s", "wall_s", "x_m", "y_m", "z_m", "xd_m", "yd_m", "zd_m"]
-        .map(String::from)
-        .to_vec();
+    let mut h: Vec<String> = [
+        "sample", "t_s", "wall_s", "x_m", "y_m", "z_m", "xd_m", "yd_m", "zd_m",
+    ]
+    .map(String::from)
+    .to_vec();
     if sil {
         h.extend(["x_true_m", "y_true_m", "z_true_m"].map(String::from));
     }

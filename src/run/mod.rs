@@ -37,7 +37,9 @@ use ctr_hw::driver::CycleStatus;
 use ctr_hw::udp::TipReceiver;
 use ctr_mpc::Controller;
 
-use config::{ControllerChoice, FaultConfig, FaultKind, ModeChoice, Overrides, RunConfig, SilTransport};
+use config::{
+    ControllerChoice, FaultConfig, FaultKind, ModeChoice, Overrides, RunConfig, SilTransport,
+};
 use control::{LoopCtx, LoopEnd, LoopStats};
 use io::{Drives, Exchange, Finish, IoParams, Timed};
 use safety::Safety;
@@ -273,7 +275,12 @@ fn run_with_probe(
         .controller(cfg.controller)
         .context("building the controller")?;
     let travel = Safety::travel(&cfg.hardware, &cfg.map);
-    let safety = Safety::new(&cfg.scenario.robot, &travel, cfg.ts, cfg.file.safety.limit_tolerance);
+    let safety = Safety::new(
+        &cfg.scenario.robot,
+        &travel,
+        cfg.ts,
+        cfg.file.safety.limit_tolerance,
+    );
     // Tracker input.
     let receiver = TipReceiver::bind(cfg.file.tracker.clone())
         .with_context(|| format!("binding the tip receiver on {}", cfg.file.tracker.bind))?;
@@ -291,16 +298,19 @@ fn run_with_probe(
     let _stop_rx = StopRx(Arc::clone(&rx_stop));
     // Drives (and the simulation).
     let (sil, bus) = if cfg.sil {
-        let (s, b) = sil::Sil::start(cfg, rx_addr).context("starting the software-in-the-loop simulation")?;
+        let (s, b) = sil::Sil::start(cfg, rx_addr)
+            .context("starting the software-in-the-loop simulation")?;
         tracing::info!(transport = ?cfg.file.sil.transport, tracker = %rx_addr, "SIL: simulated drives, robot and tracker running");
         (Some(s), b)
     } else {
         (
             None,
-            ctr_hw::transport::open_transport(&cfg.hardware).context("opening the CAN interface")?,
+            ctr_hw::transport::open_transport(&cfg.hardware)
+                .context("opening the CAN interface")?,
         )
     };
-    let robot: Drives = Robot::new(cfg.hardware.clone(), Timed::new(bus)).context("building the drive driver")?;
+    let robot: Drives =
+        Robot::new(cfg.hardware.clone(), Timed::new(bus)).context("building the drive driver")?;
     let mut guard = StartupGuard(Some(robot));
     let r = guard.0.as_mut().ok_or_else(|| anyhow!("driver missing"))?;
     interrupted(flags)?;
@@ -310,12 +320,21 @@ fn run_with_probe(
     r.master()
         .pump_until(now + Duration::from_millis(100))
         .context("listening to the CAN bus before the bring-up")?;
-    r.bring_up().context("bringing the drives up (reset, configure, enable)")?;
-    tracing::info!(axes = cfg.hardware.axes.len(), "drives configured and enabled");
+    r.bring_up()
+        .context("bringing the drives up (reset, configure, enable)")?;
+    tracing::info!(
+        axes = cfg.hardware.axes.len(),
+        "drives configured and enabled"
+    );
     // Fresh feedback of every axis.
     for _ in 0..3 {
         if let CycleStatus::Stopped(e) = r.cycle()? {
-            bail!("drive stopped during start-up: axis {} (node {}): {}", e.axis, e.node, e.cause);
+            bail!(
+                "drive stopped during start-up: axis {} (node {}): {}",
+                e.axis,
+                e.node,
+                e.cause
+            );
         }
     }
     let nj = cfg.map.n_joints;
@@ -332,7 +351,12 @@ fn run_with_probe(
     let tip = loop {
         interrupted(flags)?;
         if let CycleStatus::Stopped(e) = r.cycle()? {
-            bail!("drive stopped during start-up: axis {} (node {}): {}", e.axis, e.node, e.cause);
+            bail!(
+                "drive stopped during start-up: axis {} (node {}): {}",
+                e.axis,
+                e.node,
+                e.cause
+            );
         }
         if let Some(s) = slot.latest() {
             let age = (rx_origin + s.received).elapsed() + s.latency;
@@ -359,7 +383,10 @@ fn run_with_probe(
             cfg.file.safety.start_tip_mismatch_m * 1e3
         );
     }
-    tracing::info!(tip_gap_mm = gap * 1e3, "start-up checks passed: joints inside the limits, tracker alive; moving");
+    tracing::info!(
+        tip_gap_mm = gap * 1e3,
+        "start-up checks passed: joints inside the limits, tracker alive; moving"
+    );
     // Logger, I/O thread, loop.
     let (log_tx, log_rx) = std::sync::mpsc::sync_channel(log::LOG_CAPACITY);
     let status = !quiet;
@@ -411,11 +438,17 @@ fn run_with_probe(
     );
     let (finish, code) = match &end {
         LoopEnd::Completed => {
-            tracing::info!(samples = stats.samples, "run completed: disabling the drives");
+            tracing::info!(
+                samples = stats.samples,
+                "run completed: disabling the drives"
+            );
             (Finish::Disable, EXIT_COMPLETED)
         }
         LoopEnd::Interrupted(sig) => {
-            tracing::warn!(signal = sig, "interrupted: quick stop of all axes, then disable");
+            tracing::warn!(
+                signal = sig,
+                "interrupted: quick stop of all axes, then disable"
+            );
             (Finish::QuickStop, EXIT_INTERRUPTED)
         }
         LoopEnd::DriveStop(why) => {
@@ -427,7 +460,10 @@ fn run_with_probe(
             (Finish::QuickStop, EXIT_ABORTED)
         }
         LoopEnd::BadReference { t_s } => {
-            tracing::error!(t_s, "reference not finite: quick stop of all axes, then disable");
+            tracing::error!(
+                t_s,
+                "reference not finite: quick stop of all axes, then disable"
+            );
             (Finish::QuickStop, EXIT_ABORTED)
         }
         LoopEnd::ControllerFailed(why) => {
@@ -469,12 +505,16 @@ fn run_with_probe(
         let enabled = s.access.with(|n| {
             n.drives()
                 .iter()
-                .filter(|d| d.powered && d.state() == ctr_hw::canopen::cia402::State402::OperationEnabled)
+                .filter(|d| {
+                    d.powered && d.state() == ctr_hw::canopen::cia402::State402::OperationEnabled
+                })
                 .map(|d| d.node())
                 .collect::<Vec<_>>()
         });
         match enabled {
-            Some(v) if v.is_empty() => tracing::info!("SIL check: no simulated drive is left enabled"),
+            Some(v) if v.is_empty() => {
+                tracing::info!("SIL check: no simulated drive is left enabled")
+            }
             other => {
                 tracing::error!(nodes = ?other, "SIL check: simulated drives left enabled");
                 code = code.max(EXIT_ABORTED);
@@ -482,9 +522,9 @@ fn run_with_probe(
         }
     }
     // Summary.
-    let snaps = sil
-        .as_ref()
-        .map_or(0, |s| s.truth.lock().unwrap_or_else(|p| p.into_inner()).snaps);
+    let snaps = sil.as_ref().map_or(0, |s| {
+        s.truth.lock().unwrap_or_else(|p| p.into_inner()).snaps
+    });
     let summary = ctr_mpc::sim::summarise(&cfg.scenario, ctrl.as_ref(), &rep.samples, snaps);
     let mut lat: Vec<f64> = rep.latencies.iter().map(|v| v * 1e3).collect();
     lat.sort_by(f64::total_cmp);
@@ -498,17 +538,36 @@ fn run_with_probe(
     let (p50, p99, pmax) = (pct(0.5), pct(0.99), lat.last().copied().unwrap_or(f64::NAN));
     println!(
         "run: {} of {} samples, {:?}; {} / {} (Ts {} s, {} SYNC/sample)",
-        stats.samples, cfg.n_samples, end, summary.controller, summary.scenario, cfg.ts, cfg.syncs_per_sample
+        stats.samples,
+        cfg.n_samples,
+        end,
+        summary.controller,
+        summary.scenario,
+        cfg.ts,
+        cfg.syncs_per_sample
     );
     println!(
         "tip error ({}): mean {:.4} mm, RMSE {:.4} mm, max {:.4} mm; measured-tip RMSE {:.4} mm",
-        if cfg.sil { "true tip of the simulated robot" } else { "measured tip" },
-        summary.mean_error_mm, summary.rmse_mm, summary.max_error_mm, rep.rmse_measured_mm
+        if cfg.sil {
+            "true tip of the simulated robot"
+        } else {
+            "measured tip"
+        },
+        summary.mean_error_mm,
+        summary.rmse_mm,
+        summary.max_error_mm,
+        rep.rmse_measured_mm
     );
     println!(
         "RMSE_u {:.3e} 1/m, e_u_max {:.3e} 1/m, holds {}, refused {}, snaps {}; step {:.2} ms mean, {:.2} ms p99, {:.2} ms max",
-        summary.rmse_u, summary.e_u_max, summary.holds, stats.refused, summary.snaps,
-        summary.step_ms_mean, summary.step_ms_p99, summary.step_ms_max
+        summary.rmse_u,
+        summary.e_u_max,
+        summary.holds,
+        stats.refused,
+        summary.snaps,
+        summary.step_ms_mean,
+        summary.step_ms_p99,
+        summary.step_ms_max
     );
     println!(
         "deadlines missed {}, tracker holds {}, failed steps {}, late commands {}",
@@ -566,7 +625,10 @@ mod tests {
         let f = parse_fault("drive-fault@2:4").unwrap();
         assert_eq!((f.kind, f.at_s, f.node), (FaultKind::DriveFault, 2.0, 4));
         let f = parse_fault("tracker-silence@1.5+2").unwrap();
-        assert_eq!((f.kind, f.at_s, f.duration_s), (FaultKind::TrackerSilence, 1.5, 2.0));
+        assert_eq!(
+            (f.kind, f.at_s, f.duration_s),
+            (FaultKind::TrackerSilence, 1.5, 2.0)
+        );
         assert!(parse_fault("bogus@1").is_err());
         assert!(parse_fault("drive-fault").is_err());
         assert!(parse_fault("drive-fault@x").is_err());

@@ -97,7 +97,11 @@ impl Safety {
         (0..self.n).find_map(|j| {
             let (lo, hi) = self.travel[j];
             (q[j] < lo - self.tol || q[j] > hi + self.tol).then(|| {
-                format!("joint {} = {} outside its axis travel [{lo}, {hi}]", j + 1, q[j])
+                format!(
+                    "joint {} = {} outside its axis travel [{lo}, {hi}]",
+                    j + 1,
+                    q[j]
+                )
             })
         })
     }
@@ -125,15 +129,27 @@ mod tests {
         c[3] = 0.05; // 0.5 rad/s over 0.1 s: fine
         s.check(&q, &c).unwrap();
         c[3] = 0.2; // 2 rad/s: rate limit
-        assert!(matches!(s.check(&q, &c), Err(Refusal::Robot(Violation::Rate { joint: 3, .. }))));
+        assert!(matches!(
+            s.check(&q, &c),
+            Err(Refusal::Robot(Violation::Rate { joint: 3, .. }))
+        ));
         let mut c = q;
         c[0] = f64::NAN;
-        assert!(matches!(s.check(&q, &c), Err(Refusal::Robot(Violation::NotFinite { .. }))));
+        assert!(matches!(
+            s.check(&q, &c),
+            Err(Refusal::Robot(Violation::NotFinite { .. }))
+        ));
         let q2 = [-0.23, -0.14, -0.02, 2.95, 0.0, 0.0];
         let mut c = q2;
         c[3] = 3.01;
-        assert!(matches!(s.check(&q2, &c), Err(Refusal::AxisTravel { joint: 3, .. })));
+        assert!(matches!(
+            s.check(&q2, &c),
+            Err(Refusal::AxisTravel { joint: 3, .. })
+        ));
         assert!(s.check_position(&q).is_none());
-        assert!(s.check_position(&[-0.23, -0.14, 0.0, 0.0, 0.0, 0.0]).is_some());
+        assert!(
+            s.check_position(&[-0.23, -0.14, 0.0, 0.0, 0.0, 0.0])
+                .is_some()
+        );
     }
 }

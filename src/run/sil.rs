@@ -136,7 +136,8 @@ fn network(cfg: &RunConfig) -> Result<SimNetwork> {
             s.to_inc(i, a.position_min - 0.05 * span)?,
             s.to_inc(i, a.position_max + 0.05 * span)?,
         );
-        d.initial_position_inc = s.to_inc(i, cfg.map.axis_pos(j, cfg.scenario.config.start_q[j]))?;
+        d.initial_position_inc =
+            s.to_inc(i, cfg.map.axis_pos(j, cfg.scenario.config.start_q[j]))?;
         drives.push(d);
     }
     Ok(SimNetwork::new(&drives))
@@ -311,9 +312,9 @@ impl Sil {
                                 .map(|t0| t0.elapsed().as_secs_f64());
                             let active = |k: FaultKind| {
                                 t.is_some_and(|t| {
-                                    sl.faults
-                                        .iter()
-                                        .any(|f| f.kind == k && t >= f.at_s && t < f.at_s + f.duration_s)
+                                    sl.faults.iter().any(|f| {
+                                        f.kind == k && t >= f.at_s && t < f.at_s + f.duration_s
+                                    })
                                 })
                             };
                             let tip = truth.lock().unwrap_or_else(|p| p.into_inner()).tip;
@@ -321,7 +322,8 @@ impl Sil {
                             if active(FaultKind::TrackerSilence) {
                                 continue;
                             }
-                            if sl.tracker_dropout > 0.0 && rng.random::<f64>() < sl.tracker_dropout {
+                            if sl.tracker_dropout > 0.0 && rng.random::<f64>() < sl.tracker_dropout
+                            {
                                 continue;
                             }
                             let mut p = [0.0; 3];
@@ -332,7 +334,8 @@ impl Sil {
                                     *pi += noise.sample(&mut rng);
                                 }
                             }
-                            let Ok(d) = sender.next_datagram(capture, Some(p), f32::NAN, None) else {
+                            let Ok(d) = sender.next_datagram(capture, Some(p), f32::NAN, None)
+                            else {
                                 continue;
                             };
                             let mut b = d.encode();
@@ -399,4 +402,3 @@ impl RunConfigView {
         true
     }
 }
-
