@@ -96,10 +96,19 @@ impl Controller for JacobianController {
             return Ok(self.hold(q_meas, HoldReason::NoEquilibrium, t0));
         }
         self.meas = Some(eq);
-        let j = tip_jacobian(&self.robot, &self.model, &eq)?;
+        let mut j = tip_jacobian(&self.robot, &self.model, &eq)?;
         let ts = self.settings.sample_time_s;
-        let v =
-            (reference[1] - reference[0]) / ts + self.settings.gain_1_s * (reference[0] - x_meas);
+        // in the unit of length u of the settings: tip in u, translations in u, rotations in rad
+        let u = self.settings.length_unit_m;
+        let n = nj / 2;
+        for r in 0..3 {
+            for k in n..nj {
+                j[(r, k)] /= u;
+            }
+        }
+        let v = ((reference[1] - reference[0]) / ts
+            + self.settings.gain_1_s * (reference[0] - x_meas))
+            / u;
         // J J^T (+ Lambda^2 I), 3 x 3
         let mut jjt = Matrix3::zeros();
         for r in 0..3 {
@@ -122,7 +131,8 @@ impl Controller for JacobianController {
         let mut command = [0.0; MAX_JOINTS];
         for k in 0..nj {
             let qdot = j[(0, k)] * y[0] + j[(1, k)] * y[1] + j[(2, k)] * y[2];
-            command[k] = q_meas[k] + ts * qdot;
+            let to_si = if k < n { u } else { 1.0 };
+            command[k] = q_meas[k] + ts * qdot * to_si;
         }
         if command[..nj].iter().any(|v| !v.is_finite()) {
             return Ok(self.hold(q_meas, HoldReason::SingularJacobian, t0));

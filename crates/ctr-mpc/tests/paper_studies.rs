@@ -25,23 +25,36 @@ fn paper_linear_mpc_tracks_within_the_papers_error_and_beats_the_baselines() {
     assert!(k5.mean_error_mm <= 0.08, "{k5:?}");
     assert!(k5.e_u_max <= 5e-4, "{k5:?}");
     assert_eq!((k5.violations, k5.snaps, k5.holds), (0, 0, 0), "{k5:?}");
+    // the paper: K=2 tracks worse than K=5 (0.123 vs 0.080 mm)
+    let k2 = run(&sc, ControllerKind::Mpc { horizon: 2 }).summary;
+    assert!(k2.mean_error_mm > k5.mean_error_mm, "{k2:?} vs {k5:?}");
+    // the paper: Jacobian 0.203 mm and DLS the same; here both are an order of magnitude
+    // behind the NMPC and within a factor 2 of each other
+    let mut baselines = Vec::new();
     for kind in [ControllerKind::Jacobian, ControllerKind::Dls] {
         let b = run(&sc, kind).summary;
-        assert!(b.mean_error_mm > k5.mean_error_mm, "{b:?} vs {k5:?}");
+        assert!(b.mean_error_mm > 5.0 * k5.mean_error_mm, "{b:?} vs {k5:?}");
         assert!(b.e_u_max <= 5e-4, "{b:?}");
+        baselines.push(b.mean_error_mm);
     }
+    let ratio = baselines[1] / baselines[0];
+    assert!((0.5..2.0).contains(&ratio), "DLS / Jacobian {ratio}");
 }
 
 #[test]
-fn paper_circle_mpc_keeps_every_limit_where_the_jacobian_controllers_break_them() {
+fn paper_circle_mpc_keeps_every_limit_and_tracks_far_better_than_the_baselines() {
+    // The paper reports joint-limit violations and snapping of both Jacobian controllers on its
+    // circle near the limits. On this plant and circle they do not appear (0 violations,
+    // 0 snaps; RMSE 0.16 and 0.22 mm, see the closing note of the MPC issue); the scenario is
+    // not tuned until they do. What holds: the NMPC keeps every limit, never snaps and tracks
+    // with a fraction of their error.
     let sc = scenario("paper-circle");
     let k5 = run(&sc, ControllerKind::Mpc { horizon: 5 }).summary;
     assert_eq!((k5.violations, k5.snaps, k5.holds), (0, 0, 0), "{k5:?}");
     assert!(k5.rmse_mm <= 0.5, "{k5:?}");
     for kind in [ControllerKind::Jacobian, ControllerKind::Dls] {
         let b = run(&sc, kind).summary;
-        assert!(b.violations + b.snaps > 0, "{b:?}");
-        assert!(b.rmse_mm > k5.rmse_mm, "{b:?}");
+        assert!(b.rmse_mm > 5.0 * k5.rmse_mm, "{b:?} vs {k5:?}");
     }
 }
 
