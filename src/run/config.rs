@@ -693,13 +693,11 @@ fn check_joint_map(
         let (lo, hi) = (p.min(q), p.max(q));
         let (rlo, rhi) = bx[j];
         let tol = 1e-9;
-        if rlo < lo - tol || rhi > hi + tol {
-            if rlo.is_finite() && rhi.is_finite() {
-                bail!(
-                    "hardware axis {:?} (axes[{ai}]) covers {want} in [{lo:.6}, {hi:.6}], but the robot allows {want} in [{rlo:.6}, {rhi:.6}]: the axis limits must contain the robot's joint limits (or narrow the robot's limits)",
-                    a.name
-                );
-            }
+        if (rlo < lo - tol || rhi > hi + tol) && rlo.is_finite() && rhi.is_finite() {
+            bail!(
+                "hardware axis {:?} (axes[{ai}]) covers {want} in [{lo:.6}, {hi:.6}], but the robot allows {want} in [{rlo:.6}, {rhi:.6}]: the axis limits must contain the robot's joint limits (or narrow the robot's limits)",
+                a.name
+            );
         }
         let start = sc.config.start_q[j];
         if start < lo || start > hi {

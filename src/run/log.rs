@@ -60,6 +60,8 @@ pub struct Row {
 }
 
 /// A message to the logger thread.
+// The row travels by value through a preallocated channel: boxing it would allocate per sample.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy)]
 pub enum LogMsg {
     /// A sample.

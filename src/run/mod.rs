@@ -262,13 +262,16 @@ fn run(cfg: &RunConfig, args: &RunArgs, flags: &Flags) -> Result<u8> {
     )
 }
 
+/// The allocation probe's two hooks (see `alloc_check`).
+type Probe = (fn(u64, Option<usize>), fn(u64, bool));
+
 fn run_with_probe(
     cfg: &RunConfig,
     quiet: bool,
     latency_report: bool,
     summary_json: Option<&PathBuf>,
     flags: &Flags,
-    probe: (fn(u64, Option<usize>), fn(u64, bool)),
+    probe: Probe,
 ) -> Result<u8> {
     let mut ctrl: Box<dyn Controller> = cfg
         .scenario

@@ -57,7 +57,8 @@ impl Waypoints {
     /// The position at `t` (linear between waypoints). Does not allocate.
     pub fn position(&self, t: f64) -> Vector3<f64> {
         let n = self.t.len();
-        if !(t > self.t[0]) {
+        // (a NaN time also gives the first waypoint)
+        if t.is_nan() || t <= self.t[0] {
             return self.p[0];
         }
         if t >= self.t[n - 1] {
