@@ -35,6 +35,9 @@ class Standin:
         self.pending = [None, None, None, None]
         self.lock = threading.RLock()
         self.node.add_write_callback(self.on_write)
+        # NMT is ours to dispatch: python-canopen's handler alone would keep its periodic heartbeat running
+        # through a reset (beating state 0, which reads as extra boot-ups); a reset stops it first.
+        net.unsubscribe(0, self.node.nmt.on_command)
         net.subscribe(0, self.on_nmt)
         net.subscribe(0x80, self.on_sync)
         for p in range(4):
@@ -75,8 +78,13 @@ class Standin:
 
     def on_nmt(self, can_id, data, timestamp):
         cs, nid = data[0], data[1]
-        if nid in (0, self.id) and cs in (0x81, 0x82):
+        if nid not in (0, self.id):
+            return
+        if cs in (0x81, 0x82):
+            self.node.nmt.stop_heartbeat()
             threading.Timer(0.003, self.boot, args=(cs == 0x81,)).start()
+        else:
+            self.node.nmt.on_command(can_id, data, timestamp)
 
     def on_write(self, index, subindex, od, data):
         if index == 0x6040:

@@ -21,6 +21,9 @@ use std::collections::VecDeque;
 use std::fmt;
 use std::time::Duration;
 
+/// How many times [`Robot::bring_up`] configures the drives before it gives up on one that keeps booting up.
+const BRING_UP_CONFIGURE_ROUNDS: usize = 3;
+
 /// Why the robot was stopped.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[non_exhaustive]
@@ -245,6 +248,21 @@ impl<T: CanTransport> Master<T> {
                 return Ok(());
             }
         }
+    }
+
+    /// Receives and records every frame already waiting in the transport, without blocking, then drops the
+    /// pending events: what was said before this point (old boot-ups, beats) cannot be mistaken for an answer.
+    pub fn flush(&mut self) -> Result<(), HwError> {
+        self.flush_keeping_events()?;
+        self.events.clear();
+        Ok(())
+    }
+
+    /// Receives and records every frame already waiting in the transport, without blocking; their events stay
+    /// queued for [`Master::take_event`].
+    pub fn flush_keeping_events(&mut self) -> Result<(), HwError> {
+        while self.poll_frame(Duration::ZERO)?.is_some() {}
+        Ok(())
     }
 
     fn client(&mut self, node: u8) -> Result<usize, HwError> {
@@ -634,28 +652,90 @@ impl<T: CanTransport> Robot<T> {
 
     /// Full bring-up of all axes (also the recovery after any stop, e.g. a drive that rebooted and lost its
     /// configuration): NMT reset communication, wait for every boot-up, configure each drive by SDO
-    /// (heartbeats, software limits read back, following-error window, profile, mode, PDO remap read back),
-    /// NMT start, then enable all axes together through the PDO cycle.
+    /// (heartbeats, software limits read back, following-error window, profile, mode, PDO remap read back;
+    /// a drive that boots up again meanwhile is configured again), NMT start, wait until every drive's
+    /// heartbeat says operational, then enable all axes together through the PDO cycle.
     ///
-    /// Errors: SDO aborts/timeouts, boot-up or enable timeouts, read-back mismatches, or [`HwError::Stopped`]
-    /// when an axis fails during enabling. Allocates (configuration path).
+    /// Errors: SDO aborts/timeouts, boot-up, operational or enable timeouts, read-back mismatches,
+    /// [`HwError::UnexpectedBootUp`] for a drive that keeps resetting, or [`HwError::Stopped`] when an axis
+    /// fails during enabling. Allocates (configuration path).
     pub fn bring_up(&mut self) -> Result<(), HwError> {
         self.running = false;
         self.disabling = false;
         self.stop = None;
         self.m.disarm_heartbeat();
-        while self.m.take_event().is_some() {}
+        self.m.flush()?;
         let nodes: Vec<u8> = self.axes.iter().map(|a| a.node).collect();
         for &n in &nodes {
             self.m.nmt(NmtCommand::ResetCommunication, n)?;
         }
         let t = Duration::from_millis(u64::from(self.cfg.bringup_timeout_ms));
         self.m.wait_boot_up(&nodes, t)?;
-        for i in 0..self.axes.len() {
-            self.configure(i)?;
+        // As a CiA 302 boot master does: a node that boots up (again) after its boot-up was counted is
+        // configured and started again. This covers boot-ups still in flight from before the reset (they can
+        // satisfy the wait above while the reset's own boot-up is yet to come) and drives that reset during
+        // configuration. Supervision starts once every drive says it is operational: a beat sent before a drive
+        // processed its start (pre-operational) is not a fault, but a drive that never gets there is.
+        let n_axes = self.axes.len();
+        let mut todo: Vec<usize> = (0..n_axes).collect();
+        let mut operational = vec![false; n_axes];
+        for _ in 0..BRING_UP_CONFIGURE_ROUNDS {
+            for &i in &todo {
+                self.configure(i)?;
+            }
+            for &i in &todo {
+                operational[i] = false;
+                self.m.nmt(NmtCommand::Start, self.axes[i].node)?;
+            }
+            todo.clear();
+            let end = self.m.now() + t;
+            loop {
+                while let Some(e) = self.m.take_event() {
+                    let MasterEvent::Heartbeat(hb) = e else {
+                        continue;
+                    };
+                    match hb {
+                        HeartbeatEvent::State {
+                            node,
+                            state: NmtState::Operational,
+                        } => {
+                            if let Some(i) = self.axis_of(node) {
+                                operational[i] = true;
+                            }
+                        }
+                        HeartbeatEvent::BootUp { node } => {
+                            if let Some(i) = self.axis_of(node)
+                                && !todo.contains(&i)
+                            {
+                                todo.push(i);
+                            }
+                        }
+                        _ => {}
+                    }
+                }
+                if !todo.is_empty() || operational.iter().all(|&o| o) {
+                    break;
+                }
+                let now = self.m.now();
+                if now >= end {
+                    let i = operational.iter().position(|&o| !o).unwrap_or(0);
+                    return Err(HwError::Timeout {
+                        node: self.axes[i].node,
+                        what: "an operational heartbeat after NMT start",
+                        timeout: t,
+                    });
+                }
+                self.m.poll_frame(end - now)?;
+            }
+            if todo.is_empty() {
+                break;
+            }
         }
-        for &n in &nodes {
-            self.m.nmt(NmtCommand::Start, n)?;
+        if let Some(&i) = todo.first() {
+            return Err(HwError::UnexpectedBootUp {
+                node: self.axes[i].node,
+                during: "the drive configuration (it kept resetting)",
+            });
         }
         while self.m.take_event().is_some() {}
         self.m.arm_heartbeat();

@@ -126,6 +126,14 @@ pub enum HwError {
         /// How long we waited.
         timeout: Duration,
     },
+    /// A node sent a boot-up message (it reset) while we waited for something else from it.
+    #[error("node {node} booted up (reset) while waiting for {during}")]
+    UnexpectedBootUp {
+        /// Node id.
+        node: u8,
+        /// What was awaited.
+        during: &'static str,
+    },
     /// A PDO mapping is invalid (too long, too many entries).
     #[error("invalid PDO mapping: {detail}")]
     PdoMapping {

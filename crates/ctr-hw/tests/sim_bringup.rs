@@ -206,3 +206,102 @@ fn cycle_requires_bring_up_and_shutdown_disables_all() {
     }
     assert!(matches!(r.cycle(), Err(ctr_hw::HwError::NotBroughtUp)));
 }
+
+/// A transport that reboots simulated drive 2 whenever the master sends a frame that `trigger` picks (at most
+/// `times` times): the rebooted drive has lost the configuration it was given.
+struct RebootNode2On {
+    sim: SimNetwork,
+    trigger: fn(&ctr_hw::Frame) -> bool,
+    times: u32,
+}
+
+impl CanTransport for RebootNode2On {
+    fn send(&mut self, frame: &ctr_hw::Frame) -> Result<(), ctr_hw::HwError> {
+        self.sim.send(frame)?;
+        if self.times > 0 && (self.trigger)(frame) {
+            self.times -= 1;
+            self.sim.reboot(2);
+        }
+        Ok(())
+    }
+    fn recv(&mut self, timeout: Duration) -> Result<Option<ctr_hw::Frame>, ctr_hw::HwError> {
+        self.sim.recv(timeout)
+    }
+    fn now(&self) -> Duration {
+        self.sim.now()
+    }
+}
+
+fn rebooting_robot(trigger: fn(&ctr_hw::Frame) -> bool, times: u32) -> Robot<RebootNode2On> {
+    let cfg = HardwareConfig::six_axis_example(InterfaceConfig::Sim);
+    let sim = SimNetwork::from_config(&cfg).unwrap();
+    Robot::new(
+        cfg,
+        RebootNode2On {
+            sim,
+            trigger,
+            times,
+        },
+    )
+    .unwrap()
+}
+
+fn first_sdo_to_node_4(f: &ctr_hw::Frame) -> bool {
+    f.id() == 0x604
+}
+
+fn nmt_start_of_node_2(f: &ctr_hw::Frame) -> bool {
+    f.id() == 0 && f.data() == [0x01, 2]
+}
+
+#[test]
+fn a_drive_that_reboots_during_configuration_is_configured_again() {
+    let mut r = rebooting_robot(first_sdo_to_node_4, 1);
+    r.bring_up().unwrap();
+    let d = r.bus().sim.drive(2).unwrap();
+    // Without the second configuration these would be the drive's defaults.
+    assert_eq!(d.od().value(0x1017, 0), 100);
+    assert_eq!(d.od().value(0x1016, 1), (127 << 16) | 250);
+    assert_eq!(d.state(), State402::OperationEnabled);
+    assert_eq!(
+        r.run_for(Duration::from_millis(500)).unwrap(),
+        CycleStatus::Running
+    );
+}
+
+#[test]
+fn a_drive_that_resets_when_started_is_started_again_then_refused_by_name() {
+    // Once: configured and started again.
+    let mut r = rebooting_robot(nmt_start_of_node_2, 1);
+    r.bring_up().unwrap();
+    assert_eq!(r.bus().sim.drive(2).unwrap().od().value(0x1017, 0), 100);
+    // Every time: refused after the bounded number of rounds, naming the node.
+    let mut r = rebooting_robot(nmt_start_of_node_2, u32::MAX);
+    match r.bring_up() {
+        Err(ctr_hw::HwError::UnexpectedBootUp { node: 2, during }) => {
+            assert!(during.contains("kept resetting"), "{during}")
+        }
+        other => panic!("expected node 2's boot-ups to be refused, got {other:?}"),
+    }
+}
+#[test]
+fn a_heartbeat_in_flight_across_the_nmt_start_is_not_a_fault() {
+    // Node 5 beats every 10 ms and its frames take a few ms: a beat it sent while still pre-operational can
+    // arrive after the start. Over a spread of delays, some put such a beat in flight; none may stop the robot.
+    for delay_ms in 1..=9 {
+        let mut cfg = HardwareConfig::six_axis_example(InterfaceConfig::Sim);
+        cfg.drive_heartbeat_ms = 10;
+        cfg.sync_period_ms = 20;
+        cfg.feedback_wait_ms = 15;
+        let mut sim = SimNetwork::from_config(&cfg).unwrap();
+        sim.set_delay(5, Duration::from_millis(delay_ms));
+        let mut r = Robot::new(cfg, sim).unwrap();
+        r.bring_up()
+            .unwrap_or_else(|e| panic!("delay {delay_ms} ms: {e}"));
+        assert_eq!(
+            r.run_for(Duration::from_millis(300)).unwrap(),
+            CycleStatus::Running,
+            "delay {delay_ms} ms"
+        );
+    }
+}
