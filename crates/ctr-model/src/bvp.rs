@@ -196,6 +196,43 @@ impl Problem<'_> {
         self.robot.n_tubes()
     }
 
+    /// The residual (its first `D` entries) from inputs lifted to `E` dual directions.
+    fn residual_lifted<const D: usize, const E: usize, const N: usize>(
+        &self,
+        xd: &Inputs<Dual<E>>,
+    ) -> [Dual<E>; D] {
+        let n = self.n();
+        let c = &self.robot.consts;
+        let mut out = [Dual::<E>::from(0.0); D];
+        if !self.loaded {
+            let y = integrate_torsion::<_, _, N>(c, &controls(self.settings), xd);
+            out[..n].copy_from_slice(&y.uz[..n]);
+        } else {
+            let y = integrate_n::<_, _, N>(
+                c,
+                &controls(self.settings),
+                Mode::Loaded,
+                xd,
+                None,
+                |_, _| {},
+            );
+            let res = loaded_residual(&y, xd, n, c.kb_total);
+            out.copy_from_slice(&res[..D]);
+        }
+        out
+    }
+
+    /// The plain inputs at `pt` with the unknowns `z`.
+    fn inputs_at<const D: usize>(&self, pt: &Point, z: &SVector<f64, D>) -> Inputs<f64> {
+        let n = self.n();
+        let mut x = pt.inputs(n);
+        x.psi[..n].copy_from_slice(&z.as_slice()[..n]);
+        if self.loaded {
+            x.m0 = [z[n], z[n + 1]];
+        }
+        x
+    }
+
     /// Residual and its Jacobian with respect to the unknowns `z`.
     fn eval<const D: usize, const N: usize>(
         &self,
@@ -203,36 +240,42 @@ impl Problem<'_> {
         z: &SVector<f64, D>,
     ) -> (SVector<f64, D>, SMatrix<f64, D, D>) {
         let n = self.n();
-        let c = &self.robot.consts;
-        let mut x = pt.inputs(n);
-        x.psi[..n].copy_from_slice(&z.as_slice()[..n]);
+        let x = self.inputs_at(pt, z);
+        let m0 = if self.loaded { Some(n) } else { None };
+        let xd = x.lift::<D>(n, [None, None, Some(0), m0, None, None]);
+        let res = self.residual_lifted::<D, D, N>(&xd);
         let mut r = SVector::<f64, D>::zeros();
         let mut jac = SMatrix::<f64, D, D>::zeros();
-        if !self.loaded {
-            let xd = x.lift::<D>(n, [None, None, Some(0), None, None, None]);
-            let y = integrate_torsion::<_, _, N>(c, &controls(self.settings), &xd);
-            for i in 0..n {
-                r[i] = y.uz[i].re;
-                jac.set_row(i, &grad(&y.uz[i]).transpose());
-            }
-        } else {
-            x.m0 = [z[n], z[n + 1]];
-            let xd = x.lift::<D>(n, [None, None, Some(0), Some(n), None, None]);
-            let y = integrate_n::<_, _, N>(
-                c,
-                &controls(self.settings),
-                Mode::Loaded,
-                &xd,
-                None,
-                |_, _| {},
-            );
-            let res = loaded_residual(&y, &xd, n, c.kb_total);
-            for i in 0..D {
-                r[i] = res[i].re;
-                jac.set_row(i, &grad(&res[i]).transpose());
-            }
+        for i in 0..D {
+            r[i] = res[i].re;
+            jac.set_row(i, &grad(&res[i]).transpose());
         }
         (r, jac)
+    }
+
+    /// The derivative of the residual along the straight path `a -> b` (per unit of the path
+    /// parameter) at the point `pt` on it, with the unknowns `z` held: one pass with a single dual
+    /// direction.
+    fn path_derivative<const D: usize, const N: usize>(
+        &self,
+        pt: &Point,
+        z: &SVector<f64, D>,
+        a: &Point,
+        b: &Point,
+    ) -> SVector<f64, D> {
+        let n = self.n();
+        let x = self.inputs_at(pt, z);
+        let mut xd = x.lift::<1>(n, [None; 6]);
+        for i in 0..n {
+            xd.beta[i].eps[0] = b.q[i] - a.q[i];
+            xd.theta[i].eps[0] = b.q[n + i] - a.q[n + i];
+        }
+        for k in 0..3 {
+            xd.force[k].eps[0] = b.wrench.force[k] - a.wrench.force[k];
+            xd.moment[k].eps[0] = b.wrench.moment[k] - a.wrench.moment[k];
+        }
+        let res = self.residual_lifted::<D, 1, N>(&xd);
+        SVector::<f64, D>::from_fn(|i, _| res[i].eps[0])
     }
 }
 
@@ -326,7 +369,7 @@ fn newton<const D: usize, const N: usize>(
     z0: SVector<f64, D>,
     max_iter: usize,
 ) -> NewtonOut<D> {
-    newton_monitored::<D, N>(p, pt, z0, max_iter, false, None)
+    newton_monitored::<D, N>(p, pt, z0, max_iter, p.settings.bvp_tolerance, false, None)
 }
 
 /// Damped Newton. With `monitor`, it gives up as soon as the full steps stop contracting
@@ -339,10 +382,10 @@ fn newton_monitored<const D: usize, const N: usize>(
     pt: &Point,
     z0: SVector<f64, D>,
     max_iter: usize,
+    tol: f64,
     monitor: bool,
     tether: Option<(&SVector<f64, D>, f64)>,
 ) -> NewtonOut<D> {
-    let tol = p.settings.bvp_tolerance;
     let mut z = z0;
     let (mut r, mut jac) = p.eval::<D, N>(pt, &z);
     let mut iterations = 0;
@@ -490,6 +533,9 @@ struct ContOut<const D: usize> {
     reached: bool,
 }
 
+/// Residual (1/m) at which the corrector of an intermediate continuation step stops.
+const CORRECTOR_TOLERANCE: f64 = 1e-6;
+
 /// Follows the solution `z0` (at `a`) along the straight path `a -> b`.
 fn continuation<const D: usize, const N: usize>(
     p: &Problem,
@@ -517,20 +563,39 @@ fn continuation<const D: usize, const N: usize>(
     let sign0 = stability_det(&jac, n, p.loaded).signum();
     let mut lam = 0.0;
     let mut dl = st.max_continuation_step;
-    let mut prev: Option<(SVector<f64, D>, f64)> = None;
+    let mut tangent: Option<SVector<f64, D>> = None;
     let mut snaps = 0;
     while lam < 1.0 {
         dl = dl.min(1.0 - lam);
-        let target = Point::lerp(a, b, lam + dl, n);
-        let z_pred = match prev {
-            Some((zp, dlp)) => z + (z - zp) * (dl / dlp),
-            None => z,
+        let last = dl >= 1.0 - lam;
+        let target = Point::lerp(a, b, if last { 1.0 } else { lam + dl }, n);
+        // Points on the way only steer the path: their corrector stops at a looser tolerance (the
+        // secant predictor and the fold test need no more); the end point gets the full one.
+        let tol = if last {
+            st.bvp_tolerance
+        } else {
+            st.bvp_tolerance.max(CORRECTOR_TOLERANCE)
         };
+        // Euler predictor along the branch's tangent dz/dlam = -(dr/dz)^-1 dr/dlam.
+        let t = match tangent {
+            Some(t) => t,
+            None => {
+                let here = Point::lerp(a, b, lam, n);
+                let t = lin_solve(&jac, &(-p.path_derivative::<D, N>(&here, &z, a, b)));
+                let t = t
+                    .filter(|t| t.amax().is_finite())
+                    .unwrap_or_else(SVector::zeros);
+                tangent = Some(t);
+                t
+            }
+        };
+        let z_pred = z + t * dl;
         let out = newton_monitored::<D, N>(
             p,
             &target,
             z_pred,
             8,
+            tol,
             true,
             Some((&z, st.max_continuation_move)),
         );
@@ -540,11 +605,11 @@ fn continuation<const D: usize, const N: usize>(
             && moved <= st.max_continuation_move
             && stability_det(&out.jac, n, p.loaded).signum() == sign0;
         if ok {
-            prev = Some((z, dl));
+            tangent = None;
             z = out.z;
             r = out.r;
             jac = out.jac;
-            lam += dl;
+            lam = if last { 1.0 } else { lam + dl };
             let used = dl;
             if out.iterations <= 3 {
                 dl = (dl * 2.0).min(st.max_continuation_step);
@@ -571,7 +636,7 @@ fn continuation<const D: usize, const N: usize>(
                 r = l.r;
                 jac = l.jac;
                 lam = lam_land;
-                prev = None;
+                tangent = None;
                 dl = st.max_continuation_step;
             }
             None => {
@@ -618,21 +683,34 @@ fn land<const D: usize, const N: usize>(
     let scale = 1.0 + z.amax();
     let mut best: Option<NewtonOut<D>> = None;
     let mut best_dist = f64::INFINITY;
-    for t in [0.05, 0.1, 0.2, 0.4, 0.8, 1.6, 3.2] {
-        for sgn in [1.0, -1.0] {
-            let z0 = z + v * (sgn * t * scale);
-            let out = newton::<D, N>(p, pt, z0, p.settings.max_newton_iterations);
-            if !out.converged || stability_det(&out.jac, n, p.loaded).signum() != sign0 {
-                continue;
+    // First with monitored Newton, which drops a start as soon as its steps stop contracting
+    // (most starts slide back to the fold, where there is no solution, and an unmonitored Newton
+    // spends its whole budget there); then, if no start got anywhere, unmonitored.
+    'passes: for monitor in [true, false] {
+        for t in [0.05, 0.1, 0.2, 0.4, 0.8, 1.6, 3.2] {
+            for sgn in [1.0, -1.0] {
+                let z0 = z + v * (sgn * t * scale);
+                let out = newton_monitored::<D, N>(
+                    p,
+                    pt,
+                    z0,
+                    p.settings.max_newton_iterations,
+                    p.settings.bvp_tolerance,
+                    monitor,
+                    None,
+                );
+                if !out.converged || stability_det(&out.jac, n, p.loaded).signum() != sign0 {
+                    continue;
+                }
+                let d = (out.z - z).amax();
+                if d < best_dist {
+                    best_dist = d;
+                    best = Some(out);
+                }
             }
-            let d = (out.z - z).amax();
-            if d < best_dist {
-                best_dist = d;
-                best = Some(out);
+            if best.is_some() {
+                break 'passes;
             }
-        }
-        if best.is_some() {
-            break;
         }
     }
     if best.is_none() && p.cold_landing {

@@ -2,7 +2,7 @@
 //! for a fixed number of samples and prints, per sample, the SQP iterations, the status and the
 //! controller's time: a driver for `valgrind --tool=callgrind` and for iteration-count studies.
 //!
-//! `cargo run --release -p ctr-mpc --example profile_mpc -- [rti|converged] [K] [SAMPLES]`
+//! `cargo run --release -p ctr-mpc --example profile_mpc -- [rti|converged] [K] [SAMPLES] [QP_TOLERANCE]`
 
 use ctr_model::{ModelSettings, Robot, follow, solve};
 use ctr_mpc::{Controller, Mpc, MpcSettings, SolveMode};
@@ -18,12 +18,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let samples: usize = args.get(3).map_or(Ok(40), |s| s.parse())?;
     let robot = Robot::khadem2020();
     let model = ModelSettings::default();
-    let settings = MpcSettings {
+    let mut settings = MpcSettings {
         horizon: k,
         mode,
         deadline_s: 10.0,
         ..MpcSettings::default()
     };
+    // A QP tolerance to study (4th argument), e.g. 1e-7.
+    if let Some(t) = args.get(4) {
+        settings.qp_tolerance = t.parse()?;
+    }
     let mut c = Mpc::new(robot.clone(), model, settings)?;
     let mut q = [-0.33, -0.25, -0.12, 0.3, -0.2, 0.1];
     let mut eq = solve(&robot, &model, &q, None)?;
