@@ -102,6 +102,10 @@ fn sil_tracks_paper_circle_at_10_ms() {
     let rmse = v["summary"]["rmse_mm"].as_f64().unwrap();
     assert!(rmse < 0.5, "RMSE {rmse} mm\n{}", o.stdout);
     assert_eq!(v["samples"].as_u64(), Some(1200));
+    // The drives lag the plan: a planned first step outside the rate box around the new
+    // measurement used to end in a safe hold on about one sample in five (242 of 1200).
+    assert_eq!(v["summary"]["holds"].as_u64(), Some(0), "{}", o.stdout);
+    assert_eq!(v["failed_steps"].as_u64(), Some(0), "{}", o.stdout);
     assert!(
         o.stdout.contains("latency datagram arrival"),
         "{}",

@@ -551,6 +551,32 @@ impl Mpc {
         let mut qp_iterations = 0;
         let mut kkt = f64::NAN;
         let mut last_iter_time;
+        // The line search moves along z -> z + d and the QP step meets every linear row, so each
+        // point of that segment does only if z does: bring the plan's first step inside the
+        // rate limits around this measurement (and the position rows) first. The drives do not
+        // follow a plan exactly, so the step the last sample planned can be out of that box.
+        let mut first = [0.0; MAX_JOINTS];
+        first[..nj].copy_from_slice(&self.z[..nj]);
+        if self
+            .limits
+            .clip(q_meas, &mut first[..nj], self.settings.sample_time_s)
+        {
+            // move the first stage's linearisation along (first order), so that the QP's
+            // boundary-condition rows and tracking residual refer to the clipped plan
+            let st = &mut self.stages[0];
+            for j in 0..nj {
+                let dz = first[j] - self.z[j];
+                for i in 0..n {
+                    st.e[i] += st.de[(i, j)] * dz;
+                }
+                for r in 0..3 {
+                    if self.w_sqrt[r] > 0.0 {
+                        self.tips[0][r] += st.jr[(r, j)] / self.w_sqrt[r] * dz;
+                    }
+                }
+            }
+            self.z[..nj].copy_from_slice(&first[..nj]);
+        }
         let Some(mut merit) = self.merit_at_plan() else {
             return Ok(self.hold(HoldReason::ModelFailed, t0, 0));
         };
