@@ -74,7 +74,9 @@ def test_solve_shapes_dtypes_and_physics(robot: ctr.Robot, q0: np.ndarray) -> No
         a = getattr(sol, name)
         assert isinstance(a, np.ndarray) and a.dtype == np.float64 and a.shape == shape, name
     np.testing.assert_array_equal(sol.q, q0)
-    assert sol.residual < 1e-9 and np.abs(sol.residuals).max() <= sol.residual * 1.0001
+    # the residuals come from the final pass through the integrator, the norm from the solver's
+    # last Newton evaluation: equal up to round-off (1e-13 1/m) when converged to 1e-15
+    assert sol.residual < 1e-9 and np.abs(sol.residuals).max() <= sol.residual * 1.0001 + 1e-13
     assert sol.stability > 0 and sol.stability == pytest.approx(sol.stability_min_singular_value)
     assert sol.energy > 0 and not sol.loaded and sol.iterations > 0 and sol.snaps == 0
     r = sol.rotation
