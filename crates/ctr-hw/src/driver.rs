@@ -253,15 +253,8 @@ impl<T: CanTransport> Master<T> {
     /// Receives and records every frame already waiting in the transport, without blocking, then drops the
     /// pending events: what was said before this point (old boot-ups, beats) cannot be mistaken for an answer.
     pub fn flush(&mut self) -> Result<(), HwError> {
-        self.flush_keeping_events()?;
-        self.events.clear();
-        Ok(())
-    }
-
-    /// Receives and records every frame already waiting in the transport, without blocking; their events stay
-    /// queued for [`Master::take_event`].
-    pub fn flush_keeping_events(&mut self) -> Result<(), HwError> {
         while self.poll_frame(Duration::ZERO)?.is_some() {}
+        self.events.clear();
         Ok(())
     }
 
