@@ -570,7 +570,7 @@ fn continuation<const D: usize, const N: usize>(
         let last = dl >= 1.0 - lam;
         let target = Point::lerp(a, b, if last { 1.0 } else { lam + dl }, n);
         // Points on the way only steer the path: their corrector stops at a looser tolerance (the
-        // secant predictor and the fold test need no more); the end point gets the full one.
+        // tangent predictor and the fold test need no more); the end point gets the full one.
         let tol = if last {
             st.bvp_tolerance
         } else {
