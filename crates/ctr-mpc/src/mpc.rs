@@ -735,3 +735,56 @@ impl Controller for Mpc {
         self.meas = None;
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The drives lag the plan: each measurement lies only part of the way to the last command,
+    /// so the step the plan holds for the new sample is outside the rate box around the new
+    /// measurement. The feedback brings it inside before the SQP step: every command stays
+    /// within the rate limits of its own measurement, and no step ends in a hold.
+    #[test]
+    fn a_plan_that_the_drives_lag_is_clipped_to_the_new_measurement_first() {
+        let robot = Robot::khadem2020();
+        let model = ModelSettings::default();
+        let settings = MpcSettings {
+            mode: SolveMode::Rti,
+            ..MpcSettings::default()
+        };
+        let ts = settings.sample_time_s;
+        let limits = JointConstraints::new(&robot);
+        let mut mpc = Mpc::new(robot.clone(), model, settings).unwrap();
+        let mut q = [-0.33, -0.25, -0.12, 0.3, -0.2, 0.1];
+        let x0 = solve(&robot, &model, &q, None).unwrap().tip.position;
+        // a 13 mm step: the plan runs at the rate limits for several samples
+        let reference = vec![x0 + Vector3::new(10e-3, -8e-3, 0.0); 6];
+        let mut outside = 0;
+        for j in 0..16 {
+            let x = solve(&robot, &model, &q, None).unwrap().tip.position;
+            if j > 0 {
+                // was the plan's first step outside the box around this measurement?
+                let mut first = [0.0; 6];
+                first.copy_from_slice(mpc.plan_q(0));
+                if limits.clip(&q, &mut first, ts) {
+                    outside += 1;
+                }
+            }
+            let step = mpc.feedback(&q, &x, &reference).unwrap();
+            assert!(!step.status.is_hold(), "sample {j}: {:?}", step.status);
+            assert!(
+                limits.violation(&q, step.command(), ts, 0.0).is_none(),
+                "sample {j}"
+            );
+            mpc.prepare().unwrap();
+            // the drives get 40% of the way
+            for (qi, ci) in q.iter_mut().zip(step.command()) {
+                *qi += 0.4 * (ci - *qi);
+            }
+        }
+        assert!(
+            outside >= 3,
+            "the lag left the plan inside the box ({outside})"
+        );
+    }
+}
