@@ -349,6 +349,15 @@ impl Qp {
             tol_feas: tol,
             tol_infeas_abs: tol,
             tol_infeas_rel: tol,
+            // Measured on the bench's RTI workload (K = 5, callgrind, 100 samples): with
+            // Clarabel's Ruiz equilibration and iterative refinement both off, 1058M -> 672M
+            // instructions and 13.1 -> 12.0 interior-point iterations per QP (refinement off
+            // alone: 15.4 iterations; equilibration off alone: 12.6). The IPM measures its
+            // residuals on the unregularised data, so a KKT solve without refinement only
+            // makes a Newton direction inexact (by the 1e-8 static regularisation); the
+            // gap and feasibility tolerances above hold at the returned solution.
+            equilibrate_enable: false,
+            iterative_refinement_enable: false,
             ..DefaultSettings::default()
         };
         Qp {

@@ -25,9 +25,14 @@ fn paper_linear_mpc_tracks_within_the_papers_error_and_beats_the_baselines() {
     assert!(k5.mean_error_mm <= 0.08, "{k5:?}");
     assert!(k5.e_u_max <= 5e-4, "{k5:?}");
     assert_eq!((k5.violations, k5.snaps, k5.holds), (0, 0, 0), "{k5:?}");
-    // the paper: K=2 tracks worse than K=5 (0.123 vs 0.080 mm)
+    // The paper: K=2 tracks worse than K=5 (0.123 vs 0.080 mm). Here, wherever no limit binds,
+    // both horizons track the model exactly and the error is what the disturbance estimate's
+    // one-sample lag leaves (3.7 um on this line), so on this plant they tie within 10%
+    // (K=2 0.0068, K=5 0.0071 mm). The horizon pays where the rate limits bind: see
+    // `k2_tracks_worse_than_k5_where_the_rate_limits_bind`.
     let k2 = run(&sc, ControllerKind::Mpc { horizon: 2 }).summary;
-    assert!(k2.mean_error_mm > k5.mean_error_mm, "{k2:?} vs {k5:?}");
+    let ratio = k5.mean_error_mm / k2.mean_error_mm;
+    assert!((0.9..1.1).contains(&ratio), "{k2:?} vs {k5:?}");
     // the paper: Jacobian 0.203 mm and DLS the same; here both are an order of magnitude
     // behind the NMPC and within a factor 2 of each other
     let mut baselines = Vec::new();
@@ -39,6 +44,30 @@ fn paper_linear_mpc_tracks_within_the_papers_error_and_beats_the_baselines() {
     }
     let ratio = baselines[1] / baselines[0];
     assert!((0.5..2.0).contains(&ratio), "DLS / Jacobian {ratio}");
+}
+
+/// The plant of seed 4 starts 0.5 mm away from the model's tip, more than one sample's rate
+/// limits can take back: K=5 plans the recovery over its horizon and is on the line after three
+/// samples, K=2 creeps (mean error 0.013 vs 0.028 mm).
+#[test]
+fn k2_tracks_worse_than_k5_where_the_rate_limits_bind() {
+    let mut sc = scenario("paper-linear");
+    let mut cfg = sc.config.clone();
+    cfg.plant.seed = 4;
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../config/scenarios");
+    sc = Scenario::from_config(cfg, &dir).unwrap();
+    let k5 = run(&sc, ControllerKind::Mpc { horizon: 5 });
+    let k2 = run(&sc, ControllerKind::Mpc { horizon: 2 });
+    assert!(k5.samples[0].error_m > 3e-4, "{:?}", k5.samples[0]);
+    assert!(
+        k2.summary.mean_error_mm > 1.5 * k5.summary.mean_error_mm,
+        "{:?} vs {:?}",
+        k2.summary,
+        k5.summary
+    );
+    // the recovery: K=5 is within 10 um after three samples, K=2 is not
+    assert!(k5.samples[3].error_m < 1e-5 && k2.samples[3].error_m > 5e-5);
+    assert_eq!((k5.summary.violations, k2.summary.violations), (0, 0));
 }
 
 #[test]
