@@ -1042,6 +1042,44 @@ impl<T: CanTransport> Robot<T> {
         Ok(())
     }
 
+    /// Sets targets for all axes (validated together: either all are accepted or none), to be reached at the
+    /// `syncs`-th SYNC from now on (`syncs` >= 1). CSP: a linear ramp per axis from the position sent at the last
+    /// SYNC to the target: the host-side interpolation of a control sample that spans `syncs` SYNC periods
+    /// (`syncs = 1`: the target goes out with the next SYNC). Waypoints from an earlier call that lie ahead are
+    /// replaced. PPM: as [`Robot::command_positions`] (the drive's profile plans the motion). No allocation.
+    pub fn command_positions_over(&mut self, positions: &[f64], syncs: u32) -> Result<(), HwError> {
+        if positions.len() != self.axes.len() {
+            return Err(HwError::InvalidCommand {
+                axis: positions.len(),
+                value: f64::NAN,
+                reason: "one position per axis required",
+            });
+        }
+        if self.cfg.mode != OperationMode::Csp {
+            return self.command_positions(positions);
+        }
+        let mut inc = [0i32; 16];
+        if positions.len() > inc.len() {
+            return Err(HwError::InvalidCommand {
+                axis: positions.len(),
+                value: f64::NAN,
+                reason: "at most 16 axes",
+            });
+        }
+        for (i, &p) in positions.iter().enumerate() {
+            inc[i] = self.check_target(i, p)?;
+        }
+        let period = self.sync.period();
+        let next = self.sync.deadline();
+        let end = next + period * (syncs.max(1) - 1);
+        for (a, &target) in self.axes.iter_mut().zip(&inc) {
+            a.csp
+                .push(next.saturating_sub(period), f64::from(a.cmd_inc));
+            a.csp.push(end, f64::from(target));
+        }
+        Ok(())
+    }
+
     /// CSP: adds a timed waypoint (transport time `at`, position in rad or m) to the host-side interpolator of
     /// `axis`; waypoints at or after `at` are replaced. Errors for non-finite or out-of-limit values.
     pub fn push_waypoint(

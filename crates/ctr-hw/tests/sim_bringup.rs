@@ -305,3 +305,59 @@ fn a_heartbeat_in_flight_across_the_nmt_start_is_not_a_fault() {
         );
     }
 }
+
+/// A control sample that spans five SYNC periods: `command_positions_over` ramps every axis
+/// linearly from the position sent at the last SYNC to its target, which goes out with the fifth
+/// SYNC; after an idle second the next ramp starts where the axis stands (no jump).
+#[test]
+fn csp_command_over_five_syncs_ramps_from_the_last_position_sent() {
+    let mut r = robot(OperationMode::Csp);
+    r.bring_up().unwrap();
+    r.run_for(Duration::from_millis(50)).unwrap();
+    let target_inc =
+        |r: &Robot<SimNetwork>, axis: usize| r.bus().drives()[axis].od().value(0x607A, 0) as i32;
+    let start: Vec<f64> = r.feedback().iter().map(|f| f.position).collect();
+    let mut targets = start.clone();
+    targets[0] += 0.05; // rad
+    targets[1] += 0.0002; // m
+    let i0 = [target_inc(&r, 0), target_inc(&r, 1)];
+    r.command_positions_over(&targets, 5).unwrap();
+    let mut sent = Vec::new();
+    for _ in 0..7 {
+        assert_eq!(r.cycle().unwrap(), CycleStatus::Running);
+        sent.push([target_inc(&r, 0) - i0[0], target_inc(&r, 1) - i0[1]]);
+    }
+    for axis in 0..2 {
+        let full = f64::from(sent[6][axis]);
+        assert!(full.abs() > 100.0, "axis {axis} did not move: {sent:?}");
+        for (k, s) in sent.iter().enumerate() {
+            let want = full * ((k + 1) as f64 / 5.0).min(1.0);
+            assert!(
+                (f64::from(s[axis]) - want).abs() <= 1.0,
+                "axis {axis}, SYNC {}: {sent:?}",
+                k + 1
+            );
+        }
+    }
+    // other axes keep their position
+    assert!((r.feedback()[2].position - start[2]).abs() < 1e-6);
+    // idle, then a new ramp: it starts from the last target, not from a stale waypoint
+    r.run_for(Duration::from_secs(1)).unwrap();
+    let i1 = target_inc(&r, 0);
+    targets[0] -= 0.025;
+    r.command_positions_over(&targets, 5).unwrap();
+    r.cycle().unwrap();
+    let first = target_inc(&r, 0) - i1;
+    r.run_for(Duration::from_millis(100)).unwrap();
+    let full = target_inc(&r, 0) - i1;
+    assert!(
+        full < -100 && (f64::from(first) - f64::from(full) / 5.0).abs() <= 1.0,
+        "{first} of {full}"
+    );
+    // all or none: one bad target leaves every axis where it was
+    let mut bad = targets.clone();
+    bad[1] = f64::NAN;
+    assert!(r.command_positions_over(&bad, 5).is_err());
+    r.run_for(Duration::from_millis(100)).unwrap();
+    assert_eq!(target_inc(&r, 0) - i1, full);
+}
