@@ -45,7 +45,8 @@ pub enum StepStatus {
     MaxIterations,
     /// Converged mode: the deadline was reached first.
     Deadline,
-    /// The line search found no decrease; the previous plan was kept (still within limits).
+    /// No usable SQP step (the line search found no decrease, or the QP's solution lies outside
+    /// a limit by more than round-off): the previous plan's step was kept (within limits).
     NoProgress,
     /// Baselines: the raw command broke a limit and was clipped (counted as a violation).
     Clipped,

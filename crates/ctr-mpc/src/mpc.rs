@@ -49,6 +49,10 @@ pub fn stability_measure(de: &SMatrix<f64, MAX_TUBES, MAX_IVP_INPUTS>, n: usize)
     det.signum() * smin
 }
 
+/// Largest move (m or rad) by which a command that breaks a limit is brought inside instead of
+/// held: the QP solver's round-off, far below any joint's motion in a sample.
+const QP_ROUNDOFF: f64 = 1e-6;
+
 /// The merit function's parts at a trial plan.
 #[derive(Debug, Clone, Copy)]
 struct Merit {
@@ -682,11 +686,35 @@ impl Mpc {
         // independent check of the command against every limit before it leaves
         let mut command = [0.0; MAX_JOINTS];
         command[..nj].copy_from_slice(&self.z[..nj]);
-        if let Some(v) =
-            self.limits
-                .violation(q_meas, &command[..nj], self.settings.sample_time_s, 0.0)
-        {
-            return Ok(self.hold(HoldReason::LimitCheck(v), t0, iterations));
+        let ts = self.settings.sample_time_s;
+        if let Some(v) = self.limits.violation(q_meas, &command[..nj], ts, 0.0) {
+            // The interior-point QP meets its rows to its tolerance only (an AlmostSolved
+            // solution to Clarabel's reduced tolerance, 1e-4 relative, 2e-5 m seen on a 1e-4 m
+            // rate box): a command that the limits' own clip moves by no more than
+            // QP_ROUNDOFF is that round-off and goes out clipped.
+            let mut clipped = command;
+            self.limits.clip(q_meas, &mut clipped[..nj], ts);
+            let moved = (0..nj).fold(0.0f64, |m, j| m.max((clipped[j] - command[j]).abs()));
+            if moved <= QP_ROUNDOFF
+                && self
+                    .limits
+                    .violation(q_meas, &clipped[..nj], ts, 0.0)
+                    .is_none()
+            {
+                command = clipped;
+            } else if self
+                .limits
+                .violation(q_meas, &first[..nj], ts, 0.0)
+                .is_none()
+            {
+                // more than round-off: keep the plan's first step as it stood before this
+                // sample's QP (inside every limit: brought there above)
+                command = first;
+                status = StepStatus::NoProgress;
+            } else {
+                return Ok(self.hold(HoldReason::LimitCheck(v), t0, iterations));
+            }
+            self.z[..nj].copy_from_slice(&command[..nj]);
         }
         self.shift_pending = true;
         self.prepared = false;

@@ -300,6 +300,12 @@ pub(crate) struct Qp {
     cones: Vec<SupportedConeT<f64>>,
     settings: DefaultSettings<f64>,
     solver: Option<DefaultSolver<f64>>,
+    /// The same QP with Clarabel's iterative refinement, for the rare solves the fast solver
+    /// does not finish (built with the first solve; updated in place).
+    robust: Option<DefaultSolver<f64>>,
+    robust_settings: DefaultSettings<f64>,
+    /// Whether the last solution came from `robust`.
+    used_robust: bool,
 }
 
 /// CSC matrix with the pattern of `entries` (order of first appearance kept in the map).
@@ -371,8 +377,14 @@ impl Qp {
                 SupportedConeT::ZeroConeT(l.n_eq()),
                 SupportedConeT::NonnegativeConeT(l.n_ineq()),
             ],
+            robust_settings: DefaultSettings {
+                iterative_refinement_enable: true,
+                ..settings.clone()
+            },
             settings,
             solver: None,
+            robust: None,
+            used_robust: false,
         }
     }
 
@@ -403,48 +415,94 @@ impl Qp {
 
     /// Solves the QP with the current data; the solver is built at the first call (with the
     /// data of that call, which also fixes Clarabel's equilibration) and updated in place
-    /// afterwards. Returns the status; the solution is in [`Qp::x`] and [`Qp::y`].
+    /// afterwards. A solve that does not end `Solved` (an `AlmostSolved` solution meets the rows
+    /// only to Clarabel's reduced tolerance, 1e-4 relative) is repeated by a second solver with
+    /// iterative refinement, whose result counts when it is better. Returns the status; the
+    /// solution is in [`Qp::x`].
     pub fn solve(&mut self) -> Result<SolverStatus> {
-        match &mut self.solver {
-            None => {
-                let s = DefaultSolver::new(
-                    &self.p,
-                    &self.q,
-                    &self.a,
-                    &self.b,
-                    &self.cones,
-                    self.settings.clone(),
+        let data = (&self.p, &self.q, &self.a, &self.b, &self.cones[..]);
+        if self.robust.is_none() {
+            // built with the first solve (which allocates anyway), so that a later fallback
+            // does not allocate
+            self.robust = Some(
+                DefaultSolver::new(
+                    data.0,
+                    data.1,
+                    data.2,
+                    data.3,
+                    data.4,
+                    self.robust_settings.clone(),
                 )
-                .map_err(|e| MpcError::Qp(format!("{e:?}")))?;
-                self.solver = Some(s);
+                .map_err(|e| MpcError::Qp(format!("{e:?}")))?,
+            );
+        }
+        let first = Self::run(&mut self.solver, &self.settings, data)?;
+        self.used_robust = false;
+        if first == SolverStatus::Solved {
+            return Ok(first);
+        }
+        let second = Self::run(&mut self.robust, &self.robust_settings, data)?;
+        match second {
+            SolverStatus::Solved => {
+                self.used_robust = true;
+                Ok(SolverStatus::Solved)
+            }
+            SolverStatus::AlmostSolved if first != SolverStatus::AlmostSolved => {
+                self.used_robust = true;
+                Ok(SolverStatus::AlmostSolved)
+            }
+            _ => Ok(first),
+        }
+    }
+
+    /// Builds (first call) or updates `solver` with the current data and solves.
+    #[allow(clippy::type_complexity)]
+    fn run(
+        solver: &mut Option<DefaultSolver<f64>>,
+        settings: &DefaultSettings<f64>,
+        (p, q, a, b, cones): (
+            &CscMatrix<f64>,
+            &Vec<f64>,
+            &CscMatrix<f64>,
+            &Vec<f64>,
+            &[SupportedConeT<f64>],
+        ),
+    ) -> Result<SolverStatus> {
+        match solver {
+            None => {
+                let s = DefaultSolver::new(p, q, a, b, cones, settings.clone())
+                    .map_err(|e| MpcError::Qp(format!("{e:?}")))?;
+                *solver = Some(s);
             }
             Some(s) => {
-                s.update_P(&self.p.nzval)
-                    .and_then(|_| s.update_A(&self.a.nzval))
-                    .and_then(|_| s.update_q(&self.q))
-                    .and_then(|_| s.update_b(&self.b))
+                s.update_P(&p.nzval)
+                    .and_then(|_| s.update_A(&a.nzval))
+                    .and_then(|_| s.update_q(q))
+                    .and_then(|_| s.update_b(b))
                     .map_err(|e| MpcError::Qp(format!("{e:?}")))?;
             }
         }
-        let s = self.solver.as_mut().expect("built above");
+        let s = solver.as_mut().expect("built above");
         s.solve();
         Ok(s.solution.status)
     }
 
+    fn last(&self) -> Option<&DefaultSolver<f64>> {
+        if self.used_robust {
+            self.robust.as_ref()
+        } else {
+            self.solver.as_ref()
+        }
+    }
+
     /// Primal solution of the last solve.
     pub fn x(&self) -> &[f64] {
-        self.solver
-            .as_ref()
-            .map(|s| &s.solution.x[..])
-            .unwrap_or(&[])
+        self.last().map(|s| &s.solution.x[..]).unwrap_or(&[])
     }
 
     /// Interior-point iterations of the last solve.
     pub fn iterations(&self) -> u32 {
-        self.solver
-            .as_ref()
-            .map(|s| s.solution.iterations)
-            .unwrap_or(0)
+        self.last().map(|s| s.solution.iterations).unwrap_or(0)
     }
 }
 
