@@ -77,12 +77,13 @@ fn summary(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
-/// The paper-circle scenario, 10 ms real-time-iteration NMPC, in-process simulated drives, 30 Hz
-/// tracker with 20 um noise, 10 ms latency and 2 % dropouts. The MPC alone (ctr-control sim,
-/// 150 ms, converged) reaches RMSE 0.073 mm on the whole circle; here the first 12 s are run and
-/// the true-tip RMSE must stay below 0.5 mm: the margin covers the tracker's noise, its
-/// 30 Hz sample-and-hold plus latency (about 25 ms of lag on a tip moving at 1.6 mm/s, 0.04 mm),
-/// the drives' profile lag, and deadline misses on a loaded 2-core machine.
+/// The paper-circle scenario, 10 ms real-time-iteration NMPC, in-process simulated CSP drives,
+/// 30 Hz tracker with 20 um noise, 10 ms latency and 2 % dropouts. The MPC alone (ctr-control
+/// sim, 150 ms, converged) reaches RMSE 0.0073 mm on the whole circle; this loop 0.10 mm over
+/// 40 s on an idle machine (the tip samples are moved to the sample's joints by the model, see
+/// `tipdelay`; without that 0.15 mm). Here the first 12 s are run and the true-tip RMSE must stay
+/// below 0.3 mm: the margin covers the tracker's noise and dropouts, and deadline misses on a
+/// loaded 2-core machine.
 #[test]
 fn sil_tracks_paper_circle_at_10_ms() {
     let js = tmp("circle10.json");
@@ -100,7 +101,7 @@ fn sil_tracks_paper_circle_at_10_ms() {
     assert_drives_safe(&o);
     let v = summary(&js);
     let rmse = v["summary"]["rmse_mm"].as_f64().unwrap();
-    assert!(rmse < 0.5, "RMSE {rmse} mm\n{}", o.stdout);
+    assert!(rmse < 0.3, "RMSE {rmse} mm\n{}", o.stdout);
     assert_eq!(v["samples"].as_u64(), Some(1200));
     // The drives lag the plan: a planned first step outside the rate box around the new
     // measurement used to end in a safe hold on about one sample in five (242 of 1200).
@@ -135,7 +136,8 @@ fn sil_tracks_paper_circle_at_10_ms() {
 }
 
 /// The paper's timing (150 ms, SQP to convergence within the 0.1 s deadline) through the
-/// socketcand hub on 127.0.0.1, so every frame goes through the CAN text path.
+/// socketcand hub on 127.0.0.1, so every frame goes through the CAN text path, on PPM drives as
+/// config/robot-pc.toml runs them.
 #[test]
 fn sil_tracks_paper_circle_at_150_ms_over_socketcand() {
     let js = tmp("circle150.json");
@@ -143,6 +145,8 @@ fn sil_tracks_paper_circle_at_150_ms_over_socketcand() {
         &[
             "--sil-transport",
             "socketcand",
+            "--drive-mode",
+            "ppm",
             "--sample-time",
             "0.15",
             "--mode",

@@ -5,6 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, anyhow, bail};
+use ctr_hw::epos4::od::OperationMode;
 use ctr_hw::udp::TipReceiverConfig;
 use ctr_hw::{AxisKind, HardwareConfig, InterfaceConfig};
 use ctr_mpc::{ControllerKind, MpcSettings, Scenario, SolveMode};
@@ -34,6 +35,17 @@ pub enum ModeChoice {
     Rti,
     /// Iterate to convergence or to the settings' deadline every sample.
     Converged,
+}
+
+/// EPOS4 operating mode override.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum DriveModeChoice {
+    /// Profile position: one target per sample through the new-set-point handshake; the drive
+    /// plans the ramp.
+    Ppm,
+    /// Cyclic synchronous position: the host ramps each sample's target over its SYNC periods.
+    Csp,
 }
 
 /// How the SIL loop reaches the simulated drives.
@@ -218,6 +230,11 @@ pub struct RunFile {
     /// Per-sample CSV log. Default `out/run.csv`.
     #[serde(default = "default_log")]
     pub log_csv: String,
+    /// Move each tip sample to the joints of its control sample by the nominal model's motion
+    /// since its capture (the tracker's frame interval and latency make it several 10 ms
+    /// samples old). Default true.
+    #[serde(default = "default_true")]
+    pub compensate_tip_delay: bool,
     /// The joints in `q` order and their axes.
     pub joints: Vec<JointConfig>,
     /// The UDP tip receiver (ctr-hw's validation settings).
@@ -234,6 +251,9 @@ pub struct RunFile {
 fn default_controller() -> ControllerChoice {
     ControllerChoice::Mpc
 }
+fn default_true() -> bool {
+    true
+}
 fn default_log() -> String {
     "out/run.csv".into()
 }
@@ -249,6 +269,8 @@ pub struct Overrides {
     pub controller: Option<ControllerChoice>,
     /// NMPC mode.
     pub mode: Option<ModeChoice>,
+    /// EPOS4 operating mode, replacing the hardware file's.
+    pub drive_mode: Option<DriveModeChoice>,
     /// Sample period (s).
     pub sample_time_s: Option<f64>,
     /// Run length (s).
@@ -387,6 +409,8 @@ impl RunConfig {
         let sc_path = resolve(&dir, &file.scenario);
         let mut scenario = Scenario::from_file(&sc_path)
             .with_context(|| format!("loading the scenario {}", sc_path.display()))?;
+        // the sample period the NMPC's step weights were written for
+        let mut ts_weights = scenario.config.sample_time_s;
         if let Some(ts) = file.sample_time_s {
             finite_pos("sample_time_s", ts)?;
             let mut cfg = scenario.config.clone();
@@ -401,6 +425,7 @@ impl RunConfig {
             let p = resolve(&dir, p);
             let mut s = MpcSettings::from_toml_file(&p)
                 .with_context(|| format!("loading the NMPC settings {}", p.display()))?;
+            ts_weights = s.sample_time_s;
             s.sample_time_s = ts;
             scenario.mpc = s;
         }
@@ -411,6 +436,22 @@ impl RunConfig {
             };
         }
         scenario.mpc.sample_time_s = ts;
+        // R weighs the joint step of one sample: at another sample period the same weight would
+        // weigh joint speed (ts_weights / ts)^2 times less (225 times from 150 ms to 10 ms) and
+        // leave the fast loop undamped. Keep the penalty on joint speed.
+        if (ts - ts_weights).abs() > 1e-12 * ts_weights {
+            let f = (ts_weights / ts).powi(2);
+            scenario.mpc.translation_step_weight_1_m2 *= f;
+            scenario.mpc.rotation_step_weight_1_rad2 *= f;
+            tracing::info!(
+                from_s = ts_weights,
+                to_s = ts,
+                factor = f,
+                translation_step_weight_1_m2 = scenario.mpc.translation_step_weight_1_m2,
+                rotation_step_weight_1_rad2 = scenario.mpc.rotation_step_weight_1_rad2,
+                "NMPC step weights scaled to the run's sample period (same penalty on joint speed)"
+            );
+        }
         scenario
             .mpc
             .validate()
@@ -432,6 +473,12 @@ impl RunConfig {
         // Hardware.
         let hw_path = resolve(&dir, &file.hardware);
         let mut hardware: HardwareConfig = read_toml(&hw_path, "hardware")?;
+        if let Some(m) = ov.drive_mode {
+            hardware.mode = match m {
+                DriveModeChoice::Ppm => OperationMode::Ppm,
+                DriveModeChoice::Csp => OperationMode::Csp,
+            };
+        }
         hardware
             .validate()
             .with_context(|| format!("hardware file {}", hw_path.display()))?;
@@ -449,6 +496,17 @@ impl RunConfig {
             );
         }
         let syncs_per_sample = ratio.round() as u32;
+        if hardware.mode == OperationMode::Ppm && syncs_per_sample < 2 {
+            // set point on one SYNC, acknowledge cleared on the next: a target every second SYNC
+            tracing::warn!(
+                sample_time_s = ts,
+                sync_period_ms = hardware.sync_period_ms,
+                "PPM takes a new target every second SYNC (new-set-point handshake): with one \
+                 SYNC per sample every other command is superseded before it goes out; use \
+                 mode = \"csp\" in {} (or --drive-mode csp) below two SYNC periods per sample",
+                hw_path.display()
+            );
+        }
         let command_syncs = match (controller, scenario.mpc.mode) {
             (
                 ControllerKind::Mpc { .. } | ControllerKind::MpcStable { .. },

@@ -119,6 +119,12 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
     let mut reference = vec![Vector3::zeros(); h + 1];
     let mut q_meas = [0.0; MAX_JOINTS];
     let mut q_cmd = [0.0; MAX_JOINTS];
+    let mut delay = super::tipdelay::TipDelay::new(
+        cfg.scenario.robot.clone(),
+        cfg.scenario.model,
+        nj,
+        c.rx_origin,
+    );
     let mut consecutive = 0u32;
     let mut was_stale = false;
     let mut prepare_ms = 0.0;
@@ -149,8 +155,9 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
         stats.samples = k + 1;
         let t = k as f64 * ts;
         to_joints(map, &snap.axis_pos, &mut q_meas);
+        delay.record(snap.sync_at, &q_meas[..nj]);
         // The tip: its age at the sample's SYNC (receive age plus the estimated latency).
-        let (x_meas, age_ms, arrival) = match snap.tip {
+        let (x_meas, age_ms, arrival, captured) = match snap.tip {
             Some(tip) => {
                 let rx_at = c.rx_origin + tip.received;
                 // The latency figure counts each datagram once: at the first sample that uses it.
@@ -161,9 +168,10 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
                     Vector3::from(tip.position_m),
                     age.as_secs_f64() * 1e3,
                     new.then_some(rx_at),
+                    snap.sync_at.checked_sub(age),
                 )
             }
-            None => (Vector3::repeat(f64::NAN), f64::INFINITY, None),
+            None => (Vector3::repeat(f64::NAN), f64::INFINITY, None, None),
         };
         if age_ms > s.tracker_lost_ms {
             return LoopEnd::TrackerLost { age_ms };
@@ -206,7 +214,14 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
                     event: Event::TrackerBack,
                 });
             }
-            match c.ctrl.step(&q_meas[..nj], &x_meas, &reference) {
+            // the tip at the joints of now (see `tipdelay`)
+            let x_now = match captured {
+                Some(at) if cfg.file.compensate_tip_delay => {
+                    delay.compensate(x_meas, at, &q_meas[..nj])
+                }
+                _ => x_meas,
+            };
+            match c.ctrl.step(&q_meas[..nj], &x_now, &reference) {
                 Ok(step) => {
                     status = step.status.as_str();
                     iterations = step.iterations;

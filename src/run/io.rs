@@ -378,7 +378,10 @@ pub fn io_main(
             break Finish::QuickStop;
         }
         if let Some(c) = cmd {
-            if let Err(e) = g.robot.command_positions(&c.axis_target[..n_axes]) {
+            if let Err(e) = g
+                .robot
+                .command_positions_over(&c.axis_target[..n_axes], p.syncs_per_sample)
+            {
                 end = IoEnd::CommandRefused(e.to_string());
                 break Finish::QuickStop;
             }

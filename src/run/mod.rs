@@ -20,6 +20,7 @@ pub mod log;
 pub mod reference;
 pub mod safety;
 pub mod sil;
+pub mod tipdelay;
 
 #[cfg(test)]
 mod alloc_check;
@@ -38,7 +39,8 @@ use ctr_hw::udp::TipReceiver;
 use ctr_mpc::Controller;
 
 use config::{
-    ControllerChoice, FaultConfig, FaultKind, ModeChoice, Overrides, RunConfig, SilTransport,
+    ControllerChoice, DriveModeChoice, FaultConfig, FaultKind, ModeChoice, Overrides, RunConfig,
+    SilTransport,
 };
 use control::{LoopCtx, LoopEnd, LoopStats};
 use io::{Drives, Exchange, Finish, IoParams, Timed};
@@ -72,6 +74,10 @@ pub struct RunArgs {
     /// NMPC mode (overrides the settings).
     #[arg(long, value_enum)]
     pub mode: Option<ModeChoice>,
+    /// EPOS4 operating mode, replacing the hardware file's: `ppm` (the drive plans each
+    /// sample's ramp) or `csp` (the host ramps each sample's target over its SYNC periods).
+    #[arg(long, value_enum)]
+    pub drive_mode: Option<DriveModeChoice>,
     /// Sample period in s (a whole multiple of the SYNC period).
     #[arg(long)]
     pub sample_time: Option<f64>,
@@ -182,6 +188,7 @@ pub fn main(args: &RunArgs) -> ExitCode {
         sil_transport: args.sil_transport,
         controller: args.controller,
         mode: args.mode,
+        drive_mode: args.drive_mode,
         sample_time_s: args.sample_time,
         duration_s: args.duration,
         log_csv: args.log.clone(),
