@@ -137,3 +137,29 @@ fn noise_and_delay_reach_the_controller() {
             .all(|s| s.measured.iter().all(|v| v.is_finite()))
     );
 }
+
+/// Beyond the paper: the stability margin. The snapping-prone pair of config/robots/snapper.toml
+/// is stepped along its model's tip path towards the fold where its relative rotation makes it
+/// snap (config/scenarios/snap-steps.toml, plant seed 4, whose fold lies before the model's).
+/// The plain NMPC drives the plant through its fold: it snaps (11 times; mean error 24 mm), the
+/// NMPC with the margin on the model's stability measure stops short and never snaps (0.55 mm).
+#[test]
+fn the_stability_margin_keeps_the_plant_from_snapping() {
+    let sc = scenario("snap-steps");
+    let plain = run(&sc, ControllerKind::Mpc { horizon: 5 }).summary;
+    let stable = run(
+        &sc,
+        ControllerKind::MpcStable {
+            horizon: 5,
+            margin: 0.3,
+        },
+    )
+    .summary;
+    assert!(plain.snaps > 0, "{plain:?}");
+    assert_eq!(stable.snaps, 0, "{stable:?}");
+    assert!(
+        stable.mean_error_mm < 0.2 * plain.mean_error_mm,
+        "{stable:?} vs {plain:?}"
+    );
+    assert_eq!((plain.violations, stable.violations), (0, 0));
+}
