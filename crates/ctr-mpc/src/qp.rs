@@ -697,3 +697,86 @@ mod tests {
         }
     }
 }
+
+#[cfg(test)]
+mod fallback_tests {
+    use super::*;
+    use ctr_model::Robot;
+    use rand::{Rng, SeedableRng};
+
+    /// A solve that the fast solver does not finish (here: cut to 3 interior-point iterations)
+    /// is repeated by the solver with refinement, and its solution is the one returned; a
+    /// fresh solver on the same data agrees with it.
+    #[test]
+    fn an_unfinished_solve_is_repeated_with_refinement_and_its_solution_returned() {
+        let robot = Robot::khadem2020();
+        let limits = JointConstraints::new(&robot);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let l = Layout {
+            n: 3,
+            k: 5,
+            joint_rows: limits.rows().len(),
+            stability: false,
+        };
+        let nz = l.nz();
+        let mut stages = vec![Stage::default(); l.k];
+        for st in &mut stages {
+            for r in 0..3 {
+                st.r[r] = rng.random_range(-1.0..1.0);
+                for j in 0..nz {
+                    st.jr[(r, j)] = 1e3 * rng.random_range(-1.0..1.0);
+                }
+            }
+            for i in 0..3 {
+                st.e[i] = 1e-3 * rng.random_range(-1.0..1.0);
+                for j in 0..nz {
+                    st.de[(i, j)] = 10.0 * rng.random_range(-1.0..1.0);
+                }
+            }
+        }
+        let q0 = [-0.33, -0.25, -0.12, 0.3, -0.2, 0.1];
+        let mut z = Vec::new();
+        for _ in 0..l.k {
+            z.extend_from_slice(&q0);
+            z.extend_from_slice(&[0.0, 0.0, 0.0]);
+        }
+        let rw = [1e3, 1e3, 1e3, 0.1, 0.1, 0.1];
+        let inp = Inputs {
+            layout: l,
+            limits: &limits,
+            z: &z,
+            q0: &q0,
+            r_weight: &rw,
+            damping: 1e-6,
+            lm: 0.0,
+            ts: 0.15,
+            bc_penalty: 1e4,
+            stab_margin: 0.0,
+            stab_penalty: 0.0,
+        };
+        let mut reference = Qp::new(&inp, 1e-9, 100);
+        reference.fill(&inp, &stages);
+        assert_eq!(reference.solve().unwrap(), SolverStatus::Solved);
+        assert!(!reference.used_robust);
+        let mut qp = Qp::new(&inp, 1e-9, 100);
+        qp.settings.max_iter = 3;
+        qp.fill(&inp, &stages);
+        assert_eq!(qp.solve().unwrap(), SolverStatus::Solved);
+        let fast = qp.solver.as_ref().unwrap();
+        assert_eq!(fast.solution.status, SolverStatus::MaxIterations);
+        assert!(qp.used_robust);
+        assert!(qp.iterations() > 3);
+        let dev = qp
+            .x()
+            .iter()
+            .zip(reference.x())
+            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        let far = fast
+            .solution
+            .x
+            .iter()
+            .zip(reference.x())
+            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        assert!(dev < 1e-6 && far > 10.0 * dev, "{dev} {far}");
+    }
+}
