@@ -20,7 +20,7 @@ use ctr_hw::{CanTransport, Frame, HwError, Robot};
 use super::log::LogMsg;
 
 /// Most axes the loop handles.
-pub const MAX_AXES: usize = 16;
+pub use ctr_hw::epos4::config::MAX_AXES;
 
 /// A transport wrapper that records when the last frame and the last SYNC went out (wall
 /// clock), for the deadline clock and the latency figure. Adds no allocation.

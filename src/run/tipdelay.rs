@@ -101,29 +101,19 @@ impl TipDelay {
             return x_meas;
         }
         let n = self.n;
-        let now = match &self.now {
+        let solution =
+            |r: ctr_model::Result<Equilibrium>| r.ok().filter(|e| e.status.is_solution());
+        let now = solution(match &self.now {
             Some(e) => follow(&self.robot, &self.model, e, &q_meas[..n], None),
             None => solve(&self.robot, &self.model, &q_meas[..n], None),
-        };
-        let Ok(now) = now.map_err(|_| ()).and_then(|e| {
-            if e.status.is_solution() {
-                Ok(e)
-            } else {
-                Err(())
-            }
-        }) else {
+        });
+        let Some(now) = now else {
             self.reset();
             return x_meas;
         };
         let from = self.then.as_ref().unwrap_or(&now);
-        let then = follow(&self.robot, &self.model, from, &q_then[..n], None);
-        let Ok(then) = then.map_err(|_| ()).and_then(|e| {
-            if e.status.is_solution() {
-                Ok(e)
-            } else {
-                Err(())
-            }
-        }) else {
+        let Some(then) = solution(follow(&self.robot, &self.model, from, &q_then[..n], None))
+        else {
             self.reset();
             return x_meas;
         };

@@ -12,6 +12,7 @@ use crate::canopen::pdo::{MapEntry, PdoConfig, PdoKind, PdoMapping};
 use crate::canopen::sdo::{SdoClient, SdoStep};
 use crate::canopen::sync::SyncProducer;
 use crate::epos4::config::HardwareConfig;
+use crate::epos4::config::MAX_AXES;
 use crate::epos4::od::{self, OperationMode};
 use crate::epos4::scale::AxisScale;
 use crate::error::HwError;
@@ -990,6 +991,23 @@ impl<T: CanTransport> Robot<T> {
         }
     }
 
+    /// One target per axis, each valid: their increments (the configuration has at most
+    /// [`MAX_AXES`] axes).
+    fn check_targets(&self, positions: &[f64]) -> Result<[i32; MAX_AXES], HwError> {
+        if positions.len() != self.axes.len() {
+            return Err(HwError::InvalidCommand {
+                axis: positions.len(),
+                value: f64::NAN,
+                reason: "one position per axis required",
+            });
+        }
+        let mut inc = [0; MAX_AXES];
+        for (i, &p) in positions.iter().enumerate() {
+            inc[i] = self.check_target(i, p)?;
+        }
+        Ok(inc)
+    }
+
     fn check_target(&self, axis: usize, position: f64) -> Result<i32, HwError> {
         let a = self.axes.get(axis).ok_or(HwError::InvalidCommand {
             axis,
@@ -1026,16 +1044,7 @@ impl<T: CanTransport> Robot<T> {
 
     /// Sets targets for all axes at once (validated together: either all are accepted or none).
     pub fn command_positions(&mut self, positions: &[f64]) -> Result<(), HwError> {
-        if positions.len() != self.axes.len() {
-            return Err(HwError::InvalidCommand {
-                axis: positions.len(),
-                value: f64::NAN,
-                reason: "one position per axis required",
-            });
-        }
-        for (i, &p) in positions.iter().enumerate() {
-            self.check_target(i, p)?;
-        }
+        self.check_targets(positions)?;
         for (i, &p) in positions.iter().enumerate() {
             self.command_position(i, p)?;
         }
@@ -1048,27 +1057,10 @@ impl<T: CanTransport> Robot<T> {
     /// (`syncs = 1`: the target goes out with the next SYNC). Waypoints from an earlier call that lie ahead are
     /// replaced. PPM: as [`Robot::command_positions`] (the drive's profile plans the motion). No allocation.
     pub fn command_positions_over(&mut self, positions: &[f64], syncs: u32) -> Result<(), HwError> {
-        if positions.len() != self.axes.len() {
-            return Err(HwError::InvalidCommand {
-                axis: positions.len(),
-                value: f64::NAN,
-                reason: "one position per axis required",
-            });
-        }
         if self.cfg.mode != OperationMode::Csp {
             return self.command_positions(positions);
         }
-        let mut inc = [0i32; 16];
-        if positions.len() > inc.len() {
-            return Err(HwError::InvalidCommand {
-                axis: positions.len(),
-                value: f64::NAN,
-                reason: "at most 16 axes",
-            });
-        }
-        for (i, &p) in positions.iter().enumerate() {
-            inc[i] = self.check_target(i, p)?;
-        }
+        let inc = self.check_targets(positions)?;
         let period = self.sync.period();
         let next = self.sync.deadline();
         let end = next + period * (syncs.max(1) - 1);

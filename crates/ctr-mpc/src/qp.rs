@@ -289,6 +289,15 @@ pub(crate) fn assemble_b(inp: &Inputs, stages: &[Stage], b: &mut [f64]) {
     }
 }
 
+/// P, q, A, b and the cones, as Clarabel takes them.
+type QpData<'a> = (
+    &'a CscMatrix<f64>,
+    &'a Vec<f64>,
+    &'a CscMatrix<f64>,
+    &'a Vec<f64>,
+    &'a [SupportedConeT<f64>],
+);
+
 /// The QP data in Clarabel's form and the persistent solver.
 pub(crate) struct Qp {
     p_map: Vec<usize>,
@@ -424,17 +433,7 @@ impl Qp {
         if self.robust.is_none() {
             // built with the first solve (which allocates anyway), so that a later fallback
             // does not allocate
-            self.robust = Some(
-                DefaultSolver::new(
-                    data.0,
-                    data.1,
-                    data.2,
-                    data.3,
-                    data.4,
-                    self.robust_settings.clone(),
-                )
-                .map_err(|e| MpcError::Qp(format!("{e:?}")))?,
-            );
+            self.robust = Some(Self::build(&self.robust_settings, data)?);
         }
         let first = Self::run(&mut self.solver, &self.settings, data)?;
         self.used_robust = false;
@@ -455,26 +454,25 @@ impl Qp {
         }
     }
 
+    /// A solver for the current data.
+    fn build(
+        settings: &DefaultSettings<f64>,
+        (p, q, a, b, cones): QpData,
+    ) -> Result<DefaultSolver<f64>> {
+        DefaultSolver::new(p, q, a, b, cones, settings.clone())
+            .map_err(|e| MpcError::Qp(format!("{e:?}")))
+    }
+
     /// Builds (first call) or updates `solver` with the current data and solves.
-    #[allow(clippy::type_complexity)]
     fn run(
         solver: &mut Option<DefaultSolver<f64>>,
         settings: &DefaultSettings<f64>,
-        (p, q, a, b, cones): (
-            &CscMatrix<f64>,
-            &Vec<f64>,
-            &CscMatrix<f64>,
-            &Vec<f64>,
-            &[SupportedConeT<f64>],
-        ),
+        data: QpData,
     ) -> Result<SolverStatus> {
         match solver {
-            None => {
-                let s = DefaultSolver::new(p, q, a, b, cones, settings.clone())
-                    .map_err(|e| MpcError::Qp(format!("{e:?}")))?;
-                *solver = Some(s);
-            }
+            None => *solver = Some(Self::build(settings, data)?),
             Some(s) => {
+                let (p, q, a, b, _) = data;
                 s.update_P(&p.nzval)
                     .and_then(|_| s.update_A(&a.nzval))
                     .and_then(|_| s.update_q(q))
@@ -696,13 +694,6 @@ mod tests {
             assert_eq!(row, qp.a.m);
         }
     }
-}
-
-#[cfg(test)]
-mod fallback_tests {
-    use super::*;
-    use ctr_model::Robot;
-    use rand::{Rng, SeedableRng};
 
     /// A solve that the fast solver does not finish (here: cut to 3 interior-point iterations)
     /// is repeated by the solver with refinement, and its solution is the one returned; a

@@ -6,6 +6,9 @@ use crate::error::HwError;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+/// Most axes a hardware configuration may have ([`HardwareConfig::validate`] refuses more).
+pub const MAX_AXES: usize = 16;
+
 /// How the driver reaches the CAN bus.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
@@ -272,7 +275,7 @@ impl HardwareConfig {
                 "ppm or csp (homing is a separate operation)",
             ));
         }
-        if self.axes.is_empty() || self.axes.len() > 16 {
+        if self.axes.is_empty() || self.axes.len() > MAX_AXES {
             return Err(bad("axes", self.axes.len(), "1..=16 axes"));
         }
         for (i, a) in self.axes.iter().enumerate() {
