@@ -59,9 +59,21 @@ pub struct SimArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Real time: the converged NMPC stops at its wall-clock deadline (`deadline_s`) as on the
+    /// robot PC, so results depend on this machine's speed (the scenario's `realtime`).
+    /// Without it the run is deterministic and steps slower than the sample period are
+    /// counted as overruns.
+    #[arg(long)]
+    pub realtime: bool,
 }
 
 fn load(args: &SimArgs) -> Result<Scenario> {
+    let mut sc = load_scenario(args)?;
+    sc.config.realtime |= args.realtime;
+    Ok(sc)
+}
+
+fn load_scenario(args: &SimArgs) -> Result<Scenario> {
     let mut cfg = match &args.scenario {
         Some(path) => {
             let sc = Scenario::from_file(path)
@@ -127,7 +139,7 @@ fn run_one(sc: &Scenario, k: ControllerKind, quiet: bool, out: &Path) -> Result<
 
 fn table(rows: &[Summary]) -> String {
     let mut s = format!(
-        "{:<14} {:>9} {:>9} {:>9} {:>10} {:>10} {:>5} {:>5} {:>8} {:>8}\n",
+        "{:<14} {:>9} {:>9} {:>9} {:>10} {:>10} {:>5} {:>5} {:>8} {:>8} {:>5}\n",
         "controller",
         "mean mm",
         "rmse mm",
@@ -137,11 +149,12 @@ fn table(rows: &[Summary]) -> String {
         "viol",
         "snaps",
         "ms mean",
-        "ms p99"
+        "ms p99",
+        "over"
     );
     for r in rows {
         s.push_str(&format!(
-            "{:<14} {:>9.4} {:>9.4} {:>9.4} {:>10.2e} {:>10.2e} {:>5} {:>5} {:>8.2} {:>8.2}\n",
+            "{:<14} {:>9.4} {:>9.4} {:>9.4} {:>10.2e} {:>10.2e} {:>5} {:>5} {:>8.2} {:>8.2} {:>5}\n",
             r.controller,
             r.mean_error_mm,
             r.rmse_mm,
@@ -151,7 +164,8 @@ fn table(rows: &[Summary]) -> String {
             r.violations,
             r.snaps,
             r.step_ms_mean,
-            r.step_ms_p99
+            r.step_ms_p99,
+            r.overruns
         ));
     }
     s
@@ -200,8 +214,15 @@ pub fn run(args: &SimArgs) -> Result<()> {
     }
     if !args.json {
         println!(
-            "scenario {} ({}), plant seed {}",
-            sc.config.name, sc.config.description, sc.config.plant.seed
+            "scenario {} ({}), plant seed {}, {}",
+            sc.config.name,
+            sc.config.description,
+            sc.config.plant.seed,
+            if sc.config.realtime {
+                "real time (the converged NMPC stops at its deadline)"
+            } else {
+                "deterministic (over: steps slower than the sample period)"
+            }
         );
         print!("{}", table(&rows));
         println!("outputs in {}", args.out.display());

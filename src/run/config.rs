@@ -421,6 +421,8 @@ impl RunConfig {
             })?;
         }
         let ts = scenario.config.sample_time_s;
+        // the robot PC's loop is real time: the converged NMPC stops at its deadline
+        scenario.config.realtime = true;
         if let Some(p) = &file.mpc_settings {
             let p = resolve(&dir, p);
             let mut s = MpcSettings::from_toml_file(&p)

@@ -95,6 +95,9 @@ pub struct Mpc {
     /// Adaptive Marquardt factor (grows when the line search cuts the step, shrinks when
     /// full steps are accepted).
     lm: f64,
+    /// Converged mode stops at `deadline_s` of wall-clock time (see
+    /// [`Mpc::set_wall_clock_deadline`]).
+    wall_clock_deadline: bool,
 }
 
 impl std::fmt::Debug for Mpc {
@@ -169,10 +172,19 @@ impl Mpc {
             prepared: false,
             prepare_time: 0.0,
             lm: 0.0,
+            wall_clock_deadline: true,
             robot,
             model,
             settings,
         })
+    }
+
+    /// Whether the converged mode stops iterating at the settings' `deadline_s` of wall-clock
+    /// time (default: yes, as a real-time loop must). Off, it iterates to convergence or to
+    /// `max_iterations` only, so that its results do not depend on the machine's speed: the
+    /// simulator's deterministic runs. The real-time iteration mode is not affected.
+    pub fn set_wall_clock_deadline(&mut self, on: bool) {
+        self.wall_clock_deadline = on;
     }
 
     /// The settings.
@@ -678,7 +690,7 @@ impl Mpc {
                 break;
             }
             let elapsed = t0.elapsed().as_secs_f64();
-            if elapsed + last_iter_time > self.settings.deadline_s {
+            if self.wall_clock_deadline && elapsed + last_iter_time > self.settings.deadline_s {
                 status = StepStatus::Deadline;
                 break;
             }

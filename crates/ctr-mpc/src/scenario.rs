@@ -101,6 +101,13 @@ pub struct ScenarioConfig {
     /// Random point-to-point steps instead of a trajectory.
     #[serde(default)]
     pub random_steps: Option<RandomSteps>,
+    /// Simulate in real time: the converged NMPC stops at its settings' `deadline_s` of
+    /// wall-clock time, as on the robot PC, so its iterations (and results) depend on the
+    /// machine's speed and load. Default false: the simulator is deterministic (the NMPC
+    /// iterates to convergence or `max_iterations`), and samples whose step took longer than
+    /// the sample period are counted as overruns. The robot PC's loop always runs in real time.
+    #[serde(default)]
+    pub realtime: bool,
 }
 
 fn default_ts() -> f64 {

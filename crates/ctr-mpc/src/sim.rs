@@ -47,30 +47,23 @@ pub enum ControllerKind {
 }
 
 impl Scenario {
-    /// Builds the controller `kind` with the scenario's robot and settings.
+    /// Builds the controller `kind` with the scenario's robot and settings. The NMPC honours
+    /// its wall-clock deadline only when the scenario runs in real time (`realtime`).
     ///
     /// # Errors
     /// Invalid settings (e.g. a horizon outside 2..=50).
     pub fn controller(&self, kind: ControllerKind) -> Result<Box<dyn Controller>> {
         let ts = self.config.sample_time_s;
         Ok(match kind {
-            ControllerKind::Mpc { horizon } => Box::new(Mpc::new(
-                self.robot.clone(),
-                self.model,
-                MpcSettings {
-                    horizon,
-                    ..self.mpc.clone()
-                },
-            )?),
-            ControllerKind::MpcStable { horizon, margin } => Box::new(Mpc::new(
-                self.robot.clone(),
-                self.model,
-                MpcSettings {
-                    horizon,
-                    stability_margin: margin,
-                    ..self.mpc.clone()
-                },
-            )?),
+            ControllerKind::Mpc { horizon } => self.mpc(MpcSettings {
+                horizon,
+                ..self.mpc.clone()
+            })?,
+            ControllerKind::MpcStable { horizon, margin } => self.mpc(MpcSettings {
+                horizon,
+                stability_margin: margin,
+                ..self.mpc.clone()
+            })?,
             ControllerKind::Jacobian => Box::new(JacobianController::new(
                 self.robot.clone(),
                 self.model,
@@ -88,6 +81,12 @@ impl Scenario {
                 },
             )?),
         })
+    }
+
+    fn mpc(&self, settings: MpcSettings) -> Result<Box<dyn Controller>> {
+        let mut mpc = Mpc::new(self.robot.clone(), self.model, settings)?;
+        mpc.set_wall_clock_deadline(self.config.realtime);
+        Ok(Box::new(mpc))
     }
 }
 
@@ -176,6 +175,8 @@ pub struct Summary {
     pub step_ms_p99: f64,
     /// Largest (ms).
     pub step_ms_max: f64,
+    /// Samples whose step (feedback and preparation) took longer than the sample period.
+    pub overruns: usize,
     /// Smallest stability measure of the plant along the run.
     pub min_stability: f64,
     /// Step responses (step scenarios only).
@@ -358,6 +359,10 @@ pub fn summarise(
         step_ms_mean: times.iter().sum::<f64>() / m,
         step_ms_p99: percentile(&times, 0.99),
         step_ms_max: times.last().cloned().unwrap_or(f64::NAN),
+        overruns: samples
+            .iter()
+            .filter(|s| s.compute_s > scenario.config.sample_time_s)
+            .count(),
         min_stability: samples
             .iter()
             .map(|s| s.stability)

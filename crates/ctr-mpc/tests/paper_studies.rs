@@ -89,12 +89,15 @@ fn paper_circle_mpc_keeps_every_limit_and_tracks_far_better_than_the_baselines()
 
 #[test]
 fn seeded_runs_are_deterministic() {
-    let mut sc = scenario("steps");
-    // a deadline makes the iteration count depend on the machine's speed: take it out
-    sc.mpc.deadline_s = 100.0;
+    let sc = scenario("steps");
+    assert!(!sc.config.realtime);
+    // not in real time, the converged NMPC ignores its wall-clock deadline: a deadline no step
+    // can meet changes nothing
+    let mut cut = sc.clone();
+    cut.mpc.deadline_s = 1e-7;
     for kind in [ControllerKind::Mpc { horizon: 2 }, ControllerKind::Dls] {
         let a = run(&sc, kind);
-        let b = run(&sc, kind);
+        let b = run(&cut, kind);
         assert_eq!(a.samples.len(), b.samples.len());
         for (x, y) in a.samples.iter().zip(&b.samples) {
             assert_eq!(
@@ -104,6 +107,13 @@ fn seeded_runs_are_deterministic() {
         }
         assert!(!a.summary.steps.is_empty());
     }
+    // in real time the deadline cuts every step that has not converged after one iteration
+    let full = run(&sc, ControllerKind::Mpc { horizon: 2 });
+    assert!(full.samples.iter().any(|s| s.iterations > 1));
+    cut.config.realtime = true;
+    let rt = run(&cut, ControllerKind::Mpc { horizon: 2 });
+    assert!(rt.samples.iter().all(|s| s.iterations == 1));
+    assert!(rt.samples.iter().any(|s| s.status == "deadline"));
     // another seed perturbs the plant differently
     let mut cfg = sc.config.clone();
     cfg.plant.seed += 1;

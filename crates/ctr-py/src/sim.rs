@@ -90,11 +90,13 @@ fn controller_kind(name: &str, horizon: usize, margin: Option<f64>) -> PyResult<
 /// `scenario`: a scenario TOML path (`config/scenarios/*.toml`) or a dict of its fields
 /// (relative paths in it against `base_dir`, default the working directory). `controller`:
 /// `mpc`, `mpc-stable` (with `stability_margin`, default 0.3), `jacobian` or `dls`. `horizon`
-/// overrides the NMPC horizon, `seed` the plant's seed, and `mpc_settings` (a dict) any NMPC
-/// settings of the scenario (e.g. `{"deadline_s": 10.0}` for a run whose iteration counts do
-/// not depend on the machine's speed). Runs without the GIL.
+/// overrides the NMPC horizon, `seed` the plant's seed, `mpc_settings` (a dict) any NMPC
+/// settings of the scenario, and `realtime` the scenario's `realtime` (true: the converged NMPC
+/// stops at its wall-clock `deadline_s` as on the robot PC, so results depend on the machine;
+/// false, the scenarios' default: deterministic, steps slower than the sample period counted in
+/// `summary["overruns"]`). Runs without the GIL.
 #[pyfunction(name = "simulate")]
-#[pyo3(signature = (scenario, controller="mpc", horizon=None, seed=None, stability_margin=None, mpc_settings=None, base_dir=None))]
+#[pyo3(signature = (scenario, controller="mpc", horizon=None, seed=None, stability_margin=None, mpc_settings=None, base_dir=None, realtime=None))]
 #[allow(clippy::too_many_arguments)]
 pub fn simulate_py(
     py: Python<'_>,
@@ -105,8 +107,12 @@ pub fn simulate_py(
     stability_margin: Option<f64>,
     mpc_settings: Option<&Bound<'_, PyAny>>,
     base_dir: Option<PathBuf>,
+    realtime: Option<bool>,
 ) -> PyResult<SimResult> {
-    let (cfg, dir) = load(scenario, seed, base_dir)?;
+    let (mut cfg, dir) = load(scenario, seed, base_dir)?;
+    if let Some(r) = realtime {
+        cfg.realtime = r;
+    }
     let mut sc = py
         .detach(|| Scenario::from_config(cfg, &dir))
         .map_err(Error::from)?;

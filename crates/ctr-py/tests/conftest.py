@@ -40,8 +40,8 @@ SCENARIOS = REPO / "config" / "scenarios"
 CONTROLLERS = REPO / "config" / "controllers"
 
 # A short version of the paper's linear scenario (1.5 s, 10 samples: 1.5 mm along the same
-# diagonal at the same 1 mm/s), with the paper's NMPC settings but a deadline that never binds,
-# so that a run does not depend on the machine's speed.
+# diagonal at the same 1 mm/s), with the paper's NMPC settings; deterministic (the scenarios'
+# default: the converged NMPC is not cut at its wall-clock deadline).
 SHORT_SCENARIO = """
 name = "short-linear"
 description = "paper-linear, first 1.5 s"
@@ -64,9 +64,7 @@ duration_s = 1.5
 @pytest.fixture(scope="session")
 def short_scenario(tmp_path_factory: pytest.TempPathFactory) -> Path:
     d = tmp_path_factory.mktemp("scenario")
-    paper = (CONTROLLERS / "paper.toml").read_text()
-    assert "deadline_s = 0.1\n" in paper
-    (d / "short-mpc.toml").write_text(paper.replace("deadline_s = 0.1\n", "deadline_s = 100.0\n"))
+    (d / "short-mpc.toml").write_text((CONTROLLERS / "paper.toml").read_text())
     path = d / "short-linear.toml"
     path.write_text(SHORT_SCENARIO.format(robot=ROBOT_TOML.as_posix()))
     return path

@@ -19,10 +19,11 @@ import ctr
 from conftest import REPO, SCENARIOS, ctr_control_binary
 
 # compute times differ between runs; every other summary number is reproducible
-TIMING = {"step_ms_mean", "step_ms_p99", "step_ms_max"}
+TIMING = {"step_ms_mean", "step_ms_p99", "step_ms_max", "overruns"}
 SUMMARY_KEYS = {"scenario", "controller", "horizon", "seed", "samples", "mean_error_mm",
                 "rmse_mm", "max_error_mm", "rmse_u", "e_u_max", "violations", "snaps", "holds",
-                "step_ms_mean", "step_ms_p99", "step_ms_max", "min_stability", "steps"}
+                "step_ms_mean", "step_ms_p99", "step_ms_max", "overruns", "min_stability",
+                "steps"}
 
 
 def same_summary(a: Dict[str, Any], b: Dict[str, Any]) -> None:

@@ -426,6 +426,7 @@ def simulate(
     stability_margin: Optional[float] = None,
     mpc_settings: Optional[Mapping[str, Any]] = None,
     base_dir: Optional[_Path] = None,
+    realtime: Optional[bool] = None,
 ) -> SimResult: ...
 def read_scenario(path: _Path) -> Dict[str, Any]: ...
 def simulate_calibration_data(
