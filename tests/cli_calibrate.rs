@@ -87,6 +87,33 @@ fn calibrates_the_sample_data_close_to_the_robot_they_came_from() {
     assert!(report.contains("[[residuals]]"));
     let text = std::fs::read_to_string(&out).unwrap();
     assert!(text.starts_with("# Calibrated robot description"), "{text}");
+    // ready for the controller: a simulation runs on it (the first 0.9 s of paper-linear)
+    let scenario = dir.join("on-calibrated.toml");
+    std::fs::write(
+        &scenario,
+        format!(
+            "name = \"on-calibrated\"\nrobot = {:?}\nmpc_settings = {:?}\n\
+             start_q = [-0.330, -0.250, -0.120, 0.300, -0.200, 0.100]\n\
+             [trajectory]\ntype = \"linear\"\nto_m = [0.0009, 0.0009, 0.0009]\nduration_s = 0.9\n",
+            out.display().to_string(),
+            format!("{}/config/controllers/paper.toml", root()),
+        ),
+    )
+    .unwrap();
+    let o = bin()
+        .args(["sim", scenario.to_str().unwrap(), "--json", "--out"])
+        .arg(dir.join("sim"))
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let summary: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert_eq!(summary["samples"], 6, "{summary}");
+    assert_eq!(summary["violations"], 0, "{summary}");
+    assert!(
+        summary["mean_error_mm"].as_f64().unwrap() < 0.5,
+        "{summary}"
+    );
 }
 
 #[test]

@@ -785,7 +785,27 @@ fn finish<const D: usize, const N: usize>(
     let mut psi = [0.0; MAX_TUBES];
     psi[..n].copy_from_slice(&z.as_slice()[..n]);
     let moment0 = if p.loaded { [z[n], z[n + 1]] } else { [0.0; 2] };
-    let (status, start, iterations, snaps) = meta;
+    let (mut status, start, iterations, snaps) = meta;
+    // `amax` skips NaN entries: check finiteness first. An iterate that overflowed is no
+    // solution, whatever the solver said, and has neither a residual nor a stability.
+    let finite = z.iter().chain(r.iter()).all(|v| v.is_finite()) && tip.non_finite().is_none();
+    let (residual_norm, stability) = if !finite {
+        status = SolveStatus::NotConverged;
+        (
+            f64::INFINITY,
+            Stability {
+                det: f64::NAN,
+                min_singular_value: f64::NAN,
+            },
+        )
+    } else if status.is_solution() {
+        (r.amax(), stability_of(jac, n, p.loaded))
+    } else {
+        // a failed solve's last iterate may belong to an intermediate point of a continuation:
+        // report the residual at the requested joints too (the distal torsions there)
+        let at_target = tip.residual().iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        (r.amax().max(at_target), stability_of(jac, n, p.loaded))
+    };
     Equilibrium {
         n,
         q: pt.q,
@@ -794,11 +814,11 @@ fn finish<const D: usize, const N: usize>(
         wrench: pt.wrench,
         status,
         start,
-        residual_norm: r.amax(),
+        residual_norm,
         iterations,
         snaps,
         tip,
-        stability: stability_of(jac, n, p.loaded),
+        stability,
     }
 }
 

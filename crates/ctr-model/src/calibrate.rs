@@ -473,6 +473,7 @@ impl CalibrationSettings {
     /// here (see [`CalibrationSettings::validate`]).
     pub fn from_toml_str(text: &str, source_name: &str) -> Result<Self> {
         toml::from_str(text).map_err(|e| ModelError::Parse {
+            what: "calibration settings",
             source_name: source_name.to_string(),
             message: describe_toml_error(text, &e),
         })
@@ -485,6 +486,7 @@ impl CalibrationSettings {
     pub fn from_toml_file(path: impl AsRef<std::path::Path>) -> Result<Self> {
         let path = path.as_ref();
         let text = std::fs::read_to_string(path).map_err(|e| ModelError::Io {
+            what: "calibration settings",
             path: path.display().to_string(),
             message: e.to_string(),
         })?;
@@ -1040,11 +1042,11 @@ pub fn calibrate(
     for (m, c) in data.measurements.iter().zip(&fin.configs) {
         if !c.used {
             warnings.push(format!(
-                "configuration `{}` (line {}) was left out of the fit: it fits far worse than the \
+                "configuration `{}`{} was left out of the fit: it fits far worse than the \
                  others (tip error {}, backbone RMS {}): a bad measurement, or the robot was on \
                  an equilibrium branch the model does not reach there",
                 m.label,
-                m.line,
+                crate::error::at_line(" (line ", m.line, ")"),
                 fmt_mm(c.tip_error),
                 fmt_mm(rms_of(&c.point_distances))
             ));

@@ -159,6 +159,7 @@ impl RobotConfig {
     /// which name the line, column and field.
     pub fn from_toml_str(text: &str, source_name: &str) -> Result<Self> {
         toml::from_str(text).map_err(|e| ModelError::Parse {
+            what: "robot description",
             source_name: source_name.to_string(),
             message: describe_toml_error(text, &e),
         })
@@ -169,6 +170,7 @@ impl RobotConfig {
     pub fn from_toml_file(path: impl AsRef<std::path::Path>) -> Result<Self> {
         let path = path.as_ref();
         let text = std::fs::read_to_string(path).map_err(|e| ModelError::Io {
+            what: "robot description",
             path: path.display().to_string(),
             message: e.to_string(),
         })?;

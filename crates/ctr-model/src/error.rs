@@ -9,17 +9,22 @@ use thiserror::Error;
 #[derive(Debug, Error, Clone, PartialEq)]
 #[non_exhaustive]
 pub enum ModelError {
-    /// A robot description could not be parsed (TOML syntax, unknown field, wrong type).
-    #[error("robot description {source_name}: {message}")]
+    /// A robot description or settings could not be parsed (TOML syntax, unknown field,
+    /// wrong type).
+    #[error("{what} {source_name}: {message}")]
     Parse {
+        /// What was read: `robot description`, `model settings`, `calibration settings`.
+        what: &'static str,
         /// Where the text came from (a file path, or `<string>`).
         source_name: String,
         /// The parser's message, which names the line, column and field.
         message: String,
     },
-    /// A robot description could not be read from disk.
-    #[error("cannot read robot description {path}: {message}")]
+    /// A robot description, settings or data file could not be read from disk.
+    #[error("cannot read {what} {path}: {message}")]
     Io {
+        /// What was read: `robot description`, `calibration settings`, `calibration data`.
+        what: &'static str,
         /// The file path.
         path: String,
         /// The operating system's message.
@@ -107,18 +112,33 @@ pub enum ModelError {
         constraint: String,
     },
     /// A row of calibration data is invalid (see [`crate::calibrate::CalibrationData`]).
-    #[error("calibration data {source_name}, line {line}: {message}")]
+    #[error("calibration data {source_name}{}: {message}", at_line(", line ", *.line, ""))]
     InvalidData {
         /// Where the data came from (a file path, or `<data>`).
         source_name: String,
-        /// 1-based line in the file (the header is line 1); for data built in code, the
-        /// 1-based index of the measurement.
+        /// 1-based line in the file (the header is line 1); 0 for data built in code (the
+        /// message names the measurement).
         line: usize,
         /// What is wrong, naming the column.
         message: String,
     },
+    /// The integration of the rod equations left the finite numbers although its inputs were
+    /// finite and valid (e.g. base torsions far beyond any equilibrium's): no result is
+    /// returned rather than a NaN one.
+    #[error(
+        "the integration of the rod equations overflowed (non-finite tip {quantity}) at \
+         q = {q:?}, psi = {psi:?}: these inputs are beyond what the model can integrate"
+    )]
+    Overflow {
+        /// What came out non-finite (`position`, `rotation`, `residual`, `energy`).
+        quantity: &'static str,
+        /// The joints.
+        q: Vec<f64>,
+        /// The base torsions.
+        psi: Vec<f64>,
+    },
     /// The model has no solution for a measured configuration at the initial parameters.
-    #[error("calibration: configuration `{label}` (line {line}): {message}")]
+    #[error("calibration: configuration `{label}`{}: {message}", at_line(" (line ", *.line, ")"))]
     CalibrationModel {
         /// The configuration's label.
         label: String,
@@ -129,5 +149,49 @@ pub enum ModelError {
     },
 }
 
+/// `before N after` for a 1-based file line `N`, nothing for 0 (data made in code).
+pub(crate) fn at_line(before: &str, line: usize, after: &str) -> String {
+    if line == 0 {
+        String::new()
+    } else {
+        format!("{before}{line}{after}")
+    }
+}
+
 /// Short alias for results of this crate.
 pub type Result<T> = std::result::Result<T, ModelError>;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn calibration_errors_name_a_file_line_only_where_there_is_one() {
+        let data = |line| ModelError::InvalidData {
+            source_name: "d.csv".into(),
+            line,
+            message: "column `x` is not finite".into(),
+        };
+        assert_eq!(
+            data(4).to_string(),
+            "calibration data d.csv, line 4: column `x` is not finite"
+        );
+        assert_eq!(
+            data(0).to_string(),
+            "calibration data d.csv: column `x` is not finite"
+        );
+        let model = |line| ModelError::CalibrationModel {
+            label: "row 2".into(),
+            line,
+            message: "no equilibrium".into(),
+        };
+        assert_eq!(
+            model(9).to_string(),
+            "calibration: configuration `row 2` (line 9): no equilibrium"
+        );
+        assert_eq!(
+            model(0).to_string(),
+            "calibration: configuration `row 2`: no equilibrium"
+        );
+    }
+}

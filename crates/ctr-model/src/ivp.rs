@@ -93,6 +93,22 @@ impl IvpSolution {
     pub fn residual(&self) -> &[f64] {
         &self.residual[..self.n]
     }
+
+    /// The first quantity that is not finite (`position`, `rotation`, `residual`, `energy`),
+    /// or None when every value is.
+    pub fn non_finite(&self) -> Option<&'static str> {
+        if !self.position.iter().all(|v| v.is_finite()) {
+            Some("position")
+        } else if !self.rotation.iter().all(|v| v.is_finite()) {
+            Some("rotation")
+        } else if !self.residual().iter().all(|v| v.is_finite()) {
+            Some("residual")
+        } else if !self.energy.is_finite() {
+            Some("energy")
+        } else {
+            None
+        }
+    }
 }
 
 /// IVP value and its exact first derivatives with respect to `x = [beta (N), theta (N), psi (N)]`.
@@ -178,11 +194,13 @@ pub(crate) fn position_of<T: Num, const N: usize>(s: &State<T, N>) -> Vector3<f6
 
 /// Solves the load-free IVP for joints `q` (2N) and base torsions `psi` (N).
 ///
-/// Returns the tip pose, the distal residuals and the elastic energy. Does not allocate.
+/// Returns the tip pose, the distal residuals and the elastic energy. Does not allocate
+/// (except for the error of an overflow).
 ///
 /// # Errors
 /// Wrong lengths, non-finite values, or `q` breaking the kinematic ordering
-/// ([`Robot::check_joints`]).
+/// ([`Robot::check_joints`]); [`ModelError::Overflow`] when the integration overflows (base
+/// torsions far beyond any equilibrium's, e.g. 1e6 1/m).
 ///
 /// ```
 /// use ctr_model::{Robot, ModelSettings, ivp};
@@ -196,7 +214,15 @@ pub(crate) fn position_of<T: Num, const N: usize>(s: &State<T, N>) -> Vector3<f6
 pub fn ivp(robot: &Robot, settings: &ModelSettings, q: &[f64], psi: &[f64]) -> Result<IvpSolution> {
     robot.check_joints(q)?;
     check_psi(robot, psi)?;
-    Ok(ivp_unchecked(robot, settings, q, psi))
+    let sol = ivp_unchecked(robot, settings, q, psi);
+    match sol.non_finite() {
+        None => Ok(sol),
+        Some(quantity) => Err(ModelError::Overflow {
+            quantity,
+            q: q.to_vec(),
+            psi: psi.to_vec(),
+        }),
+    }
 }
 
 pub(crate) fn ivp_unchecked(
@@ -339,7 +365,8 @@ pub fn ivp_derivatives(
 /// boundary), appending to `out` after clearing it. Allocates only if `out` lacks capacity.
 ///
 /// # Errors
-/// As [`ivp`], and [`ModelError::InvalidSetting`] for a non-positive `step`.
+/// As [`ivp`] (an overflow leaves `out` empty), and [`ModelError::InvalidSetting`] for a
+/// non-positive `step`.
 pub fn backbone(
     robot: &Robot,
     settings: &ModelSettings,
@@ -362,6 +389,25 @@ pub fn backbone(
         Some(step),
         |s, y| out.push(point(re(s), y)),
     );
+    let bad = |p: &BackbonePoint| {
+        if !p.position.iter().all(|v| v.is_finite()) {
+            Some("position")
+        } else if !p.rotation.iter().all(|v| v.is_finite()) {
+            Some("rotation")
+        } else if !p.torsion[..n].iter().all(|v| v.is_finite()) {
+            Some("torsion")
+        } else {
+            None
+        }
+    };
+    if let Some(quantity) = out.iter().find_map(bad) {
+        out.clear();
+        return Err(ModelError::Overflow {
+            quantity,
+            q: q.to_vec(),
+            psi: psi.to_vec(),
+        });
+    }
     Ok(())
 }
 

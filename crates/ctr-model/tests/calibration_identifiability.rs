@@ -128,7 +128,7 @@ fn invalid_measurements_are_refused_with_their_index() {
         .unwrap_err()
         .to_string();
     assert!(
-        e.contains("line 2") && e.contains("beta_1 <= beta_2"),
+        e.contains("measurement 2 `a`") && e.contains("beta_1 <= beta_2") && !e.contains("line"),
         "{e}"
     );
     let mut nan_tip = good.clone();
@@ -136,7 +136,10 @@ fn invalid_measurements_are_refused_with_their_index() {
     let e = CalibrationData::new(&robot, vec![nan_tip])
         .unwrap_err()
         .to_string();
-    assert!(e.contains("line 1") && e.contains("not finite"), "{e}");
+    assert!(
+        e.contains("measurement 1") && e.contains("not finite"),
+        "{e}"
+    );
     let mut short = good.clone();
     short.q.pop();
     assert!(CalibrationData::new(&robot, vec![short]).is_err());

@@ -144,3 +144,23 @@ fn joints_that_break_the_ordering_are_errors_not_clamps() {
             .contains("max_step_m")
     );
 }
+
+/// Finite, valid inputs far beyond any equilibrium overflow the integration: the IVP is an
+/// error (not a NaN tip), a BVP that ends there is no solution, with an infinite residual and
+/// no stability (not the NaN-skipping maximum of a NaN residual).
+#[test]
+fn overflowing_inputs_give_no_nan_results() {
+    let robot = Robot::khadem2020();
+    let s = ModelSettings::default();
+    let good = [-0.25, -0.2, -0.1, 0.0, 0.0, 0.0];
+    let e = ivp(&robot, &s, &good, &[1e6, 0.0, 0.0]).unwrap_err();
+    assert!(matches!(e, ModelError::Overflow { .. }), "{e}");
+    assert!(e.to_string().contains("overflowed"), "{e}");
+    let w = Wrench::force(nalgebra::Vector3::new(1e6, 0.0, 0.0));
+    let eq = solve(&robot, &s, &good, Some(&w)).unwrap();
+    // (the Newton iterates of this solve overflow: its last one has a NaN tip)
+    assert!(eq.tip.non_finite().is_some(), "{eq:?}");
+    assert_eq!(eq.status, SolveStatus::NotConverged);
+    assert_eq!(eq.residual_norm, f64::INFINITY);
+    assert!(eq.stability.measure().is_nan() && !eq.stability.is_stable());
+}

@@ -31,6 +31,7 @@ const DATA_KEYS: [&str; 5] = ["q", "tip", "backbone", "force", "labels"];
 
 fn parse_error(what: &str, e: impl std::fmt::Display) -> Error {
     Error::Model(ModelError::Parse {
+        what: "calibration settings",
         source_name: what.to_string(),
         message: e.to_string(),
     })
@@ -41,9 +42,7 @@ fn settings_of(obj: Option<&Bound<'_, PyAny>>) -> PyResult<CalibrationSettings> 
     Ok(match settings_arg(obj, "settings")? {
         SettingsArg::Default => CalibrationSettings::default(),
         SettingsArg::Path(p) => CalibrationSettings::from_toml_file(&p).map_err(Error::from)?,
-        SettingsArg::Dict(d) => {
-            depythonize(&d).map_err(|e| parse_error("calibration settings <dict>", e))?
-        }
+        SettingsArg::Dict(d) => convert::from_python(&d).map_err(|e| parse_error("<dict>", e))?,
     })
 }
 
@@ -79,7 +78,7 @@ fn free_entry(k: usize, obj: &Bound<'_, PyAny>) -> PyResult<FreeParameter> {
         });
     }
     if obj.cast::<PyMapping>().is_ok() {
-        return Ok(depythonize(obj).map_err(|e| parse_error(&what, e))?);
+        return Ok(convert::from_python(obj).map_err(|e| parse_error(&what, e))?);
     }
     Err(PyTypeError::new_err(format!(
         "`{what}`: expected a name such as \"youngs_modulus[2]\" or a dict with `parameter`, \
@@ -356,7 +355,7 @@ pub fn simulate_calibration_data<'py>(
         configs.push((qj, fj));
     }
     let base_frame: BaseFrameConfig = match base_frame.filter(|o| !o.is_none()) {
-        Some(b) => depythonize(b).map_err(|e| parse_error("base_frame <dict>", e))?,
+        Some(b) => convert::from_python(b).map_err(|e| parse_error("base_frame <dict>", e))?,
         None => BaseFrameConfig::default(),
     };
     let options = SimulationOptions {

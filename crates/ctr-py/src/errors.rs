@@ -19,6 +19,7 @@
 //! | `MpcError::Output`                                 | `ctr.OutputError`             |
 //! | anything added later (`#[non_exhaustive]`)         | `ctr.CtrError`                |
 //! | an unconverged solve where a solution is required  | `ctr.ConvergenceError`        |
+//! | `ModelError::Overflow` (a non-finite integration)  | `ctr.ConvergenceError`        |
 
 use ctr_model::ModelError;
 use ctr_mpc::MpcError;
@@ -184,13 +185,17 @@ fn model_error(py: Python<'_>, e: &ModelError, row: Option<usize>) -> PyResult<P
             source_name, line, ..
         } => {
             attrs.set_item("source", source_name)?;
-            attrs.set_item("line", line)?;
+            attrs.set_item("line", (*line > 0).then_some(*line))?;
             calibration_data_error(py)?
         }
         ModelError::CalibrationModel { label, line, .. } => {
             attrs.set_item("label", label)?;
-            attrs.set_item("line", line)?;
+            attrs.set_item("line", (*line > 0).then_some(*line))?;
             calibration_error(py)?
+        }
+        ModelError::Overflow { quantity, .. } => {
+            attrs.set_item("quantity", quantity)?;
+            convergence_error(py)?
         }
         _ => ctr_error(py)?,
     };
@@ -321,6 +326,11 @@ pub fn _raise_error(variant: &str) -> PyResult<()> {
                 argument: "q",
                 index: 2,
                 value: f64::NAN,
+            },
+            "Overflow" => ModelError::Overflow {
+                quantity: "position",
+                q: vec![-0.25, -0.2, -0.1, 0.0, 0.0, 0.0],
+                psi: vec![1e6, 0.0, 0.0],
             },
             _ => return None,
         })

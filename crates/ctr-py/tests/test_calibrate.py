@@ -207,10 +207,15 @@ def test_calibration_argument_errors(robot: ctr.Robot, data: Dict[str, Any],
         robot.calibrate(sub, settings={"tip_sigma_m": 0.0})
     with pytest.raises(ctr.ConfigError, match="tip_sigma"):
         robot.calibrate(sub, settings={"tip_sigma": 1.0})
-    with pytest.raises(ctr.ConfigError, match="cannot read"):
+    # each message says what was being read
+    with pytest.raises(ctr.ConfigError, match="cannot read calibration settings .*missing.toml"):
         robot.calibrate(sub, settings=tmp_path / "missing.toml")
-    with pytest.raises(ctr.ConfigError, match="cannot read"):
+    with pytest.raises(ctr.ConfigError, match="cannot read calibration data .*missing.csv"):
         robot.calibrate(tmp_path / "missing.csv")
+    with pytest.raises(ctr.ConfigError, match="^calibration settings free\\[0\\]"):
+        robot.calibrate(sub, free=["stiffness[1]"])
+    with pytest.raises(ctr.ConfigError, match="^model settings <dict>: field `bvp_tolerance`"):
+        ctr.Robot.khadem2020(settings={"bvp_tolerance": "tight"})
     with pytest.raises(ValueError, match='unknown key "tips"'):
         robot.calibrate({"q": sub["q"], "tips": sub["tip"]})
     with pytest.raises(ValueError, match="needs `q`"):

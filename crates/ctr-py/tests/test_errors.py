@@ -57,8 +57,13 @@ def test_unknown_field_in_toml_and_dict() -> None:
 
 
 def test_dict_with_wrong_types() -> None:
-    with pytest.raises(ctr.ConfigError, match="<dict>"):
-        ctr.Robot.from_dict({"tubes": [dict(GOOD_TUBE, outer_radius_m="thick")]})
+    # the message names the field, with its place in the description
+    with pytest.raises(ctr.ConfigError, match=r"<dict>.*field `tubes\[1\]\.outer_radius_m`"):
+        ctr.Robot.from_dict({"tubes": [GOOD_TUBE, dict(GOOD_TUBE, outer_radius_m="thick")]})
+    with pytest.raises(ctr.ConfigError, match=r"field `limits\.collar_gap_m`"):
+        ctr.Robot.from_dict({"tubes": [GOOD_TUBE], "limits": {"collar_gap_m": [1.0]}})
+    with pytest.raises(ctr.ConfigError, match=r"settings.*field `bvp_tolerance`"):
+        ctr.Robot.from_dict({"tubes": [GOOD_TUBE]}, settings={"bvp_tolerance": "tight"})
     with pytest.raises(ctr.ConfigError, match="tubes"):
         ctr.Robot.from_dict({"name": "no tubes"})
     with pytest.raises(ctr.ConfigError):
@@ -267,7 +272,7 @@ def test_no_panic_on_wild_inputs(robot: ctr.Robot) -> None:
     rng = np.random.default_rng(11)
     scales = [1e-300, 1e-3, 1.0, 1e3, 1e300]
     valid = np.array([-0.25, -0.2, -0.1, 0.3, -0.5, 1.0])
-    errors = 0
+    errors = overflows = 0
     for _ in range(40):
         q = rng.standard_normal(6) * rng.choice(scales)
         psi = rng.standard_normal(3) * rng.choice(scales)
@@ -282,8 +287,13 @@ def test_no_panic_on_wild_inputs(robot: ctr.Robot) -> None:
         w = rng.standard_normal(6) * rng.choice(scales[:3])
         assert isinstance(robot.solve(valid, wrench=w).converged, bool)
         assert isinstance(robot.solve(valid, psi0=psi).converged, bool)
-        assert isinstance(robot.solve_ivp(valid, psi).energy, float)
-    assert errors > 0
+        # finite base torsions beyond the integrable (1e300) overflow: an error, never a NaN
+        try:
+            assert math.isfinite(robot.solve_ivp(valid, psi).energy)
+        except ctr.ConvergenceError as e:
+            assert "overflowed" in str(e) and e.quantity is not None
+            overflows += 1
+    assert errors > 0 and overflows > 0
 
 
 # ---- the mapping of every Rust error variant (calibration, controllers, simulator) ----------
@@ -307,6 +317,10 @@ MAPPING = [
      "calibration data data.csv, line 7: column `x`: not a number"),
     ("model.CalibrationModel", ctr.CalibrationError, {"label": "c3", "line": 9},
      "calibration: configuration `c3` (line 9): no equilibrium"),
+    ("model.Overflow", ctr.ConvergenceError, {"quantity": "position"},
+     "the integration of the rod equations overflowed (non-finite tip position) at "
+     "q = [-0.25, -0.2, -0.1, 0.0, 0.0, 0.0], psi = [1000000.0, 0.0, 0.0]: these inputs are "
+     "beyond what the model can integrate"),
     ("mpc.Model", ctr.NotFiniteError, {"argument": "q", "index": 2},
      "`q[2]` is not finite (NaN)"),
     ("mpc.Parse", ctr.ConfigError, {"source": "s.toml", "field": None}, "s.toml: line 1"),

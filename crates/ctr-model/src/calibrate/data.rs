@@ -100,12 +100,19 @@ impl CalibrationData {
     /// valid joints for `robot` ([`Robot::check_joints`]) and finite values.
     ///
     /// # Errors
-    /// [`ModelError::InvalidData`] with the measurement's line (or 1-based index).
+    /// [`ModelError::InvalidData`] with the measurement's line, or for data made in code its
+    /// 1-based index (`measurement 3`).
     pub fn validate(&self, robot: &Robot) -> Result<()> {
         let mut points = 0;
         for (k, m) in self.measurements.iter().enumerate() {
-            let line = if m.line > 0 { m.line } else { k + 1 };
-            let err = |msg: String| data_err("<data>", line, format!("`{}`: {msg}", m.label));
+            let err = |msg: String| {
+                let what = if m.line > 0 {
+                    format!("`{}`: {msg}", m.label)
+                } else {
+                    format!("measurement {} `{}`: {msg}", k + 1, m.label)
+                };
+                data_err("<data>", m.line, what)
+            };
             robot.check_joints(&m.q).map_err(|e| err(e.to_string()))?;
             let finite = |v: &[f64; 3]| v.iter().all(|x| x.is_finite());
             if let Some(f) = &m.force
@@ -310,6 +317,7 @@ impl CalibrationData {
     ) -> Result<Self> {
         let path = path.as_ref();
         let text = std::fs::read_to_string(path).map_err(|e| ModelError::Io {
+            what: "calibration data",
             path: path.display().to_string(),
             message: e.to_string(),
         })?;

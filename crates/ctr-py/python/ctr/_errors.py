@@ -58,7 +58,11 @@ class DimensionError(CtrError, ValueError):
 
 
 class ConvergenceError(CtrError, RuntimeError):
-    """A solve did not converge where a converged solution is required (Jacobian, compliance)."""
+    """A solve did not converge where a converged solution is required (Jacobian, compliance),
+    or the integration of the rod equations overflowed for finite inputs (``quantity``: what
+    came out non-finite; no NaN result is returned)."""
+
+    quantity: Optional[str] = None
 
 
 class CalibrationDataError(CtrError, ValueError):
