@@ -187,6 +187,12 @@ impl Mpc {
         self.wall_clock_deadline = on;
     }
 
+    /// Whether the converged mode stops at its wall-clock deadline (see
+    /// [`Mpc::set_wall_clock_deadline`]).
+    pub fn wall_clock_deadline(&self) -> bool {
+        self.wall_clock_deadline
+    }
+
     /// The settings.
     pub fn settings(&self) -> &MpcSettings {
         &self.settings

@@ -17,7 +17,7 @@ use numpy::PyArrayDyn;
 use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyMapping};
-use pythonize::{depythonize, pythonize};
+use pythonize::pythonize;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
@@ -85,27 +85,7 @@ pub fn over<T: Serialize + DeserializeOwned>(
     for (k, v) in &items {
         merged.set_item(k, v)?;
     }
-    match depythonize::<T>(merged.as_any()) {
-        Ok(t) => Ok(t),
-        Err(e) => {
-            // name the field: the first entry that fails on its own over the base
-            for (k, v) in &items {
-                let one = base_dict.copy()?;
-                one.set_item(k, v)?;
-                if let Err(e1) = depythonize::<T>(one.as_any()) {
-                    let key = k.str()?.to_string();
-                    let msg = e1.to_string();
-                    let msg = if msg.contains(&format!("`{key}`")) {
-                        msg
-                    } else {
-                        format!("field `{key}`: {msg}")
-                    };
-                    return Err(dict_error(what, msg).into());
-                }
-            }
-            Err(dict_error(what, e).into())
-        }
-    }
+    crate::convert::from_python::<T>(merged.as_any()).map_err(|e| dict_error(what, e).into())
 }
 
 /// NMPC settings from a `settings` argument, validated.
@@ -308,7 +288,10 @@ fn step_inputs(
 
 /// The nonlinear MPC of Khadem et al. (T-RO 2020) by SQP (`ctr_mpc::Mpc`) for the nominal
 /// `robot` (with its model settings). `settings`: a dict of `MpcSettings` fields, a TOML
-/// file (`config/controllers/paper.toml`) or None for the defaults.
+/// file (`config/controllers/paper.toml`) or None for the defaults. `realtime`: the converged
+/// mode stops at the settings' wall-clock `deadline_s`, as a real-time loop must (default);
+/// False iterates to convergence or `max_iterations` only, so that results do not depend on the
+/// machine's speed (as `simulate` does unless asked for real time).
 #[pyclass(module = "ctr._ctr", name = "Mpc")]
 pub struct PyMpc {
     model: Arc<Model>,
@@ -318,13 +301,24 @@ pub struct PyMpc {
 #[pymethods]
 impl PyMpc {
     #[new]
-    #[pyo3(signature = (robot, settings=None))]
-    fn new(robot: &Bound<'_, PyRobot>, settings: Option<&Bound<'_, PyAny>>) -> PyResult<PyMpc> {
+    #[pyo3(signature = (robot, settings=None, *, realtime=true))]
+    fn new(
+        robot: &Bound<'_, PyRobot>,
+        settings: Option<&Bound<'_, PyAny>>,
+        realtime: bool,
+    ) -> PyResult<PyMpc> {
         let model = robot.get().model.clone();
         let settings = mpc_settings(settings)?;
-        let inner =
+        let mut inner =
             RustMpc::new(model.robot.clone(), model.settings, settings).map_err(Error::from)?;
+        inner.set_wall_clock_deadline(realtime);
         Ok(PyMpc { model, inner })
+    }
+
+    /// Whether the converged mode stops at its wall-clock deadline (the `realtime` argument).
+    #[getter]
+    fn realtime(&self) -> bool {
+        self.inner.wall_clock_deadline()
     }
 
     /// One control step (preparation, if not done, and feedback): `q_meas` (2N,) the measured

@@ -11,7 +11,8 @@ use numpy::{Element, IntoPyArray, PyArrayDyn, PyArrayMethods, PyUntypedArrayMeth
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::sync::PyOnceLock;
-use pyo3::types::PyModule;
+use pyo3::types::{PyDict, PyList, PyMapping, PyModule, PyTuple};
+use serde::de::DeserializeOwned;
 
 /// One dimension of an expected shape.
 #[derive(Debug, Clone, Copy)]
@@ -194,4 +195,51 @@ pub fn block<const R: usize, const C: usize>(
 /// The entries of a 3-vector.
 pub fn vec3(v: &Vector3<f64>) -> [f64; 3] {
     [v.x, v.y, v.z]
+}
+
+/// `obj` with every numpy array and numpy scalar inside it (at any depth of dicts, mappings,
+/// lists and tuples) replaced by its `tolist()`: nested lists of Python numbers, which serde
+/// reads as sequences and numbers.
+fn plain<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+    let py = obj.py();
+    if let Ok(m) = obj.cast::<PyMapping>() {
+        let out = PyDict::new(py);
+        for item in m.items()?.iter() {
+            let (k, v): (Bound<'py, PyAny>, Bound<'py, PyAny>) = item.extract()?;
+            out.set_item(k, plain(&v)?)?;
+        }
+        return Ok(out.into_any());
+    }
+    if obj.cast::<PyList>().is_ok() || obj.cast::<PyTuple>().is_ok() {
+        let items: Vec<Bound<'py, PyAny>> = obj
+            .try_iter()?
+            .map(|v| plain(&v?))
+            .collect::<PyResult<_>>()?;
+        return Ok(PyList::new(py, items)?.into_any());
+    }
+    if obj.hasattr("dtype")? && obj.hasattr("tolist")? {
+        return plain(&obj.call_method0("tolist")?);
+    }
+    Ok(obj.clone())
+}
+
+/// Reads `obj` (a dict with the fields of a configuration file, or any Python value mirroring
+/// `T`) through serde. numpy arrays and scalars inside it count as lists and numbers. The
+/// error names the field where reading failed (`` field `tubes[1].outer_radius_m`: ... ``).
+///
+/// # Errors
+/// The message of the first field that `T` refuses, or the Python error of a mapping or
+/// sequence that cannot be iterated.
+pub fn from_python<T: DeserializeOwned>(obj: &Bound<'_, PyAny>) -> Result<T, String> {
+    let obj = plain(obj).map_err(|e| e.to_string())?;
+    let mut de = pythonize::Depythonizer::from_object(&obj);
+    serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        if path == "." || path.is_empty() {
+            inner.to_string()
+        } else {
+            format!("field `{path}`: {inner}")
+        }
+    })
 }

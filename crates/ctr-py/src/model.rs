@@ -14,7 +14,7 @@ use numpy::PyArrayDyn;
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList, PyTuple};
-use pythonize::{depythonize, pythonize};
+use pythonize::pythonize;
 use rand::{Rng, SeedableRng};
 
 use crate::convert::{self, Dim, broadcast_rows, out, rows, vector};
@@ -50,10 +50,12 @@ fn parse_settings(obj: Option<&Bound<'_, PyAny>>) -> Result<ModelSettings> {
     let Some(obj) = obj.filter(|o| !o.is_none()) else {
         return Ok(ModelSettings::default());
     };
-    let settings: ModelSettings = depythonize(obj).map_err(|e| ModelError::Parse {
-        source_name: "settings".to_string(),
-        message: e.to_string(),
-    })?;
+    let settings: ModelSettings =
+        convert::from_python(obj).map_err(|message| ModelError::Parse {
+            what: "model settings",
+            source_name: "<dict>".to_string(),
+            message,
+        })?;
     settings.validate()?;
     Ok(settings)
 }
@@ -261,10 +263,11 @@ impl PyRobot {
     #[pyo3(signature = (d, settings=None))]
     fn from_dict(d: &Bound<'_, PyAny>, settings: Option<&Bound<'_, PyAny>>) -> PyResult<PyRobot> {
         let settings = parse_settings(settings)?;
-        let config: RobotConfig = depythonize(d).map_err(|e| {
+        let config: RobotConfig = convert::from_python(d).map_err(|message| {
             Error::from(ModelError::Parse {
+                what: "robot description",
                 source_name: "<dict>".to_string(),
-                message: e.to_string(),
+                message,
             })
         })?;
         Ok(PyRobot::build(config, settings)?)
@@ -468,12 +471,21 @@ impl PyRobot {
         let n = self.n();
         let q = self.q_arg(q, "q")?;
         let psi = vector(psi, "psi", n)?;
+        let (q_copy, psi_copy) = (q.clone(), psi.clone());
         let model = self.model.clone();
         let d = py.detach(move || {
             let mut d = ctr_model::IvpDerivatives::default();
             ivp_derivatives(&model.robot, &model.settings, &q, &psi, &mut d).map(|()| d)
         });
         let d = d.map_err(Error::from)?;
+        if let Some(quantity) = d.value.non_finite() {
+            return Err(Error::from(ModelError::Overflow {
+                quantity,
+                q: q_copy,
+                psi: psi_copy,
+            })
+            .into());
+        }
         let dtip = convert::block(&d.dtip, 3, 3 * n);
         let dres = convert::block(&d.dresidual, n, 3 * n);
         Ok(IvpResult::new(d.value, Some((dtip, dres))))

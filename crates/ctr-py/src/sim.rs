@@ -12,10 +12,10 @@ use numpy::PyArrayDyn;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyMapping;
-use pythonize::{depythonize, pythonize};
+use pythonize::pythonize;
 
 use crate::control::over;
-use crate::convert::out;
+use crate::convert::{self, out};
 use crate::errors::Error;
 
 /// Stability margin of the `mpc-stable` controller when none is given (as `ctr-control sim`).
@@ -32,10 +32,10 @@ fn load(
     base_dir: Option<PathBuf>,
 ) -> PyResult<(ScenarioConfig, PathBuf)> {
     if scenario.cast::<PyMapping>().is_ok() {
-        let mut cfg: ScenarioConfig = depythonize(scenario).map_err(|e| {
+        let mut cfg: ScenarioConfig = convert::from_python(scenario).map_err(|message| {
             Error::Mpc(MpcError::Parse {
                 source_name: "scenario <dict>".to_string(),
-                message: e.to_string(),
+                message,
             })
         })?;
         if let Some(s) = seed {

@@ -53,6 +53,22 @@ def test_mpc_step_returns_command_plan_and_status(robot: ctr.Robot) -> None:
     assert "mpc-k5" in repr(mpc) and "ControlStep(" in repr(st)
 
 
+def test_mpc_realtime_deadline_is_optional(robot: ctr.Robot) -> None:
+    # a deadline no step can meet: in real time (the default) every step that has not
+    # converged after one iteration is cut; without it the SQP iterates as far as it needs
+    settings = {"deadline_s": 1e-7, "max_iterations": 20}
+    rt = ctr.Mpc(robot, settings)
+    free = ctr.Mpc(robot, settings, realtime=False)
+    assert rt.realtime and not free.realtime
+    tip = robot.solve(Q).tip
+    ref = reference(robot, 6, step_m=1e-3)
+    a, b = rt.step(Q, tip, ref), free.step(Q, tip, ref)
+    assert (a.status, a.iterations) == ("deadline", 1), a
+    assert b.status == "converged" and b.iterations > 1, b
+    again = ctr.Mpc(robot, settings, realtime=False).step(Q, tip, ref)
+    np.testing.assert_array_equal(again.command, b.command)
+
+
 def test_mpc_settings_from_dict_and_toml(robot: ctr.Robot, tmp_path: Path) -> None:
     mpc = ctr.Mpc(robot, {"horizon": 3, "mode": "rti"})
     assert mpc.horizon == 3 and mpc.settings["mode"] == "rti"

@@ -42,25 +42,33 @@ def test_workspace_map_example(tmp_path: Path, robot: ctr.Robot) -> None:
 
 
 def test_paper_simulation_example(tmp_path: Path) -> None:
-    """The paper's simulation figures (paper-linear and paper-circle; NMPC, Jacobian, DLS),
-    shortened to 1.5 s of each trajectory; its summaries are those of `ctr.simulate`."""
+    """The paper's simulation figures (paper-linear and paper-circle, whole trajectories; NMPC,
+    Jacobian, DLS): the NMPC tracks within the paper's figures and far ahead of both baselines,
+    and the summaries are those of `ctr.simulate`."""
     script = REPO / "examples" / "paper_simulation.py"
-    res = subprocess.run([sys.executable, str(script), "--quick", "--output", str(tmp_path)],
+    res = subprocess.run([sys.executable, str(script), "--output", str(tmp_path)],
                          capture_output=True, text=True, timeout=900)
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout.strip().splitlines()[-1])
-    assert out["quick"] is True
+    assert out["quick"] is False
+    samples = {"paper-linear": 133, "paper-circle": 267}
     for name in ("paper-linear", "paper-circle"):
         assert (tmp_path / f"{name}.png").stat().st_size > 20000, name
         runs = out["summaries"][name]
         assert [r["controller"] for r in runs] == ["mpc-k5", "jacobian", "dls"]
-        assert all(r["samples"] == 10 for r in runs)
+        assert all(r["samples"] == samples[name] for r in runs), [r["samples"] for r in runs]
         assert json.loads((tmp_path / f"{name}.json").read_text()) == runs
-    # the jacobian run of the shortened line, again through the module
-    sc = ctr.read_scenario(REPO / "config" / "scenarios" / "paper-linear.toml")
-    sc["trajectory"]["to_m"] = [v * 1.5 / 20.0 for v in sc["trajectory"]["to_m"]]
-    sc["trajectory"]["duration_s"] = 1.5
-    again = ctr.simulate(sc, controller="jacobian").summary
+        mpc, jac, dls = runs
+        assert (mpc["violations"], mpc["snaps"], mpc["holds"]) == (0, 0, 0), mpc
+        assert mpc["e_u_max"] <= 5e-4, mpc
+        for b in (jac, dls):
+            assert b["rmse_mm"] > 5.0 * mpc["rmse_mm"], (b, mpc)
+    # the paper's figures: NMPC mean error <= 0.08 mm on the line, RMSE <= 0.5 mm on the circle
+    assert out["summaries"]["paper-linear"][0]["mean_error_mm"] <= 0.08
+    assert out["summaries"]["paper-circle"][0]["rmse_mm"] <= 0.5
+    # the Jacobian run of the line, again through the module
+    again = ctr.simulate(REPO / "config" / "scenarios" / "paper-linear.toml",
+                         controller="jacobian").summary
     ours = out["summaries"]["paper-linear"][1]
     for k in ("mean_error_mm", "max_error_mm", "rmse_u", "violations", "snaps"):
         assert again[k] == pytest.approx(ours[k], rel=1e-12), k

@@ -47,6 +47,20 @@ def test_from_dict_and_toml_round_trip(robot: ctr.Robot) -> None:
     np.testing.assert_allclose(r2.limits["min_base_m"], [-t["length_m"] for t in r2.tubes])
 
 
+def test_numpy_values_inside_a_description(robot: ctr.Robot) -> None:
+    # what the module returns (numpy arrays and scalars) goes back in
+    d = robot.config
+    d["limits"] = robot.limits
+    d["tubes"][0]["youngs_modulus_pa"] = np.float64(d["tubes"][0]["youngs_modulus_pa"])
+    assert ctr.Robot.from_dict(d) == robot
+    d["limits"]["min_base_m"] = np.array([-0.3, -0.2, -0.1])
+    np.testing.assert_array_equal(ctr.Robot.from_dict(d).limits["min_base_m"], [-0.3, -0.2, -0.1])
+    # a masked entry is a missing number, not a silent value
+    d["limits"]["min_base_m"] = np.ma.masked_array([-0.3, -0.2, -0.1], mask=[0, 1, 0])
+    with pytest.raises(ctr.ConfigError, match=r"field `limits\.min_base_m\[1\]`"):
+        ctr.Robot.from_dict(d)
+
+
 def test_rotation_range_limit_is_an_array() -> None:
     d = ctr.Robot.khadem2020().config
     d["limits"]["rotation_range_rad"] = [[-1.0, 1.0], [-2.0, 2.0], [-3.0, 3.0]]

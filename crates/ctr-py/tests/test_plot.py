@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -162,3 +165,14 @@ def test_plot_simulation_figure(sims: list[ctr.SimResult], tmp_path: Path) -> No
     with pytest.raises(TypeError, match=r"`results\[1\]`"):
         ctr.plot.plot_simulation([sims[0], "x"])  # type: ignore[list-item]
     plt.close("all")
+
+
+def test_plot_is_reachable_after_a_plain_import() -> None:
+    # `import ctr` alone: `ctr.plot` loads on first use (as the README writes it)
+    code = ("import sys, ctr; assert 'ctr.plot' not in sys.modules; "
+            "print(ctr.plot.plot_robot.__name__)")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env={**os.environ, "MPLBACKEND": "Agg"})
+    assert res.returncode == 0 and res.stdout.strip() == "plot_robot", res.stderr
+    with pytest.raises(AttributeError, match="no attribute 'plots'"):
+        ctr.plots  # type: ignore[attr-defined]  # noqa: B018

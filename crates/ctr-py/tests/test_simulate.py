@@ -134,6 +134,11 @@ def test_scenario_as_dict(short_scenario: Path, runs: Dict[str, ctr.SimResult]) 
     assert d["trajectory"]["type"] == "linear"
     r = ctr.simulate(d, controller="dls")
     same_summary(r.summary, runs["dls"].summary)
+    # numpy values inside the dict read as lists and numbers
+    dn = dict(d, start_q=np.array(d["start_q"]), sample_time_s=np.float64(0.15))
+    same_summary(ctr.simulate(dn, controller="dls").summary, runs["dls"].summary)
+    with pytest.raises(ctr.ConfigError, match=r"field `trajectory`: invalid type: string \"up\""):
+        ctr.simulate(dict(d, trajectory=dict(d["trajectory"], to_m="up")), controller="dls")
     # changed in Python: a run of half the length
     d["trajectory"]["duration_s"] = 0.75
     d["trajectory"]["to_m"] = [0.00075] * 3

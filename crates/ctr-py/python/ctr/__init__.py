@@ -15,6 +15,9 @@ the insertion axis). Arrays are float64.
 
 from __future__ import annotations
 
+import importlib
+from types import ModuleType
+
 from ._errors import (
     CalibrationDataError,
     CalibrationError,
@@ -80,3 +83,10 @@ __all__ = [
     "simulate_calibration_data",
     "sweep",
 ]
+
+
+def __getattr__(name: str) -> ModuleType:
+    # `ctr.plot` (matplotlib, an optional dependency) is imported on first use
+    if name == "plot":
+        return importlib.import_module(".plot", __name__)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
