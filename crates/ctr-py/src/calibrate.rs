@@ -312,10 +312,10 @@ pub fn simulate_calibration_data<'py>(
     q: &Bound<'py, PyAny>,
     force: Option<&Bound<'py, PyAny>>,
     tip_noise_m: f64,
-    backbone_points: usize,
+    #[pyo3(from_py_with = convert::int_arg::backbone_points)] backbone_points: usize,
     backbone_noise_m: f64,
     base_frame: Option<&Bound<'py, PyAny>>,
-    seed: u64,
+    #[pyo3(from_py_with = convert::int_arg::seed)] seed: u64,
 ) -> PyResult<Bound<'py, PyDict>> {
     for (name, v) in [
         ("tip_noise_m", tip_noise_m),

@@ -1,14 +1,15 @@
 //! numpy in and out: argument checking with messages that name the argument and the expected
 //! shape, and float64 output arrays.
 //!
-//! Inputs may be numpy arrays or nested sequences of real numbers (float or integer dtypes, which
-//! are converted to float64); anything else raises `TypeError`, a wrong shape `ValueError`. The
+//! Inputs may be numpy arrays or nested sequences of real numbers (float32/64 or integer dtypes,
+//! which are converted to float64); anything else (float16, masked entries, strings, objects)
+//! raises `TypeError` or `ValueError`, a wrong shape `ValueError`. The
 //! data is copied into Rust memory, so that solves can run without the interpreter.
 
 use nalgebra::{Matrix3, SMatrix, Vector3};
 use numpy::ndarray::{ArrayD, IxDyn};
 use numpy::{Element, IntoPyArray, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
-use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::exceptions::{PyOverflowError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::sync::PyOnceLock;
 use pyo3::types::{PyDict, PyList, PyMapping, PyModule, PyTuple};
@@ -76,6 +77,17 @@ pub fn array(obj: &Bound<'_, PyAny>, name: &str, shapes: &[&[Dim]]) -> PyResult<
         .collect::<Vec<_>>()
         .join(" or ");
     let np = numpy(py)?;
+    // a masked entry is a missing value: `asarray` would pass the value under the mask on
+    if np
+        .getattr("ma")?
+        .call_method1("is_masked", (obj,))?
+        .is_truthy()?
+    {
+        return Err(PyValueError::new_err(format!(
+            "`{name}`: expected a float64 array of shape {expected}, got a masked array with \
+             masked entries (fill them, e.g. numpy.ma.filled, or leave those rows out)"
+        )));
+    }
     let arr = np.call_method1("asarray", (obj,)).map_err(|e| {
         PyValueError::new_err(format!(
             "`{name}`: expected a float64 array of shape {expected}, got an object numpy cannot \
@@ -93,6 +105,14 @@ pub fn array(obj: &Bound<'_, PyAny>, name: &str, shapes: &[&[Dim]]) -> PyResult<
         };
         return Err(PyTypeError::new_err(format!(
             "`{name}`: expected a float64 array of shape {expected}, got {what}"
+        )));
+    }
+    let itemsize: usize = dtype.getattr("itemsize")?.extract()?;
+    if kind == "f" && itemsize < 4 {
+        return Err(PyTypeError::new_err(format!(
+            "`{name}`: expected a float64 array of shape {expected}, got dtype {} (about 3 \
+             significant digits: convert it to float64 where the data were measured)",
+            dtype.str()?
         )));
     }
     // C order and float64 (`ascontiguousarray` would turn a 0-d array into a 1-d one)
@@ -242,4 +262,80 @@ pub fn from_python<T: DeserializeOwned>(obj: &Bound<'_, PyAny>) -> Result<T, Str
             format!("field `{path}`: {inner}")
         }
     })
+}
+
+/// A count or seed: a Python integer in `0..=u64::MAX` (booleans and floats refused).
+///
+/// # Errors
+/// `TypeError` for a non-integer, `ValueError` for a negative or too large one; both name
+/// `name`.
+pub fn unsigned(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<u64> {
+    let py = obj.py();
+    // Python and numpy integers (`__index__`), not booleans
+    let is_int = !obj.is_instance_of::<pyo3::types::PyBool>()
+        && (obj.is_instance_of::<pyo3::types::PyInt>() || obj.hasattr("__index__")?);
+    if !is_int {
+        return Err(PyTypeError::new_err(format!(
+            "`{name}`: expected an integer >= 0, got {}",
+            obj.get_type().name()?
+        )));
+    }
+    match obj.extract::<u64>() {
+        Ok(v) => Ok(v),
+        Err(e) if e.is_instance_of::<PyOverflowError>(py) => Err(PyValueError::new_err(format!(
+            "`{name}`: expected an integer in 0..={}, got {}",
+            u64::MAX,
+            obj.repr()?
+        ))),
+        Err(e) => Err(e),
+    }
+}
+
+/// As [`unsigned`], for a count that must fit in memory (`usize`).
+///
+/// # Errors
+/// As [`unsigned`].
+pub fn count(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<usize> {
+    let v = unsigned(obj, name)?;
+    usize::try_from(v).map_err(|_| {
+        PyValueError::new_err(format!(
+            "`{name}`: expected an integer in 0..={}, got {v}",
+            usize::MAX
+        ))
+    })
+}
+
+/// `from_py_with` extractors of the integer arguments, named in their errors.
+pub mod int_arg {
+    use super::*;
+
+    /// `seed`.
+    pub fn seed(obj: &Bound<'_, PyAny>) -> PyResult<u64> {
+        unsigned(obj, "seed")
+    }
+
+    /// `m` (a number of samples).
+    pub fn m(obj: &Bound<'_, PyAny>) -> PyResult<usize> {
+        count(obj, "m")
+    }
+
+    /// `n_starts`.
+    pub fn n_starts(obj: &Bound<'_, PyAny>) -> PyResult<usize> {
+        count(obj, "n_starts")
+    }
+
+    /// `backbone_points`.
+    pub fn backbone_points(obj: &Bound<'_, PyAny>) -> PyResult<usize> {
+        count(obj, "backbone_points")
+    }
+
+    /// An optional `seed` (None: the scenario's).
+    pub fn seed_opt(obj: &Bound<'_, PyAny>) -> PyResult<Option<u64>> {
+        (!obj.is_none()).then(|| unsigned(obj, "seed")).transpose()
+    }
+
+    /// An optional `horizon` (None: the settings').
+    pub fn horizon_opt(obj: &Bound<'_, PyAny>) -> PyResult<Option<usize>> {
+        (!obj.is_none()).then(|| count(obj, "horizon")).transpose()
+    }
 }

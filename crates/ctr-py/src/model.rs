@@ -401,8 +401,8 @@ impl PyRobot {
     fn sample_joints<'py>(
         &self,
         py: Python<'py>,
-        m: usize,
-        seed: u64,
+        #[pyo3(from_py_with = convert::int_arg::m)] m: usize,
+        #[pyo3(from_py_with = convert::int_arg::seed)] seed: u64,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
         if m > MAX_SAMPLES {
             return Err(PyValueError::new_err(format!(
@@ -546,7 +546,7 @@ impl PyRobot {
         py: Python<'_>,
         q: &Bound<'_, PyAny>,
         wrench: Option<&Bound<'_, PyAny>>,
-        n_starts: usize,
+        #[pyo3(from_py_with = convert::int_arg::n_starts)] n_starts: usize,
         psi_range: f64,
     ) -> PyResult<Vec<Solution>> {
         if !(psi_range.is_finite() && psi_range > 0.0) {

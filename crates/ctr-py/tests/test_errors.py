@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import ctr
-from conftest import ROBOT_TOML
+from conftest import REPO, ROBOT_TOML
 
 GOOD_TUBE = {"inner_radius_m": 0.3e-3, "outer_radius_m": 0.5e-3, "straight_length_m": 0.2,
              "curved_length_m": 0.05, "curvature_x_1_m": 10.0, "youngs_modulus_pa": 50e9,
@@ -195,10 +195,20 @@ def test_convergence_error(robot: ctr.Robot, q0: np.ndarray) -> None:
     (np.zeros(6, dtype=bool), TypeError, "bool"),
     ([object()] * 6, TypeError, "object"),
     ([[1.0, 2.0], [3.0]], ValueError, "`q`"),
+    (np.full(6, -0.1, dtype=np.float16), TypeError, "float16"),
+    (np.ma.masked_array([-0.25, -0.2, -0.1, 0, 0, 0], mask=[0, 0, 1, 0, 0, 0]), ValueError,
+     "`q`: .* masked entries"),
 ])
 def test_wrong_q(robot: ctr.Robot, q: object, err: type, msg: str) -> None:
     with pytest.raises(err, match=msg):
         robot.solve(q)  # type: ignore[arg-type]
+
+
+def test_float32_and_unmasked_arrays_are_accepted(robot: ctr.Robot, q0: np.ndarray) -> None:
+    tip = robot.solve(q0).tip
+    q32 = q0.astype(np.float32)
+    np.testing.assert_array_equal(robot.solve(q32).tip, robot.solve(q32.astype(float)).tip)
+    np.testing.assert_array_equal(robot.solve(np.ma.masked_array(q0, mask=False)).tip, tip)
 
 
 def test_wrong_shapes_of_other_arguments(robot: ctr.Robot, q0: np.ndarray) -> None:
@@ -248,8 +258,24 @@ def test_other_argument_checks(robot: ctr.Robot, q0: np.ndarray) -> None:
         robot.equilibria(q0, psi_range=-1.0)
     with pytest.raises(ValueError, match="n_starts"):
         robot.equilibria(q0, n_starts=10**9)
-    with pytest.raises(OverflowError):
+    # integer arguments: named, ValueError for a negative one, TypeError for a non-integer
+    with pytest.raises(ValueError, match=r"`m`: expected an integer in 0\.\.=\d+, got -1"):
         robot.sample_joints(-1)
+    with pytest.raises(TypeError, match="`m`: expected an integer >= 0, got float"):
+        robot.sample_joints(2.5)  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match="`seed`: expected an integer >= 0, got bool"):
+        robot.sample_joints(2, seed=True)
+    with pytest.raises(ValueError, match="`seed`"):
+        robot.sample_joints(2, seed=2**64)
+    assert robot.sample_joints(np.int64(3), seed=np.uint64(2**63)).shape == (3, 6)
+    with pytest.raises(ValueError, match="`n_starts`: expected an integer"):
+        robot.equilibria(q0, n_starts=-3)
+    with pytest.raises(ValueError, match="`backbone_points`"):
+        ctr.simulate_calibration_data(robot, q0[None, :], backbone_points=-1)
+    with pytest.raises(ValueError, match="`horizon`"):
+        ctr.simulate(REPO / "config" / "scenarios" / "paper-linear.toml", horizon=-5)
+    with pytest.raises(TypeError, match="`seed`"):
+        ctr.simulate(REPO / "config" / "scenarios" / "paper-linear.toml", seed="one")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="`m`: expected at most 10000000"):
         robot.sample_joints(10**15)
     batch = robot.solve_batch(np.tile(q0, (2, 1)))
