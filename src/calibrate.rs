@@ -41,6 +41,60 @@ fn write(path: &Path, text: &str) -> Result<()> {
     std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
 }
 
+/// The same file, for paths that may not exist yet.
+fn same_file(a: &Path, b: &Path) -> bool {
+    let full = |p: &Path| std::fs::canonicalize(p).or_else(|_| std::path::absolute(p));
+    matches!((full(a), full(b)), (Ok(x), Ok(y)) if x == y)
+}
+
+/// Refuses outputs that would overwrite an input or each other, and outputs that cannot be
+/// written, before the fit runs (a fit can take minutes).
+fn check_outputs(args: &CalibrateArgs, report: &Path) -> Result<()> {
+    let inputs = [
+        ("--robot", Some(&args.robot)),
+        ("--data", Some(&args.data)),
+        ("--settings", args.settings.as_ref()),
+    ];
+    for (flag, out) in [("--out", &args.out), ("--report", &report.to_path_buf())] {
+        for (iflag, input) in inputs {
+            if let Some(input) = input
+                && same_file(out, input)
+            {
+                anyhow::bail!(
+                    "{flag} {} is the {iflag} input: the calibration does not overwrite its \
+                     inputs (write the calibrated description to another file)",
+                    out.display()
+                );
+            }
+        }
+    }
+    if same_file(&args.out, report) {
+        anyhow::bail!(
+            "--report {} is the --out file: give the report another path",
+            report.display()
+        );
+    }
+    for path in [&args.out, &report.to_path_buf()] {
+        if let Some(dir) = path.parent()
+            && !dir.as_os_str().is_empty()
+        {
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("creating {} for {}", dir.display(), path.display()))?;
+        }
+        // opened for appending, so that an existing file stays as it is until the fit is done
+        let existed = path.exists();
+        std::fs::OpenOptions::new()
+            .append(true)
+            .create(true)
+            .open(path)
+            .with_context(|| format!("{} cannot be written", path.display()))?;
+        if !existed {
+            let _ = std::fs::remove_file(path);
+        }
+    }
+    Ok(())
+}
+
 /// Runs the calibration and writes the calibrated description and the report.
 pub fn run(args: &CalibrateArgs) -> Result<()> {
     let robot = Robot::from_toml_file(&args.robot).context("loading the robot description")?;
@@ -48,6 +102,14 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
         Some(p) => CalibrationSettings::from_toml_file(p).context("loading the settings")?,
         None => CalibrationSettings::default(),
     };
+    settings
+        .validate()
+        .context("checking the calibration settings")?;
+    let report = args
+        .report
+        .clone()
+        .unwrap_or_else(|| args.out.with_extension("report.toml"));
+    check_outputs(args, &report)?;
     let data = CalibrationData::from_csv_file(&robot, &args.data, args.skip_bad_rows)
         .context("reading the calibration data")?;
     let (tips, points) = data.count_points();
@@ -66,10 +128,6 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
     let t0 = Instant::now();
     let cal = calibrate(&robot, &data, &settings).context("calibrating")?;
     let secs = t0.elapsed().as_secs_f64();
-    let report = args
-        .report
-        .clone()
-        .unwrap_or_else(|| args.out.with_extension("report.toml"));
     write(&args.out, &cal.robot_toml())?;
     write(&report, &cal.report_toml())?;
     eprintln!(

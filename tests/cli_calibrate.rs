@@ -163,3 +163,46 @@ fn bad_rows_stop_the_run_with_their_line_or_are_left_out() {
         "{report}"
     );
 }
+
+/// Outputs that would overwrite an input or each other, or cannot be written, are refused
+/// before the fit, and the inputs stay as they were.
+#[test]
+fn outputs_that_would_lose_an_input_are_refused_up_front() {
+    let dir = tmp("outputs");
+    let robot = dir.join("robot.toml");
+    std::fs::copy(format!("{}/config/robots/khadem2020.toml", root()), &robot).unwrap();
+    let before = std::fs::read_to_string(&robot).unwrap();
+    let data = format!("{}/config/samples/calibration_khadem2020.csv", root());
+    let run = |out: &std::path::Path, extra: &[&str]| {
+        let o = bin()
+            .arg("calibrate")
+            .args(["--robot", robot.to_str().unwrap(), "--data", &data])
+            .args(["--out", out.to_str().unwrap()])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(!o.status.success());
+        String::from_utf8_lossy(&o.stderr).to_string()
+    };
+    let err = run(&robot, &[]);
+    assert!(err.contains("is the --robot input"), "{err}");
+    assert_eq!(std::fs::read_to_string(&robot).unwrap(), before);
+    let out = dir.join("cal.toml");
+    let err = run(&out, &["--report", out.to_str().unwrap()]);
+    assert!(err.contains("is the --out file"), "{err}");
+    let err = run(&out, &["--report", &data]);
+    assert!(
+        err.contains("--report") && err.contains("is the --data input"),
+        "{err}"
+    );
+    // an unwritable place fails before the fit (no "calibrate:" progress line)
+    let err = run(std::path::Path::new("/proc/ctr-nope/cal.toml"), &[]);
+    assert!(err.contains("/proc/ctr-nope"), "{err}");
+    assert!(!err.contains("configurations ("), "{err}");
+    // bad settings are refused before the data are read
+    let settings = dir.join("bad-settings.toml");
+    std::fs::write(&settings, "tip_sigma_m = -1.0\n").unwrap();
+    let err = run(&out, &["--settings", settings.to_str().unwrap()]);
+    assert!(err.contains("tip_sigma_m"), "{err}");
+    assert!(!err.contains("configurations ("), "{err}");
+}
