@@ -233,3 +233,54 @@ fn recovers_the_base_frame_and_a_length_offset() {
     println!("base rotation error {angle:.3e} rad");
     assert!(angle < 2e-3, "base rotation off by {angle} rad");
 }
+
+/// A configuration whose tip was measured 20 mm off (a bad measurement) is left out of the fit
+/// and reported; the fit on the others still recovers the truth.
+#[test]
+fn a_bad_measurement_is_left_out_and_reported() {
+    let nominal = Robot::khadem2020();
+    let truth = scaled_robot(&FACTORS);
+    let mut r = rng(11);
+    let configs: Vec<(Vec<f64>, Option<[f64; 3]>)> = (0..14)
+        .map(|_| (random_q(&nominal, &mut r), None))
+        .collect();
+    let opt = SimulationOptions {
+        tip_noise_m: 2e-4,
+        ..Default::default()
+    };
+    let mut data = simulate(&truth, &configs, &opt, || normal(&mut r)).unwrap();
+    let bad = 6;
+    data.measurements[bad].tip.as_mut().unwrap()[1] += 0.020;
+    let settings = CalibrationSettings {
+        free: Some(vec![
+            FreeParameter::tube(ParameterKind::YoungsModulus, 2),
+            FreeParameter::tube(ParameterKind::ShearModulus, 1),
+        ]),
+        tip_sigma_m: 2e-4,
+        ..Default::default()
+    };
+    let mut start = truth.config().clone();
+    start.tubes[1].youngs_modulus_pa = nominal.config().tubes[1].youngs_modulus_pa;
+    start.tubes[0].shear_modulus_pa = nominal.config().tubes[0].shear_modulus_pa;
+    let start = Robot::new(start).unwrap();
+    let cal = calibrate(&start, &data, &settings).unwrap();
+    let label = &data.measurements[bad].label;
+    let left: Vec<&str> = cal
+        .residuals
+        .iter()
+        .filter(|c| !c.used)
+        .map(|c| c.label.as_str())
+        .collect();
+    assert_eq!(left, [label.as_str()], "{:?}", cal.warnings);
+    let w = cal
+        .warnings
+        .iter()
+        .find(|w| w.contains("left out of the fit"))
+        .expect("a warning");
+    assert!(w.contains(&format!("`{label}`")) && !w.contains("(line"), "{w}");
+    assert_eq!(cal.status, CalibrationStatus::Converged, "{:?}", cal.warnings);
+    for p in &cal.parameters {
+        let z = (p.value - truth_value(&truth, p)) / p.standard_error.unwrap();
+        assert!(z.abs() < 3.5, "{}: z = {z}", p.name);
+    }
+}
