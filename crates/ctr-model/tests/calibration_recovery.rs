@@ -277,8 +277,16 @@ fn a_bad_measurement_is_left_out_and_reported() {
         .iter()
         .find(|w| w.contains("left out of the fit"))
         .expect("a warning");
-    assert!(w.contains(&format!("`{label}`")) && !w.contains("(line"), "{w}");
-    assert_eq!(cal.status, CalibrationStatus::Converged, "{:?}", cal.warnings);
+    assert!(
+        w.contains(&format!("`{label}`")) && !w.contains("(line"),
+        "{w}"
+    );
+    assert_eq!(
+        cal.status,
+        CalibrationStatus::Converged,
+        "{:?}",
+        cal.warnings
+    );
     for p in &cal.parameters {
         let z = (p.value - truth_value(&truth, p)) / p.standard_error.unwrap();
         assert!(z.abs() < 3.5, "{}: z = {z}", p.name);

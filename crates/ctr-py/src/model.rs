@@ -46,6 +46,35 @@ const MAX_SAMPLES: usize = 10_000_000;
 /// Largest number of extra initial guesses of `Robot.equilibria`.
 const MAX_STARTS: usize = 100_000;
 
+/// How long a batch runs without the GIL before it looks for signals (Ctrl-C).
+const SIGNAL_CHECK: std::time::Duration = std::time::Duration::from_millis(50);
+
+/// `f(0), .., f(m - 1)` in order without the GIL, re-attaching every [`SIGNAL_CHECK`] to let
+/// Python handle signals: Ctrl-C stops a long batch with `KeyboardInterrupt`.
+pub(crate) fn rows_detached<T: Send>(
+    py: Python<'_>,
+    m: usize,
+    mut f: impl FnMut(usize) -> Result<T> + Send,
+) -> PyResult<Vec<T>> {
+    let mut out = Vec::with_capacity(m);
+    while out.len() < m {
+        let chunk = py.detach(|| -> Result<()> {
+            let t0 = std::time::Instant::now();
+            while out.len() < m {
+                let v = f(out.len())?;
+                out.push(v);
+                if t0.elapsed() >= SIGNAL_CHECK {
+                    break;
+                }
+            }
+            Ok(())
+        });
+        chunk?;
+        py.check_signals()?;
+    }
+    Ok(out)
+}
+
 fn parse_settings(obj: Option<&Bound<'_, PyAny>>) -> Result<ModelSettings> {
     let Some(obj) = obj.filter(|o| !o.is_none()) else {
         return Ok(ModelSettings::default());
@@ -217,18 +246,11 @@ impl PyRobot {
         }
         let w = broadcast_rows(wrench, "wrench", m, 6)?;
         let model = self.model.clone();
-        let eqs = py.detach(move || -> Result<Vec<Equilibrium>> {
-            let mut out = Vec::with_capacity(m);
-            for r in 0..m {
-                let w = w.as_ref().map(|w| wrench_of(&w[r]));
-                let g = psi0.as_ref().map(|p| p[r].as_slice());
-                let eq = solve_one(&model, &q[r * 2 * n..(r + 1) * 2 * n], g, w.as_ref())
-                    .map_err(at_row(r))?;
-                out.push(eq);
-            }
-            Ok(out)
-        })?;
-        Ok(eqs)
+        rows_detached(py, m, |r| {
+            let w = w.as_ref().map(|w| wrench_of(&w[r]));
+            let g = psi0.as_ref().map(|p| p[r].as_slice());
+            solve_one(&model, &q[r * 2 * n..(r + 1) * 2 * n], g, w.as_ref()).map_err(at_row(r))
+        })
     }
 }
 
@@ -609,24 +631,18 @@ impl PyRobot {
             }
         };
         let model = self.model.clone();
-        let eqs = py.detach(move || -> Result<Vec<Equilibrium>> {
-            let (robot, settings) = (&model.robot, &model.settings);
-            let mut prev = start;
-            let mut out = Vec::with_capacity(m);
-            for r in 0..m {
-                let qr = &q[r * 2 * n..(r + 1) * 2 * n];
-                let wr = w.as_ref().map(|w| wrench_of(&w[r]));
-                let eq = match &prev {
-                    Some(p) if p.status.is_solution() => {
-                        follow(robot, settings, p, qr, wr.as_ref())
-                    }
-                    _ => solve(robot, settings, qr, wr.as_ref()),
-                }
-                .map_err(at_row(r))?;
-                out.push(eq);
-                prev = Some(eq);
+        let (robot, settings) = (&model.robot, &model.settings);
+        let mut prev = start;
+        let eqs = rows_detached(py, m, |r| {
+            let qr = &q[r * 2 * n..(r + 1) * 2 * n];
+            let wr = w.as_ref().map(|w| wrench_of(&w[r]));
+            let eq = match &prev {
+                Some(p) if p.status.is_solution() => follow(robot, settings, p, qr, wr.as_ref()),
+                _ => solve(robot, settings, qr, wr.as_ref()),
             }
-            Ok(out)
+            .map_err(at_row(r))?;
+            prev = Some(eq);
+            Ok(eq)
         })?;
         Ok(SolutionBatch::new(self.model.clone(), eqs))
     }
@@ -656,18 +672,14 @@ impl PyRobot {
         let (q, m) = rows(q, "q", 2 * n)?;
         let psi = convert::array(psi, "psi", &[&[Dim::Fixed(m), Dim::Fixed(n)]])?.data;
         let model = self.model.clone();
-        let sols = py.detach(move || -> Result<Vec<ctr_model::IvpSolution>> {
-            (0..m)
-                .map(|r| {
-                    ivp(
-                        &model.robot,
-                        &model.settings,
-                        &q[r * 2 * n..(r + 1) * 2 * n],
-                        &psi[r * n..(r + 1) * n],
-                    )
-                    .map_err(at_row(r))
-                })
-                .collect()
+        let sols = rows_detached(py, m, |r| {
+            ivp(
+                &model.robot,
+                &model.settings,
+                &q[r * 2 * n..(r + 1) * 2 * n],
+                &psi[r * n..(r + 1) * n],
+            )
+            .map_err(at_row(r))
         })?;
         Ok(IvpBatch::new(n, sols))
     }
@@ -683,14 +695,8 @@ impl PyRobot {
         let eqs = self.solve_rows(py, q, None, wrench)?;
         let m = eqs.len();
         let model = self.model.clone();
-        let data = py.detach(move || -> Result<Vec<f64>> {
-            let mut data = Vec::new();
-            for (r, eq) in eqs.iter().enumerate() {
-                data.extend(jacobian_of(&model, eq, Some(r))?);
-            }
-            Ok(data)
-        })?;
-        out(py, &[m, 3, 2 * self.n()], data)
+        let blocks = rows_detached(py, m, |r| jacobian_of(&model, &eqs[r], Some(r)))?;
+        out(py, &[m, 3, 2 * self.n()], blocks.concat())
     }
 
     /// `compliance` for every row of `q` (M, 2N): (M, 3, 3) in m/N.
@@ -704,14 +710,8 @@ impl PyRobot {
         let eqs = self.solve_rows(py, q, None, wrench)?;
         let m = eqs.len();
         let model = self.model.clone();
-        let data = py.detach(move || -> Result<Vec<f64>> {
-            let mut data = Vec::new();
-            for (r, eq) in eqs.iter().enumerate() {
-                data.extend(compliance_of(&model, eq, Some(r))?);
-            }
-            Ok(data)
-        })?;
-        out(py, &[m, 3, 3], data)
+        let blocks = rows_detached(py, m, |r| compliance_of(&model, &eqs[r], Some(r)))?;
+        out(py, &[m, 3, 3], blocks.concat())
     }
 
     /// Fits tube parameters (per tube E, G, precurvature, straight length; optionally the

@@ -253,3 +253,24 @@ def test_threads_are_faster_than_serial_on_two_cores(robot: ctr.Robot) -> None:
     if ours <= 1.3 and control < 1.5:
         pytest.skip(f"no free second core now (control {control:.2f}x, ctr {ours:.2f}x)")
     assert ours > 1.3, f"threads only {ours:.2f}x faster than serial (control {control:.2f}x)"
+
+
+@pytest.mark.parametrize("which", ["solve_batch", "follow", "jacobian_batch"])
+def test_ctrl_c_stops_a_long_batch(robot: ctr.Robot, which: str) -> None:
+    """A batch without the GIL still looks for signals (every 50 ms): Ctrl-C (here
+    `_thread.interrupt_main`) ends it with KeyboardInterrupt long before it would finish."""
+    import _thread
+
+    q = robot.sample_joints(20000, seed=31)
+    call = getattr(robot, which)
+    t0 = time.perf_counter()
+    call(q[:500])
+    full = (time.perf_counter() - t0) * len(q) / 500  # what the whole batch would take
+    timer = threading.Timer(0.1, _thread.interrupt_main)
+    t0 = time.perf_counter()
+    timer.start()
+    with pytest.raises(KeyboardInterrupt):
+        call(q)
+    elapsed = time.perf_counter() - t0
+    timer.join()
+    assert elapsed < 0.25 * full, (elapsed, full)
