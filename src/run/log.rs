@@ -286,7 +286,7 @@ pub fn spawn_logger(
                             measured: r.x_meas,
                             q: r.q_meas[..nj].to_vec(),
                             error_m: err_m,
-                            status: r.status,
+                            status: r.status.to_string(),
                             iterations: r.iterations,
                             kkt_residual: r.kkt_residual,
                             bc_residual: r.bc_residual,

@@ -15,7 +15,7 @@ use nalgebra::Vector3;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::baseline::JacobianController;
 use crate::constraints::JointConstraints;
@@ -91,7 +91,7 @@ impl Scenario {
 }
 
 /// One simulated sample (the state after the command of sample `t - Ts` was applied).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Sample {
     /// Time (s).
     pub t_s: f64,
@@ -105,8 +105,8 @@ pub struct Sample {
     pub q: Vec<f64>,
     /// Tip error |actual - desired| (m).
     pub error_m: f64,
-    /// Controller status.
-    pub status: &'static str,
+    /// Controller status ([`StepStatus::as_str`]).
+    pub status: String,
     /// SQP iterations.
     pub iterations: usize,
     /// KKT residual.
@@ -124,7 +124,7 @@ pub struct Sample {
 }
 
 /// Step-response figures of one target of a step scenario.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StepMetrics {
     /// Target index.
     pub index: usize,
@@ -141,7 +141,7 @@ pub struct StepMetrics {
 }
 
 /// The metrics of a run (paper Sec. V plus compute times).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
     /// Scenario name.
     pub scenario: String,
@@ -183,8 +183,9 @@ pub struct Summary {
     pub steps: Vec<StepMetrics>,
 }
 
-/// A simulation's time series and summary.
-#[derive(Debug, Clone)]
+/// A simulation's time series and summary (serde both ways, e.g. to move results between
+/// processes).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SimResult {
     /// Per-sample rows.
     pub samples: Vec<Sample>,
@@ -278,7 +279,7 @@ pub fn simulate(
             measured: x_meas.into(),
             q: q.clone(),
             error_m: (actual - desired).norm(),
-            status: step.status.as_str(),
+            status: step.status.as_str().to_string(),
             iterations: step.iterations,
             kkt_residual: step.kkt_residual,
             bc_residual: step.bc_residual,
@@ -476,7 +477,7 @@ impl SimResult {
                 rec.push(format!("{v:.9e}"));
             }
             rec.push(format!("{:.6e}", s.error_m));
-            rec.push(s.status.to_string());
+            rec.push(s.status.clone());
             rec.push(s.iterations.to_string());
             rec.push(format!("{:.3e}", s.kkt_residual));
             rec.push(format!("{:.3e}", s.bc_residual));

@@ -101,8 +101,8 @@ fn seeded_runs_are_deterministic() {
         assert_eq!(a.samples.len(), b.samples.len());
         for (x, y) in a.samples.iter().zip(&b.samples) {
             assert_eq!(
-                (x.actual, x.q.clone(), x.status),
-                (y.actual, y.q.clone(), y.status)
+                (x.actual, x.q.clone(), &x.status),
+                (y.actual, y.q.clone(), &y.status)
             );
         }
         assert!(!a.summary.steps.is_empty());

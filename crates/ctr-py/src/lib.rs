@@ -44,7 +44,7 @@ pub mod _ctr {
     #[pymodule_export]
     use crate::model::PyRobot;
     #[pymodule_export]
-    use crate::sim::{SimResult, read_scenario, simulate_py};
+    use crate::sim::{_sim_result_from_state, SimResult, read_scenario, simulate_py};
     #[pymodule_export]
     use crate::solution::_solution_from_state;
     #[pymodule_export]

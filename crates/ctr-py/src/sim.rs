@@ -11,7 +11,7 @@ use ctr_mpc::{ControllerKind, MpcError, Scenario, ScenarioConfig, SimResult as R
 use numpy::PyArrayDyn;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
-use pyo3::types::PyMapping;
+use pyo3::types::{PyMapping, PyTuple};
 use pythonize::pythonize;
 
 use crate::control::over;
@@ -208,10 +208,29 @@ impl SimResult {
     }
 }
 
+/// Rebuilds a `SimResult` from its pickled state (`SimResult.__reduce__`).
+#[pyfunction]
+pub fn _sim_result_from_state(state: &Bound<'_, PyAny>) -> PyResult<SimResult> {
+    let (result, sample_time_s, start_q): (RustSim, f64, Vec<f64>) = convert::from_python(state)
+        .map_err(|e| PyValueError::new_err(format!("not the pickled state of a SimResult: {e}")))?;
+    Ok(SimResult {
+        result,
+        sample_time_s,
+        start_q,
+    })
+}
+
 #[pymethods]
 impl SimResult {
     fn __len__(&self) -> usize {
         self.result.samples.len()
+    }
+
+    /// Pickles as its time series and summary (for process pools and Dask workers).
+    fn __reduce__<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
+        let ctor = py.import("ctr._ctr")?.getattr("_sim_result_from_state")?;
+        let state = pythonize(py, &(&self.result, self.sample_time_s, &self.start_q))?;
+        PyTuple::new(py, [ctor, PyTuple::new(py, [state])?.into_any()])
     }
 
     /// The summary metrics as a dict with the keys of `ctr_mpc::Summary` (`mean_error_mm`,
@@ -292,8 +311,12 @@ impl SimResult {
 
     /// Controller statuses (M strings, as `ControlStep.status`).
     #[getter]
-    fn status(&self) -> Vec<&'static str> {
-        self.result.samples.iter().map(|s| s.status).collect()
+    fn status(&self) -> Vec<String> {
+        self.result
+            .samples
+            .iter()
+            .map(|s| s.status.clone())
+            .collect()
     }
 
     /// SQP iterations per sample (M,).

@@ -180,9 +180,12 @@ def test_step_releases_the_gil(robot: ctr.Robot) -> None:
     done = threading.Event()
 
     def work() -> None:
-        for _ in range(8):
-            mpc.reset()  # every step a cold one (BVP from scratch, QP set-up)
+        # at least 8 steps and 0.2 s (every step a cold one: BVP from scratch, QP set-up)
+        t_start, k = time.perf_counter(), 0
+        while k < 8 or time.perf_counter() - t_start < 0.2:
+            mpc.reset()
             mpc.step(Q, tip, ref)
+            k += 1
         done.set()
 
     t = threading.Thread(target=work)

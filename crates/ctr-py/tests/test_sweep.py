@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import ctr
-from conftest import DATA
+from conftest import DATA, REPO
 from ctr._sweep import expand_grid
 
 Q_BASE = np.array([-0.25, -0.2, -0.1, 0.3, -0.5, 1.0])
@@ -143,3 +143,25 @@ def test_sweep_on_a_dask_local_cluster(robot: ctr.Robot) -> None:
                 ctr.sweep(invalid, {"robot": [robot], "beta3": [0.01]}, executor=client)
     finally:
         cloudpickle.unregister_pickle_by_value(test_sweep)
+
+
+def test_sim_result_pickles_and_a_study_runs_on_a_process_pool() -> None:
+    """Controller studies through `sweep`: a `SimResult` pickles with every series and its
+    summary (process pools and Dask workers return them)."""
+    scenario = REPO / "config" / "scenarios" / "paper-linear.toml"
+    run = ctr.simulate(scenario, controller="dls")
+    again = pickle.loads(pickle.dumps(run))
+    assert isinstance(again, ctr.SimResult) and len(again) == len(run)
+    for name in ("t", "desired", "actual", "measured", "q", "error", "iterations",
+                 "kkt_residual", "bc_residual", "compute_time_s", "snapped", "violation",
+                 "stability", "joint_bounds"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(run, name), err_msg=name)
+    assert again.summary == run.summary and again.status == run.status
+    assert again.sample_time == run.sample_time
+    np.testing.assert_array_equal(again.start_q, run.start_q)
+    with pytest.raises(ValueError, match="not the pickled state of a SimResult"):
+        ctr._ctr._sim_result_from_state({"samples": 3})
+    results = ctr.sweep(ctr.simulate, {"scenario": [scenario],
+                                       "controller": ["jacobian", "dls"]}, max_workers=2)
+    assert [r.controller for r in results] == ["jacobian", "dls"]
+    assert results[1].summary["mean_error_mm"] == run.summary["mean_error_mm"]
