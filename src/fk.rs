@@ -5,7 +5,8 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use ctr_model::{
-    BackbonePoint, Equilibrium, ModelSettings, Robot, SolveStatus, Wrench, backbone, follow, solve,
+    BackbonePoint, Equilibrium, ModelSettings, Robot, SolveStatus, Wrench, backbone,
+    follow_or_solve,
 };
 use nalgebra::Vector3;
 
@@ -134,12 +135,8 @@ pub fn run(args: &FkArgs) -> Result<()> {
                 Wrench::default()
             };
             let wrench = (!w.is_zero()).then_some(w);
-            let res = match (&prev, args.cold) {
-                (Some(p), false) if p.status.is_solution() => {
-                    follow(&robot, &settings, p, q, wrench.as_ref())
-                }
-                _ => solve(&robot, &settings, q, wrench.as_ref()),
-            };
+            let from = if args.cold { None } else { prev.as_ref() };
+            let res = follow_or_solve(&robot, &settings, from, q, wrench.as_ref());
             res.map_err(|e| format!("line {line}: {e}"))
         });
         match outcome {

@@ -1168,6 +1168,25 @@ pub fn follow(
     Ok(by_unknowns!(n, loaded, follow_dim, &p, from, &to))
 }
 
+/// One step along a joint path: [`follow`] from `prev` when it is a solution, a cold [`solve`]
+/// otherwise (no previous point, or the previous solve failed: there is no branch to follow).
+/// What the path commands (`ctr-control fk`, Python's `Robot.follow`) do per row.
+///
+/// # Errors
+/// As [`follow`] and [`solve`].
+pub fn follow_or_solve(
+    robot: &Robot,
+    settings: &ModelSettings,
+    prev: Option<&Equilibrium>,
+    q_new: &[f64],
+    wrench: Option<&Wrench>,
+) -> Result<Equilibrium> {
+    match prev {
+        Some(p) if p.status.is_solution() => follow(robot, settings, p, q_new, wrench),
+        _ => solve(robot, settings, q_new, wrench),
+    }
+}
+
 fn multi_dim<const D: usize, const N: usize>(
     p: &Problem,
     pt: &Point,

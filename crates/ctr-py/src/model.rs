@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use ctr_model::{
     Equilibrium, ModelError, ModelSettings, Robot, RobotConfig, Wrench, compliance, equilibria,
-    follow, ivp, ivp_derivatives, sample::random_valid_q, solve, solve_from, tip_jacobian,
+    follow_or_solve, ivp, ivp_derivatives, sample::random_valid_q, solve, solve_from, tip_jacobian,
 };
 use nalgebra::Vector3;
 use numpy::PyArrayDyn;
@@ -636,11 +636,8 @@ impl PyRobot {
         let eqs = rows_detached(py, m, |r| {
             let qr = &q[r * 2 * n..(r + 1) * 2 * n];
             let wr = w.as_ref().map(|w| wrench_of(&w[r]));
-            let eq = match &prev {
-                Some(p) if p.status.is_solution() => follow(robot, settings, p, qr, wr.as_ref()),
-                _ => solve(robot, settings, qr, wr.as_ref()),
-            }
-            .map_err(at_row(r))?;
+            let eq = follow_or_solve(robot, settings, prev.as_ref(), qr, wr.as_ref())
+                .map_err(at_row(r))?;
             prev = Some(eq);
             Ok(eq)
         })?;

@@ -7,7 +7,7 @@ use std::sync::Arc;
 use ctr_model::calibrate::equilibrium_backbone;
 use ctr_model::{
     BackbonePoint, ColdStart, Equilibrium, IvpSolution, MAX_TUBES, SolveStatus, Stability,
-    backbone, follow, solve,
+    backbone, follow_or_solve,
 };
 use nalgebra::{Matrix3, Vector3};
 use numpy::PyArrayDyn;
@@ -336,12 +336,7 @@ impl Solution {
         let (model, from) = (self.model.clone(), self.eq);
         let eq = py
             .detach(move || {
-                let (robot, settings) = (&model.robot, &model.settings);
-                if from.status.is_solution() {
-                    follow(robot, settings, &from, &q, w.as_ref())
-                } else {
-                    solve(robot, settings, &q, w.as_ref())
-                }
+                follow_or_solve(&model.robot, &model.settings, Some(&from), &q, w.as_ref())
             })
             .map_err(Error::from)?;
         Ok(Solution::new(self.model.clone(), eq))
