@@ -23,6 +23,23 @@ fn truth_value(truth: &Robot, p: &calibrate::FittedParameter) -> f64 {
     }
 }
 
+/// The small tip-only problem of two tests: E_2 and G_1 free.
+fn free_e2_g1() -> Vec<FreeParameter> {
+    vec![
+        FreeParameter::tube(ParameterKind::YoungsModulus, 2),
+        FreeParameter::tube(ParameterKind::ShearModulus, 1),
+    ]
+}
+
+/// Its start: the truth with E_2 and G_1 at their nominal values (the other parameters at
+/// their true values).
+fn start_e2_g1(truth: &Robot, nominal: &Robot) -> Robot {
+    let mut start = truth.config().clone();
+    start.tubes[1].youngs_modulus_pa = nominal.config().tubes[1].youngs_modulus_pa;
+    start.tubes[0].shear_modulus_pa = nominal.config().tubes[0].shear_modulus_pa;
+    Robot::new(start).unwrap()
+}
+
 #[test]
 fn recovers_moduli_and_curvatures_from_tips_and_backbone_points() {
     let nominal = Robot::khadem2020();
@@ -138,18 +155,11 @@ fn confidence_intervals_cover_the_truth_at_their_stated_rate() {
         ..Default::default()
     };
     let settings = CalibrationSettings {
-        free: Some(vec![
-            FreeParameter::tube(ParameterKind::YoungsModulus, 2),
-            FreeParameter::tube(ParameterKind::ShearModulus, 1),
-        ]),
+        free: Some(free_e2_g1()),
         confidence_level: 0.9,
         ..Default::default()
     };
-    // the other parameters at their true values
-    let mut start = truth.config().clone();
-    start.tubes[1].youngs_modulus_pa = nominal.config().tubes[1].youngs_modulus_pa;
-    start.tubes[0].shear_modulus_pa = nominal.config().tubes[0].shear_modulus_pa;
-    let start = Robot::new(start).unwrap();
+    let start = start_e2_g1(&truth, &nominal);
     let mut covered = 0;
     let mut total = 0;
     for _ in 0..40 {
@@ -252,17 +262,11 @@ fn a_bad_measurement_is_left_out_and_reported() {
     let bad = 6;
     data.measurements[bad].tip.as_mut().unwrap()[1] += 0.020;
     let settings = CalibrationSettings {
-        free: Some(vec![
-            FreeParameter::tube(ParameterKind::YoungsModulus, 2),
-            FreeParameter::tube(ParameterKind::ShearModulus, 1),
-        ]),
+        free: Some(free_e2_g1()),
         tip_sigma_m: 2e-4,
         ..Default::default()
     };
-    let mut start = truth.config().clone();
-    start.tubes[1].youngs_modulus_pa = nominal.config().tubes[1].youngs_modulus_pa;
-    start.tubes[0].shear_modulus_pa = nominal.config().tubes[0].shear_modulus_pa;
-    let start = Robot::new(start).unwrap();
+    let start = start_e2_g1(&truth, &nominal);
     let cal = calibrate(&start, &data, &settings).unwrap();
     let label = &data.measurements[bad].label;
     let left: Vec<&str> = cal

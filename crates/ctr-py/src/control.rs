@@ -76,15 +76,7 @@ pub fn over<T: Serialize + DeserializeOwned>(
     let py = d.py();
     let base_dict = pythonize(py, base)?.cast_into::<PyDict>()?;
     let merged = base_dict.copy()?;
-    let items: Vec<(Bound<'_, PyAny>, Bound<'_, PyAny>)> = d
-        .cast::<PyMapping>()?
-        .items()?
-        .iter()
-        .map(|item| item.extract())
-        .collect::<PyResult<_>>()?;
-    for (k, v) in &items {
-        merged.set_item(k, v)?;
-    }
+    merged.update(d.cast::<PyMapping>()?)?;
     crate::convert::from_python::<T>(merged.as_any()).map_err(|e| dict_error(what, e).into())
 }
 
