@@ -57,20 +57,22 @@ fn sil(extra: &[&str], name: &str) -> Out {
     run(&a, &log)
 }
 
-/// Every run that got moving ends with the drives disabled: the driver's shutdown went through
-/// and no simulated drive is left in Operation enabled.
+/// Every run that got moving ends with every drive de-energised: the driver read a power-off
+/// statusword from every node, and the simulated drives' own CiA 402 state says so too.
 fn assert_drives_safe(o: &Out) {
     assert!(
-        o.stderr.contains("drives disabled, NMT pre-operational"),
-        "no orderly shutdown:\n{}",
+        o.stderr
+            .contains("every drive de-energised (power stage off, statusword checked per node)"),
+        "the driver did not confirm every drive off:\n{}",
         o.stderr
     );
     assert!(
         o.stderr
-            .contains("SIL check: no simulated drive is left enabled"),
-        "a drive was left enabled:\n{}",
+            .contains("SIL check: every simulated drive has its power stage off"),
+        "a simulated drive was left powered:\n{}",
         o.stderr
     );
+    assert!(!o.stderr.contains("NOT confirmed"), "{}", o.stderr);
 }
 
 fn summary(path: &Path) -> serde_json::Value {
@@ -168,46 +170,198 @@ fn fault(spec: &str, name: &str) -> Out {
     sil(&["--duration", "4", "--inject", spec], name)
 }
 
-#[test]
-fn drive_fault_quick_stops_and_exits_3() {
-    let o = fault("drive-fault@1.5:3", "fault");
-    assert_eq!(o.code, 3, "{}", o.stderr);
-    assert!(
-        o.stderr.contains("drive stop: all axes quick-stopped"),
-        "{}",
-        o.stderr
-    );
-    assert!(o.stderr.contains("node 3"), "{}", o.stderr);
-    assert_drives_safe(&o);
+/// The controlwords sent to each node (RPDO1, COB-ID 0x200 + node) in a candump trace, with
+/// their times.
+fn controlwords(trace: &str) -> Vec<Vec<(f64, u16)>> {
+    let mut per = vec![Vec::new(); 7];
+    for l in trace.lines() {
+        let mut it = l.split_whitespace();
+        let (Some(t), Some(_), Some(f)) = (it.next(), it.next(), it.next()) else {
+            panic!("bad trace line {l:?}");
+        };
+        let t: f64 = t.trim_matches(|c| c == '(' || c == ')').parse().unwrap();
+        let (id, data) = f.split_once('#').unwrap();
+        let id = u16::from_str_radix(id, 16).unwrap();
+        if (0x201..=0x206).contains(&id) && data.len() >= 4 {
+            let lo = u8::from_str_radix(&data[0..2], 16).unwrap();
+            let hi = u8::from_str_radix(&data[2..4], 16).unwrap();
+            per[usize::from(id - 0x200)].push((t, u16::from_le_bytes([lo, hi])));
+        }
+    }
+    per
 }
 
-#[test]
-fn heartbeat_loss_quick_stops_and_exits_3() {
-    let o = fault("heartbeat-loss@1.5:2", "heartbeat");
-    assert_eq!(o.code, 3, "{}", o.stderr);
-    assert!(o.stderr.contains("heartbeat lost"), "{}", o.stderr);
-    assert_drives_safe(&o);
+struct EndCase {
+    inject: Option<&'static str>,
+    code: i32,
+    log: &'static str,
+    /// The node whose drive faulted (it gets disable voltage from Fault, not a quick stop).
+    faulted: Option<usize>,
 }
 
-#[test]
-fn drive_reboot_quick_stops_and_exits_3() {
-    let o = fault("drive-reboot@1.5:5", "reboot");
-    assert_eq!(o.code, 3, "{}", o.stderr);
-    assert!(o.stderr.contains("unexpected boot-up"), "{}", o.stderr);
-    assert_drives_safe(&o);
+const END_CASES: &[EndCase] = &[
+    EndCase {
+        inject: None,
+        code: 0,
+        log: "run completed: disabling the drives",
+        faulted: None,
+    },
+    EndCase {
+        inject: Some("drive-fault@1:3"),
+        code: 3,
+        log: "node 3",
+        faulted: Some(3),
+    },
+    EndCase {
+        inject: Some("heartbeat-loss@1:2"),
+        code: 3,
+        log: "heartbeat lost",
+        faulted: None,
+    },
+    EndCase {
+        inject: Some("drive-reboot@1:5"),
+        code: 3,
+        log: "unexpected boot-up",
+        faulted: None,
+    },
+    EndCase {
+        inject: Some("tracker-silence@1+5"),
+        code: 3,
+        log: "tracker lost: quick stop",
+        faulted: None,
+    },
+    EndCase {
+        inject: Some("nan-reference@1"),
+        code: 3,
+        log: "reference not finite",
+        faulted: None,
+    },
+    EndCase {
+        inject: Some("controller-panic@1"),
+        code: 3,
+        log: "the controller thread panicked",
+        faulted: None,
+    },
+    EndCase {
+        inject: Some("io-panic@1"),
+        code: 3,
+        log: "Panicked",
+        faulted: None,
+    },
+    EndCase {
+        inject: Some("transport-error@1"),
+        code: 3,
+        log: "injected transport error",
+        faulted: None,
+    },
+];
+
+/// Checks the end state of all six nodes in the summary JSON and the order of the frames on
+/// the wire: for a quick-stop end, each node gets quick stop (0x0002) over several cycles (the
+/// ramp), then disable voltage (0x0000) to the end, and never an enable after the first quick
+/// stop; for an orderly end, disable voltage without a quick stop.
+fn check_end(what: &str, js: &Path, trace: &Path, quick: bool, faulted: Option<usize>) {
+    let v = summary(js);
+    let nodes = v["drives_end"]
+        .as_array()
+        .unwrap_or_else(|| panic!("{what}: {v}"));
+    assert_eq!(nodes.len(), 6, "{what}");
+    for n in nodes {
+        assert_eq!(n["power_off"], true, "{what}: {n}");
+        let node = n["node"].as_u64().unwrap() as usize;
+        let want = if Some(node) == faulted {
+            "Fault"
+        } else {
+            "SwitchOnDisabled"
+        };
+        assert_eq!(n["state"], want, "{what}: {n}");
+    }
+    let per = controlwords(&std::fs::read_to_string(trace).unwrap());
+    for (node, cws) in per.iter().enumerate().skip(1) {
+        let words: Vec<u16> = cws.iter().map(|c| c.1).collect();
+        assert!(!cws.is_empty(), "{what}: node {node}: no controlwords");
+        assert_eq!(words.last(), Some(&0x0000), "{what}: node {node}");
+        let first_qs = words.iter().position(|&c| c == 0x0002);
+        if !quick {
+            assert_eq!(
+                first_qs, None,
+                "{what}: node {node}: quick stop in an orderly end"
+            );
+            continue;
+        }
+        if Some(node) == faulted {
+            // Quick stop until its statusword shows Fault, then disable voltage; never an enable.
+            let k = words.iter().rposition(|&c| c & 0x0F == 0x0F).unwrap_or(0);
+            assert!(
+                words[k + 1..].iter().all(|&c| c == 0 || c == 0x0002),
+                "{what}: node {node}: {:04X?}",
+                &words[k..]
+            );
+            continue;
+        }
+        let k = first_qs.unwrap_or_else(|| panic!("{what}: node {node}: no quick stop"));
+        let off = k + words[k..].iter().position(|&c| c == 0x0000).unwrap();
+        assert!(
+            words[k..off].iter().all(|&c| c == 0x0002) && off - k >= 3,
+            "{what}: node {node}: the ramp is {} cycles: {:04X?}",
+            off - k,
+            &words[k.saturating_sub(2)..]
+        );
+        assert!(
+            words[off..].iter().all(|&c| c == 0x0000),
+            "{what}: node {node}: not disabled to the end"
+        );
+        assert!(cws[off].0 > cws[k].0, "{what}: node {node}");
+    }
 }
 
+fn end_matrix(transport: &str) {
+    for c in END_CASES {
+        let name = format!(
+            "end-{transport}-{}",
+            c.inject
+                .unwrap_or("completed")
+                .replace(['@', ':', '+'], "_")
+        );
+        let js = tmp(&format!("{name}.json"));
+        let trace = tmp(&format!("{name}.log"));
+        let mut args = vec![
+            "--sil-transport",
+            transport,
+            "--duration",
+            "2.5",
+            "--summary-json",
+            js.to_str().unwrap(),
+            "--sil-can-trace",
+            trace.to_str().unwrap(),
+        ];
+        if let Some(i) = c.inject {
+            args.extend(["--inject", i]);
+        }
+        let o = sil(&args, &name);
+        assert_eq!(o.code, c.code, "{name}:\n{}\n{}", o.stdout, o.stderr);
+        assert!(
+            o.stderr.contains(c.log),
+            "{name}: no {:?}:\n{}",
+            c.log,
+            o.stderr
+        );
+        assert_drives_safe(&o);
+        check_end(&name, &js, &trace, c.code != 0, c.faulted);
+    }
+}
+
+/// Every end of a run (completed, each fault reaction, a panic in either thread, a transport
+/// error that passes) against the in-process simulated drives.
 #[test]
-fn tracker_silence_holds_then_quick_stops() {
-    let o = fault("tracker-silence@1.5+5", "silence");
-    assert_eq!(o.code, 3, "{}", o.stderr);
-    assert!(o.stderr.contains("tracker stale: holding"), "{}", o.stderr);
-    assert!(
-        o.stderr.contains("tracker lost: quick stop"),
-        "{}",
-        o.stderr
-    );
-    assert_drives_safe(&o);
+fn every_end_de_energises_every_drive_in_process() {
+    end_matrix("in-process");
+}
+
+/// The same over the socketcand hub (CAN text over TCP on 127.0.0.1).
+#[test]
+fn every_end_de_energises_every_drive_over_socketcand() {
+    end_matrix("socketcand");
 }
 
 #[test]
@@ -235,30 +389,36 @@ fn stale_datagrams_are_rejected_and_the_loop_holds_then_resumes() {
     assert_drives_safe(&o);
 }
 
-#[test]
-fn nan_in_the_reference_quick_stops_and_exits_3() {
-    let o = fault("nan-reference@1.5", "nan");
-    assert_eq!(o.code, 3, "{}", o.stderr);
-    assert!(o.stderr.contains("reference not finite"), "{}", o.stderr);
-    assert_drives_safe(&o);
-}
-
-#[test]
-fn sigint_quick_stops_disables_and_exits_4() {
+/// Starts a SIL run, waits for the log line `after`, sends `signal`, and returns the exit code,
+/// the log, and the summary JSON and CAN trace paths.
+fn signalled(
+    config: &Path,
+    transport: &str,
+    signal: &str,
+    after: &str,
+    name: &str,
+) -> (Option<i32>, String, PathBuf, PathBuf) {
     let _g = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
-    let log = tmp("sigint.csv");
+    let log = tmp(&format!("{name}.csv"));
+    let js = tmp(&format!("{name}.json"));
+    let trace = tmp(&format!("{name}.log"));
     let mut child = bin()
+        .args(["run", "--config"])
+        .arg(config)
         .args([
-            "run",
-            "--config",
-            "config/sim-pc.toml",
             "--sim",
             "--quiet",
             "--duration",
             "30",
+            "--sil-transport",
+            transport,
             "--log",
         ])
         .arg(&log)
+        .arg("--summary-json")
+        .arg(&js)
+        .arg("--sil-can-trace")
+        .arg(&trace)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -271,14 +431,16 @@ fn sigint_quick_stops_disables_and_exits_4() {
         let l = l.unwrap();
         text.push_str(&l);
         text.push('\n');
-        if l.contains("start-up checks passed") {
+        if l.contains(after) {
             break;
         }
-        assert!(t0.elapsed() < Duration::from_secs(60), "no start:\n{text}");
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "no {after:?}:\n{text}"
+        );
     }
-    std::thread::sleep(Duration::from_millis(800));
     let st = Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
+        .args([&format!("-{signal}"), &child.id().to_string()])
         .status()
         .unwrap();
     assert!(st.success());
@@ -286,17 +448,58 @@ fn sigint_quick_stops_disables_and_exits_4() {
         text.push_str(&l.unwrap());
         text.push('\n');
     }
-    let code = child.wait().unwrap().code();
+    (child.wait().unwrap().code(), text, js, trace)
+}
+
+/// SIGINT and SIGTERM while moving, over both transports: exit 4, quick stop, every drive off.
+#[test]
+fn signals_quick_stop_de_energise_and_exit_4() {
+    let config = Path::new("config/sim-pc.toml");
+    for transport in ["in-process", "socketcand"] {
+        for sig in ["INT", "TERM"] {
+            let name = format!("sig{sig}-{transport}");
+            let (code, text, js, trace) =
+                signalled(config, transport, sig, "start-up checks passed", &name);
+            assert_eq!(code, Some(4), "{name}: {text}");
+            assert!(text.contains("interrupted: quick stop"), "{name}: {text}");
+            let o = Out {
+                code: 4,
+                stdout: String::new(),
+                stderr: text,
+            };
+            assert_drives_safe(&o);
+            check_end(&name, &js, &trace, true, None);
+        }
+    }
+}
+
+/// SIGINT during start-up after the drives were enabled (the tracker is slow to start): exit 4
+/// (not 1, a refusal), and the enabled drives are quick-stopped and disabled.
+#[test]
+fn sigint_during_start_up_after_the_enable_de_energises_and_exits_4() {
+    let cfg = variant(
+        "slow-tracker",
+        |r| r.replace("[sil]\n", "[sil]\ntracker_start_delay_ms = 20000\n"),
+        |h| h,
+    );
+    let (code, text, _, _) = signalled(
+        &cfg,
+        "in-process",
+        "INT",
+        "drives configured and enabled",
+        "sig-startup",
+    );
     assert_eq!(code, Some(4), "{text}");
-    assert!(text.contains("interrupted: quick stop"), "{text}");
+    assert!(text.contains("interrupted during start-up"), "{text}");
     assert!(
-        text.contains("drives disabled, NMT pre-operational"),
+        text.contains("start-up aborted after the enable: drives quick-stopped and disabled"),
         "{text}"
     );
     assert!(
-        text.contains("SIL check: no simulated drive is left enabled"),
+        text.contains("every drive de-energised (power stage off, statusword checked per node)"),
         "{text}"
     );
+    assert!(!text.contains("refused"), "{text}");
 }
 
 fn refused(config: &Path, what: &str) {

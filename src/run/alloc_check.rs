@@ -93,8 +93,17 @@ fn steady_state_loop_does_not_allocate() {
         sigterm: Arc::new(AtomicBool::new(false)),
         stop_now: Arc::new(AtomicBool::new(false)),
     };
-    let code =
-        super::run_with_probe(&cfg, true, false, None, &flags, (ctrl_probe, io_probe)).unwrap();
+    let mut startup_end = None;
+    let code = super::run_with_probe(
+        &cfg,
+        true,
+        false,
+        None,
+        &flags,
+        (ctrl_probe, io_probe),
+        &mut startup_end,
+    )
+    .unwrap();
     assert_eq!(code, super::EXIT_COMPLETED);
     let samples = CTRL_SAMPLES.load(Ordering::Relaxed);
     let cycles = IO_CYCLES.load(Ordering::Relaxed);

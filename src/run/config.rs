@@ -3,6 +3,7 @@
 //! simulation. Everything is loaded and checked here, before anything moves.
 
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use anyhow::{Context, Result, anyhow, bail};
 use ctr_hw::epos4::od::OperationMode;
@@ -136,6 +137,12 @@ pub enum FaultKind {
     StaleDatagrams,
     /// The reference becomes NaN (a corrupted trajectory).
     NanReference,
+    /// The controller thread panics (a bug in the loop): the run must still de-energise the drives.
+    ControllerPanic,
+    /// The I/O thread panics: its drop guard must still de-energise the drives.
+    IoPanic,
+    /// Three CAN sends fail with an I/O error while the bus itself keeps working.
+    TransportError,
 }
 
 /// One scheduled fault.
@@ -179,6 +186,12 @@ pub struct SilConfig {
     pub plant_rate_hz: f64,
     /// Seed of the tracker noise and dropouts. Default 1.
     pub seed: u64,
+    /// The simulated tracker starts sending this long after the SIL starts (ms), in
+    /// [0, 60000]: a slow tracker at start-up. Default 0.
+    pub tracker_start_delay_ms: f64,
+    /// Write every CAN frame of the run (both directions, as the simulated drives see them) to
+    /// this file in candump log format at the end. Optional (`--sil-can-trace`).
+    pub can_trace: Option<PathBuf>,
     /// Faults to inject.
     pub faults: Vec<FaultConfig>,
 }
@@ -193,6 +206,8 @@ impl Default for SilConfig {
             tracker_dropout: 0.02,
             plant_rate_hz: 100.0,
             seed: 1,
+            tracker_start_delay_ms: 0.0,
+            can_trace: None,
             faults: Vec::new(),
         }
     }
@@ -283,6 +298,8 @@ pub struct Overrides {
     pub tracker_bind: Option<String>,
     /// Extra faults.
     pub faults: Vec<FaultConfig>,
+    /// SIL CAN trace file.
+    pub sil_can_trace: Option<PathBuf>,
 }
 
 /// The joint <-> axis map, validated.
@@ -373,6 +390,18 @@ fn finite_pos(field: &str, v: f64) -> Result<()> {
 }
 
 impl RunConfig {
+    /// The earliest time (after the start of the motion) of an injected SIL fault of `kind`.
+    pub fn fault_at(&self, kind: FaultKind) -> Option<Duration> {
+        self.file
+            .sil
+            .faults
+            .iter()
+            .filter(|f| f.kind == kind)
+            .map(|f| f.at_s)
+            .min_by(f64::total_cmp)
+            .map(Duration::from_secs_f64)
+    }
+
     /// Loads the run file at `path`, applies `ov`, loads and checks everything it names.
     ///
     /// # Errors
@@ -401,6 +430,11 @@ impl RunConfig {
             file.tracker.bind = b.clone();
         }
         file.sil.faults.extend(ov.faults.iter().copied());
+        if let Some(p) = &ov.sil_can_trace {
+            file.sil.can_trace = Some(p.clone());
+        } else if let Some(p) = &file.sil.can_trace {
+            file.sil.can_trace = Some(dir.join(p));
+        }
         let log_csv = match &ov.log_csv {
             Some(p) => p.clone(),
             None => resolve(&dir, &file.log_csv),
@@ -580,6 +614,12 @@ impl RunConfig {
             bail!(
                 "sil.tracker_latency_ms = {}: must be in [0, 1000]",
                 sl.tracker_latency_ms
+            );
+        }
+        if !(sl.tracker_start_delay_ms >= 0.0 && sl.tracker_start_delay_ms <= 60_000.0) {
+            bail!(
+                "sil.tracker_start_delay_ms = {}: must be in [0, 60000]",
+                sl.tracker_start_delay_ms
             );
         }
         if !(sl.tracker_dropout >= 0.0 && sl.tracker_dropout <= 0.9) {

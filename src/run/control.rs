@@ -46,6 +46,8 @@ pub enum LoopEnd {
     ControllerFailed(String),
     /// The I/O thread ended on its own.
     Io(IoEnd),
+    /// The controller thread panicked (caught by [`run_loop_guarded`]).
+    ControllerPanicked(String),
 }
 
 /// Counters of the run.
@@ -95,6 +97,21 @@ fn to_joints(map: &JointMap, axis_pos: &[f64; MAX_AXES], q: &mut [f64; MAX_JOINT
     }
 }
 
+/// [`run_loop`], with a panic of the loop (a bug) turned into [`LoopEnd::ControllerPanicked`] so
+/// that the run still quick-stops and disables the drives.
+pub fn run_loop_guarded(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run_loop(c, stats))).unwrap_or_else(
+        |p| {
+            let why = p
+                .downcast_ref::<&str>()
+                .map(|s| (*s).to_owned())
+                .or_else(|| p.downcast_ref::<String>().cloned())
+                .unwrap_or_else(|| "a panic without a message".to_owned());
+            LoopEnd::ControllerPanicked(why)
+        },
+    )
+}
+
 /// Runs the samples. Allocates only before the first sample (and Clarabel's one timer entry
 /// per QP solve); the steady state does not.
 pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
@@ -115,6 +132,9 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
         .filter(|f| f.kind == FaultKind::NanReference)
         .map(|f| f.at_s)
         .fold(f64::INFINITY, f64::min);
+    let panic_at = cfg
+        .fault_at(FaultKind::ControllerPanic)
+        .map_or(f64::INFINITY, |d| d.as_secs_f64());
     let h = c.ctrl.horizon();
     let mut reference = vec![Vector3::zeros(); h + 1];
     let mut q_meas = [0.0; MAX_JOINTS];
@@ -154,6 +174,9 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
         }
         stats.samples = k + 1;
         let t = k as f64 * ts;
+        if t >= panic_at {
+            panic!("SIL fault controller-panic: the controller thread panics (injected)");
+        }
         to_joints(map, &snap.axis_pos, &mut q_meas);
         delay.record(snap.sync_at, &q_meas[..nj]);
         // The tip: its age at the sample's SYNC (receive age plus the estimated latency).

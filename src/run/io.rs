@@ -1,33 +1,40 @@
 //! The I/O thread: owns the drives, runs one SYNC cycle per SYNC period, publishes the
 //! measurement of every cycle (joint feedback and the newest tip sample), hands the
 //! controller's commands to the drives, and performs the end of the run (disable, or quick stop
-//! then disable). It never exits with the drives enabled: every path ends in
-//! [`ctr_hw::Robot::shutdown`], also when the controller thread dies (watchdog) or this thread
-//! panics (drop guard).
+//! then disable). It never leaves the drives powered without saying so: every path ends in
+//! [`ctr_hw::Robot::quick_stop_and_shutdown`] or [`ctr_hw::Robot::shutdown`], which disable every
+//! drive until its statusword shows the power stage off, also when the controller thread dies
+//! (watchdog) or this thread panics (drop guard); the end state of every node is left in the
+//! [`Exchange`] ([`Exchange::take_end_report`]).
 //!
 //! The controller thread and this one meet in an [`Exchange`] (a mutex and a condition
 //! variable around plain `Copy` data): nothing in the steady-state cycle allocates.
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::mpsc::SyncSender;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use ctr_hw::driver::{CycleStatus, StopEvent};
+use ctr_hw::driver::{CycleStatus, ShutdownReport, StopEvent};
 use ctr_hw::udp::{TipSample, TipSlot};
 use ctr_hw::{CanTransport, Frame, HwError, Robot};
 
 use super::log::LogMsg;
 
+/// The I/O thread's name.
+pub const THREAD_NAME: &str = "ctr-io";
+
 /// Most axes the loop handles.
 pub use ctr_hw::epos4::config::MAX_AXES;
 
 /// A transport wrapper that records when the last frame and the last SYNC went out (wall
-/// clock), for the deadline clock and the latency figure. Adds no allocation.
+/// clock), for the deadline clock and the latency figure. Adds no allocation. For the SIL's
+/// `transport-error` fault it can fail a number of sends (without sending them).
 pub struct Timed<T> {
     inner: T,
     last_send: Instant,
     last_sync: Instant,
+    fail_sends: Arc<AtomicU32>,
 }
 
 impl<T> Timed<T> {
@@ -38,7 +45,13 @@ impl<T> Timed<T> {
             inner,
             last_send: now,
             last_sync: now,
+            fail_sends: Arc::new(AtomicU32::new(0)),
         }
+    }
+    /// Fault injection (SIL): while the counter is above zero, each send fails with an I/O error
+    /// (and decrements it); the bus itself keeps working.
+    pub fn fail_sends(&self) -> Arc<AtomicU32> {
+        Arc::clone(&self.fail_sends)
     }
     /// When the last frame was sent.
     pub fn last_send(&self) -> Instant {
@@ -52,6 +65,13 @@ impl<T> Timed<T> {
 
 impl<T: CanTransport> CanTransport for Timed<T> {
     fn send(&mut self, frame: &Frame) -> Result<(), HwError> {
+        if self.fail_sends.load(Ordering::Relaxed) > 0 {
+            self.fail_sends.fetch_sub(1, Ordering::Relaxed);
+            return Err(HwError::Io {
+                context: "sending a CAN frame (injected transport error)",
+                source: std::io::Error::other("injected"),
+            });
+        }
         let r = self.inner.send(frame);
         let now = Instant::now();
         self.last_send = now;
@@ -117,6 +137,8 @@ pub enum IoEnd {
     Transport(String),
     /// A command the driver refused (would be a bug of the safety layer).
     CommandRefused(String),
+    /// The I/O thread panicked (its drop guard quick-stopped and disabled the drives).
+    Panicked,
 }
 
 struct Shared {
@@ -137,6 +159,7 @@ struct Shared {
 pub struct Exchange {
     m: Mutex<Shared>,
     cv: Condvar,
+    end: Mutex<Option<ShutdownReport>>,
 }
 
 fn lock(m: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
@@ -165,7 +188,14 @@ impl Exchange {
                 started: false,
             }),
             cv: Condvar::new(),
+            end: Mutex::new(None),
         })
+    }
+
+    /// The end state of the drives left by the I/O thread (also when it panicked: its drop guard
+    /// shuts the drives down and leaves the report here). `None` before the end.
+    pub fn take_end_report(&self) -> Option<ShutdownReport> {
+        self.end.lock().unwrap_or_else(|p| p.into_inner()).take()
     }
 
     /// Waits until cycle `cycle` was published (or the I/O thread ended, or `timeout`); returns
@@ -243,6 +273,10 @@ pub struct IoParams {
     /// Allocation probe (tests): `true` at the start and `false` at the end of every
     /// steady-state cycle.
     pub probe: fn(u64, bool),
+    /// SIL fault `io-panic`: the thread panics this long after it started.
+    pub panic_after: Option<Duration>,
+    /// SIL fault `transport-error`: this long after it started, three sends fail.
+    pub fail_sends_after: Option<Duration>,
 }
 
 /// What the I/O thread reports at its end.
@@ -256,37 +290,39 @@ pub struct IoReport {
     pub late_commands: u64,
     /// The drives' first stop event.
     pub stop: Option<StopEvent>,
-    /// The shutdown went through (drives disabled, NMT pre-operational).
-    pub shutdown_ok: bool,
-    /// The shutdown's error, if any.
-    pub shutdown_error: Option<String>,
 }
 
-/// Owns the drives; on drop (also on a panic) disables them if that was not done.
+/// Owns the drives; on drop (also on a panic) quick-stops and disables them if that was not
+/// done. The end state goes to the exchange.
 struct Guard {
     robot: Drives,
     shut: bool,
+    hold: Duration,
+    ex: Arc<Exchange>,
 }
 
 impl Guard {
-    fn shutdown(&mut self, quick: bool, hold: Duration) -> Result<(), HwError> {
+    fn shutdown(&mut self, quick: bool) {
         if self.shut {
-            return Ok(());
+            return;
         }
         self.shut = true;
-        if quick {
-            self.robot.request_stop();
-            // Give the ramps time; transport errors end it early.
-            let _ = self.robot.hold_for(hold);
-        }
-        self.robot.shutdown()
+        let r = if quick {
+            self.robot.quick_stop_and_shutdown(self.hold)
+        } else {
+            self.robot.shutdown()
+        };
+        *self.ex.end.lock().unwrap_or_else(|p| p.into_inner()) = Some(r);
     }
 }
 
 impl Drop for Guard {
     fn drop(&mut self) {
         if !self.shut {
-            let _ = self.shutdown(true, Duration::from_millis(300));
+            // Unwinding: tell the controller at once, then bring the drives down.
+            lock(&self.ex.m).done.get_or_insert(IoEnd::Panicked);
+            self.ex.cv.notify_all();
+            self.shutdown(true);
         }
     }
 }
@@ -317,7 +353,15 @@ pub fn io_main(
     log: SyncSender<LogMsg>,
     stop_now: Arc<AtomicBool>,
 ) -> IoReport {
-    let mut g = Guard { robot, shut: false };
+    let mut g = Guard {
+        robot,
+        shut: false,
+        hold: p.quick_stop_hold,
+        ex: Arc::clone(&ex),
+    };
+    let started = Instant::now();
+    let fail_sends = g.robot.bus().fail_sends();
+    let mut fail_sends_after = p.fail_sends_after;
     let n_axes = g.robot.feedback().len();
     let mut cycle: u64 = 0;
     let mut late = 0u64;
@@ -373,6 +417,13 @@ pub fn io_main(
         if stop_now.load(Ordering::Relaxed) {
             break Finish::QuickStop;
         }
+        if fail_sends_after.is_some_and(|t| started.elapsed() >= t) {
+            fail_sends_after = None;
+            fail_sends.store(3, Ordering::Relaxed);
+        }
+        if p.panic_after.is_some_and(|t| started.elapsed() >= t) {
+            panic!("SIL fault io-panic: the I/O thread panics (injected)");
+        }
         if silent > p.watchdog {
             end = IoEnd::Watchdog;
             break Finish::QuickStop;
@@ -418,7 +469,7 @@ pub fn io_main(
         }
     };
     let stop = g.robot.stop_event();
-    let r = g.shutdown(finish == Finish::QuickStop, p.quick_stop_hold);
+    g.shutdown(finish == Finish::QuickStop);
     let mut s = lock(&ex.m);
     s.done = Some(end.clone());
     drop(s);
@@ -428,7 +479,5 @@ pub fn io_main(
         cycles: cycle,
         late_commands: late,
         stop: stop.or(g.robot.stop_event()),
-        shutdown_ok: r.is_ok(),
-        shutdown_error: r.err().map(|e| e.to_string()),
     }
 }

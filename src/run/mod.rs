@@ -10,8 +10,11 @@
 //!
 //! Exit status: 0 the run completed; 1 refused before anything moved (configuration or a
 //! start-up check); 3 aborted by a reaction (drive fault, EMCY, heartbeat loss, boot-up, lost
-//! tracker, failed controller, bad reference, transport error); 4 interrupted (SIGINT /
-//! SIGTERM). In every case the drives are quick-stopped or disabled before the process exits.
+//! tracker, failed controller, bad reference, transport error, a panic); 4 interrupted (SIGINT /
+//! SIGTERM, also during start-up); 5 a drive could not be confirmed de-energised at the end (it
+//! is named in the log), whatever the cause of the end. In every other case every drive's
+//! statusword showed its power stage off (quick-stop ramp, then disable voltage) before the
+//! process exits.
 
 pub mod config;
 pub mod control;
@@ -34,7 +37,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
 use ctr_hw::Robot;
-use ctr_hw::driver::CycleStatus;
+use ctr_hw::driver::{CycleStatus, ShutdownReport};
 use ctr_hw::udp::TipReceiver;
 use ctr_mpc::Controller;
 
@@ -54,6 +57,20 @@ pub const EXIT_REFUSED: u8 = 1;
 pub const EXIT_ABORTED: u8 = 3;
 /// Interrupted by SIGINT or SIGTERM.
 pub const EXIT_INTERRUPTED: u8 = 4;
+/// At the end, a drive was not confirmed with its power stage off (named in the log).
+pub const EXIT_NOT_DEENERGISED: u8 = 5;
+
+/// A signal arrived during start-up (exit [`EXIT_INTERRUPTED`], not a refusal).
+#[derive(Debug)]
+struct Interrupted;
+
+impl std::fmt::Display for Interrupted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("interrupted by a signal during start-up")
+    }
+}
+
+impl std::error::Error for Interrupted {}
 
 /// Arguments of `run`.
 #[derive(Args, Debug)]
@@ -96,9 +113,14 @@ pub struct RunArgs {
     pub tracker_bind: Option<String>,
     /// SIL fault injection `KIND@SECONDS[+DURATION][:NODE]`, e.g. `drive-fault@2:3`,
     /// `tracker-silence@2+1.5`. Kinds: drive-fault, heartbeat-loss, drive-reboot,
-    /// tracker-silence, malformed-datagrams, stale-datagrams, nan-reference. Repeatable.
+    /// tracker-silence, malformed-datagrams, stale-datagrams, nan-reference, controller-panic,
+    /// io-panic, transport-error. Repeatable.
     #[arg(long = "inject", value_parser = parse_fault)]
     pub inject: Vec<FaultConfig>,
+    /// SIL: write every CAN frame of the run (both directions, as the simulated drives see
+    /// them) to this file in candump log format (`(seconds) can0 ID#DATA`) at the end.
+    #[arg(long)]
+    pub sil_can_trace: Option<PathBuf>,
     /// Write the end summary (ctr-mpc metrics, counters, latency) as JSON.
     #[arg(long)]
     pub summary_json: Option<PathBuf>,
@@ -152,16 +174,86 @@ fn parse_fault(s: &str) -> std::result::Result<FaultConfig, String> {
     })
 }
 
-/// Shuts the drives down if start-up fails after the bring-up.
-struct StartupGuard(Option<Drives>);
+/// The end state of the drives after a start-up that failed after the enable began.
+struct StartupEnd {
+    report: ShutdownReport,
+    /// SIL: the simulated drives' own state agreed (every power stage off).
+    sil_ok: bool,
+}
 
-impl Drop for StartupGuard {
+/// Quick-stops and disables the drives if start-up ends after the enable began; the end state
+/// goes to `out`.
+struct StartupGuard<'a> {
+    robot: Option<Drives>,
+    hold: Duration,
+    sil: Option<&'a sil::Sil>,
+    out: &'a mut Option<StartupEnd>,
+}
+
+impl Drop for StartupGuard<'_> {
     fn drop(&mut self) {
-        if let Some(mut r) = self.0.take() {
-            match r.shutdown() {
-                Ok(()) => tracing::info!("drives disabled (start-up aborted)"),
-                Err(e) => tracing::error!(error = %e, "shutdown after an aborted start-up failed"),
+        if let Some(mut r) = self.robot.take()
+            && r.enable_attempted()
+        {
+            let report = r.quick_stop_and_shutdown(self.hold);
+            tracing::info!(drives = %report, "start-up aborted after the enable: drives quick-stopped and disabled");
+            let sil_ok = self.sil.is_none_or(sil_power_check);
+            *self.out = Some(StartupEnd { report, sil_ok });
+        }
+    }
+}
+
+/// SIL: the simulated drives' own CiA 402 state (independent of the driver's report): true when
+/// every powered drive has its power stage off. Logs the verdict.
+fn sil_power_check(s: &sil::Sil) -> bool {
+    let powered = s.access.with(|n| {
+        n.drives()
+            .iter()
+            .filter(|d| d.powered && !d.state().is_power_off())
+            .map(|d| (d.node(), d.state()))
+            .collect::<Vec<_>>()
+    });
+    match powered {
+        Some(v) if v.is_empty() => {
+            tracing::info!("SIL check: every simulated drive has its power stage off");
+            true
+        }
+        other => {
+            tracing::error!(nodes = ?other, "SIL check: simulated drives left with the power stage on");
+            false
+        }
+    }
+}
+
+/// Logs the end state of the drives; the exit status becomes [`EXIT_NOT_DEENERGISED`] when a
+/// drive is not confirmed off (or nothing is known).
+fn judge_end(rep: Option<&ShutdownReport>, code: u8) -> u8 {
+    match rep {
+        Some(r) if r.all_off() => {
+            tracing::info!(
+                ramp_ms = r.ramp.as_secs_f64() * 1e3,
+                disable_ms = r.disable.as_secs_f64() * 1e3,
+                drives = %r,
+                "every drive de-energised (power stage off, statusword checked per node)"
+            );
+            code
+        }
+        Some(r) => {
+            for n in r.not_off() {
+                tracing::error!(
+                    node = n.node,
+                    axis = n.axis,
+                    statusword = ?n.statusword.map(|s| format!("0x{s:04X}")),
+                    state = ?n.state,
+                    error = ?n.error,
+                    "drive NOT confirmed de-energised: check it before approaching the robot (its heartbeat supervision is left on)"
+                );
             }
+            EXIT_NOT_DEENERGISED
+        }
+        None => {
+            tracing::error!("the end state of the drives is unknown (no shutdown report)");
+            EXIT_NOT_DEENERGISED
         }
     }
 }
@@ -169,6 +261,17 @@ impl Drop for StartupGuard {
 /// Entry point of `ctr-control run`.
 pub fn main(args: &RunArgs) -> ExitCode {
     log::init_tracing(&args.log_level);
+    // A panic of the I/O thread is logged without a backtrace: capturing one takes hundreds of
+    // ms, long enough for the drives' heartbeat supervision to fault them before the thread's
+    // drop guard ramps them down and disables them. Other threads keep the default hook.
+    let default_hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        if std::thread::current().name() == Some(io::THREAD_NAME) {
+            tracing::error!(panic = %info, "the I/O thread panicked (no backtrace: the drives come first)");
+        } else {
+            default_hook(info);
+        }
+    }));
     let sigint = Arc::new(AtomicBool::new(false));
     let sigterm = Arc::new(AtomicBool::new(false));
     let stop_now = Arc::new(AtomicBool::new(false));
@@ -195,6 +298,7 @@ pub fn main(args: &RunArgs) -> ExitCode {
         reference_csv: args.reference.clone(),
         tracker_bind: args.tracker_bind.clone(),
         faults: args.inject.clone(),
+        sil_can_trace: args.sil_can_trace.clone(),
     };
     let cfg = match RunConfig::load(&args.config, &ov) {
         Ok(c) => c,
@@ -231,12 +335,24 @@ pub fn main(args: &RunArgs) -> ExitCode {
         sigterm,
         stop_now,
     };
-    match run(&cfg, args, &flags) {
+    let mut startup_end = None;
+    let r = run(&cfg, args, &flags, &mut startup_end);
+    match r {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
-            tracing::error!("refused: start-up failed: {e:#}");
-            eprintln!("error: {e:#}");
-            ExitCode::from(EXIT_REFUSED)
+            let code = if e.downcast_ref::<Interrupted>().is_some() {
+                tracing::warn!("interrupted during start-up: {e:#}");
+                EXIT_INTERRUPTED
+            } else {
+                tracing::error!("refused: start-up failed: {e:#}");
+                eprintln!("error: {e:#}");
+                EXIT_REFUSED
+            };
+            match &startup_end {
+                Some(end) if !end.sil_ok => ExitCode::from(EXIT_NOT_DEENERGISED),
+                Some(end) => ExitCode::from(judge_end(Some(&end.report), code)),
+                None => ExitCode::from(code),
+            }
         }
     }
 }
@@ -249,7 +365,7 @@ struct Flags {
 
 fn interrupted(f: &Flags) -> Result<()> {
     if f.sigint.load(Ordering::Relaxed) || f.sigterm.load(Ordering::Relaxed) {
-        bail!("interrupted by a signal during start-up");
+        return Err(Interrupted.into());
     }
     Ok(())
 }
@@ -258,7 +374,13 @@ fn no_probe(_: u64, _: Option<usize>) {}
 fn no_io_probe(_: u64, _: bool) {}
 
 /// Start-up and the run. `Err` only before the motion starts (refusal).
-fn run(cfg: &RunConfig, args: &RunArgs, flags: &Flags) -> Result<u8> {
+/// `startup_end` receives the drives' end state when start-up fails after the enable began.
+fn run(
+    cfg: &RunConfig,
+    args: &RunArgs,
+    flags: &Flags,
+    startup_end: &mut Option<StartupEnd>,
+) -> Result<u8> {
     run_with_probe(
         cfg,
         args.quiet,
@@ -266,6 +388,7 @@ fn run(cfg: &RunConfig, args: &RunArgs, flags: &Flags) -> Result<u8> {
         args.summary_json.as_ref(),
         flags,
         (no_probe, no_io_probe),
+        startup_end,
     )
 }
 
@@ -279,6 +402,7 @@ fn run_with_probe(
     summary_json: Option<&PathBuf>,
     flags: &Flags,
     probe: Probe,
+    startup_end: &mut Option<StartupEnd>,
 ) -> Result<u8> {
     let mut ctrl: Box<dyn Controller> = cfg
         .scenario
@@ -321,8 +445,17 @@ fn run_with_probe(
     };
     let robot: Drives =
         Robot::new(cfg.hardware.clone(), Timed::new(bus)).context("building the drive driver")?;
-    let mut guard = StartupGuard(Some(robot));
-    let r = guard.0.as_mut().ok_or_else(|| anyhow!("driver missing"))?;
+    let hold = Duration::from_millis(u64::from(cfg.file.safety.quick_stop_hold_ms));
+    let mut guard = StartupGuard {
+        robot: Some(robot),
+        hold,
+        sil: sil.as_ref(),
+        out: startup_end,
+    };
+    let r = guard
+        .robot
+        .as_mut()
+        .ok_or_else(|| anyhow!("driver missing"))?;
     interrupted(flags)?;
     // Take in whatever the drives sent before (power-on boot-ups, heartbeats), so that the
     // bring-up's wait for the boot-ups after its NMT reset is not satisfied by old ones.
@@ -332,6 +465,7 @@ fn run_with_probe(
         .context("listening to the CAN bus before the bring-up")?;
     r.bring_up()
         .context("bringing the drives up (reset, configure, enable)")?;
+    interrupted(flags)?;
     tracing::info!(
         axes = cfg.hardware.axes.len(),
         "drives configured and enabled"
@@ -412,10 +546,15 @@ fn run_with_probe(
         watchdog: Duration::from_secs_f64(
             (cfg.file.safety.controller_watchdog_ms * 1e-3).max(4.0 * cfg.ts),
         ),
-        quick_stop_hold: Duration::from_millis(u64::from(cfg.file.safety.quick_stop_hold_ms)),
+        quick_stop_hold: hold,
         probe: probe.1,
+        panic_after: cfg.fault_at(FaultKind::IoPanic),
+        fail_sends_after: cfg.fault_at(FaultKind::TransportError),
     };
-    let robot = guard.0.take().ok_or_else(|| anyhow!("driver missing"))?;
+    let robot = guard
+        .robot
+        .take()
+        .ok_or_else(|| anyhow!("driver missing"))?;
     if let Some(s) = &sil {
         *s.motion_start.lock().unwrap_or_else(|p| p.into_inner()) = Some(Instant::now());
     }
@@ -427,11 +566,11 @@ fn run_with_probe(
             Arc::clone(&flags.stop_now),
         );
         std::thread::Builder::new()
-            .name("ctr-io".into())
+            .name(io::THREAD_NAME.into())
             .spawn(move || io::io_main(robot, ex, slot, params, tx, stop_now))?
     };
     let mut stats = LoopStats::default();
-    let end = control::run_loop(
+    let end = control::run_loop_guarded(
         LoopCtx {
             cfg,
             ctrl: ctrl.as_mut(),
@@ -484,6 +623,10 @@ fn run_with_probe(
             tracing::error!(cause = ?e, "I/O thread ended: all axes quick-stopped, then disabled");
             (Finish::QuickStop, EXIT_ABORTED)
         }
+        LoopEnd::ControllerPanicked(why) => {
+            tracing::error!(cause = %why, "the controller thread panicked: quick stop of all axes, then disable");
+            (Finish::QuickStop, EXIT_ABORTED)
+        }
     };
     ex.finish(finish);
     let io = io_thread
@@ -495,39 +638,33 @@ fn run_with_probe(
     let counters = rx_thread.join().ok();
     let mut code = code;
     match &io {
-        Ok(r) if r.shutdown_ok => tracing::info!(
+        Ok(r) => tracing::info!(
             cycles = r.cycles,
             late_commands = r.late_commands,
             io_end = ?r.end,
             first_stop = ?r.stop.map(|e| e.cause),
-            "drives disabled, NMT pre-operational"
+            "I/O thread ended"
         ),
-        Ok(r) => {
-            tracing::error!(error = ?r.shutdown_error, "drive shutdown failed");
-            code = code.max(EXIT_ABORTED);
-        }
         Err(e) => {
-            tracing::error!(error = %e, "drive shutdown state unknown");
+            tracing::error!(error = %e, "I/O thread");
             code = code.max(EXIT_ABORTED);
         }
     }
+    let drives_end = ex.take_end_report();
+    code = judge_end(drives_end.as_ref(), code);
     if let Some(s) = &sil {
-        let enabled = s.access.with(|n| {
-            n.drives()
-                .iter()
-                .filter(|d| {
-                    d.powered && d.state() == ctr_hw::canopen::cia402::State402::OperationEnabled
-                })
-                .map(|d| d.node())
-                .collect::<Vec<_>>()
-        });
-        match enabled {
-            Some(v) if v.is_empty() => {
-                tracing::info!("SIL check: no simulated drive is left enabled")
-            }
-            other => {
-                tracing::error!(nodes = ?other, "SIL check: simulated drives left enabled");
-                code = code.max(EXIT_ABORTED);
+        // Independent of the driver's report: the simulated drives' own CiA 402 state.
+        if !sil_power_check(s) {
+            code = EXIT_NOT_DEENERGISED;
+        }
+        if let Some(p) = &cfg.file.sil.can_trace {
+            let text = s.access.with(|n| sil::candump(n.captured()));
+            match text.map(|t| std::fs::write(p, t)) {
+                Some(Ok(())) => tracing::info!(file = %p.display(), "SIL: CAN trace written"),
+                Some(Err(e)) => {
+                    tracing::error!(file = %p.display(), error = %e, "writing the CAN trace failed")
+                }
+                None => tracing::error!("the SIL network is gone: no CAN trace"),
             }
         }
     }
@@ -616,6 +753,14 @@ fn run_with_probe(
             "refused": stats.refused,
             "latency_ms": {"p50": p50, "p99": p99, "max": pmax, "n": lat.len()},
             "measured_rmse_mm": rep.rmse_measured_mm,
+            "drives_end": drives_end.as_ref().map(|r| r.nodes.iter().map(|n| serde_json::json!({
+                "node": n.node,
+                "statusword": n.statusword,
+                "state": format!("{:?}", n.state),
+                "confirmed": format!("{:?}", n.confirmed),
+                "power_off": n.is_off(),
+                "supervision_off": n.supervision_off,
+            })).collect::<Vec<_>>()),
             "summary": summary,
         });
         let text = serde_json::to_string_pretty(&j).unwrap_or_default();

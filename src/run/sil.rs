@@ -121,6 +121,26 @@ impl Drop for Sil {
     }
 }
 
+/// Frames in candump log format, one per line: `(seconds.micros) can0 ID#DATA`.
+pub fn candump(frames: &[(Duration, ctr_hw::Frame)]) -> String {
+    use std::fmt::Write;
+    let mut out = String::with_capacity(frames.len() * 32);
+    for (t, f) in frames {
+        let _ = write!(
+            out,
+            "({}.{:06}) can0 {:03X}#",
+            t.as_secs(),
+            t.subsec_micros(),
+            f.id()
+        );
+        for b in f.data() {
+            let _ = write!(out, "{b:02X}");
+        }
+        out.push('\n');
+    }
+    out
+}
+
 /// Builds the simulated network with the drives at the scenario's start joints.
 fn network(cfg: &RunConfig) -> Result<SimNetwork> {
     let hw = &cfg.hardware;
@@ -153,7 +173,9 @@ impl Sil {
         cfg: &RunConfig,
         tracker_target: SocketAddr,
     ) -> Result<(Sil, Box<dyn CanTransport + Send>)> {
-        let net = network(cfg)?;
+        let mut net = network(cfg)?;
+        // The CAN trace records every frame (it allocates as it grows: only when asked for).
+        net.set_capture(cfg.file.sil.can_trace.is_some());
         let (access, bus): (SimAccess, Box<dyn CanTransport + Send>) = match cfg.file.sil.transport
         {
             SilTransport::InProcess => {
@@ -294,7 +316,8 @@ impl Sil {
                         .unwrap_or_else(|_| Normal::new(0.0, 1e-300).expect("valid"));
                     let latency = Duration::from_secs_f64(sl.tracker_latency_ms * 1e-3);
                     let mut queue: VecDeque<(Instant, [u8; 80])> = VecDeque::new();
-                    let mut next = Instant::now();
+                    let mut next =
+                        Instant::now() + Duration::from_secs_f64(sl.tracker_start_delay_ms * 1e-3);
                     let mut frame = 0u64;
                     while !stop.load(Ordering::Relaxed) {
                         let now = Instant::now();

@@ -3,7 +3,12 @@
 The SDO server, NMT state handling and heartbeat producer are python-canopen's own (the independent part). This
 file adds the glue LocalNode lacks: boot-up after an NMT reset, TPDOs on SYNC, RPDO application, and a minimal
 CiA 402 state machine with instant PPM/CSP moves. Connects to a socketcand server; prints READY when booted and
-runs until stdin closes (or --duration seconds pass).
+runs until stdin closes, an empty line arrives (or --duration seconds pass).
+
+Commands on stdin, one per line (for the end-of-run tests; the answer is one stdout line):
+  STATE          -> "STATE 1=0x0240/PRE-OPERATIONAL 2=..." (statusword and NMT state of every node)
+  FAULT <node>   -> the node goes to Fault and sends EMCY 0x2310 (over-current); answers "OK"
+  SILENT <node>  -> the node stops its heartbeat (its PDOs go on); answers "OK"
 """
 import argparse
 import os
@@ -85,6 +90,17 @@ class Standin:
             threading.Timer(0.003, self.boot, args=(cs == 0x81,)).start()
         else:
             self.node.nmt.on_command(can_id, data, timestamp)
+
+    def fault(self, code):
+        with self.lock:
+            self.state = "FAULT"
+            self.setv(0x603F, 0, code)
+            self.set_sw()
+        # EMCY: error code, error register (generic), 5 manufacturer bytes.
+        self.net.send_message(0x80 + self.id, code.to_bytes(2, "little") + bytes([0x01, 0, 0, 0, 0, 0]))
+
+    def report(self):
+        return f"{self.id}=0x{self.raw(0x6041):04X}/{self.node.nmt.state}"
 
     def on_write(self, index, subindex, od, data):
         if index == 0x6040:
@@ -219,7 +235,26 @@ def main():
         n.boot(True)
     print("READY", flush=True)
     done = threading.Event()
-    threading.Thread(target=lambda: (sys.stdin.read(), done.set()), daemon=True).start()
+    by_id = {n.id: n for n in nodes}
+
+    def commands():
+        for line in sys.stdin:
+            words = line.split()
+            if not words:
+                break
+            if words[0] == "STATE":
+                print("STATE " + " ".join(n.report() for n in nodes), flush=True)
+            elif words[0] == "FAULT" and len(words) == 2 and int(words[1]) in by_id:
+                by_id[int(words[1])].fault(0x2310)
+                print("OK", flush=True)
+            elif words[0] == "SILENT" and len(words) == 2 and int(words[1]) in by_id:
+                by_id[int(words[1])].node.nmt.stop_heartbeat()
+                print("OK", flush=True)
+            else:
+                print(f"ERROR unknown command {line.strip()!r}", flush=True)
+        done.set()
+
+    threading.Thread(target=commands, daemon=True).start()
     done.wait(a.duration)
     for n in nodes:
         n.node.nmt.stop_heartbeat()

@@ -1,6 +1,7 @@
 //! Peer test (a): our driver as master against python-canopen LocalNode stand-ins with our EPOS4-subset object
 //! dictionary, over socketcand on 127.0.0.1: boot-up, SDO expedited and segmented both ways, aborts, heartbeats,
-//! and the full six-axis bring-up and a PPM move.
+//! the full six-axis bring-up and a PPM move, and what the end of a run leaves behind in every node (read back
+//! from the stand-ins, with the frames recorded by a passive client on the hub).
 //! Requires the pinned Python packages; fails (never skips) without them.
 
 mod common;
@@ -154,5 +155,194 @@ fn six_axis_bring_up_against_python_canopen_standins() {
     // Read-back by SDO through the LocalNode's own SDO server.
     assert!((r.read_position(0).unwrap() - 0.5).abs() < 1e-3);
     drop(r);
+    peer.finish(Duration::from_secs(5));
+}
+
+/// A passive client on the hub: records every frame (time, frame) until dropped.
+struct Recorder {
+    frames: std::sync::Arc<std::sync::Mutex<Vec<(std::time::Instant, ctr_hw::Frame)>>>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Recorder {
+    fn start(hub: &SocketcandHub) -> Recorder {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        use std::sync::{Arc, Mutex};
+        let mut bus = SocketcandBus::connect(hub.addr(), "can0", Duration::from_secs(5)).unwrap();
+        let frames = Arc::new(Mutex::new(Vec::new()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (f2, s2) = (Arc::clone(&frames), Arc::clone(&stop));
+        let thread = std::thread::spawn(move || {
+            while !s2.load(Ordering::Relaxed) {
+                if let Ok(Some(f)) = bus.recv(Duration::from_millis(20)) {
+                    f2.lock().unwrap().push((std::time::Instant::now(), f));
+                }
+            }
+        });
+        Recorder {
+            frames,
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    /// Stops recording and returns the controlwords sent to `node` through its RPDO1 since `from`.
+    fn controlwords(&mut self, node: u8, from: usize) -> Vec<u16> {
+        self.frames.lock().unwrap()[from..]
+            .iter()
+            .filter(|(_, f)| f.id() == 0x200 + u16::from(node))
+            .map(|(_, f)| u16::from_le_bytes([f.data()[0], f.data()[1]]))
+            .collect()
+    }
+
+    fn len(&self) -> usize {
+        self.frames.lock().unwrap().len()
+    }
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Parses the stand-in's `STATE 1=0x0240/PRE-OPERATIONAL ...` answer into (node, statusword, NMT state).
+fn states(line: &str) -> Vec<(u8, u16, String)> {
+    line.split_whitespace()
+        .skip(1)
+        .map(|w| {
+            let (n, rest) = w.split_once('=').unwrap();
+            let (sw, nmt) = rest.split_once('/').unwrap();
+            (
+                n.parse().unwrap(),
+                u16::from_str_radix(sw.trim_start_matches("0x"), 16).unwrap(),
+                nmt.to_owned(),
+            )
+        })
+        .collect()
+}
+
+/// The end of a run against python-canopen stand-ins: for a requested stop (a signal), a drive fault with EMCY,
+/// a lost heartbeat, and an orderly end, every one of the six nodes ends with its power stage off, as the stand-in
+/// itself reports (statusword and NMT state), and on the wire each got quick stop for the ramp, then disable
+/// voltage (the faulted node: disable voltage from Fault), never an enable after the first quick stop.
+#[test]
+fn every_end_leaves_the_python_canopen_standins_de_energised() {
+    use ctr_hw::canopen::cia402::State402;
+    let (hub, mut peer) = start("1,2,3,4,5,6");
+    let mut rec = Recorder::start(&hub);
+    let mut cfg = HardwareConfig::six_axis_example(InterfaceConfig::Socketcand {
+        address: hub.addr().to_string(),
+        channel: "can0".into(),
+    });
+    cfg.sync_period_ms = 20;
+    cfg.feedback_wait_ms = 15;
+    cfg.max_missed_feedback = 10;
+    cfg.sdo_timeout_ms = 1000;
+    cfg.bringup_timeout_ms = 10_000;
+    cfg.disable_timeout_ms = 1000;
+    let bus = SocketcandBus::connect(hub.addr(), "can0", Duration::from_secs(5)).unwrap();
+    let mut r = Robot::new(cfg, bus).unwrap();
+    let t = Duration::from_secs(10);
+    for case in ["requested", "fault", "heartbeat", "orderly"] {
+        r.bring_up().unwrap_or_else(|e| panic!("{case}: {e}"));
+        r.command_positions(&[0.5, 0.004, -0.3, 0.002, 1.0, 0.006])
+            .unwrap();
+        assert_eq!(
+            r.run_for(Duration::from_millis(200)).unwrap(),
+            CycleStatus::Running,
+            "{case}"
+        );
+        let from = rec.len();
+        let rep = match case {
+            "requested" => {
+                r.request_stop();
+                r.quick_stop_and_shutdown(Duration::from_millis(300))
+            }
+            "fault" => {
+                peer.command("FAULT 3", "OK", t);
+                assert!(
+                    matches!(
+                        r.run_for(Duration::from_secs(2)).unwrap(),
+                        CycleStatus::Stopped(_)
+                    ),
+                    "{case}"
+                );
+                r.quick_stop_and_shutdown(Duration::from_millis(300))
+            }
+            "heartbeat" => {
+                peer.command("SILENT 2", "OK", t);
+                assert!(
+                    matches!(
+                        r.run_for(Duration::from_secs(3)).unwrap(),
+                        CycleStatus::Stopped(_)
+                    ),
+                    "{case}"
+                );
+                r.quick_stop_and_shutdown(Duration::from_millis(300))
+            }
+            _ => r.shutdown(),
+        };
+        assert!(rep.all_off(), "{case}: {rep}");
+        // The stand-ins' own word.
+        // (The NMT command to node 6 is the last frame of the end: ask until the stand-in processed it.)
+        let deadline = std::time::Instant::now() + t;
+        let st = loop {
+            let st = states(&peer.command("STATE", "STATE", t));
+            if st.iter().all(|s| s.2 == "PRE-OPERATIONAL") || std::time::Instant::now() > deadline {
+                break st;
+            }
+        };
+        assert_eq!(st.len(), 6, "{case}");
+        for (node, sw, nmt) in &st {
+            let s = State402::from_statusword(*sw);
+            let want = if case == "fault" && *node == 3 {
+                State402::Fault
+            } else {
+                State402::SwitchOnDisabled
+            };
+            assert_eq!(s, want, "{case}: node {node} 0x{sw:04X}");
+            assert_eq!(nmt, "PRE-OPERATIONAL", "{case}: node {node}");
+        }
+        // The wire: once the recorder has the last frame of the end (NMT pre-operational to node 6).
+        let deadline = std::time::Instant::now() + t;
+        while !rec.frames.lock().unwrap()[from..]
+            .iter()
+            .any(|(_, f)| f.id() == 0 && f.data() == [0x80, 6])
+        {
+            assert!(
+                std::time::Instant::now() < deadline,
+                "{case}: the recorder missed the end"
+            );
+            std::thread::yield_now();
+        }
+        for node in 1..=6u8 {
+            let cws = rec.controlwords(node, from);
+            assert_eq!(cws.last(), Some(&0x0000), "{case}: node {node}: {cws:04X?}");
+            let qs = cws.iter().position(|&c| c == 0x0002);
+            if case == "orderly" || (case == "fault" && node == 3) {
+                if case == "orderly" {
+                    assert_eq!(qs, None, "{case}: node {node}: {cws:04X?}");
+                }
+                continue;
+            }
+            let k = qs.unwrap_or_else(|| panic!("{case}: node {node}: no quick stop: {cws:04X?}"));
+            let off = k + cws[k..].iter().position(|&c| c == 0).unwrap();
+            assert!(
+                cws[k..off].iter().all(|&c| c == 0x0002),
+                "{case}: node {node}: {cws:04X?}"
+            );
+            assert!(
+                cws[off..].iter().all(|&c| c == 0),
+                "{case}: node {node}: {cws:04X?}"
+            );
+        }
+    }
+    drop(r);
+    drop(rec);
     peer.finish(Duration::from_secs(5));
 }

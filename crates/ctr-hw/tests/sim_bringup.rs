@@ -193,7 +193,9 @@ fn cycle_requires_bring_up_and_shutdown_disables_all() {
     let mut r = Robot::new(cfg, sim).unwrap();
     assert!(matches!(r.cycle(), Err(ctr_hw::HwError::NotBroughtUp)));
     r.bring_up().unwrap();
-    r.shutdown().unwrap();
+    let rep = r.shutdown();
+    assert!(rep.all_off(), "{rep}");
+    assert!(rep.nodes.iter().all(|n| n.supervision_off));
     // The PC goes away: the drives no longer watch its heartbeat, so they stay fault-free.
     let t = r.bus().now() + Duration::from_millis(1000);
     r.bus_mut().advance_to(t);

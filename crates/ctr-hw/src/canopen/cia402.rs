@@ -102,6 +102,19 @@ impl State402 {
     pub fn is_fault(self) -> bool {
         matches!(self, State402::Fault | State402::FaultReactionActive)
     }
+
+    /// True in the states where the power stage is off (CiA 402 "power disabled" and Fault): Not Ready to
+    /// Switch On, Switch On Disabled, Ready to Switch On, Fault. Switched On, Operation Enabled, Quick Stop
+    /// Active and Fault Reaction Active have it on; [`State402::Unknown`] does not count as off.
+    pub fn is_power_off(self) -> bool {
+        matches!(
+            self,
+            State402::NotReadyToSwitchOn
+                | State402::SwitchOnDisabled
+                | State402::ReadyToSwitchOn
+                | State402::Fault
+        )
+    }
 }
 
 /// The state the sequencer drives to.
@@ -261,6 +274,22 @@ mod tests {
         assert_eq!(State402::from_statusword(0x0218), Fault);
         assert_eq!(State402::from_statusword(0x0029), Unknown);
         assert!(Fault.is_fault() && FaultReactionActive.is_fault() && !OperationEnabled.is_fault());
+        let off = [NotReadyToSwitchOn, SwitchOnDisabled, ReadyToSwitchOn, Fault];
+        for st in [
+            NotReadyToSwitchOn,
+            SwitchOnDisabled,
+            ReadyToSwitchOn,
+            SwitchedOn,
+            OperationEnabled,
+            QuickStopActive,
+            FaultReactionActive,
+            Fault,
+            Unknown,
+        ] {
+            assert_eq!(st.is_power_off(), off.contains(&st), "{st:?}");
+        }
+        // The end state: 0x0617 (Quick Stop Active, voltage enabled) is not off.
+        assert!(!State402::from_statusword(0x0617).is_power_off());
     }
 
     #[test]

@@ -126,6 +126,9 @@ pub struct HardwareConfig {
     pub feedback_wait_ms: u32,
     /// Consecutive cycles without feedback from an axis before the robot is stopped, 1..=100. Default 3.
     pub max_missed_feedback: u32,
+    /// At the end of a run: how long the drives get to report their power stage off through the PDOs after the
+    /// first disable command, in ms (10..=5000), before the driver falls back to SDO. Default 200.
+    pub disable_timeout_ms: u32,
     /// The axes (1..=16; six on the robot).
     pub axes: Vec<AxisConfig>,
 }
@@ -144,6 +147,7 @@ impl Default for HardwareConfig {
             bringup_timeout_ms: 2000,
             feedback_wait_ms: 5,
             max_missed_feedback: 3,
+            disable_timeout_ms: 200,
             axes: Vec::new(),
         }
     }
@@ -246,6 +250,13 @@ impl HardwareConfig {
         }
         if !(10..=5000).contains(&self.sdo_timeout_ms) {
             return Err(bad("sdo_timeout_ms", self.sdo_timeout_ms, "10..=5000"));
+        }
+        if !(10..=5000).contains(&self.disable_timeout_ms) {
+            return Err(bad(
+                "disable_timeout_ms",
+                self.disable_timeout_ms,
+                "10..=5000",
+            ));
         }
         if !(100..=60000).contains(&self.bringup_timeout_ms) {
             return Err(bad(

@@ -140,6 +140,15 @@ impl Peer {
         }
     }
 
+    /// Sends one command line to the peer's stdin and waits for its answer line (starting with `prefix`).
+    pub fn command(&mut self, cmd: &str, prefix: &str, timeout: Duration) -> String {
+        let s = self.stdin.as_mut().expect("peer stdin open");
+        s.write_all(format!("{cmd}\n").as_bytes())
+            .expect("write to the peer");
+        s.flush().expect("flush the peer's stdin");
+        self.wait_line(prefix, timeout)
+    }
+
     /// Closes stdin (asks the peer to exit) and waits up to `timeout` for it.
     pub fn finish(mut self, timeout: Duration) {
         if let Some(mut s) = self.stdin.take() {

@@ -9,7 +9,7 @@ use crate::canopen::emcy::Emcy;
 use crate::canopen::heartbeat::{HeartbeatConsumer, HeartbeatEvent, HeartbeatProducer};
 use crate::canopen::nmt::{NmtCommand, NmtState, nmt_frame};
 use crate::canopen::pdo::{MapEntry, PdoConfig, PdoKind, PdoMapping};
-use crate::canopen::sdo::{SdoClient, SdoStep};
+use crate::canopen::sdo::{self, SdoClient, SdoStep};
 use crate::canopen::sync::SyncProducer;
 use crate::epos4::config::HardwareConfig;
 use crate::epos4::config::MAX_AXES;
@@ -24,6 +24,9 @@ use std::time::Duration;
 
 /// How many times [`Robot::bring_up`] configures the drives before it gives up on one that keeps booting up.
 const BRING_UP_CONFIGURE_ROUNDS: usize = 3;
+
+mod end;
+pub use end::{Confirmation, NodeEnd, ShutdownReport};
 
 /// Why the robot was stopped.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -270,7 +273,18 @@ impl<T: CanTransport> Master<T> {
             })
     }
 
+    /// Runs one SDO transfer to its end. A transport error cancels it locally (the client is free
+    /// for the next transfer; the server times out on its own) and is returned.
     fn transfer(&mut self, i: usize, first: Frame) -> Result<(), HwError> {
+        let r = self.transfer_inner(i, first);
+        if r.is_err() {
+            // Nothing to send: the bus just failed, and the server's own timeout ends its side.
+            let _ = self.sdo[i].cancel(sdo::ABORT_TIMEOUT);
+        }
+        r
+    }
+
+    fn transfer_inner(&mut self, i: usize, first: Frame) -> Result<(), HwError> {
         self.bus.send(&first)?;
         loop {
             let now = self.now();
@@ -634,6 +648,12 @@ impl<T: CanTransport> Robot<T> {
         &self.fb
     }
 
+    /// True from the moment [`Robot::bring_up`] starts the PDO cycle that enables the drives until the end
+    /// ([`Robot::shutdown`] / [`Robot::quick_stop_and_shutdown`]): the drives may be energised.
+    pub fn enable_attempted(&self) -> bool {
+        self.running
+    }
+
     /// The first stop event since the last bring-up, if any.
     pub fn stop_event(&self) -> Option<StopEvent> {
         self.stop
@@ -942,37 +962,6 @@ impl<T: CanTransport> Robot<T> {
         }
     }
 
-    /// Orderly shutdown: disables every axis (controlword 0x0000 through the PDOs, up to 500 ms), switches off
-    /// the drives' supervision of the master heartbeat (0x1016:01 = 0, so that they do not fault when the PC
-    /// goes away), then sends NMT enter pre-operational to all nodes. Afterwards [`Robot::cycle`] returns [`HwError::NotBroughtUp`].
-    pub fn shutdown(&mut self) -> Result<(), HwError> {
-        if self.running {
-            self.disabling = true;
-            let end = self.m.now() + Duration::from_millis(500);
-            while self.m.now() < end {
-                self.cycle()?;
-                let all_off = self.fb.iter().all(|f| {
-                    f.fresh
-                        && !matches!(
-                            f.state,
-                            State402::OperationEnabled | State402::QuickStopActive
-                        )
-                });
-                if all_off {
-                    break;
-                }
-            }
-        }
-        self.running = false;
-        self.m.disarm_heartbeat();
-        for i in 0..self.axes.len() {
-            let n = self.axes[i].node;
-            self.m.write_int(n, od::CONSUMER_HEARTBEAT, 1, 4, 0)?;
-            self.m.nmt(NmtCommand::EnterPreOperational, n)?;
-        }
-        Ok(())
-    }
-
     /// Requests a quick stop of all axes (reported as [`StopCause::Requested`] on axis 0).
     pub fn request_stop(&mut self) {
         let now = self.m.now();
@@ -1118,10 +1107,11 @@ impl<T: CanTransport> Robot<T> {
         let now = self.m.now();
         // Commands.
         for i in 0..self.axes.len() {
-            let target = if self.stop.is_some() {
-                Target402::QuickStop
-            } else if self.disabling {
+            // Disabling wins over a stop: the end of a run must cut the power stage (see `end`).
+            let target = if self.disabling {
                 Target402::Disabled
+            } else if self.stop.is_some() {
+                Target402::QuickStop
             } else {
                 Target402::OperationEnabled
             };
