@@ -209,21 +209,36 @@ impl<T: CanTransport> Robot<T> {
                 confirmed[i] = Confirmation::Pdo;
                 continue;
             }
-            if let Err(e) =
-                self.m
-                    .write_int(node, od::CONTROLWORD, 0, 2, i64::from(CW_DISABLE_VOLTAGE))
-            {
-                errors[i] = Some(e.to_string());
-            }
-            match self.m.read_int(node, od::STATUSWORD, 0, 2, false) {
-                Ok(v) => {
-                    let sw = v as u16;
-                    seen[i] = Some(sw);
-                    if State402::from_statusword(sw).is_power_off() {
-                        confirmed[i] = Confirmation::Sdo;
-                    }
+            // Transport errors (a lost send) are retried; an SDO abort or timeout is an answer.
+            let transport = |e: &HwError| {
+                matches!(
+                    e,
+                    HwError::Io { .. } | HwError::BusOff | HwError::SdoBusy { .. }
+                )
+            };
+            for _ in 0..SDO_ATTEMPTS {
+                let w =
+                    self.m
+                        .write_int(node, od::CONTROLWORD, 0, 2, i64::from(CW_DISABLE_VOLTAGE));
+                let r = self.m.read_int(node, od::STATUSWORD, 0, 2, false);
+                let retry = w.as_ref().err().is_some_and(transport)
+                    || r.as_ref().err().is_some_and(transport);
+                if let Err(e) = w {
+                    errors[i] = Some(e.to_string());
                 }
-                Err(e) => errors[i] = Some(e.to_string()),
+                match r {
+                    Ok(v) => {
+                        let sw = v as u16;
+                        seen[i] = Some(sw);
+                        if State402::from_statusword(sw).is_power_off() {
+                            confirmed[i] = Confirmation::Sdo;
+                        }
+                    }
+                    Err(e) => errors[i] = Some(e.to_string()),
+                }
+                if confirmed[i] == Confirmation::Sdo || !retry {
+                    break;
+                }
             }
         }
         // Supervision off only where the power stage is confirmed off; every node leaves operational.
