@@ -338,6 +338,10 @@ fn variant(
         .replace(
             "hardware/sim-epos4.toml",
             dir.join("hw.toml").to_str().unwrap(),
+        )
+        .replace(
+            "\"ctrp-sim.key\"",
+            &format!("{:?}", root.join("ctrp-sim.key")),
         );
     let p = dir.join("run.toml");
     std::fs::write(&p, edit_run(run)).unwrap();
@@ -395,6 +399,25 @@ fn config_errors_are_refused_before_anything_moves() {
         |h| h.replacen("node_id = 2", "node_id = 1", 1),
     );
     refused(&bad_hw, "node_id");
+    // A key file that is not hex, and one that is missing (relative to the run file's folder).
+    let key_file = |name: &'static str| {
+        move |s: String| {
+            s.lines()
+                .map(|l| {
+                    if l.starts_with("key_file") {
+                        format!("key_file = {name:?}\n")
+                    } else {
+                        format!("{l}\n")
+                    }
+                })
+                .collect::<String>()
+        }
+    };
+    let bad_key = variant("badkey", key_file("bad.key"), |h| h);
+    std::fs::write(bad_key.with_file_name("bad.key"), "# a key\nnot-hex\n").unwrap();
+    refused(&bad_key, "line 2");
+    let no_key = variant("nokey", key_file("missing.key"), |h| h);
+    refused(&no_key, "missing.key");
     let csv = tmp("nan-ref.csv");
     std::fs::write(&csv, "t_s,x_m,y_m,z_m\n0,0,0,0.1\n1,nan,0,0.1\n").unwrap();
     let o = bin()
@@ -427,4 +450,177 @@ fn shipped_configs_validate() {
         );
         assert!(String::from_utf8_lossy(&o.stdout).contains("is valid"));
     }
+}
+
+/// A 4 s SIL run with `--inject` faults and the summary JSON.
+fn attacked(inject: &[&str], name: &str) -> (Out, serde_json::Value) {
+    let js = tmp(&format!("{name}.json"));
+    let mut a = vec!["--duration", "4", "--summary-json", js.to_str().unwrap()];
+    for i in inject {
+        a.extend_from_slice(&["--inject", i]);
+    }
+    let o = sil(&a, name);
+    let v = summary(&js);
+    (o, v)
+}
+
+/// The undisturbed 4 s run (once): its true-tip RMSE is the reference of the attack tests.
+fn undisturbed() -> &'static (i32, f64, serde_json::Value) {
+    static U: std::sync::OnceLock<(i32, f64, serde_json::Value)> = std::sync::OnceLock::new();
+    U.get_or_init(|| {
+        let (o, v) = attacked(&[], "undisturbed");
+        let rmse = v["summary"]["rmse_mm"].as_f64().unwrap();
+        (o.code, rmse, v)
+    })
+}
+
+/// An attacked run must be unaffected: exit 0, drives safe, the tracker never lost, and a true-tip
+/// RMSE within that of the undisturbed run (twice it plus 0.1 mm for the timing noise of a loaded
+/// machine; a 5 mm steer gives 2.4 mm) and below the 0.3 mm bound of the 12 s run.
+fn assert_unaffected(o: &Out, v: &serde_json::Value) {
+    assert_eq!(o.code, 0, "{}\n{}", o.stdout, o.stderr);
+    assert_drives_safe(o);
+    assert!(!o.stderr.contains("tracker lost"), "{}", o.stderr);
+    let (code, base, _) = undisturbed();
+    assert_eq!(*code, 0);
+    let rmse = v["summary"]["rmse_mm"].as_f64().unwrap();
+    assert!(
+        rmse < 0.3 && rmse < 2.0 * base + 0.1,
+        "true-tip RMSE {rmse} mm against {base} mm undisturbed\n{}",
+        o.stdout
+    );
+    assert_eq!(v["tracker"]["session_switches"].as_u64(), Some(0), "{v}");
+}
+
+fn rejected(v: &serde_json::Value, reason: &str) -> u64 {
+    v["tracker"]["rejected"][reason].as_u64().unwrap()
+}
+
+/// The SIL runs authenticated (CTRP v2 with config/ctrp-sim.key) and its dropouts use sequence
+/// numbers: the summary counts them as lost (2 % of about 150 frames).
+#[test]
+fn sil_is_authenticated_and_counts_dropouts_as_lost() {
+    let (code, rmse, v) = undisturbed();
+    assert_eq!(*code, 0, "{v}");
+    assert!(*rmse < 0.3, "{rmse}");
+    let t = &v["tracker"];
+    assert!(t["accepted"].as_u64().unwrap() > 100, "{t}");
+    for r in ["Unauthenticated", "UnknownKey", "Auth", "Session", "Future"] {
+        assert_eq!(t["rejected"][r].as_u64(), Some(0), "{r}: {t}");
+    }
+    assert!(t["lost"].as_u64().unwrap() > 0, "no dropout counted: {t}");
+    assert_eq!(t["sessions"].as_u64(), Some(1), "{t}");
+}
+
+/// One signed datagram of the tracker's session with sequence +100000, 1 m away: rejected
+/// (workspace) without storing its sequence number; the genuine datagrams after it are accepted.
+#[test]
+fn attack_sequence_jump_far_away_leaves_the_run_unaffected() {
+    let (o, v) = attacked(&["tip-sequence-jump@1.5"], "attack-seq");
+    assert_unaffected(&o, &v);
+    assert_eq!(rejected(&v, "Workspace"), 1, "{v}");
+    assert_eq!(rejected(&v, "Sequence"), 0, "{v}");
+    assert!(
+        o.stderr.contains("tip datagram rejected") && o.stderr.contains("reason=Workspace"),
+        "{}",
+        o.stderr
+    );
+}
+
+/// One signed datagram captured 10 s in the future: rejected, not adopted as the clock offset, so
+/// the genuine datagrams are not stale.
+#[test]
+fn attack_capture_time_in_the_future_leaves_the_run_unaffected() {
+    let (o, v) = attacked(&["tip-future-capture@1.5"], "attack-future");
+    assert_unaffected(&o, &v);
+    assert_eq!(rejected(&v, "Future"), 1, "{v}");
+    assert_eq!(rejected(&v, "Stale"), 0, "{v}");
+    assert!(o.stderr.contains("reason=Future"), "{}", o.stderr);
+}
+
+/// A second signed session at the true tip + 5 mm, 300 datagrams, while the tracker's own session
+/// is alive: every one rejected (and logged, rate-limited), no session switch.
+#[test]
+fn attack_second_session_at_tip_plus_5_mm_is_rejected() {
+    let (o, v) = attacked(&["tip-second-session@1.5"], "attack-session");
+    assert_unaffected(&o, &v);
+    assert_eq!(rejected(&v, "Session"), 300, "{v}");
+    assert_eq!(v["tracker"]["sessions"].as_u64(), Some(1), "{v}");
+    assert!(o.stderr.contains("reason=Session"), "{}", o.stderr);
+    let notes = o
+        .stderr
+        .lines()
+        .filter(|l| l.contains("tip datagram rejected"))
+        .count();
+    assert!((1..=5).contains(&notes), "{notes} notes: not rate-limited");
+}
+
+/// Unauthenticated (v1) datagrams at the true tip + 5 mm with sequence numbers ahead: rejected
+/// by the keyed receiver.
+#[test]
+fn attack_unauthenticated_datagrams_are_rejected_when_keyed() {
+    let (o, v) = attacked(&["tip-unauthenticated@1.5+1"], "attack-v1");
+    assert_unaffected(&o, &v);
+    assert!(rejected(&v, "Unauthenticated") >= 20, "{v}");
+    assert!(o.stderr.contains("reason=Unauthenticated"), "{}", o.stderr);
+}
+
+/// `ctr-control tip-send --key-file --key-id` sends CTRP v2 that a receiver with the same key
+/// accepts and one without it (or a v1 decoder) rejects.
+#[test]
+fn tip_send_signs_with_a_key_file() {
+    use ctr_hw::udp::{RejectReason, TipDatagram, TipKey};
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    sock.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    let addr = sock.local_addr().unwrap();
+    let csv = tmp("tip-keyed.csv");
+    std::fs::write(
+        &csv,
+        "time_s,x_m,y_m,z_m\n0.0,0.01,0.02,0.10\n0.01,0.011,0.02,0.10\n",
+    )
+    .unwrap();
+    let st = bin()
+        .args([
+            "tip-send",
+            "--csv",
+            csv.to_str().unwrap(),
+            "--to",
+            &addr.to_string(),
+        ])
+        .args([
+            "--time-scale",
+            "0",
+            "--key-file",
+            "config/ctrp-sim.key",
+            "--key-id",
+            "1",
+        ])
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let key = TipKey::from_file(1, Path::new("config/ctrp-sim.key")).unwrap();
+    let mut buf = [0u8; 256];
+    for i in 0..2 {
+        let (len, _) = sock.recv_from(&mut buf).unwrap();
+        assert_eq!(len, 112);
+        let d = TipDatagram::decode_with_key(&buf[..len], Some(&key)).unwrap();
+        assert_eq!(d.position_m[2], 0.10, "datagram {i}");
+        assert_eq!(
+            TipDatagram::decode(&buf[..len]),
+            Err(RejectReason::UnknownKey)
+        );
+    }
+    let o = bin()
+        .args([
+            "tip-send",
+            "--csv",
+            csv.to_str().unwrap(),
+            "--to",
+            &addr.to_string(),
+        ])
+        .args(["--key-file", "config/missing.key"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("missing.key"));
 }

@@ -136,6 +136,18 @@ pub enum FaultKind {
     StaleDatagrams,
     /// The reference becomes NaN (a corrupted trajectory).
     NanReference,
+    /// Attack: one datagram in the tracker's own session (signed with its key, if any) with the
+    /// sequence number 100000 ahead and a position 1 m away.
+    TipSequenceJump,
+    /// Attack: one datagram in the tracker's own session (signed) with a capture time 10 s in the
+    /// future.
+    TipFutureCapture,
+    /// Attack: a second sender session (signed) at the true tip + 5 mm in x: 300 datagrams, 10 with
+    /// each tracker frame, from `at_s`.
+    TipSecondSession,
+    /// Attack: unauthenticated CTRP v1 datagrams in the tracker's session, sequence numbers 1000
+    /// ahead, at the true tip + 5 mm in x, one with each tracker frame for `duration_s`.
+    TipUnauthenticated,
 }
 
 /// One scheduled fault.
@@ -338,6 +350,8 @@ pub struct RunConfig {
     pub sil: bool,
     /// Per-sample CSV log path.
     pub log_csv: PathBuf,
+    /// The CTRP v2 key of `[tracker] key_file` (path resolved against the run file's folder).
+    pub tip_key: Option<ctr_hw::udp::TipKey>,
 }
 
 fn resolve(dir: &Path, p: &str) -> PathBuf {
@@ -521,6 +535,18 @@ impl RunConfig {
         file.tracker
             .validate()
             .map_err(|e| anyhow!("[tracker] of {}: {e}", path.display()))?;
+        // The CTRP v2 key (relative to this file), read once here so that a bad key file is refused
+        // before anything moves; the SIL's simulated tracker signs with it.
+        if let Some(k) = &file.tracker.key_file {
+            file.tracker.key_file = Some(resolve(&dir, &k.to_string_lossy()));
+        }
+        let tip_key = match &file.tracker.key_file {
+            Some(k) => Some(
+                ctr_hw::udp::TipKey::from_file(file.tracker.key_id, k)
+                    .map_err(|e| anyhow!("[tracker] key_file of {}: {e}", path.display()))?,
+            ),
+            None => None,
+        };
         let s = &file.safety;
         for (name, v) in [
             ("safety.tracker_stale_ms", s.tracker_stale_ms),
@@ -642,6 +668,7 @@ impl RunConfig {
             n_samples,
             sil,
             log_csv,
+            tip_key,
         })
     }
 

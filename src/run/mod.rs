@@ -292,8 +292,9 @@ fn run_with_probe(
         cfg.file.safety.limit_tolerance,
     );
     // Tracker input.
-    let receiver = TipReceiver::bind(cfg.file.tracker.clone())
+    let mut receiver = TipReceiver::bind(cfg.file.tracker.clone())
         .with_context(|| format!("binding the tip receiver on {}", cfg.file.tracker.bind))?;
+    receiver.set_note_hook(Box::new(log_tip_note));
     let rx_origin = receiver.origin();
     let rx_addr = receiver.local_addr()?;
     let slot = receiver.slot();
@@ -588,7 +589,7 @@ fn run_with_probe(
     );
     if let Some(c) = &counters {
         println!(
-            "tracker datagrams: accepted {}, rejected {} ({:?}), lost {}",
+            "tracker datagrams: accepted {}, rejected {} ({:?}), lost {}, sessions {}, session switches {}",
             c.accepted,
             c.rejected.iter().sum::<u64>(),
             ctr_hw::udp::RejectReason::ALL
@@ -596,7 +597,9 @@ fn run_with_probe(
                 .filter(|r| c.get(**r) > 0)
                 .map(|r| format!("{r}: {}", c.get(*r)))
                 .collect::<Vec<_>>(),
-            c.lost
+            c.lost,
+            c.sessions,
+            c.session_switches
         );
     }
     if latency_report {
@@ -617,6 +620,7 @@ fn run_with_probe(
             "latency_ms": {"p50": p50, "p99": p99, "max": pmax, "n": lat.len()},
             "measured_rmse_mm": rep.rmse_measured_mm,
             "summary": summary,
+            "tracker": counters.as_ref().map(tracker_json),
         });
         let text = serde_json::to_string_pretty(&j).unwrap_or_default();
         if let Err(e) = std::fs::write(p, text) {
@@ -624,6 +628,44 @@ fn run_with_probe(
         }
     }
     Ok(code)
+}
+
+/// Logs a note of the tip receiver (on the receiver's thread: rate-limited rejections, session
+/// switches).
+fn log_tip_note(n: &ctr_hw::udp::ReceiverNote) {
+    match *n {
+        ctr_hw::udp::ReceiverNote::Rejected {
+            reason,
+            source,
+            suppressed,
+        } => tracing::warn!(%reason, %source, suppressed, "tip datagram rejected"),
+        ctr_hw::udp::ReceiverNote::SessionSwitch { from, to, source } => tracing::warn!(
+            from = format_args!("{from:#010x}"),
+            to = format_args!("{to:#010x}"),
+            %source,
+            "tip sender session switch: the old session was silent and the new one passed the gates against the last accepted tip"
+        ),
+        _ => {}
+    }
+}
+
+/// The receiver's counters for `--summary-json`.
+fn tracker_json(c: &ctr_hw::udp::RejectCounters) -> serde_json::Value {
+    let rejected: serde_json::Map<String, serde_json::Value> = ctr_hw::udp::RejectReason::ALL
+        .iter()
+        .map(|r| (r.to_string(), c.get(*r).into()))
+        .collect();
+    serde_json::json!({
+        "accepted": c.accepted,
+        "rejected_total": c.total_rejected(),
+        "rejected": rejected,
+        "no_measurement": c.no_measurement,
+        "lost": c.lost,
+        "sessions": c.sessions,
+        "session_switches": c.session_switches,
+        "reacquisitions": c.reacquisitions,
+        "clock_reestimates": c.clock_reestimates,
+    })
 }
 
 #[cfg(test)]

@@ -3,7 +3,9 @@
 //! path), a simulated robot (the scenario's perturbed plant, following its equilibrium branch
 //! and snapping where it ends) moved by the simulated drives' actual positions, and a simulated
 //! tracker that sends real CTRP datagrams over UDP on 127.0.0.1 with the configured rate,
-//! noise, latency and dropouts. Faults are injected on schedule.
+//! noise, latency and dropouts (a dropped frame still uses its sequence number, as a camera
+//! frame that found no marker would; CTRP v2 signed with `[tracker] key_file` when set). Faults
+//! and attacks on the tip stream are injected on schedule.
 
 use std::collections::VecDeque;
 use std::net::SocketAddr;
@@ -15,7 +17,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use ctr_hw::sim::SimDriveConfig;
 use ctr_hw::socketcand::{SocketcandBus, SocketcandHub};
-use ctr_hw::udp::TipSender;
+use ctr_hw::udp::{TipDatagram, TipSender, Wire};
 use ctr_hw::{CanTransport, Frame, HwError, SimNetwork};
 use ctr_model::{Equilibrium, follow, solve};
 use rand::{Rng, SeedableRng};
@@ -279,7 +281,9 @@ impl Sil {
         let truth = Arc::clone(&self.truth);
         let stop = Arc::clone(&self.stop);
         let start = Arc::clone(&self.motion_start);
-        let mut sender = TipSender::new(target, 1)?;
+        let mut sender = TipSender::new(target, 1)?.with_key(cfg.tip_key.clone());
+        // The attacks' second session (same key: a faulty sender, not an outsider).
+        let mut second = TipSender::new(target, 1)?.with_key(cfg.tip_key.clone());
         let rx = &cfg.file.tracker;
         // The simulated tracker reports in the tracker frame: invert the receiver's registration.
         let r = rx.tracker_to_base_rotation;
@@ -293,14 +297,24 @@ impl Sil {
                     let noise = Normal::new(0.0, sl.tracker_noise_std_m.max(1e-300))
                         .unwrap_or_else(|_| Normal::new(0.0, 1e-300).expect("valid"));
                     let latency = Duration::from_secs_f64(sl.tracker_latency_ms * 1e-3);
-                    let mut queue: VecDeque<(Instant, [u8; 80])> = VecDeque::new();
+                    let mut queue: VecDeque<(Instant, Wire)> = VecDeque::new();
                     let mut next = Instant::now();
                     let mut frame = 0u64;
+                    let mut once_done = [false; 2];
+                    let mut second_sent = 0u32;
+                    let to_tracker = |tip: [f64; 3]| {
+                        let mut p = [0.0; 3];
+                        for (i, pi) in p.iter_mut().enumerate() {
+                            // tracker frame: R^T (p_base - t)
+                            *pi = (0..3).map(|k| r[k][i] * (tip[k] - tr[k])).sum::<f64>();
+                        }
+                        p
+                    };
                     while !stop.load(Ordering::Relaxed) {
                         let now = Instant::now();
                         while queue.front().is_some_and(|(t, _)| *t <= now) {
                             if let Some((_, b)) = queue.pop_front() {
-                                let _ = sender.send_bytes(&b);
+                                let _ = sender.send_bytes(b.as_bytes());
                             }
                         }
                         if now >= next {
@@ -317,20 +331,17 @@ impl Sil {
                                     })
                                 })
                             };
+                            let due = |k: FaultKind| {
+                                t.is_some_and(|t| sl.faults.iter().any(|f| f.kind == k && t >= f.at_s))
+                            };
                             let tip = truth.lock().unwrap_or_else(|p| p.into_inner()).tip;
                             let capture = sender.clock_ns();
                             if active(FaultKind::TrackerSilence) {
                                 continue;
                             }
-                            if sl.tracker_dropout > 0.0 && rng.random::<f64>() < sl.tracker_dropout
-                            {
-                                continue;
-                            }
-                            let mut p = [0.0; 3];
-                            for (i, pi) in p.iter_mut().enumerate() {
-                                // tracker frame: R^T (p_base - t)
-                                *pi = (0..3).map(|k| r[k][i] * (tip[k] - tr[k])).sum::<f64>();
-                                if sl.tracker_noise_std_m > 0.0 {
+                            let mut p = to_tracker(tip);
+                            if sl.tracker_noise_std_m > 0.0 {
+                                for pi in &mut p {
                                     *pi += noise.sample(&mut rng);
                                 }
                             }
@@ -338,14 +349,20 @@ impl Sil {
                             else {
                                 continue;
                             };
-                            let mut b = d.encode();
+                            // A dropout loses the frame after its sequence number was used.
+                            if sl.tracker_dropout > 0.0 && rng.random::<f64>() < sl.tracker_dropout
+                            {
+                                continue;
+                            }
+                            let mut b = sender.encode(&d);
                             let mut send_at = now + latency;
                             if active(FaultKind::MalformedDatagrams) {
+                                let bytes = b.as_mut_bytes();
                                 match frame % 3 {
-                                    0 => b[40] ^= 0x5A, // CRC mismatch
-                                    1 => b[0] = b'X',   // bad magic
+                                    0 => bytes[40] ^= 0x5A, // CRC / tag mismatch
+                                    1 => bytes[0] = b'X',   // bad magic
                                     _ => {
-                                        let _ = sender.send_bytes(&b[..40]); // short
+                                        let _ = sender.send_bytes(&bytes[..40]); // short
                                         continue;
                                     }
                                 }
@@ -354,6 +371,50 @@ impl Sil {
                                 send_at += Duration::from_millis(300);
                             }
                             queue.push_back((send_at, b));
+                            // Attacks on the tip stream, sent at once.
+                            let far = [p[0] + 1.0, p[1], p[2]];
+                            let near = to_tracker([tip[0] + 0.005, tip[1], tip[2]]);
+                            let forged = |sequence: u32, capture_time_ns: u64, position_m| TipDatagram {
+                                sequence,
+                                capture_time_ns,
+                                position_m,
+                                ..d
+                            };
+                            if !once_done[0] && due(FaultKind::TipSequenceJump) {
+                                once_done[0] = true;
+                                tracing::warn!("SIL attack: one datagram with sequence +100000, 1 m away");
+                                let f = forged(d.sequence.wrapping_add(100_000), capture, far);
+                                let _ = sender.send(&f);
+                            }
+                            if !once_done[1] && due(FaultKind::TipFutureCapture) {
+                                once_done[1] = true;
+                                tracing::warn!("SIL attack: one datagram captured 10 s in the future");
+                                let Ok(f) = sender.next_datagram(
+                                    capture + 10_000_000_000,
+                                    Some(p),
+                                    f32::NAN,
+                                    None,
+                                ) else {
+                                    continue;
+                                };
+                                let _ = sender.send(&f);
+                            }
+                            if second_sent < 300 && due(FaultKind::TipSecondSession) {
+                                if second_sent == 0 {
+                                    tracing::warn!(session = second.session_id(), "SIL attack: a second session at the true tip + 5 mm, 300 datagrams");
+                                }
+                                for _ in 0..10 {
+                                    let c = second.clock_ns();
+                                    if let Ok(f) = second.next_datagram(c, Some(near), f32::NAN, None) {
+                                        let _ = second.send(&f);
+                                        second_sent += 1;
+                                    }
+                                }
+                            }
+                            if active(FaultKind::TipUnauthenticated) {
+                                let f = forged(d.sequence.wrapping_add(1000), capture, near);
+                                let _ = sender.send_bytes(&f.encode());
+                            }
                         }
                         let wake = queue.front().map_or(next, |(t, _)| (*t).min(next));
                         let now = Instant::now();

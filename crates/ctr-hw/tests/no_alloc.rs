@@ -5,7 +5,7 @@
 
 use ctr_hw::driver::CycleStatus;
 use ctr_hw::epos4::od::OperationMode;
-use ctr_hw::udp::{FLAG_TRACKING_VALID, TipDatagram, TipFilter, TipReceiverConfig};
+use ctr_hw::udp::{FLAG_TRACKING_VALID, TipDatagram, TipFilter, TipKey, TipReceiverConfig, Wire};
 use ctr_hw::{CanTransport, HardwareConfig, InterfaceConfig, Robot, SimNetwork};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -150,4 +150,39 @@ fn tip_filter_does_not_allocate() {
     });
     assert_eq!(f.counters().accepted, 1000);
     assert_eq!(n, 0, "{n} allocations in the tip filter");
+}
+
+#[test]
+fn authenticated_tip_path_does_not_allocate() {
+    let key = TipKey::new(1, &[0x11; 32]).unwrap();
+    let mut f = TipFilter::with_key(TipReceiverConfig::default(), Some(key.clone()));
+    let mut d = TipDatagram {
+        flags: FLAG_TRACKING_VALID,
+        marker_id: 1,
+        session_id: 1,
+        sequence: 0,
+        capture_time_ns: 0,
+        position_m: [0.0, 0.0, 0.1],
+        quality_m: 0.0,
+        covariance_m2: [0.0; 6],
+    };
+    let ((), n) = counted(|| {
+        for k in 0..1000u32 {
+            d.sequence = k;
+            d.capture_time_ns = u64::from(k) * 10_000_000;
+            let w = Wire::encode(&d, Some(&key));
+            let _ = f.accept(w.as_bytes(), None, Duration::from_millis(u64::from(k) * 10));
+            // and the rejections: unauthenticated, bad tag
+            let _ = f.accept(&d.encode(), None, Duration::from_millis(u64::from(k) * 10));
+            let mut bad = w;
+            bad.as_mut_bytes()[100] ^= 1;
+            let _ = f.accept(
+                bad.as_bytes(),
+                None,
+                Duration::from_millis(u64::from(k) * 10),
+            );
+        }
+    });
+    assert_eq!(f.counters().accepted, 1000);
+    assert_eq!(n, 0, "{n} allocations in the authenticated tip path");
 }

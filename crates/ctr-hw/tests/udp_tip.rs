@@ -66,9 +66,9 @@ fn loopback_validation_cases_are_counted_by_reason() {
     assert_eq!(c.get(RejectReason::Workspace), 1);
     assert_eq!(c.get(RejectReason::Magic), 1);
     assert_eq!(c.no_measurement, 1);
-    // d1 was skipped when d2 arrived; the NaN frame is rejected before the sequence check, so the workspace
-    // frame after it shows one more gap.
-    assert_eq!(c.lost, 2);
+    // d1 was skipped when d2 arrived; the NaN and workspace frames are rejected, so they change nothing and
+    // the "no measurement" frame after them shows a gap of two.
+    assert_eq!(c.lost, 3);
     // Only the newest valid sample is kept.
     let s = rx.slot().latest().unwrap();
     assert_eq!(s.sequence, 2);
@@ -117,6 +117,7 @@ fn csv_replay_reaches_the_receiver_thread() {
             marker_id: 4,
             time_scale: 1.0,
             repeat: 2,
+            key: None,
         },
     )
     .unwrap();

@@ -46,7 +46,14 @@ impl TrackConfig {
             path: path.to_owned(),
             source,
         })?;
-        Self::from_toml_str(&text, &path.display().to_string())
+        let mut cfg = Self::from_toml_str(&text, &path.display().to_string())?;
+        if let Some(k) = &cfg.output.key_file
+            && k.is_relative()
+            && let Some(dir) = path.parent()
+        {
+            cfg.output.key_file = Some(dir.join(k));
+        }
+        Ok(cfg)
     }
 
     /// The default configuration as commented TOML (what `ctr-track print-config` prints).
@@ -349,7 +356,7 @@ impl TriangulationConfig {
     }
 }
 
-/// UDP output of CTRP v1 tip datagrams (see `ctr_hw::udp`).
+/// UDP output of CTRP tip datagrams (see `ctr_hw::udp`): v1, or authenticated v2 with a key file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct OutputConfig {
@@ -357,6 +364,13 @@ pub struct OutputConfig {
     pub target: String,
     /// Marker id written into every datagram. Default 0.
     pub marker_id: u16,
+    /// CTRP v2 key file (hex digits, `#` comment lines; see `ctr_hw::udp::auth`): every datagram is
+    /// authenticated with HMAC-SHA-256. A relative path is taken from the config file's folder. Default none
+    /// (unauthenticated v1).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub key_file: Option<std::path::PathBuf>,
+    /// Key id of `key_file` (the receiver's `key_id`). Default 0.
+    pub key_id: u32,
 }
 
 impl Default for OutputConfig {
@@ -364,6 +378,8 @@ impl Default for OutputConfig {
         OutputConfig {
             target: "127.0.0.1:47800".to_owned(),
             marker_id: 0,
+            key_file: None,
+            key_id: 0,
         }
     }
 }
@@ -372,6 +388,17 @@ impl OutputConfig {
     /// Checks every field.
     pub fn validate(&self) -> Result<(), TrackError> {
         self.target_addr().map(|_| ())
+    }
+
+    /// The CTRP v2 key of `key_file` (read from the file), or `None` to send v1.
+    ///
+    /// # Errors
+    /// The key file cannot be read or is not a valid key.
+    pub fn key(&self) -> Result<Option<ctr_hw::udp::TipKey>, TrackError> {
+        match &self.key_file {
+            Some(p) => Ok(Some(ctr_hw::udp::TipKey::from_file(self.key_id, p)?)),
+            None => Ok(None),
+        }
     }
 
     /// The parsed target address.

@@ -237,7 +237,9 @@ fn run_cmd(a: &RunArgs) -> Result<()> {
         src.pace(Some(cfg.capture.fps));
     }
     let target = cfg.output.target_addr()?;
-    let sender = TipSender::new(target, cfg.output.marker_id).context("opening the UDP sender")?;
+    let sender = TipSender::new(target, cfg.output.marker_id)
+        .context("opening the UDP sender")?
+        .with_key(cfg.output.key()?);
     let mut lp = TrackLoop::new(src, tracker, sender);
     if let Some(dir) = &a.preview {
         lp = lp.with_preview(PreviewWriter::new(dir, cfg.preview.clone())?);

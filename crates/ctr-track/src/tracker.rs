@@ -490,7 +490,7 @@ impl TrackLoop {
             res.quality_m(),
             res.covariance_m2,
         )?;
-        match self.sender.send_bytes(&d.encode()) {
+        match self.sender.send(&d) {
             Ok(()) => r.sent += 1,
             Err(e) => {
                 r.send_errors += 1;

@@ -185,6 +185,7 @@ fn every_frame_is_one_datagram_that_the_hardware_crate_decodes() {
                 );
             }
             TipEvent::NoMeasurement => assert!(lost, "frame {i} unexpectedly lost: {:?}", res.lost),
+            TipEvent::SessionSwitch { .. } => panic!("frame {i}: one sender, no session switch"),
         }
     }
     assert_eq!(

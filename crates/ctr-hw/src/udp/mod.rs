@@ -1,23 +1,39 @@
-//! UDP tip positions: the "CTRP" v1 datagram, a validating receiver with a newest-sample slot, a sender and a
-//! CSV replay.
+//! UDP tip positions: the "CTRP" v1 and v2 datagrams, a validating receiver with a newest-sample slot, a
+//! sender and a CSV replay.
 //!
-//! Datagram (little-endian, fixed 80 bytes): magic `CTRP`, version 1, flags (bit0 covariance present, bit1
+//! CTRP v1 (little-endian, fixed 80 bytes): magic `CTRP`, version 1, flags (bit0 covariance present, bit1
 //! tracking valid, bit2 UNIX-time domain), marker id u16, session id u32, sequence u32, capture time u64 ns,
 //! x y z f64 metres (tracker frame), quality f32 metres (NaN = unknown), covariance upper triangle 6 x f32 m^2,
 //! CRC-32 (IEEE) over bytes 0..76.
+//!
+//! CTRP v2 (authenticated, fixed 112 bytes): bytes 0..76 as in v1 with version 2, then key id u32 (76..80),
+//! then the HMAC-SHA-256 tag (80..112) computed with the key of that id over bytes 0..80 (every field
+//! including session id, sequence and key id, so that neither can be changed and a replay of an old datagram
+//! fails the sequence check). There is no CRC: the tag covers it. A receiver with a key configured
+//! ([`TipReceiverConfig::key_file`], [`TipReceiverConfig::key_id`]) rejects v1 datagrams
+//! ([`RejectReason::Unauthenticated`]), v2 datagrams with another key id ([`RejectReason::UnknownKey`]) and
+//! wrong tags ([`RejectReason::Auth`], checked in constant time); a receiver without a key rejects v2 as
+//! [`RejectReason::UnknownKey`]. Key file format: see [`auth`].
 
+pub mod auth;
 pub mod receiver;
 pub mod sender;
 
+pub use auth::TipKey;
 pub use receiver::{
-    RejectCounters, TipEvent, TipFilter, TipReceiver, TipReceiverConfig, TipSample, TipSlot,
+    FilterState, NoteHook, REJECT_NOTE_INTERVAL, ReceiverNote, RejectCounters, TipEvent, TipFilter,
+    TipReceiver, TipReceiverConfig, TipSample, TipSlot,
 };
-pub use sender::{ReplayOptions, ReplayReport, TipSender, replay_csv};
+pub use sender::{ReplayOptions, ReplayReport, TipSender, Wire, replay_csv};
 
 use std::fmt;
 
 /// Datagram length of version 1.
 pub const CTRP_V1_LEN: usize = 80;
+/// Datagram length of version 2 (v1's first 76 bytes, key id, HMAC-SHA-256 tag).
+pub const CTRP_V2_LEN: usize = 112;
+/// The longest datagram of any version.
+pub const CTRP_MAX_LEN: usize = CTRP_V2_LEN;
 /// Magic bytes.
 pub const CTRP_MAGIC: [u8; 4] = *b"CTRP";
 /// Flag: covariance present.
@@ -63,14 +79,26 @@ pub enum RejectReason {
     Version,
     /// Reserved flag bits set.
     ReservedFlags,
-    /// CRC mismatch.
+    /// A v1 (unauthenticated) datagram while a key is configured.
+    Unauthenticated,
+    /// A v2 datagram with a key id other than the configured one (or no key configured).
+    UnknownKey,
+    /// A v2 datagram whose HMAC-SHA-256 tag does not match.
+    Auth,
+    /// CRC mismatch (v1).
     Crc,
     /// A position or covariance value is not finite (or quality is infinite).
     NonFinite,
     /// Covariance not positive semi-definite-like (negative diagonal or |off-diagonal| too large).
     Covariance,
+    /// Another session than the current one: the current session is alive, or the new session's first
+    /// sample fails the continuity gate against the last accepted tip.
+    Session,
     /// Duplicate or reordered sequence number.
     Sequence,
+    /// Capture time further in the future of the receiver's clock (plus the estimated offset) than the
+    /// tolerance.
+    Future,
     /// Latency above the limit.
     Stale,
     /// Outside the workspace bounds.
@@ -81,16 +109,21 @@ pub enum RejectReason {
 
 impl RejectReason {
     /// All reasons, in validation order.
-    pub const ALL: [RejectReason; 12] = [
+    pub const ALL: [RejectReason; 17] = [
         RejectReason::Source,
         RejectReason::Size,
         RejectReason::Magic,
         RejectReason::Version,
         RejectReason::ReservedFlags,
+        RejectReason::Unauthenticated,
+        RejectReason::UnknownKey,
+        RejectReason::Auth,
         RejectReason::Crc,
         RejectReason::NonFinite,
         RejectReason::Covariance,
+        RejectReason::Session,
         RejectReason::Sequence,
+        RejectReason::Future,
         RejectReason::Stale,
         RejectReason::Workspace,
         RejectReason::SpeedGate,
@@ -113,11 +146,10 @@ impl TipDatagram {
         self.flags & FLAG_TRACKING_VALID != 0
     }
 
-    /// Encodes to the 80-byte wire format (CRC computed). Never allocates.
-    pub fn encode(&self) -> [u8; CTRP_V1_LEN] {
-        let mut b = [0u8; CTRP_V1_LEN];
+    /// Writes bytes 0..76 (every field) with version `version`.
+    fn write_fields(&self, b: &mut [u8], version: u8) {
         b[0..4].copy_from_slice(&CTRP_MAGIC);
-        b[4] = 1;
+        b[4] = version;
         b[5] = self.flags;
         b[6..8].copy_from_slice(&self.marker_id.to_le_bytes());
         b[8..12].copy_from_slice(&self.session_id.to_le_bytes());
@@ -130,34 +162,75 @@ impl TipDatagram {
         for (i, v) in self.covariance_m2.iter().enumerate() {
             b[52 + 4 * i..56 + 4 * i].copy_from_slice(&v.to_le_bytes());
         }
+    }
+
+    /// Encodes to the 80-byte v1 wire format (CRC computed). Never allocates.
+    pub fn encode(&self) -> [u8; CTRP_V1_LEN] {
+        let mut b = [0u8; CTRP_V1_LEN];
+        self.write_fields(&mut b, 1);
         let crc = crc32fast::hash(&b[..76]);
         b[76..80].copy_from_slice(&crc.to_le_bytes());
         b
     }
 
-    /// Decodes and checks the wire format in order: size, magic, version, reserved flags, CRC. Value checks
-    /// (finite, covariance) are done by [`TipDatagram::check_values`]. Never panics, never allocates.
+    /// Encodes to the 112-byte v2 wire format: key id and HMAC-SHA-256 tag of `key`. Never allocates.
+    pub fn encode_v2(&self, key: &TipKey) -> [u8; CTRP_V2_LEN] {
+        let mut b = [0u8; CTRP_V2_LEN];
+        self.write_fields(&mut b, 2);
+        b[76..80].copy_from_slice(&key.id().to_le_bytes());
+        let tag = key.tag(&b[..80]);
+        b[80..112].copy_from_slice(&tag);
+        b
+    }
+
+    /// Decodes and checks a v1 datagram without a key (v2 datagrams are rejected as
+    /// [`RejectReason::UnknownKey`]); see [`TipDatagram::decode_with_key`].
     pub fn decode(buf: &[u8]) -> Result<Self, RejectReason> {
+        Self::decode_with_key(buf, None)
+    }
+
+    /// Decodes and checks the wire format in order: size, magic, version, size of the version, reserved flags,
+    /// then for v1: no key configured (else [`RejectReason::Unauthenticated`]) and the CRC; for v2: a key
+    /// configured with the datagram's key id (else [`RejectReason::UnknownKey`]) and the tag
+    /// ([`RejectReason::Auth`], constant-time). Value checks (finite, covariance) are done by
+    /// [`TipDatagram::check_values`]. Never panics, never allocates.
+    pub fn decode_with_key(buf: &[u8], key: Option<&TipKey>) -> Result<Self, RejectReason> {
         if buf.len() < 5 {
             return Err(RejectReason::Size);
         }
         if buf[0..4] != CTRP_MAGIC {
             return Err(RejectReason::Magic);
         }
-        if buf[4] != 1 {
-            return Err(RejectReason::Version);
-        }
-        if buf.len() != CTRP_V1_LEN {
+        let version = buf[4];
+        let len = match version {
+            1 => CTRP_V1_LEN,
+            2 => CTRP_V2_LEN,
+            _ => return Err(RejectReason::Version),
+        };
+        if buf.len() != len {
             return Err(RejectReason::Size);
         }
         if buf[5] & FLAG_RESERVED != 0 {
             return Err(RejectReason::ReservedFlags);
         }
-        let crc = u32::from_le_bytes([buf[76], buf[77], buf[78], buf[79]]);
-        if crc32fast::hash(&buf[..76]) != crc {
-            return Err(RejectReason::Crc);
-        }
         let u32_at = |o: usize| u32::from_le_bytes([buf[o], buf[o + 1], buf[o + 2], buf[o + 3]]);
+        if version == 1 {
+            if key.is_some() {
+                return Err(RejectReason::Unauthenticated);
+            }
+            if crc32fast::hash(&buf[..76]) != u32_at(76) {
+                return Err(RejectReason::Crc);
+            }
+        } else {
+            match key {
+                Some(k) if k.id() == u32_at(76) => {
+                    if !k.verify(&buf[..80], &buf[80..112]) {
+                        return Err(RejectReason::Auth);
+                    }
+                }
+                _ => return Err(RejectReason::UnknownKey),
+            }
+        }
         let f64_at = |o: usize| {
             let mut a = [0u8; 8];
             a.copy_from_slice(&buf[o..o + 8]);
@@ -242,6 +315,63 @@ mod tests {
         assert_eq!(TipDatagram::decode(&b).unwrap(), sample());
     }
 
+    /// Produced independently with Python's `hmac` module:
+    /// ```text
+    /// import struct, hmac, hashlib
+    /// key = bytes(range(32))
+    /// body = struct.pack('<4sBBHIIQdddf6f', b'CTRP', 2, 0x03, 7, 0xDEADBEEF, 42, 1_500_000_000,
+    ///                    0.01, -0.02, 0.15, 0.0002, 1e-6, 0.0, 0.0, 1e-6, 0.0, 4e-6) + struct.pack('<I', 1)
+    /// print((body + hmac.new(key, body, hashlib.sha256).digest()).hex())
+    /// ```
+    const GOLDEN_V2: &str = "4354525002030700efbeadde2a000000002f6859000000007b14ae47e17a843f7b14ae47e17a94bf333333333333c33f17b75139bd3786350000000000000000bd37863500000000bd378636010000009483bdb2aab4ffec1b4967d31e3eb732da9c2f6a36ddc77c607d1b1ca1e0d1b2";
+
+    fn key() -> TipKey {
+        let secret: Vec<u8> = (0..32).collect();
+        TipKey::new(1, &secret).unwrap()
+    }
+
+    #[test]
+    fn golden_vector_v2() {
+        let k = key();
+        let b = sample().encode_v2(&k);
+        assert_eq!(hex(&b), GOLDEN_V2);
+        assert_eq!(
+            TipDatagram::decode_with_key(&b, Some(&k)).unwrap(),
+            sample()
+        );
+        // Without the key, with another id, another key, or any bit flipped: rejected.
+        assert_eq!(TipDatagram::decode(&b), Err(RejectReason::UnknownKey));
+        let other_id = TipKey::new(2, &(0..32).collect::<Vec<u8>>()).unwrap();
+        assert_eq!(
+            TipDatagram::decode_with_key(&b, Some(&other_id)),
+            Err(RejectReason::UnknownKey)
+        );
+        let other = TipKey::new(1, &[7u8; 32]).unwrap();
+        assert_eq!(
+            TipDatagram::decode_with_key(&b, Some(&other)),
+            Err(RejectReason::Auth)
+        );
+        for i in 5..CTRP_V2_LEN {
+            let mut c = b;
+            c[i] ^= 0x01;
+            let r = TipDatagram::decode_with_key(&c, Some(&k));
+            assert!(
+                matches!(
+                    r,
+                    Err(RejectReason::Auth
+                        | RejectReason::UnknownKey
+                        | RejectReason::ReservedFlags)
+                ),
+                "byte {i}: {r:?}"
+            );
+        }
+        // A keyed receiver refuses v1.
+        assert_eq!(
+            TipDatagram::decode_with_key(&sample().encode(), Some(&k)),
+            Err(RejectReason::Unauthenticated)
+        );
+    }
+
     #[test]
     fn ordered_wire_checks() {
         let good = sample().encode();
@@ -251,8 +381,11 @@ mod tests {
         b[0] = b'X';
         assert_eq!(TipDatagram::decode(&b), Err(RejectReason::Magic));
         let mut b = good;
-        b[4] = 2;
+        b[4] = 3;
         assert_eq!(TipDatagram::decode(&b), Err(RejectReason::Version));
+        let mut b = good;
+        b[4] = 2;
+        assert_eq!(TipDatagram::decode(&b), Err(RejectReason::Size));
         let mut b = good;
         b[5] |= 0x80;
         assert_eq!(TipDatagram::decode(&b), Err(RejectReason::ReservedFlags));

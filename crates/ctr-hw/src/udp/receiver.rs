@@ -1,10 +1,16 @@
-//! The tip receiver: ordered validation with per-reason counters, speed gate with re-acquisition, staleness,
-//! workspace bounds, and a latest-wins single-sample slot for the controller.
+//! The tip receiver: ordered validation with per-reason counters, authentication (CTRP v2), session
+//! supervision, speed gate with re-acquisition, staleness and future capture times, workspace bounds, and a
+//! latest-wins single-sample slot for the controller.
+//!
+//! Every check of a datagram is done before any state of the filter changes: a rejected datagram leaves the
+//! session, sequence, clock offset, last accepted tip and liveness as they were ([`TipFilter::state`]); only
+//! its reason's counter and (for the speed gate) the re-acquisition candidate change.
 
-use super::{CTRP_V1_LEN, RejectReason, TipDatagram};
+use super::{CTRP_MAX_LEN, RejectReason, TipDatagram, TipKey};
 use crate::error::HwError;
 use serde::{Deserialize, Serialize};
 use std::net::{IpAddr, SocketAddr, UdpSocket};
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -33,6 +39,17 @@ pub struct TipReceiverConfig {
     pub tracker_to_base_rotation: [[f64; 3]; 3],
     /// Translation tracker -> base in metres. Default zero.
     pub tracker_to_base_translation_m: [f64; 3],
+    /// Capture times more than this ahead of the receiver's clock (plus the offset estimated from the
+    /// session's earlier samples) are rejected, never adopted into the offset estimate, in ms; only
+    /// `reacquire_after` consecutive ones consistent with each other (no sample accepted in between) make
+    /// the receiver re-estimate the offset (its first samples were late). Default 20.
+    pub max_future_ms: f64,
+    /// CTRP v2 key file (hex, see [`super::auth`]); when set, unauthenticated (v1) datagrams are rejected.
+    /// A relative path is resolved by the application against its config file's folder. Default none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub key_file: Option<PathBuf>,
+    /// Key id of `key_file` (the id the senders put in their datagrams). Default 0.
+    pub key_id: u32,
 }
 
 impl Default for TipReceiverConfig {
@@ -48,6 +65,9 @@ impl Default for TipReceiverConfig {
             reacquire_after: 5,
             tracker_to_base_rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
             tracker_to_base_translation_m: [0.0; 3],
+            max_future_ms: 20.0,
+            key_file: None,
+            key_id: 0,
         }
     }
 }
@@ -67,6 +87,7 @@ impl TipReceiverConfig {
             ("max_latency_ms", self.max_latency_ms),
             ("lost_after_ms", self.lost_after_ms),
             ("max_speed_m_s", self.max_speed_m_s),
+            ("max_future_ms", self.max_future_ms),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(bad(name, v.to_string(), "finite and > 0"));
@@ -127,6 +148,8 @@ pub struct TipSample {
     pub marker_id: u16,
     /// Sequence number.
     pub sequence: u32,
+    /// Session id of the sender.
+    pub session_id: u32,
     /// RMS residual in metres (NaN = unknown).
     pub quality_m: f32,
     /// Covariance upper triangle (tracker frame) if present.
@@ -142,23 +165,36 @@ pub enum TipEvent {
     Sample(TipSample),
     /// The tracker reports "no measurement" (marker lost); liveness only.
     NoMeasurement,
+    /// A new sender session was believed (the previous one had been silent for `lost_after_ms` and the new
+    /// one's first sample passed every gate against the last accepted tip); its first sample (also
+    /// published to the slot).
+    SessionSwitch {
+        /// The previous session id.
+        from: u32,
+        /// The new session's first sample (its `session_id` is the new id).
+        sample: TipSample,
+    },
 }
 
 /// Per-reason rejection counters and totals.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct RejectCounters {
     /// Rejections per reason, indexed by [`RejectReason::index`].
-    pub rejected: [u64; 12],
+    pub rejected: [u64; RejectReason::ALL.len()],
     /// Accepted samples.
     pub accepted: u64,
     /// "No measurement" datagrams.
     pub no_measurement: u64,
     /// Frames lost according to sequence gaps.
     pub lost: u64,
-    /// Session changes (sender restarts).
+    /// Sessions believed (the first one included).
     pub sessions: u64,
+    /// Session switches: sessions believed after the first one.
+    pub session_switches: u64,
     /// Re-acquisitions after the speed gate.
     pub reacquisitions: u64,
+    /// Clock-offset re-estimations after `reacquire_after` consistent future capture times.
+    pub clock_reestimates: u64,
 }
 
 impl RejectCounters {
@@ -166,42 +202,111 @@ impl RejectCounters {
     pub fn get(&self, r: RejectReason) -> u64 {
         self.rejected[r.index()]
     }
+
+    /// All rejections.
+    pub fn total_rejected(&self) -> u64 {
+        self.rejected.iter().sum()
+    }
+}
+
+/// What the filter believes about the tracker: changed only by an accepted datagram.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FilterState {
+    /// Current session id.
+    pub session: Option<u32>,
+    /// Last accepted sequence number of the session.
+    pub last_seq: u32,
+    /// Running minimum of (receive - capture) time in ns: the clock offset plus the best latency.
+    pub min_offset_ns: Option<i128>,
+    /// Capture time (ns) and base-frame position (m) of the last accepted sample.
+    pub last_good: Option<(u64, [f64; 3])>,
+    /// Receive time of the last accepted sample.
+    pub last_valid_rx: Option<Duration>,
+    /// Receive time of the last accepted datagram of the session (samples and "no measurement").
+    pub last_session_rx: Option<Duration>,
+}
+
+/// Speed-gate re-acquisition: consecutive gated samples consistent with each other.
+#[derive(Debug, Clone, Copy, Default)]
+struct Gate {
+    rejects: u32,
+    candidate: Option<(u64, [f64; 3])>,
+}
+
+/// Clock-offset re-estimation: consecutive future rejections with offsets consistent with each other
+/// (the first samples of a session may have been delayed, making the estimate too high).
+#[derive(Debug, Clone, Copy, Default)]
+struct Clock {
+    rejects: u32,
+    candidate: Option<i128>,
 }
 
 /// The sans-IO validation core: datagram bytes + source + receive time in, sample or reason out.
 #[derive(Debug, Clone)]
 pub struct TipFilter {
     cfg: TipReceiverConfig,
+    key: Option<TipKey>,
     counters: RejectCounters,
-    session: Option<u32>,
-    last_seq: u32,
-    min_offset_ns: Option<i128>,
-    last_good: Option<(u64, [f64; 3])>,
-    gate_rejects: u32,
-    last_valid_rx: Option<Duration>,
+    st: FilterState,
+    gate: Gate,
+    clock: Clock,
     slot: Arc<TipSlot>,
 }
 
+fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
 impl TipFilter {
-    /// A filter with a validated config.
+    /// A filter with a validated config; reads the key file if one is configured (the path as given).
+    ///
+    /// # Errors
+    /// An invalid config, an unreadable or invalid key file.
     pub fn new(cfg: TipReceiverConfig) -> Result<Self, HwError> {
         cfg.validate()?;
-        Ok(TipFilter {
+        let key = match &cfg.key_file {
+            Some(p) => Some(TipKey::from_file(cfg.key_id, p).map_err(|e| match e {
+                HwError::InvalidConfig {
+                    value, constraint, ..
+                } => HwError::InvalidConfig {
+                    field: "tip_receiver.key_file".into(),
+                    value,
+                    constraint,
+                },
+                other => other,
+            })?),
+            None => None,
+        };
+        Ok(Self::with_key(cfg, key))
+    }
+
+    /// A filter with an already loaded key (`cfg.key_file` is not read); `cfg` must be valid
+    /// ([`TipReceiverConfig::validate`]).
+    pub fn with_key(cfg: TipReceiverConfig, key: Option<TipKey>) -> Self {
+        TipFilter {
             cfg,
+            key,
             counters: RejectCounters::default(),
-            session: None,
-            last_seq: 0,
-            min_offset_ns: None,
-            last_good: None,
-            gate_rejects: 0,
-            last_valid_rx: None,
+            st: FilterState::default(),
+            gate: Gate::default(),
+            clock: Clock::default(),
             slot: Arc::new(TipSlot::default()),
-        })
+        }
+    }
+
+    /// True when a key is configured (only authenticated v2 datagrams are accepted).
+    pub fn is_keyed(&self) -> bool {
+        self.key.is_some()
     }
 
     /// The counters.
     pub fn counters(&self) -> RejectCounters {
         self.counters
+    }
+
+    /// What the filter believes (changed only by accepted datagrams).
+    pub fn state(&self) -> FilterState {
+        self.st
     }
 
     /// The newest-valid-sample slot (shared with the controller).
@@ -211,7 +316,11 @@ impl TipFilter {
 
     /// True when no valid sample arrived within `lost_after_ms` before `now` (or never).
     pub fn is_lost(&self, now: Duration) -> bool {
-        match self.last_valid_rx {
+        self.older_than_lost(self.st.last_valid_rx, now)
+    }
+
+    fn older_than_lost(&self, t: Option<Duration>, now: Duration) -> bool {
+        match t {
             None => true,
             Some(t) => now.saturating_sub(t).as_secs_f64() * 1e3 > self.cfg.lost_after_ms,
         }
@@ -223,9 +332,23 @@ impl TipFilter {
     }
 
     /// Validates one datagram received from `source` at `rx` (receiver clock). Order: source, size, magic,
-    /// version, reserved flags, CRC, (no-measurement), finite values, covariance, sequence, staleness, workspace,
-    /// speed gate. Every rejection is counted. Never panics, never allocates.
+    /// version, reserved flags, authentication (v2 tag / v1 CRC), session, (no-measurement), finite values,
+    /// covariance, sequence, future capture time, staleness, workspace, speed gate (a new session: continuity
+    /// against the last accepted tip instead). Every check is made before any state changes; every
+    /// rejection is counted. Never panics, never allocates.
     pub fn accept(
+        &mut self,
+        buf: &[u8],
+        source: Option<IpAddr>,
+        rx: Duration,
+    ) -> Result<TipEvent, RejectReason> {
+        match self.check(buf, source, rx) {
+            Ok(e) => Ok(e),
+            Err(r) => self.reject(r),
+        }
+    }
+
+    fn check(
         &mut self,
         buf: &[u8],
         source: Option<IpAddr>,
@@ -235,32 +358,74 @@ impl TipFilter {
             && !self.cfg.allowed_sources.is_empty()
             && !self.cfg.allowed_sources.contains(&ip)
         {
-            return self.reject(RejectReason::Source);
+            return Err(RejectReason::Source);
         }
-        let d = match TipDatagram::decode(buf) {
-            Ok(d) => d,
-            Err(r) => return self.reject(r),
+        let d = TipDatagram::decode_with_key(buf, self.key.as_ref())?;
+        // Session: the first one is believed; another one only once the current one is silent, and only
+        // with a tracking-valid sample that passes the continuity gate below.
+        let new_session = match self.st.session {
+            None => true,
+            Some(s) if s == d.session_id => false,
+            Some(_) => {
+                if !self.older_than_lost(self.st.last_session_rx, rx) || !d.tracking_valid() {
+                    return Err(RejectReason::Session);
+                }
+                true
+            }
+        };
+        let lost = if new_session {
+            0
+        } else {
+            let diff = d.sequence.wrapping_sub(self.st.last_seq) as i32;
+            if diff <= 0 {
+                return Err(RejectReason::Sequence);
+            }
+            (diff - 1) as u64
         };
         if !d.tracking_valid() {
-            if self.sequence_ok(&d).is_err() {
-                return self.reject(RejectReason::Sequence);
-            }
+            // Liveness only.
+            self.commit_session(&d, new_session, lost, rx);
             self.counters.no_measurement += 1;
             return Ok(TipEvent::NoMeasurement);
         }
-        if let Err(r) = d.check_values() {
-            return self.reject(r);
-        }
-        if self.sequence_ok(&d).is_err() {
-            return self.reject(RejectReason::Sequence);
-        }
-        // Staleness with a running-minimum clock offset.
+        d.check_values()?;
+        // Future capture times and staleness, with a running-minimum clock offset per session.
         let offset = rx.as_nanos() as i128 - i128::from(d.capture_time_ns);
-        let min = self.min_offset_ns.map_or(offset, |m| m.min(offset));
-        self.min_offset_ns = Some(min);
+        let tol_ns = self.cfg.max_future_ms * 1e6;
+        let mut reestimated = false;
+        let min = match self.st.min_offset_ns {
+            Some(m) if !new_session => {
+                if ((m - offset) as f64) > tol_ns {
+                    // Rejected, unless `reacquire_after` consecutive datagrams of the session all were, with
+                    // offsets within the tolerance of each other (and no accepted one in between): then the
+                    // estimate was too high (delayed first samples) and is re-estimated from them.
+                    let consistent = self
+                        .clock
+                        .candidate
+                        .is_some_and(|c| ((c - offset).abs() as f64) <= tol_ns);
+                    let n = if consistent {
+                        self.clock.rejects + 1
+                    } else {
+                        1
+                    };
+                    if n < self.cfg.reacquire_after {
+                        self.clock = Clock {
+                            rejects: n,
+                            candidate: Some(offset),
+                        };
+                        return Err(RejectReason::Future);
+                    }
+                    reestimated = true;
+                    offset
+                } else {
+                    m.min(offset)
+                }
+            }
+            _ => offset,
+        };
         let latency_ns = (offset - min).max(0);
         if latency_ns as f64 > self.cfg.max_latency_ms * 1e6 {
-            return self.reject(RejectReason::Stale);
+            return Err(RejectReason::Stale);
         }
         // Workspace in the base frame.
         let r = &self.cfg.tracker_to_base_rotation;
@@ -272,32 +437,52 @@ impl TipFilter {
         }
         if (0..3).any(|i| q[i] < self.cfg.workspace_min_m[i] || q[i] > self.cfg.workspace_max_m[i])
         {
-            return self.reject(RejectReason::Workspace);
+            return Err(RejectReason::Workspace);
         }
-        // Speed gate with re-acquisition.
         let mut reacquired = false;
-        if let Some((t0, p0)) = self.last_good {
-            let dt = (d.capture_time_ns.saturating_sub(t0)) as f64 * 1e-9;
-            let dist =
-                ((q[0] - p0[0]).powi(2) + (q[1] - p0[1]).powi(2) + (q[2] - p0[2]).powi(2)).sqrt();
-            let too_fast = if dt > 0.0 {
-                dist / dt > self.cfg.max_speed_m_s
-            } else {
-                dist > 0.0
-            };
-            if too_fast {
-                self.gate_rejects += 1;
-                if self.gate_rejects < self.cfg.reacquire_after {
-                    return self.reject(RejectReason::SpeedGate);
+        if new_session {
+            // Continuity against the last accepted tip over the receive-time gap (the new session's clock
+            // is another one).
+            if let (Some((_, p0)), Some(t0)) = (self.st.last_good, self.st.last_valid_rx) {
+                let dt = rx.saturating_sub(t0).as_secs_f64();
+                if dist(&q, &p0) > self.cfg.max_speed_m_s * dt {
+                    return Err(RejectReason::Session);
+                }
+            }
+        } else if let Some((t0, p0)) = self.st.last_good {
+            // Speed gate with re-acquisition after `reacquire_after` consecutive gated samples that are
+            // consistent with each other.
+            if self.too_fast(t0, &p0, d.capture_time_ns, &q) {
+                let chained = self
+                    .gate
+                    .candidate
+                    .is_some_and(|(tc, pc)| !self.too_fast(tc, &pc, d.capture_time_ns, &q));
+                let rejects = if chained { self.gate.rejects + 1 } else { 1 };
+                if rejects < self.cfg.reacquire_after {
+                    self.gate = Gate {
+                        rejects,
+                        candidate: Some((d.capture_time_ns, q)),
+                    };
+                    return Err(RejectReason::SpeedGate);
                 }
                 reacquired = true;
-                self.counters.reacquisitions += 1;
             }
         }
-        self.gate_rejects = 0;
-        self.last_good = Some((d.capture_time_ns, q));
-        self.last_valid_rx = Some(rx);
+        // Every check passed: commit.
+        let from = self.st.session.filter(|_| new_session);
+        self.commit_session(&d, new_session, lost, rx);
+        self.st.min_offset_ns = Some(min);
+        self.st.last_good = Some((d.capture_time_ns, q));
+        self.st.last_valid_rx = Some(rx);
+        self.gate = Gate::default();
+        self.clock = Clock::default();
         self.counters.accepted += 1;
+        if reacquired {
+            self.counters.reacquisitions += 1;
+        }
+        if reestimated {
+            self.counters.clock_reestimates += 1;
+        }
         let s = TipSample {
             position_m: q,
             capture_time_ns: d.capture_time_ns,
@@ -305,34 +490,101 @@ impl TipFilter {
             latency: Duration::from_nanos(latency_ns.min(i128::from(u64::MAX)) as u64),
             marker_id: d.marker_id,
             sequence: d.sequence,
+            session_id: d.session_id,
             quality_m: d.quality_m,
             covariance_m2: (d.flags & super::FLAG_COVARIANCE != 0).then_some(d.covariance_m2),
             reacquired,
         };
         self.slot.publish(s);
-        Ok(TipEvent::Sample(s))
+        Ok(match from {
+            Some(from) => TipEvent::SessionSwitch { from, sample: s },
+            None => TipEvent::Sample(s),
+        })
     }
 
-    fn sequence_ok(&mut self, d: &TipDatagram) -> Result<(), ()> {
-        if self.session != Some(d.session_id) {
-            // New sender session: reset the state.
-            self.session = Some(d.session_id);
+    fn too_fast(&self, t0: u64, p0: &[f64; 3], t1: u64, q: &[f64; 3]) -> bool {
+        let dt = (t1.saturating_sub(t0)) as f64 * 1e-9;
+        let dd = dist(q, p0);
+        if dt > 0.0 {
+            dd / dt > self.cfg.max_speed_m_s
+        } else {
+            dd > 0.0
+        }
+    }
+
+    fn commit_session(&mut self, d: &TipDatagram, new_session: bool, lost: u64, rx: Duration) {
+        if new_session {
+            if self.st.session.is_some() {
+                self.counters.session_switches += 1;
+            }
             self.counters.sessions += 1;
-            self.last_seq = d.sequence;
-            self.min_offset_ns = None;
-            self.last_good = None;
-            self.gate_rejects = 0;
-            return Ok(());
+            self.st = FilterState {
+                session: Some(d.session_id),
+                last_valid_rx: self.st.last_valid_rx,
+                ..FilterState::default()
+            };
+            self.gate = Gate::default();
         }
-        let diff = d.sequence.wrapping_sub(self.last_seq) as i32;
-        if diff <= 0 {
-            return Err(());
-        }
-        self.counters.lost += (diff - 1) as u64;
-        self.last_seq = d.sequence;
-        Ok(())
+        self.counters.lost += lost;
+        self.st.last_seq = d.sequence;
+        self.st.last_session_rx = Some(rx);
     }
 }
+
+/// A report of the receiver thread (see [`TipReceiver::set_note_hook`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
+pub enum ReceiverNote {
+    /// Datagrams rejected for `reason`: reported at most once per [`REJECT_NOTE_INTERVAL`] per reason;
+    /// `suppressed` counts the rejections of that reason not reported since the previous note.
+    Rejected {
+        /// Why.
+        reason: RejectReason,
+        /// Source address of the datagram reported.
+        source: SocketAddr,
+        /// Rejections of this reason since the previous note that were not reported.
+        suppressed: u64,
+    },
+    /// A new sender session was believed (see [`TipEvent::SessionSwitch`]).
+    SessionSwitch {
+        /// The previous session id.
+        from: u32,
+        /// The new session id.
+        to: u32,
+        /// Source address of its first datagram.
+        source: SocketAddr,
+    },
+}
+
+/// Shortest time between two [`ReceiverNote::Rejected`] of the same reason: 1 s.
+pub const REJECT_NOTE_INTERVAL: Duration = Duration::from_secs(1);
+
+/// Rate limiter of rejection notes: per reason, the time of the last note and the count since.
+#[derive(Debug, Default)]
+struct NoteLimiter {
+    last: [Option<Duration>; RejectReason::ALL.len()],
+    suppressed: [u64; RejectReason::ALL.len()],
+}
+
+impl NoteLimiter {
+    /// `Some(suppressed)` when a note of `r` at `now` is due. Never allocates.
+    fn due(&mut self, r: RejectReason, now: Duration) -> Option<u64> {
+        let i = r.index();
+        match self.last[i] {
+            Some(t) if now.saturating_sub(t) < REJECT_NOTE_INTERVAL => {
+                self.suppressed[i] += 1;
+                None
+            }
+            _ => {
+                self.last[i] = Some(now);
+                Some(std::mem::take(&mut self.suppressed[i]))
+            }
+        }
+    }
+}
+
+/// The receiver thread's note hook.
+pub type NoteHook = Box<dyn FnMut(&ReceiverNote) + Send>;
 
 /// A latest-wins single-sample cell shared between the receiver thread and the controller.
 #[derive(Debug, Default)]
@@ -362,6 +614,8 @@ pub struct TipReceiver {
     socket: UdpSocket,
     filter: TipFilter,
     origin: Instant,
+    notes: Option<NoteHook>,
+    limiter: NoteLimiter,
 }
 
 impl TipReceiver {
@@ -377,7 +631,16 @@ impl TipReceiver {
             socket,
             filter,
             origin: Instant::now(),
+            notes: None,
+            limiter: NoteLimiter::default(),
         })
+    }
+
+    /// Calls `hook` (on the receiver's thread) for every session switch and, rate-limited per reason
+    /// ([`REJECT_NOTE_INTERVAL`]), for rejected datagrams, when they arrive. The hook may allocate (e.g.
+    /// log); it runs on the receiver thread only, never on the control or I/O thread.
+    pub fn set_note_hook(&mut self, hook: NoteHook) {
+        self.notes = Some(hook);
     }
 
     /// The bound address.
@@ -418,10 +681,32 @@ impl TipReceiver {
             match self.socket.recv_from(&mut buf) {
                 Ok((len, src)) => {
                     let rx = self.origin.elapsed();
-                    let _ = self
+                    let r = self
                         .filter
                         .accept(&buf[..len.min(buf.len())], Some(src.ip()), rx);
                     n += 1;
+                    if let Some(hook) = self.notes.as_mut() {
+                        let note = match r {
+                            Err(reason) => self.limiter.due(reason, rx).map(|suppressed| {
+                                ReceiverNote::Rejected {
+                                    reason,
+                                    source: src,
+                                    suppressed,
+                                }
+                            }),
+                            Ok(TipEvent::SessionSwitch { from, sample }) => {
+                                Some(ReceiverNote::SessionSwitch {
+                                    from,
+                                    to: sample.session_id,
+                                    source: src,
+                                })
+                            }
+                            Ok(_) => None,
+                        };
+                        if let Some(note) = note {
+                            hook(&note);
+                        }
+                    }
                 }
                 Err(e)
                     if matches!(
@@ -449,11 +734,11 @@ impl TipReceiver {
     }
 }
 
-const _: () = assert!(CTRP_V1_LEN < 2048);
+const _: () = assert!(CTRP_MAX_LEN < 2048);
 
 #[cfg(test)]
 mod tests {
-    use super::super::{FLAG_TRACKING_VALID, TipDatagram};
+    use super::super::{FLAG_TRACKING_VALID, TipDatagram, TipKey};
     use super::*;
 
     fn dg(seq: u32, t_ms: u64, p: [f64; 3]) -> [u8; 80] {
@@ -561,5 +846,201 @@ mod tests {
             ..TipReceiverConfig::default()
         };
         assert!(TipFilter::new(bad).is_err());
+    }
+
+    fn dg_s(session: u32, seq: u32, t_ms: u64, p: [f64; 3]) -> TipDatagram {
+        TipDatagram {
+            flags: FLAG_TRACKING_VALID,
+            marker_id: 1,
+            session_id: session,
+            sequence: seq,
+            capture_time_ns: t_ms * 1_000_000,
+            position_m: p,
+            quality_m: f32::NAN,
+            covariance_m2: [0.0; 6],
+        }
+    }
+
+    /// A genuine stream: sequence k at k * 10 ms, received 5 ms later, 1 mm/s along x.
+    fn genuine(f: &mut TipFilter, from: u32, to: u32) {
+        for k in from..to {
+            let p = [1e-5 * f64::from(k), 0.0, 0.1];
+            let r = f.accept(
+                &dg(k, 10 * u64::from(k), p),
+                None,
+                ms(10 * u64::from(k) + 5),
+            );
+            assert!(matches!(r, Ok(TipEvent::Sample(_))), "genuine {k}: {r:?}");
+        }
+    }
+
+    #[test]
+    fn a_far_datagram_with_a_sequence_jump_changes_nothing() {
+        let mut f = TipFilter::new(TipReceiverConfig::default()).unwrap();
+        genuine(&mut f, 0, 10);
+        let before = f.state();
+        let hostile = dg(9 + 100_000, 95, [0.0, 0.0, 1.1]);
+        assert_eq!(
+            f.accept(&hostile, None, ms(96)),
+            Err(RejectReason::Workspace)
+        );
+        assert_eq!(f.state(), before);
+        // Also a far jump inside the workspace (speed gate) changes nothing but the gate.
+        let gated = dg(9 + 100_000, 95, [0.09, 0.0, 0.1]);
+        assert_eq!(f.accept(&gated, None, ms(96)), Err(RejectReason::SpeedGate));
+        assert_eq!(f.state(), before);
+        genuine(&mut f, 10, 20);
+        assert_eq!(f.counters().lost, 0);
+    }
+
+    #[test]
+    fn capture_times_in_the_future_are_rejected_not_adopted() {
+        let mut f = TipFilter::new(TipReceiverConfig::default()).unwrap();
+        genuine(&mut f, 0, 10);
+        let before = f.state();
+        // Sequence 10 captured 10 s ahead.
+        let hostile = dg(10, 100 + 10_000, [1e-4, 0.0, 0.1]);
+        assert_eq!(f.accept(&hostile, None, ms(105)), Err(RejectReason::Future));
+        assert_eq!(f.state(), before);
+        genuine(&mut f, 10, 20);
+        // Within the tolerance (15 ms earlier path than the best so far): adopted.
+        let ok = dg(20, 200 + 15, [2e-4, 0.0, 0.1]);
+        assert!(f.accept(&ok, None, ms(205)).is_ok());
+        assert_eq!(f.counters().get(RejectReason::Future), 1);
+        // Delayed first samples: every later one looks 30 ms early; after `reacquire_after` (5)
+        // consistent ones the offset is re-estimated.
+        let mut g = TipFilter::new(TipReceiverConfig::default()).unwrap();
+        assert!(g.accept(&dg(0, 0, [0.0, 0.0, 0.1]), None, ms(35)).is_ok());
+        for k in 1..5u32 {
+            let t = 10 * u64::from(k);
+            assert_eq!(
+                g.accept(&dg(k, t, [0.0, 0.0, 0.1]), None, ms(t + 5)),
+                Err(RejectReason::Future)
+            );
+        }
+        assert!(g.accept(&dg(5, 50, [0.0, 0.0, 0.1]), None, ms(55)).is_ok());
+        assert!(g.accept(&dg(6, 60, [0.0, 0.0, 0.1]), None, ms(65)).is_ok());
+        assert_eq!(g.counters().clock_reestimates, 1);
+    }
+
+    #[test]
+    fn a_second_session_is_rejected_while_the_current_one_is_alive() {
+        let mut f = TipFilter::new(TipReceiverConfig::default()).unwrap();
+        genuine(&mut f, 0, 10);
+        for k in 0..300u32 {
+            let before = f.state();
+            let b = dg_s(77, k, 5000 + u64::from(k), [0.005, 0.0, 0.1]).encode();
+            assert_eq!(
+                f.accept(&b, None, ms(96)),
+                Err(RejectReason::Session),
+                "{k}"
+            );
+            assert_eq!(f.state(), before);
+        }
+        genuine(&mut f, 10, 20);
+        assert_eq!(f.counters().get(RejectReason::Session), 300);
+        assert_eq!(
+            (f.counters().sessions, f.counters().session_switches),
+            (1, 0)
+        );
+    }
+
+    #[test]
+    fn a_session_switch_after_silence_passes_the_gates_and_is_an_event() {
+        let mut f = TipFilter::new(TipReceiverConfig::default()).unwrap();
+        genuine(&mut f, 0, 10);
+        // 200 ms silence (> lost_after_ms 100): a new session 13 cm away is too far for 0.5 m/s.
+        let far = dg_s(77, 0, 1, [0.09, 0.09, 0.1]).encode();
+        assert_eq!(f.accept(&far, None, ms(295)), Err(RejectReason::Session));
+        // Its "no measurement" datagrams are not believed either.
+        let mut nm = dg_s(77, 1, 2, [0.0; 3]);
+        nm.flags = 0;
+        assert_eq!(
+            f.accept(&nm.encode(), None, ms(296)),
+            Err(RejectReason::Session)
+        );
+        // 1 mm away: believed, reported as a switch.
+        let near = dg_s(77, 2, 3, [0.001, 0.0, 0.1]).encode();
+        let Ok(TipEvent::SessionSwitch { from, sample }) = f.accept(&near, None, ms(297)) else {
+            panic!("no switch")
+        };
+        assert_eq!((from, sample.session_id), (9, 77));
+        assert_eq!(f.state().session, Some(77));
+        // The old session is now the other one.
+        assert_eq!(
+            f.accept(&dg(10, 100, [1e-4, 0.0, 0.1]), None, ms(298)),
+            Err(RejectReason::Session)
+        );
+        assert_eq!(
+            (f.counters().sessions, f.counters().session_switches),
+            (2, 1)
+        );
+    }
+
+    #[test]
+    fn a_keyed_filter_accepts_only_its_key() {
+        let key = TipKey::new(5, &[0x42; 32]).unwrap();
+        let mut f = TipFilter::with_key(TipReceiverConfig::default(), Some(key.clone()));
+        assert!(f.is_keyed());
+        let d = dg_s(9, 0, 0, [0.0, 0.0, 0.1]);
+        assert_eq!(
+            f.accept(&d.encode(), None, ms(1)),
+            Err(RejectReason::Unauthenticated)
+        );
+        assert_eq!(f.state(), FilterState::default());
+        let other = TipKey::new(5, &[0x43; 32]).unwrap();
+        assert_eq!(
+            f.accept(&d.encode_v2(&other), None, ms(1)),
+            Err(RejectReason::Auth)
+        );
+        assert!(matches!(
+            f.accept(&d.encode_v2(&key), None, ms(1)),
+            Ok(TipEvent::Sample(_))
+        ));
+        // A replay fails the sequence check.
+        assert_eq!(
+            f.accept(&d.encode_v2(&key), None, ms(2)),
+            Err(RejectReason::Sequence)
+        );
+    }
+
+    #[test]
+    fn key_files_are_read_and_bad_ones_refused() {
+        let dir = std::env::temp_dir().join(format!("ctr-hw-key-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let good = dir.join("good.key");
+        std::fs::write(&good, "# test\n".to_owned() + &"ab".repeat(32) + "\n").unwrap();
+        let cfg = TipReceiverConfig {
+            key_file: Some(good),
+            key_id: 3,
+            ..TipReceiverConfig::default()
+        };
+        assert!(TipFilter::new(cfg).unwrap().is_keyed());
+        let bad = dir.join("bad.key");
+        std::fs::write(&bad, "xyz").unwrap();
+        for p in [bad, dir.join("missing.key")] {
+            let e = TipFilter::new(TipReceiverConfig {
+                key_file: Some(p.clone()),
+                ..TipReceiverConfig::default()
+            })
+            .unwrap_err()
+            .to_string();
+            assert!(
+                e.contains("key_file") && e.contains(&*p.to_string_lossy()),
+                "{e}"
+            );
+        }
+    }
+
+    #[test]
+    fn rejection_notes_are_rate_limited_per_reason() {
+        let mut l = NoteLimiter::default();
+        assert_eq!(l.due(RejectReason::Crc, ms(0)), Some(0));
+        for k in 1..100 {
+            assert_eq!(l.due(RejectReason::Crc, ms(k)), None);
+        }
+        assert_eq!(l.due(RejectReason::Magic, ms(100)), Some(0));
+        assert_eq!(l.due(RejectReason::Crc, ms(1000)), Some(99));
+        assert_eq!(l.due(RejectReason::Crc, ms(1001)), None);
     }
 }

@@ -1,12 +1,50 @@
 //! Tip sender and the CSV replay used by `ctr-control tip-send`.
 
-use super::{FLAG_COVARIANCE, FLAG_TRACKING_VALID, TipDatagram};
+use super::{CTRP_MAX_LEN, FLAG_COVARIANCE, FLAG_TRACKING_VALID, TipDatagram, TipKey};
 use crate::error::HwError;
 use std::net::{SocketAddr, UdpSocket};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-/// Sends CTRP v1 datagrams with a random session id and consecutive sequence numbers.
+/// One encoded datagram (v1 or v2) in a fixed buffer: no allocation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Wire {
+    buf: [u8; CTRP_MAX_LEN],
+    len: usize,
+}
+
+impl Wire {
+    /// Encodes `d` as CTRP v2 with `key`, or as v1 without one. Never allocates.
+    pub fn encode(d: &TipDatagram, key: Option<&TipKey>) -> Wire {
+        let mut buf = [0u8; CTRP_MAX_LEN];
+        let len = match key {
+            Some(k) => {
+                let b = d.encode_v2(k);
+                buf[..b.len()].copy_from_slice(&b);
+                b.len()
+            }
+            None => {
+                let b = d.encode();
+                buf[..b.len()].copy_from_slice(&b);
+                b.len()
+            }
+        };
+        Wire { buf, len }
+    }
+
+    /// The datagram's bytes.
+    pub fn as_bytes(&self) -> &[u8] {
+        &self.buf[..self.len]
+    }
+
+    /// The datagram's bytes, mutable (to corrupt them on purpose in tests and fault injection).
+    pub fn as_mut_bytes(&mut self) -> &mut [u8] {
+        &mut self.buf[..self.len]
+    }
+}
+
+/// Sends CTRP datagrams (v2 when a key is set, else v1) with a random session id and consecutive sequence
+/// numbers.
 pub struct TipSender {
     socket: UdpSocket,
     target: SocketAddr,
@@ -14,6 +52,7 @@ pub struct TipSender {
     session_id: u32,
     sequence: u32,
     origin: Instant,
+    key: Option<TipKey>,
 }
 
 impl TipSender {
@@ -39,7 +78,29 @@ impl TipSender {
             session_id: rand::random(),
             sequence: 0,
             origin: Instant::now(),
+            key: None,
         })
+    }
+
+    /// Authenticates every datagram with `key` (CTRP v2), or sends v1 with `None`.
+    pub fn with_key(mut self, key: Option<TipKey>) -> Self {
+        self.key = key;
+        self
+    }
+
+    /// The key in use, if any.
+    pub fn key(&self) -> Option<&TipKey> {
+        self.key.as_ref()
+    }
+
+    /// Encodes `d` as this sender sends it (v2 with its key, else v1). Never allocates.
+    pub fn encode(&self, d: &TipDatagram) -> Wire {
+        Wire::encode(d, self.key.as_ref())
+    }
+
+    /// Encodes and sends `d`.
+    pub fn send(&self, d: &TipDatagram) -> Result<(), HwError> {
+        self.send_bytes(self.encode(d).as_bytes())
     }
 
     /// The session id.
@@ -103,12 +164,12 @@ impl TipSender {
     pub fn send_now(&mut self, position_m: Option<[f64; 3]>) -> Result<(), HwError> {
         let t = self.clock_ns();
         let d = self.next_datagram(t, position_m, f32::NAN, None)?;
-        self.send_bytes(&d.encode())
+        self.send(&d)
     }
 }
 
 /// Options of [`replay_csv`].
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct ReplayOptions {
     /// Marker id to send.
     pub marker_id: u16,
@@ -116,6 +177,8 @@ pub struct ReplayOptions {
     pub time_scale: f64,
     /// How many times to play the file (at least 1).
     pub repeat: u32,
+    /// Authenticate the datagrams with this key (CTRP v2); v1 without one.
+    pub key: Option<TipKey>,
 }
 
 impl Default for ReplayOptions {
@@ -124,6 +187,7 @@ impl Default for ReplayOptions {
             marker_id: 0,
             time_scale: 1.0,
             repeat: 1,
+            key: None,
         }
     }
 }
@@ -227,7 +291,7 @@ fn read_rows(path: &Path) -> Result<Vec<Row>, HwError> {
 }
 
 /// Replays a CSV of timed tip positions (`time_s,x_m,y_m,z_m`, header required, `#` comments) to `target` as CTRP
-/// v1 datagrams, keeping the file's timing scaled by `opts.time_scale`. Capture times are the scheduled send
+/// datagrams (v2 with `opts.key`, else v1), keeping the file's timing scaled by `opts.time_scale`. Capture times are the scheduled send
 /// times on the sender's monotonic clock. Blocks until done. Errors: CSV problems (file, line, detail) and
 /// socket errors. Allocates (reads the whole file).
 pub fn replay_csv(
@@ -243,7 +307,7 @@ pub fn replay_csv(
         });
     }
     let rows = read_rows(path)?;
-    let mut tx = TipSender::new(target, opts.marker_id)?;
+    let mut tx = TipSender::new(target, opts.marker_id)?.with_key(opts.key.clone());
     let mut rep = ReplayReport {
         sent: 0,
         no_measurement: 0,
@@ -267,7 +331,7 @@ pub fn replay_csv(
             }
             let capture = (tx.origin.elapsed().as_nanos() as u64).max(due.as_nanos() as u64);
             let d = tx.next_datagram(capture, r.p, f32::NAN, None)?;
-            tx.send_bytes(&d.encode())?;
+            tx.send(&d)?;
             rep.sent += 1;
             if r.p.is_none() {
                 rep.no_measurement += 1;
