@@ -61,10 +61,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{RobotConfig, describe_toml_error};
 use crate::error::{ModelError, Result};
-use crate::robot::Robot;
+use crate::robot::{MAX_CURVATURE_1_M, MAX_TUBE_LENGTH_M, MODULUS_RANGE_PA, Robot};
 use crate::settings::ModelSettings;
 
-pub use data::{CalibrationData, Measurement, RejectedRow};
+pub use data::{CalibrationData, MAX_COORDINATE_M, MAX_FORCE_N, Measurement, RejectedRow};
 pub use stats::student_t_quantile;
 
 /// A robot parameter that calibration can fit.
@@ -554,8 +554,30 @@ fn resolve(robot: &Robot, settings: &CalibrationSettings) -> Result<Vec<Spec>> {
             }
             _ => (0.0, 1e-2, -0.5, 0.5),
         };
-        let lo = f.min.unwrap_or(lo);
-        let hi = f.max.unwrap_or(hi);
+        // the default bounds stay inside the range Robot::new accepts; given bounds must
+        let (plausible_lo, plausible_hi) = match kind {
+            ParameterKind::YoungsModulus | ParameterKind::ShearModulus => {
+                (MODULUS_RANGE_PA[0], MODULUS_RANGE_PA[1])
+            }
+            ParameterKind::Curvature => (0.0, MAX_CURVATURE_1_M),
+            ParameterKind::StraightLength => (0.0, MAX_TUBE_LENGTH_M - tc.curved_length_m),
+            _ => (f64::NEG_INFINITY, f64::INFINITY),
+        };
+        let lo = f.min.unwrap_or(lo.max(plausible_lo));
+        let hi = f.max.unwrap_or(hi.min(plausible_hi));
+        for (which, v) in [("min", lo), ("max", hi)] {
+            if !(plausible_lo..=plausible_hi).contains(&v) {
+                return Err(setting_err(
+                    format!("free[{k}].{which}"),
+                    v,
+                    format!(
+                        "must be in [{plausible_lo:e}, {plausible_hi:e}] {} (the range a robot \
+                         description accepts)",
+                        kind.unit()
+                    ),
+                ));
+            }
+        }
         let name = match f.tube {
             Some(t) => format!("{}[{t}]", kind.as_str()),
             None => kind.as_str().to_string(),
@@ -1451,7 +1473,7 @@ pub fn equilibrium_backbone(
         });
     }
     robot.check_joints(eq.q())?;
-    crate::ivp::check_step(step)?;
+    crate::ivp::check_backbone_step(step, robot.tip_arclength(eq.q()))?;
     let mut x = crate::kinematics::Inputs::zeros();
     x.beta[..n].copy_from_slice(&eq.q()[..n]);
     x.theta[..n].copy_from_slice(&eq.q()[n..2 * n]);

@@ -169,17 +169,118 @@ impl RobotConfig {
     /// [`crate::Robot::new`], or use [`crate::Robot::from_toml_file`]).
     pub fn from_toml_file(path: impl AsRef<std::path::Path>) -> Result<Self> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|e| ModelError::Io {
-            what: "robot description",
-            path: path.display().to_string(),
-            message: e.to_string(),
-        })?;
+        let text = read_description(path)?;
         Self::from_toml_str(&text, &path.display().to_string())
     }
 
     /// The description as TOML text (round-trips through [`RobotConfig::from_toml_str`]).
     pub fn to_toml_string(&self) -> String {
         toml::to_string_pretty(self).unwrap_or_else(|e| format!("# serialisation failed: {e}\n"))
+    }
+}
+
+/// Reads a robot description file.
+pub(crate) fn read_description(path: &std::path::Path) -> Result<String> {
+    std::fs::read_to_string(path).map_err(|e| ModelError::Io {
+        what: "robot description",
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })
+}
+
+/// One step of a path into a TOML document.
+enum Key<'a> {
+    Name(&'a str),
+    Index(usize),
+}
+
+/// The byte offset where the value at `path` is written in `text`, or where its nearest
+/// written ancestor starts (for a value left at its default).
+fn span_of(text: &str, path: &[Key<'_>]) -> usize {
+    use toml::de::{DeTable, DeValue};
+    let Ok(root) = DeTable::parse(text) else {
+        return 0;
+    };
+    let mut at = root.span().start;
+    let mut cur: Option<&DeValue<'_>> = None;
+    let mut table: Option<&DeTable<'_>> = Some(root.get_ref());
+    for key in path {
+        let next = match (key, table, cur) {
+            (Key::Name(k), Some(t), _) => t.get(*k),
+            (Key::Index(i), _, Some(DeValue::Array(a))) => a.get(*i),
+            _ => None,
+        };
+        let Some(v) = next else { break };
+        at = v.span().start;
+        cur = Some(v.get_ref());
+        table = match v.get_ref() {
+            DeValue::Table(t) => Some(t),
+            _ => None,
+        };
+    }
+    at
+}
+
+/// Adds the file, line and column of the offending value to the value errors of
+/// [`crate::Robot::new`] (tube fields `tubes[i].field`, limits `limits.field[i]`).
+pub(crate) fn locate(e: ModelError, text: &str, source_name: &str) -> ModelError {
+    let location = |path: &[Key<'_>]| {
+        let offset = span_of(text, path).min(text.len());
+        let before = &text[..offset];
+        let line_start = before.rfind('\n').map(|i| i + 1).unwrap_or(0);
+        Some(crate::error::SourceLocation {
+            source_name: source_name.to_string(),
+            line: before.matches('\n').count() + 1,
+            column: before[line_start..].chars().count() + 1,
+        })
+    };
+    match e {
+        ModelError::InvalidTube {
+            tube,
+            name,
+            field,
+            value,
+            constraint,
+            ..
+        } => {
+            let at = location(&[Key::Name("tubes"), Key::Index(tube - 1), Key::Name(field)]);
+            ModelError::InvalidTube {
+                tube,
+                name,
+                field,
+                value,
+                constraint,
+                at,
+            }
+        }
+        ModelError::InvalidLimit {
+            field,
+            value,
+            constraint,
+            ..
+        } => {
+            // `min_base_m[2]` is the second entry of the array `min_base_m`
+            let (name, index) = match field.split_once('[') {
+                Some((name, rest)) => (
+                    name,
+                    rest.trim_end_matches(']')
+                        .parse::<usize>()
+                        .ok()
+                        .and_then(|i| i.checked_sub(1)),
+                ),
+                None => (field.as_str(), None),
+            };
+            let mut path = vec![Key::Name("limits"), Key::Name(name)];
+            path.extend(index.map(Key::Index));
+            let at = location(&path);
+            ModelError::InvalidLimit {
+                field,
+                value,
+                constraint,
+                at,
+            }
+        }
+        other => other,
     }
 }
 
@@ -196,5 +297,77 @@ pub fn describe_toml_error(text: &str, e: &toml::de::Error) -> String {
             format!("line {line}, column {col} (`{text_line}`): {}", e.message())
         }
         None => e.message().to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::{ModelError, Robot, SourceLocation};
+
+    const SHIPPED: &str = include_str!("../../../config/robots/khadem2020.toml");
+
+    /// The 1-based line of the first line of `text` that starts with `prefix`.
+    fn line_of(text: &str, prefix: &str) -> usize {
+        text.lines().position(|l| l.starts_with(prefix)).unwrap() + 1
+    }
+
+    #[test]
+    fn value_errors_name_the_file_and_line() {
+        // a modulus written in GPa, in the second tube
+        let bad = SHIPPED.replacen("youngs_modulus_pa = 68.6e9", "youngs_modulus_pa = 68.6", 1);
+        let e = Robot::from_toml_str(&bad, "robots/bad.toml").unwrap_err();
+        let line = line_of(&bad, "youngs_modulus_pa = 68.6");
+        match &e {
+            ModelError::InvalidTube {
+                tube: 2,
+                field: "youngs_modulus_pa",
+                at:
+                    Some(SourceLocation {
+                        source_name,
+                        line: l,
+                        column,
+                    }),
+                ..
+            } => {
+                assert_eq!((source_name.as_str(), *l), ("robots/bad.toml", line));
+                assert_eq!(*column, "youngs_modulus_pa = ".len() + 1);
+            }
+            other => panic!("{other:?}"),
+        }
+        let text = e.to_string();
+        assert!(
+            text.starts_with(&format!(
+                "robot description robots/bad.toml, line {line}, column"
+            )),
+            "{text}"
+        );
+        assert!(text.contains("tube 2 (middle)"), "{text}");
+
+        // the third entry of a limits array
+        let bad = SHIPPED.replacen("[-0.500, -0.400, -0.280]", "[-0.500, -0.400, 0.1]", 1);
+        let e = Robot::from_toml_str(&bad, "b.toml")
+            .unwrap_err()
+            .to_string();
+        let line = line_of(&bad, "min_base_m");
+        assert!(e.contains(&format!("b.toml, line {line}, column ")), "{e}");
+        assert!(e.contains("min_base_m[3]"), "{e}");
+
+        // a file: its path
+        let dir = std::env::temp_dir().join(format!("ctr-model-locate-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("robot.toml");
+        std::fs::write(&path, SHIPPED.replacen("0.431", "1e300", 1)).unwrap();
+        let e = Robot::from_toml_file(&path).unwrap_err().to_string();
+        let line = line_of(SHIPPED, "straight_length_m = 0.431");
+        assert!(
+            e.contains(&format!("{}, line {line}, column", path.display()))
+                && e.contains("straight_length_m"),
+            "{e}"
+        );
+        // a description built in code has no location
+        let mut cfg = crate::RobotConfig::khadem2020();
+        cfg.tubes[0].youngs_modulus_pa = 1.0;
+        let e = Robot::new(cfg).unwrap_err().to_string();
+        assert!(e.starts_with("tube 1 (inner)"), "{e}");
     }
 }

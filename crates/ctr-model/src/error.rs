@@ -39,7 +39,10 @@ pub enum ModelError {
         max: usize,
     },
     /// A tube parameter is outside its allowed range.
-    #[error("tube {tube} ({name}): field `{field}` = {value} is invalid: {constraint}")]
+    #[error(
+        "{}tube {tube} ({name}): field `{field}` = {value} is invalid: {constraint}",
+        located(.at)
+    )]
     InvalidTube {
         /// 1-based tube index (1 = innermost).
         tube: usize,
@@ -51,9 +54,15 @@ pub enum ModelError {
         value: f64,
         /// What is allowed.
         constraint: String,
+        /// Where the value is written, for descriptions read from TOML (`None` for a
+        /// description built in code).
+        at: Option<SourceLocation>,
     },
     /// A joint-limit parameter is outside its allowed range.
-    #[error("limits: field `{field}` = {value} is invalid: {constraint}")]
+    #[error(
+        "{}limits: field `{field}` = {value} is invalid: {constraint}",
+        located(.at)
+    )]
     InvalidLimit {
         /// The offending field (with a tube index where it is per tube, e.g. `min_base_m[2]`).
         field: String,
@@ -61,6 +70,9 @@ pub enum ModelError {
         value: f64,
         /// What is allowed.
         constraint: String,
+        /// Where the value is written, for descriptions read from TOML (`None` for a
+        /// description built in code).
+        at: Option<SourceLocation>,
     },
     /// A model setting (integration step, tolerance, ...) is outside its allowed range.
     #[error("model settings: field `{field}` = {value} is invalid: {constraint}")]
@@ -91,6 +103,21 @@ pub enum ModelError {
         index: usize,
         /// The value.
         value: f64,
+    },
+    /// A kinematically valid joint configuration is outside the actuation unit's joint limits
+    /// (see [`crate::Robot::check_limits`]).
+    #[error("outside the joint limits: {0}")]
+    OutsideLimits(crate::robot::LimitViolation),
+    /// An argument asks for more output than the documented maximum (e.g. a backbone step
+    /// that would give more than [`crate::ivp::MAX_BACKBONE_POINTS`] points).
+    #[error("`{argument}` = {value} is invalid: {constraint}")]
+    TooLarge {
+        /// Argument name.
+        argument: &'static str,
+        /// Its value.
+        value: f64,
+        /// What is allowed.
+        constraint: String,
     },
     /// A joint configuration breaks the kinematic ordering of the tubes.
     #[error("invalid joint configuration: {constraint} (violated by {violation:.3e} m)")]
@@ -147,6 +174,35 @@ pub enum ModelError {
         /// What failed.
         message: String,
     },
+}
+
+/// Where a value of a TOML file is written.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SourceLocation {
+    /// The file path (or `<string>`).
+    pub source_name: String,
+    /// 1-based line.
+    pub line: usize,
+    /// 1-based column.
+    pub column: usize,
+}
+
+impl std::fmt::Display for SourceLocation {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{}, line {}, column {}",
+            self.source_name, self.line, self.column
+        )
+    }
+}
+
+/// `robot description FILE, line L, column C: ` for a located error, nothing otherwise.
+fn located(at: &Option<SourceLocation>) -> String {
+    match at {
+        Some(a) => format!("robot description {a}: "),
+        None => String::new(),
+    }
 }
 
 /// `before N after` for a 1-based file line `N`, nothing for 0 (data made in code).

@@ -361,12 +361,43 @@ pub fn ivp_derivatives(
     Ok(())
 }
 
+/// The most samples a backbone may have (not counting the segment boundaries): a `step`
+/// that would give more ([`backbone_step_limit`]) is refused with [`ModelError::TooLarge`].
+pub const MAX_BACKBONE_POINTS: usize = 100_000;
+
+/// The smallest backbone step (m) that `robot` accepts for any configuration: the longest
+/// possible backbone, the innermost tube's length `L_1` (the tip arc length `beta_1 + L_1`
+/// with `beta_1 <= 0`), over [`MAX_BACKBONE_POINTS`].
+pub fn backbone_step_limit(robot: &Robot) -> f64 {
+    robot.tubes()[0].length / MAX_BACKBONE_POINTS as f64
+}
+
+/// Checks a backbone step: finite, > 0, and no more than [`MAX_BACKBONE_POINTS`] samples
+/// over the tip arc length `arclength` (m).
+pub(crate) fn check_backbone_step(step: f64, arclength: f64) -> Result<()> {
+    check_step(step)?;
+    let count = arclength / step;
+    if count > MAX_BACKBONE_POINTS as f64 {
+        return Err(ModelError::TooLarge {
+            argument: "backbone step",
+            value: step,
+            constraint: format!(
+                "would give {count:.3e} samples over the backbone's {arclength:.4} m, more than \
+                 the {MAX_BACKBONE_POINTS} allowed: the step must be >= {:.3e} m",
+                arclength / MAX_BACKBONE_POINTS as f64
+            ),
+        });
+    }
+    Ok(())
+}
+
 /// Samples the load-free backbone for `(q, psi)` at most `step` apart (and at every segment
 /// boundary), appending to `out` after clearing it. Allocates only if `out` lacks capacity.
 ///
 /// # Errors
-/// As [`ivp`] (an overflow leaves `out` empty), and [`ModelError::InvalidSetting`] for a
-/// non-positive `step`.
+/// As [`ivp`] (an overflow leaves `out` empty), [`ModelError::InvalidSetting`] for a
+/// non-positive `step`, and [`ModelError::TooLarge`] for a step that would give more than
+/// [`MAX_BACKBONE_POINTS`] samples.
 pub fn backbone(
     robot: &Robot,
     settings: &ModelSettings,
@@ -377,7 +408,7 @@ pub fn backbone(
 ) -> Result<()> {
     robot.check_joints(q)?;
     check_psi(robot, psi)?;
-    check_step(step)?;
+    check_backbone_step(step, robot.tip_arclength(q))?;
     let n = robot.n_tubes();
     let x = inputs(n, q, psi);
     out.clear();

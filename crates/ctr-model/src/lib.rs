@@ -41,10 +41,10 @@ pub use bvp::{
 };
 pub use calibrate::{Calibration, CalibrationData, CalibrationSettings, calibrate};
 pub use config::{LimitsConfig, RobotConfig, TubeConfig};
-pub use error::{ModelError, Result};
+pub use error::{ModelError, Result, SourceLocation};
 pub use ivp::{
-    BackbonePoint, IvpDerivatives, IvpSolution, MAX_IVP_INPUTS, MAX_JOINTS, Wrench, backbone, ivp,
-    ivp_derivatives, residual,
+    BackbonePoint, IvpDerivatives, IvpSolution, MAX_BACKBONE_POINTS, MAX_IVP_INPUTS, MAX_JOINTS,
+    Wrench, backbone, backbone_step_limit, ivp, ivp_derivatives, residual,
 };
-pub use robot::{JointLimits, MAX_TUBES, Robot, Tube};
+pub use robot::{JointLimits, Limit, LimitViolation, MAX_TUBES, Robot, Tube};
 pub use settings::ModelSettings;

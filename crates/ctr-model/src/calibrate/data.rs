@@ -12,7 +12,9 @@
 //!   the configuration; empty means none. Like the joints, given once per configuration.
 //!
 //! Lines starting with `#` are comments; fields are trimmed. Every problem is reported with its
-//! line (the header is line 1) and column.
+//! line (the header is line 1) and column. Values must be finite; measured coordinates are
+//! refused beyond [`MAX_COORDINATE_M`] and force components beyond [`MAX_FORCE_N`] (a unit
+//! or export mistake, which would otherwise dominate every residual sum).
 
 use std::collections::HashMap;
 
@@ -54,6 +56,20 @@ pub struct CalibrationData {
     pub measurements: Vec<Measurement>,
     /// Rows skipped when reading with `skip_invalid_rows` (empty otherwise).
     pub rejected: Vec<RejectedRow>,
+}
+
+/// The largest magnitude of a measured coordinate `x`, `y`, `z` (m): 10 m.
+pub const MAX_COORDINATE_M: f64 = 10.0;
+
+/// The largest magnitude of a tip force component `fx`, `fy`, `fz` (N): 100 N.
+pub const MAX_FORCE_N: f64 = 100.0;
+
+/// The first component of `v` above `max` in magnitude, as `(index, value)`.
+fn beyond(v: &[f64; 3], max: f64) -> Option<(usize, f64)> {
+    v.iter()
+        .enumerate()
+        .find(|(_, x)| x.abs() > max)
+        .map(|(i, x)| (i, *x))
 }
 
 fn data_err(source: &str, line: usize, message: String) -> ModelError {
@@ -127,6 +143,19 @@ impl CalibrationData {
             }
             if let Some(p) = m.backbone.iter().find(|p| !finite(p)) {
                 return Err(err(format!("backbone point {p:?} is not finite")));
+            }
+            if let Some((i, v)) = m.force.as_ref().and_then(|f| beyond(f, MAX_FORCE_N)) {
+                return Err(err(format!(
+                    "tip force component {} = {v:e} N is beyond +-{MAX_FORCE_N} N",
+                    ["fx", "fy", "fz"][i]
+                )));
+            }
+            let mut measured = m.tip.iter().chain(&m.backbone);
+            if let Some((i, v)) = measured.find_map(|p| beyond(p, MAX_COORDINATE_M)) {
+                return Err(err(format!(
+                    "measured coordinate {} = {v:e} m is beyond +-{MAX_COORDINATE_M} m",
+                    ["x", "y", "z"][i]
+                )));
             }
             if m.tip.is_none() && m.backbone.is_empty() {
                 return Err(err("has no measured point".to_string()));
@@ -409,6 +438,12 @@ fn parse_row(
     let mut point = [0.0; 3];
     for (k, &c) in c_p.iter().enumerate() {
         point[k] = num(c)?.ok_or_else(|| format!("column {} is empty", header[c]))?;
+        if point[k].abs() > MAX_COORDINATE_M {
+            return Err(format!(
+                "column {} = {:e} m is beyond +-{MAX_COORDINATE_M} m (a measured coordinate)",
+                header[c], point[k]
+            ));
+        }
     }
     let qv: Vec<Option<f64>> = c_q
         .iter()
@@ -429,6 +464,16 @@ fn parse_row(
             .iter()
             .map(|c| num(c.unwrap_or(0)))
             .collect::<std::result::Result<_, _>>()?;
+        if let Some((k, v)) = fv
+            .iter()
+            .enumerate()
+            .find_map(|(k, v)| v.filter(|v| v.abs() > MAX_FORCE_N).map(|v| (k, v)))
+        {
+            return Err(format!(
+                "column {} = {v:e} N is beyond +-{MAX_FORCE_N} N (a tip force)",
+                ["fx", "fy", "fz"][k]
+            ));
+        }
         match (fv[0], fv[1], fv[2]) {
             (None, None, None) => None,
             (Some(a), Some(b), Some(c)) => Some([a, b, c]),
@@ -609,5 +654,42 @@ d,tip,-0.25,-0.2,-0.1,0.3,-0.5,1.0,,,,0.01,0.02,0.2
         assert_eq!(lines, [3, 4]);
         assert!(d.rejected[0].reason.contains("theta3"));
         assert!(d.rejected[1].reason.contains("beta_1 <= beta_2"));
+    }
+
+    #[test]
+    fn absurd_coordinates_and_forces_are_refused_with_their_line() {
+        let robot = Robot::khadem2020();
+        let h = "config,kind,beta1,beta2,beta3,theta1,theta2,theta3,fx,fy,fz,x,y,z\n";
+        let ok = "a,tip,-0.25,-0.2,-0.1,0.3,-0.5,1.0,,,,0.01,0.02,0.2\n";
+        let err = |row: &str| {
+            CalibrationData::from_csv_str(&robot, &format!("{h}{ok}{row}"), "d.csv", false)
+                .unwrap_err()
+                .to_string()
+        };
+        let e = err("b,tip,-0.25,-0.2,-0.1,0.3,-0.5,1.0,,,,1e300,0.02,0.2\n");
+        assert!(
+            e.contains("d.csv, line 3") && e.contains("column x") && e.contains("+-10 m"),
+            "{e}"
+        );
+        let e = err("b,backbone,-0.25,-0.2,-0.1,0.3,-0.5,1.0,,,,0.01,-11,0.2\n");
+        assert!(e.contains("line 3") && e.contains("column y"), "{e}");
+        let e = err("b,tip,-0.25,-0.2,-0.1,0.3,-0.5,1.0,0,1e300,0,0.01,0.02,0.2\n");
+        assert!(
+            e.contains("line 3") && e.contains("column fy") && e.contains("+-100 N"),
+            "{e}"
+        );
+        // skipped and listed with --skip-bad-rows
+        let text = format!("{h}{ok}b,tip,-0.25,-0.2,-0.1,0.3,-0.5,1.0,,,,0.01,0.02,1e300\n");
+        let d = CalibrationData::from_csv_str(&robot, &text, "d.csv", true).unwrap();
+        assert_eq!(d.measurements.len(), 1);
+        assert_eq!(d.rejected.len(), 1);
+        assert_eq!(d.rejected[0].line, 3);
+        // data made in code is checked the same way
+        let mut m = d.measurements[0].clone();
+        m.backbone.push([0.0, 0.0, -1e300]);
+        let e = CalibrationData::new(&robot, vec![m])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("coordinate z") && e.contains("+-10 m"), "{e}");
     }
 }
