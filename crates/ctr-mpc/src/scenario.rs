@@ -83,10 +83,12 @@ pub struct ScenarioConfig {
     pub mpc_settings: Option<String>,
     /// Start joints `[beta (N), theta (N)]` (m, rad), inside every limit.
     pub start_q: Vec<f64>,
-    /// Sample period of every controller (s). Default 0.15.
+    /// Sample period of every controller (s), in (0, 10], giving at most [`MAX_SAMPLES`]
+    /// samples over the run. Default 0.15.
     #[serde(default = "default_ts")]
     pub sample_time_s: f64,
-    /// Extra simulated time after the trajectory ends (s), >= 0. Default 0.
+    /// Extra simulated time after the trajectory ends (s), in [0, [`MAX_DURATION_S`]].
+    /// Default 0.
     #[serde(default)]
     pub settle_s: f64,
     /// Origin of the trajectory's positions. Default `start-tip`.
@@ -113,6 +115,14 @@ pub struct ScenarioConfig {
 fn default_ts() -> f64 {
     0.15
 }
+
+/// The longest reference trajectory, and the longest `settle_s`, of a scenario (s): one day.
+pub const MAX_DURATION_S: f64 = 86_400.0;
+
+/// The most control samples of a simulation (`(trajectory + settle_s) / sample_time_s`):
+/// a longer run is refused when the scenario is loaded, naming the field, rather than
+/// running out of memory for its time series (about 0.6 kB a sample).
+pub const MAX_SAMPLES: usize = 1_000_000;
 
 /// A validated, resolved scenario.
 #[derive(Debug, Clone)]
@@ -160,7 +170,8 @@ impl Scenario {
     /// Validates and resolves a configuration.
     ///
     /// # Errors
-    /// Invalid fields (named), a start outside the limits or without a stable equilibrium.
+    /// Invalid fields (named), a start outside the limits or without a stable equilibrium, a
+    /// trajectory longer than [`MAX_DURATION_S`], a run of more than [`MAX_SAMPLES`] samples.
     pub fn from_config(cfg: ScenarioConfig, dir: &Path) -> Result<Scenario> {
         let resolve = |p: &str| -> PathBuf {
             let p = Path::new(p);
@@ -211,12 +222,12 @@ impl Scenario {
                 "must be in (0, 10] s",
             ));
         }
-        if !(cfg.settle_s >= 0.0 && cfg.settle_s.is_finite()) {
+        if !(cfg.settle_s >= 0.0 && cfg.settle_s <= MAX_DURATION_S) {
             return Err(invalid(
                 "scenario",
                 "settle_s",
                 cfg.settle_s,
-                "must be finite and >= 0",
+                format!("must be in [0, {MAX_DURATION_S}] s"),
             ));
         }
         mpc.sample_time_s = cfg.sample_time_s;
@@ -271,6 +282,25 @@ impl Scenario {
             }
         };
         trajectory.validate()?;
+        let lasts = trajectory.duration();
+        if lasts > MAX_DURATION_S {
+            let (field, value) = trajectory.duration_field();
+            let section = if cfg.random_steps.is_some() {
+                "random_steps"
+            } else {
+                "trajectory"
+            };
+            return Err(invalid(
+                "scenario",
+                format!("{section}.{field}"),
+                value,
+                format!(
+                    "the trajectory would last {lasts:e} s, more than the {MAX_DURATION_S} s \
+                     allowed"
+                ),
+            ));
+        }
+        check_sample_count(lasts + cfg.settle_s, cfg.sample_time_s)?;
         Ok(Scenario {
             config: cfg,
             robot,
@@ -293,10 +323,29 @@ impl Scenario {
         self.trajectory.duration() + self.config.settle_s
     }
 
-    /// Number of control samples.
+    /// Number of control samples (at most [`MAX_SAMPLES`] for a scenario made by
+    /// [`Scenario::from_config`]).
     pub fn n_samples(&self) -> usize {
         (self.duration() / self.config.sample_time_s).round() as usize
     }
+}
+
+/// Refuses a run of `duration` s at `ts` s a sample with more than [`MAX_SAMPLES`] samples.
+pub(crate) fn check_sample_count(duration: f64, ts: f64) -> Result<()> {
+    let count = duration / ts;
+    if count.round() > MAX_SAMPLES as f64 {
+        return Err(invalid(
+            "scenario",
+            "sample_time_s",
+            ts,
+            format!(
+                "a run of {duration} s would take {count:.3e} samples, more than the \
+                 {MAX_SAMPLES} allowed: sample_time_s must be >= {:.3e} s for this run",
+                duration / MAX_SAMPLES as f64
+            ),
+        ));
+    }
+    Ok(())
 }
 
 fn random_targets(
@@ -364,4 +413,49 @@ fn random_targets(
         points_m: points,
         hold_s: rs.hold_s,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const CIRCLE: &str = include_str!("../../../config/scenarios/paper-circle.toml");
+
+    fn refused(text: &str) -> String {
+        Scenario::from_toml_str(text, Path::new("."))
+            .unwrap_err()
+            .to_string()
+    }
+
+    #[test]
+    fn runs_longer_than_the_sample_bound_are_refused_naming_the_field() {
+        Scenario::from_toml_str(CIRCLE, Path::new(".")).unwrap();
+        // 40 s at 1e-12 s: 4e13 samples (the simulator used to abort allocating them)
+        let e = refused(&CIRCLE.replacen("sample_time_s = 0.15", "sample_time_s = 1e-12", 1));
+        assert!(
+            e.contains("`sample_time_s` = 0.000000000001") && e.contains("1000000 allowed"),
+            "{e}"
+        );
+        let e = refused(&CIRCLE.replacen("turns = 1.0", "turns = 1e12", 1));
+        assert!(
+            e.contains("`trajectory.turns` = 1000000000000") && e.contains("86400 s"),
+            "{e}"
+        );
+        let e = refused(&CIRCLE.replacen("period_s = 40.0", "period_s = 1e300", 1));
+        assert!(e.contains("`trajectory.period_s`"), "{e}");
+        let e = refused(&format!("settle_s = 1e9\n{CIRCLE}"));
+        assert!(
+            e.contains("`settle_s`") && e.contains("[0, 86400] s"),
+            "{e}"
+        );
+        // 86400 s is allowed as a trajectory, but not at 0.01 s a sample
+        let long = CIRCLE
+            .replacen("period_s = 40.0", "period_s = 86400.0", 1)
+            .replacen("sample_time_s = 0.15", "sample_time_s = 0.01", 1);
+        let e = refused(&long);
+        assert!(
+            e.contains("`sample_time_s`") && e.contains("must be >= 8.640e-2 s"),
+            "{e}"
+        );
+    }
 }

@@ -239,6 +239,8 @@ pub fn simulate(
     let mut history: Vec<Vector3<f64>> = vec![eq.tip.position];
     let h = controller.horizon();
     let mut reference = vec![Vector3::zeros(); h + 1];
+    // a scenario's fields are public: check the count again before reserving for it
+    crate::scenario::check_sample_count(scenario.duration(), ts)?;
     let total = scenario.n_samples();
     let mut samples = Vec::with_capacity(total);
     let mut q = q_start.clone();

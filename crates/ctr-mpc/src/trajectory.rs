@@ -181,6 +181,27 @@ impl Trajectory {
         }
     }
 
+    /// The field that sets most of the duration, with its value (for messages): `duration_s`,
+    /// `turns` or `period_s` (the larger), or `hold_s`.
+    pub fn duration_field(&self) -> (&'static str, f64) {
+        match self {
+            Trajectory::Linear { duration_s, .. } => ("duration_s", *duration_s),
+            Trajectory::Circle {
+                period_s, turns, ..
+            }
+            | Trajectory::Helix {
+                period_s, turns, ..
+            } => {
+                if turns > period_s {
+                    ("turns", *turns)
+                } else {
+                    ("period_s", *period_s)
+                }
+            }
+            Trajectory::Steps { hold_s, .. } => ("hold_s", *hold_s),
+        }
+    }
+
     /// Duration (s).
     pub fn duration(&self) -> f64 {
         match self {
