@@ -5,8 +5,8 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use ctr_model::{
-    BackbonePoint, Equilibrium, ModelSettings, Robot, SolveStatus, Wrench, backbone,
-    follow_or_solve,
+    BackbonePoint, Equilibrium, MAX_BACKBONE_POINTS, ModelError, ModelSettings, Robot, SolveStatus,
+    Wrench, backbone, backbone_step_limit, follow_or_solve,
 };
 use nalgebra::Vector3;
 
@@ -21,7 +21,10 @@ pub struct FkArgs {
     #[arg(long)]
     pub input: PathBuf,
     /// Output CSV (the input columns, then x,y,z, r11..r33, psi1..psiN, residual, stability,
-    /// status, reason).
+    /// status, reason). Status: converged, snapped, not_converged (the values are the last
+    /// iterate), outside_limits (a row outside the robot's [limits], solved all the same) or
+    /// invalid_input; every status but converged has a reason. A value that is not finite is
+    /// left empty, never written as NaN.
     #[arg(long)]
     pub output: PathBuf,
     /// Solve every row independently (cold), instead of following the branch from the previous
@@ -29,7 +32,8 @@ pub struct FkArgs {
     #[arg(long)]
     pub cold: bool,
     /// Also write backbone samples at most this far apart (m) to OUTPUT with the extension
-    /// `.backbone.csv` (columns row, s, x, y, z).
+    /// `.backbone.csv` (columns row, s, x, y, z), for unloaded rows. At most 100000 samples a
+    /// row: a step below L_1 / 100000 is refused before anything is written.
     #[arg(long, value_name = "M")]
     pub backbone_step: Option<f64>,
 }
@@ -44,14 +48,103 @@ fn expected_header(n: usize) -> (Vec<String>, Vec<String>) {
     (q, w)
 }
 
+/// What `fk` writes in a row's `status` column.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum RowStatus {
+    /// The solver's outcome for a row inside every joint limit.
+    Solved(SolveStatus),
+    /// A kinematically valid row outside the robot's `[limits]` (solved all the same; the
+    /// reason names the limit and the solver's outcome).
+    OutsideLimits,
+    /// A row that could not be read or is not a valid configuration.
+    InvalidInput,
+}
+
+impl RowStatus {
+    const ALL: [RowStatus; 5] = [
+        RowStatus::Solved(SolveStatus::Converged),
+        RowStatus::Solved(SolveStatus::Snapped),
+        RowStatus::Solved(SolveStatus::NotConverged),
+        RowStatus::OutsideLimits,
+        RowStatus::InvalidInput,
+    ];
+
+    fn as_str(self) -> &'static str {
+        match self {
+            RowStatus::Solved(s) => s.as_str(),
+            RowStatus::OutsideLimits => "outside_limits",
+            RowStatus::InvalidInput => "invalid_input",
+        }
+    }
+
+    fn index(self) -> usize {
+        RowStatus::ALL.iter().position(|s| *s == self).unwrap_or(0)
+    }
+}
+
+/// A number for a result column: empty when it is not finite (a non-converged row's last
+/// iterate can be NaN or infinite; no such value is written).
+fn num(v: f64, precision: usize) -> String {
+    if v.is_finite() {
+        format!("{v:.precision$e}")
+    } else {
+        String::new()
+    }
+}
+
+/// Why a solved row has the status it has (empty for `converged`).
+fn solve_reason(eq: &Equilibrium, settings: &ModelSettings) -> String {
+    match eq.status {
+        SolveStatus::Converged => String::new(),
+        SolveStatus::Snapped => format!(
+            "the branch followed from the previous row ended (a fold): the solution jumped to \
+             another stable branch ({} snap(s))",
+            eq.snaps
+        ),
+        SolveStatus::NotConverged => {
+            let load = eq.wrench.force.norm();
+            let load = if load > 0.0 {
+                format!(" with a tip force of {load:.3e} N")
+            } else {
+                String::new()
+            };
+            if eq.residual_norm.is_finite() {
+                format!(
+                    "the boundary-value problem did not converge{load}: residual {:.3e} 1/m \
+                     after {} Newton iterations (tolerance {:.1e} 1/m); the values are the \
+                     last iterate",
+                    eq.residual_norm, eq.iterations, settings.bvp_tolerance
+                )
+            } else {
+                format!(
+                    "the boundary-value problem did not converge{load}: the iterate left the \
+                     finite numbers after {} Newton iterations (no equilibrium found near \
+                     this load); its values that are not finite are left empty",
+                    eq.iterations
+                )
+            }
+        }
+    }
+}
+
 /// Runs the batch.
 pub fn run(args: &FkArgs) -> Result<()> {
     let robot = Robot::from_toml_file(&args.robot).context("loading the robot description")?;
     let settings = ModelSettings::default();
-    if let Some(step) = args.backbone_step
-        && !(step.is_finite() && step > 0.0)
-    {
-        bail!("--backbone-step must be a positive length in metres, got {step}");
+    if let Some(step) = args.backbone_step {
+        if !(step.is_finite() && step > 0.0) {
+            bail!("--backbone-step must be a positive length in metres, got {step}");
+        }
+        let min = backbone_step_limit(&robot);
+        if step < min {
+            bail!(
+                "--backbone-step {step} m would write up to {:.3e} samples per row along the \
+                 {:.4} m innermost tube, more than the {MAX_BACKBONE_POINTS} allowed: the step \
+                 must be >= {min:.3e} m",
+                robot.tubes()[0].length / step,
+                robot.tubes()[0].length
+            );
+        }
     }
     let n = robot.n_tubes();
     let mut rdr = csv::ReaderBuilder::new()
@@ -111,10 +204,21 @@ pub fn run(args: &FkArgs) -> Result<()> {
     };
     let mut pts: Vec<BackbonePoint> = Vec::new();
     let mut prev: Option<Equilibrium> = None;
-    let (mut counts, mut rows) = ([0usize; 4], 0usize);
-    for (row, rec) in rdr.records().enumerate() {
-        rows += 1;
-        let line = row + 2;
+    let (mut counts, mut row) = ([0usize; RowStatus::ALL.len()], 0usize);
+    let mut record = csv::StringRecord::new();
+    loop {
+        // the file's own line (the reader skips blank lines without counting them as rows)
+        let read = rdr.read_record(&mut record);
+        let line = rdr.position().line() as usize;
+        let rec = match read {
+            Ok(false) => break,
+            Ok(true) => Ok(&record),
+            Err(e) => Err(e),
+        };
+        let line = match &rec {
+            Ok(r) => r.position().map_or(line, |p| p.line() as usize),
+            Err(e) => e.position().map_or(line, |p| p.line() as usize),
+        };
         // the row as given (cut or padded to the header), echoed before the results
         let mut fields: Vec<String> = rec
             .as_ref()
@@ -123,9 +227,14 @@ pub fn run(args: &FkArgs) -> Result<()> {
         fields.resize(header.len(), String::new());
         let parsed = rec
             .map_err(|e| format!("line {line}: unreadable CSV record: {e}"))
-            .and_then(|r| parse_row(&r, &header, line));
+            .and_then(|r| parse_row(r, &header, line));
         let outcome = parsed.and_then(|vals| {
             let q = &vals[..2 * n];
+            let limits = match robot.check_limits(q) {
+                Ok(()) => None,
+                Err(ModelError::OutsideLimits(v)) => Some(v),
+                Err(e) => return Err(format!("line {line}: {e}")),
+            };
             let w = if with_wrench {
                 Wrench {
                     force: Vector3::new(vals[2 * n], vals[2 * n + 1], vals[2 * n + 2]),
@@ -137,34 +246,46 @@ pub fn run(args: &FkArgs) -> Result<()> {
             let wrench = (!w.is_zero()).then_some(w);
             let from = if args.cold { None } else { prev.as_ref() };
             let res = follow_or_solve(&robot, &settings, from, q, wrench.as_ref());
-            res.map_err(|e| format!("line {line}: {e}"))
+            res.map(|eq| (eq, limits))
+                .map_err(|e| format!("line {line}: {e}"))
         });
         match outcome {
-            Ok(eq) => {
-                let status = eq.status;
-                counts[match status {
-                    SolveStatus::Converged => 0,
-                    SolveStatus::NotConverged => 1,
-                    SolveStatus::Snapped => 2,
-                }] += 1;
+            Ok((eq, limits)) => {
+                let solved = solve_reason(&eq, &settings);
+                let (status, reason) = match limits {
+                    None => (RowStatus::Solved(eq.status), solved),
+                    Some(v) => (
+                        RowStatus::OutsideLimits,
+                        format!(
+                            "line {line}: outside the joint limits: {v}; solved all the same: {}{}",
+                            eq.status.as_str(),
+                            if solved.is_empty() {
+                                String::new()
+                            } else {
+                                format!(" ({solved})")
+                            }
+                        ),
+                    ),
+                };
+                counts[status.index()] += 1;
                 let mut rec = fields;
                 let p = eq.tip.position;
-                rec.extend([p.x, p.y, p.z].iter().map(|v| format!("{v:.12e}")));
+                rec.extend([p.x, p.y, p.z].iter().map(|v| num(*v, 12)));
                 let r = eq.tip.rotation;
                 for i in 0..3 {
                     for j in 0..3 {
-                        rec.push(format!("{:.12e}", r[(i, j)]));
+                        rec.push(num(r[(i, j)], 12));
                     }
                 }
-                rec.extend(eq.psi().iter().map(|v| format!("{v:.12e}")));
-                rec.push(format!("{:.3e}", eq.residual_norm));
-                rec.push(format!("{:.6e}", eq.stability.measure()));
+                rec.extend(eq.psi().iter().map(|v| num(*v, 12)));
+                rec.push(num(eq.residual_norm, 3));
+                rec.push(num(eq.stability.measure(), 6));
                 rec.push(status.as_str().to_string());
-                rec.push(String::new());
+                rec.push(reason);
                 wtr.write_record(&rec)?;
                 if let (Some(w), Some(step)) = (bb_writer.as_mut(), args.backbone_step)
                     && !eq.loaded()
-                    && status.is_solution()
+                    && eq.status.is_solution()
                 {
                     backbone(&robot, &settings, eq.q(), eq.psi(), step, &mut pts)?;
                     for pt in &pts {
@@ -180,26 +301,28 @@ pub fn run(args: &FkArgs) -> Result<()> {
                 prev = Some(eq);
             }
             Err(reason) => {
-                counts[3] += 1;
+                counts[RowStatus::InvalidInput.index()] += 1;
                 let mut rec = fields;
                 rec.extend(std::iter::repeat_n(String::new(), 3 + 9 + n + 2));
-                rec.push("invalid_input".to_string());
+                rec.push(RowStatus::InvalidInput.as_str().to_string());
                 rec.push(reason);
                 wtr.write_record(&rec)?;
             }
         }
+        row += 1;
     }
     wtr.flush()?;
     if let Some(mut w) = bb_writer {
         w.flush()?;
     }
+    let summary: Vec<String> = RowStatus::ALL
+        .iter()
+        .map(|s| format!("{} {}", counts[s.index()], s.as_str()))
+        .collect();
     eprintln!(
-        "fk: {rows} rows -> {}: {} converged, {} snapped, {} not converged, {} invalid",
+        "fk: {row} rows -> {}: {}",
         args.output.display(),
-        counts[0],
-        counts[2],
-        counts[1],
-        counts[3]
+        summary.join(", ")
     );
     Ok(())
 }

@@ -164,6 +164,49 @@ fn bad_rows_stop_the_run_with_their_line_or_are_left_out() {
     );
 }
 
+/// A coordinate of 1e300 m used to be accepted: its configuration was left out of the fit but
+/// the report's RMS errors came out infinite. It is refused with its line and column.
+#[test]
+fn absurd_coordinates_are_refused_and_never_reach_the_report() {
+    let dir = tmp("absurd");
+    let data = dir.join("absurd.csv");
+    std::fs::write(
+        &data,
+        "config,kind,beta1,beta2,beta3,theta1,theta2,theta3,x,y,z\n\
+         a,tip,-0.25,-0.2,-0.1,0.3,-0.5,1.0,-0.0184,0.0243,0.2627\n\
+         d,tip,-0.3,-0.25,-0.15,0.0,0.0,0.0,0.0,-0.03,0.2\n\
+         e,tip,-0.28,-0.22,-0.12,0.1,0.2,0.3,1e300,0.01,0.2\n",
+    )
+    .unwrap();
+    let run = |extra: &[&str]| {
+        bin()
+            .arg("calibrate")
+            .args([
+                "--robot",
+                &format!("{}/config/robots/khadem2020.toml", root()),
+            ])
+            .args(["--data", data.to_str().unwrap()])
+            .args(["--out", dir.join("out.toml").to_str().unwrap()])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let o = run(&[]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(
+        err.contains("line 4") && err.contains("column x") && err.contains("+-10 m"),
+        "{err}"
+    );
+    let o = run(&["--skip-bad-rows"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("left out line 4"), "{err}");
+    let report = std::fs::read_to_string(dir.join("out.report.toml")).unwrap();
+    let lower = report.to_lowercase();
+    assert!(!lower.contains("inf") && !lower.contains("nan"), "{report}");
+}
+
 /// Outputs that would overwrite an input or each other, or cannot be written, are refused
 /// before the fit, and the inputs stay as they were.
 #[test]

@@ -86,3 +86,42 @@ fn sim_reports_bad_arguments_and_files() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("horizon") && err.contains("2..=50"), "{err}");
 }
+
+/// `sample_time_s = 1e-12` or `turns = 1e12` used to abort (exit 134) allocating the time
+/// series; the scenario is refused naming the field.
+#[test]
+fn sim_refuses_runs_with_too_many_samples() {
+    let dir = std::env::temp_dir().join(format!("ctr-sim-samples-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let circle = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/config/scenarios/paper-circle.toml"
+    ))
+    .unwrap();
+    for (name, text, field) in [
+        (
+            "ts",
+            circle.replacen("sample_time_s = 0.15", "sample_time_s = 1e-12", 1),
+            "`sample_time_s`",
+        ),
+        (
+            "turns",
+            circle.replacen("turns = 1.0", "turns = 1e12", 1),
+            "`trajectory.turns`",
+        ),
+    ] {
+        let path = dir.join(format!("{name}.toml"));
+        std::fs::write(&path, text).unwrap();
+        let o = bin()
+            .arg("sim")
+            .arg(&path)
+            .args(["--quiet", "--out"])
+            .arg(dir.join("out"))
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{err}");
+        assert!(err.contains(field) && err.contains("allowed"), "{err}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
