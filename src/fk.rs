@@ -147,11 +147,20 @@ pub fn run(args: &FkArgs) -> Result<()> {
         }
     }
     let n = robot.n_tubes();
+    let text =
+        std::fs::read(&args.input).with_context(|| format!("opening {}", args.input.display()))?;
+    // Byte offsets of the line ends: the csv reader's own line count skips blank lines.
+    let line_ends: Vec<usize> = text
+        .iter()
+        .enumerate()
+        .filter(|(_, b)| **b == b'\n')
+        .map(|(i, _)| i)
+        .collect();
+    let line_of = |byte: u64| line_ends.partition_point(|&e| (e as u64) < byte) + 1;
     let mut rdr = csv::ReaderBuilder::new()
         .trim(csv::Trim::All)
         .flexible(true)
-        .from_path(&args.input)
-        .with_context(|| format!("opening {}", args.input.display()))?;
+        .from_reader(&text[..]);
     let header: Vec<String> = rdr
         .headers()
         .with_context(|| format!("reading the header of {}", args.input.display()))?
@@ -207,17 +216,18 @@ pub fn run(args: &FkArgs) -> Result<()> {
     let (mut counts, mut row) = ([0usize; RowStatus::ALL.len()], 0usize);
     let mut record = csv::StringRecord::new();
     loop {
-        // the file's own line (the reader skips blank lines without counting them as rows)
+        // the file's own line, from the record's byte offset (the reader does not count the
+        // blank lines it skips)
         let read = rdr.read_record(&mut record);
-        let line = rdr.position().line() as usize;
+        let line = line_of(rdr.position().byte());
         let rec = match read {
             Ok(false) => break,
             Ok(true) => Ok(&record),
             Err(e) => Err(e),
         };
         let line = match &rec {
-            Ok(r) => r.position().map_or(line, |p| p.line() as usize),
-            Err(e) => e.position().map_or(line, |p| p.line() as usize),
+            Ok(r) => r.position().map_or(line, |p| line_of(p.byte())),
+            Err(e) => e.position().map_or(line, |p| line_of(p.byte())),
         };
         // the row as given (cut or padded to the header), echoed before the results
         let mut fields: Vec<String> = rec

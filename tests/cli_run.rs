@@ -370,7 +370,8 @@ fn malformed_datagrams_are_rejected_and_the_loop_holds_then_resumes() {
     assert_eq!(o.code, 0, "{}", o.stderr);
     assert!(o.stderr.contains("tracker stale: holding"), "{}", o.stderr);
     assert!(o.stderr.contains("tracker fresh again"), "{}", o.stderr);
-    for r in ["Crc", "Magic", "Size"] {
+    // (config/sim-pc.toml is keyed: a corrupted datagram fails its tag, not a CRC)
+    for r in ["Auth", "Magic", "Size"] {
         assert!(
             o.stdout.contains(&format!("{r}: ")),
             "{r} not counted:\n{}",

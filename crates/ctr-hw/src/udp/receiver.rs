@@ -39,10 +39,12 @@ pub struct TipReceiverConfig {
     pub tracker_to_base_rotation: [[f64; 3]; 3],
     /// Translation tracker -> base in metres. Default zero.
     pub tracker_to_base_translation_m: [f64; 3],
-    /// Capture times more than this ahead of the receiver's clock (plus the offset estimated from the
-    /// session's earlier samples) are rejected, never adopted into the offset estimate, in ms; only
-    /// `reacquire_after` consecutive ones consistent with each other (no sample accepted in between) make
-    /// the receiver re-estimate the offset (its first samples were late). Default 20.
+    /// Capture times ahead of the receiver's clock (plus the offset estimated from the session's
+    /// earlier samples) by more than the larger of this and `max_latency_ms` are rejected, never
+    /// adopted into the offset estimate, in ms. (A genuine sample can look early by as much as the
+    /// samples the estimate came from were late, and those were at most `max_latency_ms` late.) Only
+    /// `reacquire_after` consecutive ones consistent with each other (no sample accepted in between)
+    /// make the receiver re-estimate the offset (its first samples were very late). Default 20.
     pub max_future_ms: f64,
     /// CTRP v2 key file (hex, see [`super::auth`]); when set, unauthenticated (v1) datagrams are rejected.
     /// A relative path is resolved by the application against its config file's folder. Default none.
@@ -391,7 +393,7 @@ impl TipFilter {
         d.check_values()?;
         // Future capture times and staleness, with a running-minimum clock offset per session.
         let offset = rx.as_nanos() as i128 - i128::from(d.capture_time_ns);
-        let tol_ns = self.cfg.max_future_ms * 1e6;
+        let tol_ns = self.cfg.max_future_ms.max(self.cfg.max_latency_ms) * 1e6;
         let mut reestimated = false;
         let min = match self.st.min_offset_ns {
             Some(m) if !new_session => {
@@ -907,10 +909,17 @@ mod tests {
         let ok = dg(20, 200 + 15, [2e-4, 0.0, 0.1]);
         assert!(f.accept(&ok, None, ms(205)).is_ok());
         assert_eq!(f.counters().get(RejectReason::Future), 1);
-        // Delayed first samples: every later one looks 30 ms early; after `reacquire_after` (5)
-        // consistent ones the offset is re-estimated.
+        // A late first sample (40 ms, within max_latency_ms = 50): the next ones look 35 ms early
+        // and are adopted at once.
+        let mut h = TipFilter::new(TipReceiverConfig::default()).unwrap();
+        assert!(h.accept(&dg(0, 0, [0.0, 0.0, 0.1]), None, ms(45)).is_ok());
+        assert!(h.accept(&dg(1, 10, [0.0, 0.0, 0.1]), None, ms(20)).is_ok());
+        assert!(h.accept(&dg(2, 20, [0.0, 0.0, 0.1]), None, ms(25)).is_ok());
+        assert_eq!(h.counters().get(RejectReason::Future), 0);
+        // Very late first samples (85 ms): every later one looks 80 ms early; after
+        // `reacquire_after` (5) consistent ones the offset is re-estimated.
         let mut g = TipFilter::new(TipReceiverConfig::default()).unwrap();
-        assert!(g.accept(&dg(0, 0, [0.0, 0.0, 0.1]), None, ms(35)).is_ok());
+        assert!(g.accept(&dg(0, 0, [0.0, 0.0, 0.1]), None, ms(85)).is_ok());
         for k in 1..5u32 {
             let t = 10 * u64::from(k);
             assert_eq!(
