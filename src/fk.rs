@@ -156,7 +156,14 @@ pub fn run(args: &FkArgs) -> Result<()> {
         .filter(|(_, b)| **b == b'\n')
         .map(|(i, _)| i)
         .collect();
-    let line_of = |byte: u64| line_ends.partition_point(|&e| (e as u64) < byte) + 1;
+    // A record's position is where the reader started looking for it: skip the blank lines.
+    let line_of = |byte: u64| {
+        let mut b = usize::try_from(byte).unwrap_or(usize::MAX).min(text.len());
+        while b < text.len() && matches!(text[b], b'\n' | b'\r') {
+            b += 1;
+        }
+        line_ends.partition_point(|&e| e < b) + 1
+    };
     let mut rdr = csv::ReaderBuilder::new()
         .trim(csv::Trim::All)
         .flexible(true)

@@ -69,23 +69,35 @@ fn straight_insertion_is_a_line() {
 #[test]
 fn torsionally_rigid_limit_is_weighted_mean_arc() {
     // G -> infinity: no twist, each tube keeps its base angle; on a fully overlapping curved
-    // part the curvature is the stiffness-weighted mean of the rotated precurvatures.
-    let g = 1e9; // GPa: a million times stiffer in torsion
-    let cfg = RobotConfig {
-        name: None,
-        tubes: vec![
-            tube(0.3, 0.5, 150.0, 100.0, 10.0, 60.0, g),
-            tube(0.6, 0.8, 150.0, 100.0, 6.0, 60.0, g),
-        ],
-        limits: Default::default(),
-    };
-    let robot = Robot::new(cfg).unwrap();
-    let s = ModelSettings::default();
+    // part the curvature is the stiffness-weighted mean of the rotated precurvatures. Moduli
+    // above 1e12 Pa are refused as implausible, so the limit is reached by extrapolation in 1/G
+    // from two torsionally stiff robots (the tip is smooth in 1/G; the remainder is O(1/G^2)).
     let (t1, t2) = (0.4, 1.9);
     let l = 0.08;
     let q = [l - 0.25, l - 0.25, t1, t2];
-    let eq = solve(&robot, &s, &q, None).unwrap();
-    assert_eq!(eq.status, SolveStatus::Converged);
+    let s = ModelSettings::default();
+    let tip_at = |g_gpa: f64| {
+        let cfg = RobotConfig {
+            name: None,
+            tubes: vec![
+                tube(0.3, 0.5, 150.0, 100.0, 10.0, 60.0, g_gpa),
+                tube(0.6, 0.8, 150.0, 100.0, 6.0, 60.0, g_gpa),
+            ],
+            limits: Default::default(),
+        };
+        let robot = Robot::new(cfg).unwrap();
+        let eq = solve(&robot, &s, &q, None).unwrap();
+        assert_eq!(eq.status, SolveStatus::Converged);
+        (robot, eq.tip.position)
+    };
+    // Quadratic in x = 1/G through three stiff robots, evaluated at x = 0 (Lagrange).
+    let gs = [100.0, 300.0, 900.0]; // GPa
+    let (_, p1) = tip_at(gs[0]);
+    let (_, p2) = tip_at(gs[1]);
+    let (robot, p3) = tip_at(gs[2]);
+    let x = gs.map(|g| 1.0 / g);
+    let w = |i: usize, j: usize, k: usize| x[j] * x[k] / ((x[i] - x[j]) * (x[i] - x[k]));
+    let tip = p1 * w(0, 1, 2) + p2 * w(1, 0, 2) + p3 * w(2, 0, 1);
     let kb: Vec<f64> = robot.tubes().iter().map(|t| t.bending_stiffness).collect();
     // mean curvature in tube-1 coordinates (alpha_2 = t2 - t1)
     let a = t2 - t1;
@@ -101,10 +113,14 @@ fn torsionally_rigid_limit_is_weighted_mean_arc() {
         * ((1.0 - (k * l).cos()) / k * bend_axis.cross(&Vector3::z())
             + (k * l).sin() / k * Vector3::z());
     assert!(
-        (eq.tip.position - expect).norm() < 1e-6,
-        "{} vs {}",
-        eq.tip.position,
-        expect
+        // 1.5 um left of the O(1/G^3) remainder (before, one robot at G = 1e18 Pa met 1 um)
+        (tip - expect).norm() < 5e-6,
+        "{:?} vs {:?} (G = {gs:?} GPa: {:?}, {:?}, {:?})",
+        tip,
+        expect,
+        p1,
+        p2,
+        p3
     );
 }
 
