@@ -226,7 +226,7 @@ fn bad_values_are_reported_on_their_line_of_the_file() {
     let (o, rows) = fk("lines", &input, &[]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let rows = rows.unwrap();
-    let reason = rows[2].iter().last().unwrap().to_string();
+    let reason = rows[2].iter().next_back().unwrap().to_string();
     assert!(
         reason.starts_with("line 5:") && reason.contains("theta2"),
         "{reason}"

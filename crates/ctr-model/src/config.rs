@@ -228,11 +228,11 @@ pub(crate) fn locate(e: ModelError, text: &str, source_name: &str) -> ModelError
         let offset = span_of(text, path).min(text.len());
         let before = &text[..offset];
         let line_start = before.rfind('\n').map(|i| i + 1).unwrap_or(0);
-        Some(crate::error::SourceLocation {
+        Some(Box::new(crate::error::SourceLocation {
             source_name: source_name.to_string(),
             line: before.matches('\n').count() + 1,
             column: before[line_start..].chars().count() + 1,
-        })
+        }))
     };
     match e {
         ModelError::InvalidTube {
@@ -321,14 +321,14 @@ mod tests {
             ModelError::InvalidTube {
                 tube: 2,
                 field: "youngs_modulus_pa",
-                at:
-                    Some(SourceLocation {
-                        source_name,
-                        line: l,
-                        column,
-                    }),
+                at: Some(at),
                 ..
             } => {
+                let SourceLocation {
+                    source_name,
+                    line: l,
+                    column,
+                } = &**at;
                 assert_eq!((source_name.as_str(), *l), ("robots/bad.toml", line));
                 assert_eq!(*column, "youngs_modulus_pa = ".len() + 1);
             }

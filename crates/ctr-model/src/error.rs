@@ -56,7 +56,7 @@ pub enum ModelError {
         constraint: String,
         /// Where the value is written, for descriptions read from TOML (`None` for a
         /// description built in code).
-        at: Option<SourceLocation>,
+        at: Option<Box<SourceLocation>>,
     },
     /// A joint-limit parameter is outside its allowed range.
     #[error(
@@ -72,7 +72,7 @@ pub enum ModelError {
         constraint: String,
         /// Where the value is written, for descriptions read from TOML (`None` for a
         /// description built in code).
-        at: Option<SourceLocation>,
+        at: Option<Box<SourceLocation>>,
     },
     /// A model setting (integration step, tolerance, ...) is outside its allowed range.
     #[error("model settings: field `{field}` = {value} is invalid: {constraint}")]
@@ -198,7 +198,7 @@ impl std::fmt::Display for SourceLocation {
 }
 
 /// `robot description FILE, line L, column C: ` for a located error, nothing otherwise.
-fn located(at: &Option<SourceLocation>) -> String {
+fn located(at: &Option<Box<SourceLocation>>) -> String {
     match at {
         Some(a) => format!("robot description {a}: "),
         None => String::new(),
