@@ -27,6 +27,20 @@ fn start(nodes: &str) -> (SocketcandHub, common::Peer) {
     (hub, peer)
 }
 
+/// The six-axis example on the hub. Python over TCP is slower than a drive: the feedback gets more room.
+fn standin_config(hub: &SocketcandHub) -> HardwareConfig {
+    let mut cfg = HardwareConfig::six_axis_example(InterfaceConfig::Socketcand {
+        address: hub.addr().to_string(),
+        channel: "can0".into(),
+    });
+    cfg.sync_period_ms = 20;
+    cfg.feedback_wait_ms = 15;
+    cfg.max_missed_feedback = 10;
+    cfg.sdo_timeout_ms = 1000;
+    cfg.bringup_timeout_ms = 10_000;
+    cfg
+}
+
 fn abort_code(r: Result<impl std::fmt::Debug, HwError>) -> u32 {
     match r {
         Err(HwError::SdoAbort { code, .. }) => code,
@@ -120,16 +134,7 @@ fn sdo_nmt_and_heartbeat_against_python_canopen() {
 #[test]
 fn six_axis_bring_up_against_python_canopen_standins() {
     let (hub, peer) = start("1,2,3,4,5,6");
-    let mut cfg = HardwareConfig::six_axis_example(InterfaceConfig::Socketcand {
-        address: hub.addr().to_string(),
-        channel: "can0".into(),
-    });
-    // Python over TCP is slower than a drive: give the feedback more room.
-    cfg.sync_period_ms = 20;
-    cfg.feedback_wait_ms = 15;
-    cfg.max_missed_feedback = 10;
-    cfg.sdo_timeout_ms = 1000;
-    cfg.bringup_timeout_ms = 10_000;
+    let cfg = standin_config(&hub);
     let bus = SocketcandBus::connect(hub.addr(), "can0", Duration::from_secs(5)).unwrap();
     let mut r = Robot::new(cfg, bus).unwrap();
     r.bring_up().unwrap();
@@ -235,15 +240,7 @@ fn every_end_leaves_the_python_canopen_standins_de_energised() {
     use ctr_hw::canopen::cia402::State402;
     let (hub, mut peer) = start("1,2,3,4,5,6");
     let mut rec = Recorder::start(&hub);
-    let mut cfg = HardwareConfig::six_axis_example(InterfaceConfig::Socketcand {
-        address: hub.addr().to_string(),
-        channel: "can0".into(),
-    });
-    cfg.sync_period_ms = 20;
-    cfg.feedback_wait_ms = 15;
-    cfg.max_missed_feedback = 10;
-    cfg.sdo_timeout_ms = 1000;
-    cfg.bringup_timeout_ms = 10_000;
+    let mut cfg = standin_config(&hub);
     cfg.disable_timeout_ms = 1000;
     let bus = SocketcandBus::connect(hub.addr(), "can0", Duration::from_secs(5)).unwrap();
     let mut r = Robot::new(cfg, bus).unwrap();
