@@ -9,6 +9,25 @@ fn root() -> &'static str {
     env!("CARGO_MANIFEST_DIR")
 }
 
+/// `ctr-control calibrate` of the Table I robot on `data`, writing `dir/out.toml`.
+fn calibrate(
+    data: &std::path::Path,
+    dir: &std::path::Path,
+    extra: &[&str],
+) -> std::process::Output {
+    bin()
+        .arg("calibrate")
+        .args([
+            "--robot",
+            &format!("{}/config/robots/khadem2020.toml", root()),
+        ])
+        .args(["--data", data.to_str().unwrap()])
+        .args(["--out", dir.join("out.toml").to_str().unwrap()])
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
 fn tmp(name: &str) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("ctr-cal-{}-{name}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -129,19 +148,7 @@ fn bad_rows_stop_the_run_with_their_line_or_are_left_out() {
          d,tip,-0.3,-0.25,-0.15,0.0,0.0,0.0,0.0,-0.03,0.2\n",
     )
     .unwrap();
-    let run = |extra: &[&str]| {
-        bin()
-            .arg("calibrate")
-            .args([
-                "--robot",
-                &format!("{}/config/robots/khadem2020.toml", root()),
-            ])
-            .args(["--data", data.to_str().unwrap()])
-            .args(["--out", dir.join("out.toml").to_str().unwrap()])
-            .args(extra)
-            .output()
-            .unwrap()
-    };
+    let run = |extra: &[&str]| calibrate(&data, &dir, extra);
     let o = run(&[]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success());
@@ -178,19 +185,7 @@ fn absurd_coordinates_are_refused_and_never_reach_the_report() {
          e,tip,-0.28,-0.22,-0.12,0.1,0.2,0.3,1e300,0.01,0.2\n",
     )
     .unwrap();
-    let run = |extra: &[&str]| {
-        bin()
-            .arg("calibrate")
-            .args([
-                "--robot",
-                &format!("{}/config/robots/khadem2020.toml", root()),
-            ])
-            .args(["--data", data.to_str().unwrap()])
-            .args(["--out", dir.join("out.toml").to_str().unwrap()])
-            .args(extra)
-            .output()
-            .unwrap()
-    };
+    let run = |extra: &[&str]| calibrate(&data, &dir, extra);
     let o = run(&[]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "{err}");

@@ -126,10 +126,9 @@ fn csp_cycles_do_not_allocate() {
     assert_eq!(n, 0, "{n} allocations in 300 warm CSP cycles");
 }
 
-#[test]
-fn tip_filter_does_not_allocate() {
-    let mut f = TipFilter::new(TipReceiverConfig::default()).unwrap();
-    let mut d = TipDatagram {
+/// A valid tracking datagram of session 1 at (0, 0, 0.1) m, sequence and capture time 0.
+fn valid_datagram() -> TipDatagram {
+    TipDatagram {
         flags: FLAG_TRACKING_VALID,
         marker_id: 1,
         session_id: 1,
@@ -138,7 +137,13 @@ fn tip_filter_does_not_allocate() {
         position_m: [0.0, 0.0, 0.1],
         quality_m: 0.0,
         covariance_m2: [0.0; 6],
-    };
+    }
+}
+
+#[test]
+fn tip_filter_does_not_allocate() {
+    let mut f = TipFilter::new(TipReceiverConfig::default()).unwrap();
+    let mut d = valid_datagram();
     let ((), n) = counted(|| {
         for k in 0..1000u32 {
             d.sequence = k;
@@ -156,16 +161,7 @@ fn tip_filter_does_not_allocate() {
 fn authenticated_tip_path_does_not_allocate() {
     let key = TipKey::new(1, &[0x11; 32]).unwrap();
     let mut f = TipFilter::with_key(TipReceiverConfig::default(), Some(key.clone()));
-    let mut d = TipDatagram {
-        flags: FLAG_TRACKING_VALID,
-        marker_id: 1,
-        session_id: 1,
-        sequence: 0,
-        capture_time_ns: 0,
-        position_m: [0.0, 0.0, 0.1],
-        quality_m: 0.0,
-        covariance_m2: [0.0; 6],
-    };
+    let mut d = valid_datagram();
     let ((), n) = counted(|| {
         for k in 0..1000u32 {
             d.sequence = k;

@@ -178,23 +178,21 @@ impl<T: CanTransport> Robot<T> {
             self.disabling = true;
             let t0 = self.m.now();
             let timeout = Duration::from_millis(u64::from(self.cfg.disable_timeout_ms));
-            {
-                while self.m.now() < t0 + timeout {
-                    if let Err(e) = self.cycle() {
-                        bus_error = Some(e.to_string());
-                        continue;
+            while self.m.now() < t0 + timeout {
+                if let Err(e) = self.cycle() {
+                    bus_error = Some(e.to_string());
+                    continue;
+                }
+                for (i, f) in self.fb.iter().enumerate() {
+                    if f.fresh {
+                        seen[i] = Some(f.statusword);
+                        // Only a statusword that answers the disable command counts.
+                        pdo_ok[i] =
+                            f.state.is_power_off() && self.axes[i].seq.last() == CW_DISABLE_VOLTAGE;
                     }
-                    for (i, f) in self.fb.iter().enumerate() {
-                        if f.fresh {
-                            seen[i] = Some(f.statusword);
-                            // Only a statusword that answers the disable command counts.
-                            pdo_ok[i] = f.state.is_power_off()
-                                && self.axes[i].seq.last() == CW_DISABLE_VOLTAGE;
-                        }
-                    }
-                    if pdo_ok.iter().all(|&o| o) {
-                        break;
-                    }
+                }
+                if pdo_ok.iter().all(|&o| o) {
+                    break;
                 }
             }
             disable_took = self.m.now().saturating_sub(t0);
