@@ -130,44 +130,53 @@ fn run_one(sc: &Scenario, k: ControllerKind, quiet: bool, out: &Path) -> Result<
     .with_context(|| format!("simulating {} with {name}", sc.config.name))?;
     bar.finish_with_message(format!("mean error {:.3} mm", result.summary.mean_error_mm));
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let stem = out.join(format!("{}-{}", sc.config.name, name));
-    result.write_csv(&stem.with_extension("csv"))?;
-    result.write_json(&stem.with_extension("json"))?;
-    plot::write_svg(sc, &result, &stem.with_extension("svg"))?;
+    // (not `with_extension`: a scenario's name may hold a dot, `lab-noise-0.1`)
+    let file = |ext: &str| out.join(format!("{}-{}.{ext}", sc.config.name, name));
+    result.write_csv(&file("csv"))?;
+    result.write_json(&file("json"))?;
+    plot::write_svg(sc, &result, &file("svg"))?;
     Ok(result)
 }
 
 fn table(rows: &[Summary]) -> String {
     let mut s = format!(
-        "{:<14} {:>9} {:>9} {:>9} {:>10} {:>10} {:>5} {:>5} {:>8} {:>8} {:>5}\n",
+        "{:<14} {:>9} {:>9} {:>9} {:>10} {:>5} {:>5} {:>8} {:>8} {:>8} {:>8} {:>5} {:>5}\n",
         "controller",
         "mean mm",
         "rmse mm",
         "max mm",
-        "rmse_u",
         "e_u_max",
         "viol",
         "snaps",
+        "chat mm",
+        "chat mrad",
         "ms mean",
         "ms p99",
-        "over"
+        "over",
+        "cap"
     );
     for r in rows {
         s.push_str(&format!(
-            "{:<14} {:>9.4} {:>9.4} {:>9.4} {:>10.2e} {:>10.2e} {:>5} {:>5} {:>8.2} {:>8.2} {:>5}\n",
+            "{:<14} {:>9.4} {:>9.4} {:>9.4} {:>10.2e} {:>5} {:>5} {:>8.4} {:>9.3} {:>8.2} {:>8.2} {:>5} {:>5}\n",
             r.controller,
             r.mean_error_mm,
             r.rmse_mm,
             r.max_error_mm,
-            r.rmse_u,
             r.e_u_max,
             r.violations,
             r.snaps,
+            r.chatter_translation_mm,
+            r.chatter_rotation_mrad,
             r.step_ms_mean,
             r.step_ms_p99,
-            r.overruns
+            r.overruns,
+            r.iteration_cap_samples
         ));
     }
+    s.push_str(
+        "chat: RMS second difference of the commanded translations (mm) and rotations (mrad) \
+         per sample; cap: samples at the iteration limit\n",
+    );
     s
 }
 

@@ -257,11 +257,17 @@ pub struct RunFile {
     /// Per-sample CSV log. Default `out/run.csv`.
     #[serde(default = "default_log")]
     pub log_csv: String,
-    /// Move each tip sample to the joints of its control sample by the nominal model's motion
-    /// since its capture (the tracker's frame interval and latency make it several 10 ms
-    /// samples old). Default true.
+    /// Compare each tip sample with the nominal model's tip at the joints of its capture time
+    /// (the tracker's frame interval and latency make it several 10 ms samples old): the
+    /// estimator's `delay_compensation`. `false` turns it off whatever `[estimator]` says.
+    /// Default true.
     #[serde(default = "default_true")]
     pub compensate_tip_delay: bool,
+    /// The tip-state estimator (ctr-mpc's `EstimatorSettings`: a Kalman filter of the
+    /// model-to-robot tip disturbance, with delay compensation and an innovation gate).
+    /// Default: the scenario's `[estimator]`.
+    #[serde(default)]
+    pub estimator: Option<ctr_mpc::EstimatorSettings>,
     /// The joints in `q` order and their axes.
     pub joints: Vec<JointConfig>,
     /// The UDP tip receiver (ctr-hw's validation settings).
@@ -486,6 +492,13 @@ impl RunConfig {
             };
         }
         scenario.mpc.sample_time_s = ts;
+        if let Some(e) = &file.estimator {
+            e.validate().context("[estimator]")?;
+            scenario.config.estimator = e.clone();
+        }
+        if !file.compensate_tip_delay {
+            scenario.config.estimator.delay_compensation = false;
+        }
         // R weighs the joint step of one sample: at another sample period the same weight would
         // weigh joint speed (ts_weights / ts)^2 times less (225 times from 150 ms to 10 ms) and
         // leave the fast loop undamped. Keep the penalty on joint speed.

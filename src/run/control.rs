@@ -63,6 +63,8 @@ pub struct LoopStats {
     pub failed_steps: u64,
     /// Commands refused by the safety layer.
     pub refused: u64,
+    /// The tip estimator's counters.
+    pub estimator: ctr_mpc::EstimatorStats,
 }
 
 /// What the controller thread needs.
@@ -139,12 +141,18 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
     let mut reference = vec![Vector3::zeros(); h + 1];
     let mut q_meas = [0.0; MAX_JOINTS];
     let mut q_cmd = [0.0; MAX_JOINTS];
-    let mut delay = super::tipdelay::TipDelay::new(
+    // The tip-state estimator (ctr-mpc): every sample's joints, each new datagram compared with
+    // the model at its capture time, filtered and gated; the controller gets the tip of now.
+    // Its clock: seconds since the receiver's origin.
+    let mut estimator = match ctr_mpc::Estimator::new(
         cfg.scenario.robot.clone(),
         cfg.scenario.model,
-        nj,
-        c.rx_origin,
-    );
+        cfg.scenario.config.estimator.clone(),
+    ) {
+        Ok(e) => e,
+        Err(e) => return LoopEnd::ControllerFailed(format!("estimator settings: {e}")),
+    };
+    let clock = |at: Instant| at.saturating_duration_since(c.rx_origin).as_secs_f64();
     let mut consecutive = 0u32;
     let mut was_stale = false;
     let mut prepare_ms = 0.0;
@@ -178,7 +186,8 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
             panic!("SIL fault controller-panic: the controller thread panics (injected)");
         }
         to_joints(map, &snap.axis_pos, &mut q_meas);
-        delay.record(snap.sync_at, &q_meas[..nj]);
+        // (joints are finite: the I/O thread checked them)
+        let _ = estimator.predict(clock(snap.sync_at), &q_meas[..nj]);
         // The tip: its age at the sample's SYNC (receive age plus the estimated latency).
         let (x_meas, age_ms, arrival, captured) = match snap.tip {
             Some(tip) => {
@@ -212,6 +221,7 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
             return LoopEnd::BadReference { t_s: t };
         }
         let t_step = Instant::now();
+        let mut x_est = x_meas;
         let mut status: &'static str;
         let (mut iterations, mut bc, mut kkt) = (0, f64::NAN, f64::NAN);
         let mut failed = false;
@@ -237,13 +247,24 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
                     event: Event::TrackerBack,
                 });
             }
-            // the tip at the joints of now (see `tipdelay`)
-            let x_now = match captured {
-                Some(at) if cfg.file.compensate_tip_delay => {
-                    delay.compensate(x_meas, at, &q_meas[..nj])
-                }
-                _ => x_meas,
-            };
+            // a new datagram into the estimator (each once), then the tip of now
+            if let (Some(at), Some(tip)) = (captured, snap.tip.as_ref())
+                && arrival.is_some()
+            {
+                let std_m = tip.covariance_m2.map(|c| {
+                    // upper triangle xx, xy, xz, yy, yz, zz
+                    [c[0], c[3], c[5]].map(|v| f64::from(v).max(0.0).sqrt())
+                });
+                // (the receiver validated the datagram: finite values)
+                let _ = estimator.update(&ctr_mpc::Measurement {
+                    captured_s: clock(at),
+                    position: x_meas,
+                    std_m,
+                });
+                stats.estimator = estimator.stats();
+            }
+            x_est = estimator.estimate().unwrap_or(x_meas);
+            let x_now = x_est;
             match c.ctrl.step(&q_meas[..nj], &x_now, &reference) {
                 Ok(step) => {
                     status = step.status.as_str();
@@ -325,6 +346,9 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
             x_des: reference[0].into(),
             x_true,
             tip_age_ms: age_ms,
+            x_est: if stale { [f64::NAN; 3] } else { x_est.into() },
+            disturbance: estimator.disturbance().into(),
+            disturbance_std: estimator.disturbance_std(),
             n_joints: nj,
             q_meas,
             q_cmd,

@@ -31,6 +31,12 @@ pub struct Row {
     pub x_true: [f64; 3],
     /// Age of the tip sample at the start of the sample (ms).
     pub tip_age_ms: f64,
+    /// The estimator's tip of now, handed to the controller (m; NaN while stale).
+    pub x_est: [f64; 3],
+    /// The estimator's model-to-robot tip disturbance (m).
+    pub disturbance: [f64; 3],
+    /// Its standard deviation per axis (m).
+    pub disturbance_std: [f64; 3],
     /// Joints.
     pub n_joints: usize,
     /// Measured joints.
@@ -145,6 +151,13 @@ fn header(nj: usize, sil: bool) -> Vec<String> {
         h.extend(["x_true_m", "y_true_m", "z_true_m"].map(String::from));
     }
     h.push("tip_age_ms".into());
+    h.extend(
+        [
+            "x_est_m", "y_est_m", "z_est_m", "dx_m", "dy_m", "dz_m", "dx_std_m", "dy_std_m",
+            "dz_std_m",
+        ]
+        .map(String::from),
+    );
     for kind in ["meas", "cmd"] {
         h.extend((1..=n).map(|i| format!("beta{i}_{kind}_m")));
         h.extend((1..=n).map(|i| format!("theta{i}_{kind}_rad")));
@@ -265,6 +278,9 @@ pub fn spawn_logger(
                             push3(&mut rec, &r.x_true);
                         }
                         rec.push(format!("{:.3}", r.tip_age_ms));
+                        push3(&mut rec, &r.x_est);
+                        push3(&mut rec, &r.disturbance);
+                        push3(&mut rec, &r.disturbance_std);
                         for v in r.q_meas[..nj].iter().chain(&r.q_cmd[..nj]) {
                             rec.push(format!("{v:.9e}"));
                         }
@@ -284,6 +300,10 @@ pub fn spawn_logger(
                             desired: r.x_des,
                             actual: actual.into(),
                             measured: r.x_meas,
+                            estimated: r.x_est,
+                            disturbance: r.disturbance,
+                            disturbance_std: r.disturbance_std,
+                            command: r.q_cmd[..nj].to_vec(),
                             q: r.q_meas[..nj].to_vec(),
                             error_m: err_m,
                             status: r.status.to_string(),

@@ -23,7 +23,6 @@ pub mod log;
 pub mod reference;
 pub mod safety;
 pub mod sil;
-pub mod tipdelay;
 
 #[cfg(test)]
 mod alloc_check;
@@ -673,7 +672,8 @@ fn run_with_probe(
     let snaps = sil.as_ref().map_or(0, |s| {
         s.truth.lock().unwrap_or_else(|p| p.into_inner()).snaps
     });
-    let summary = ctr_mpc::sim::summarise(&cfg.scenario, ctrl.as_ref(), &rep.samples, snaps);
+    let mut summary = ctr_mpc::sim::summarise(&cfg.scenario, ctrl.as_ref(), &rep.samples, snaps);
+    summary.estimator = stats.estimator;
     let mut lat: Vec<f64> = rep.latencies.iter().map(|v| v * 1e3).collect();
     lat.sort_by(f64::total_cmp);
     let pct = |p: f64| {

@@ -19,10 +19,7 @@ use ctr_hw::sim::SimDriveConfig;
 use ctr_hw::socketcand::{SocketcandBus, SocketcandHub};
 use ctr_hw::udp::{TipDatagram, TipSender, Wire};
 use ctr_hw::{CanTransport, Frame, HwError, SimNetwork};
-use ctr_model::{Equilibrium, follow, solve};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
+use ctr_model::solve;
 
 use super::config::{FaultKind, RunConfig, SilTransport};
 
@@ -214,18 +211,24 @@ impl Sil {
             stop,
             threads: Vec::new(),
         };
-        sil.spawn_plant(cfg, eq)?;
+        sil.spawn_plant(cfg)?;
         sil.spawn_tracker(cfg, tracker_target)?;
         Ok((sil, bus))
     }
 
-    fn spawn_plant(&mut self, cfg: &RunConfig, mut eq: Equilibrium) -> Result<()> {
+    fn spawn_plant(&mut self, cfg: &RunConfig) -> Result<()> {
         let access = self.access.clone();
         let truth = Arc::clone(&self.truth);
         let stop = Arc::clone(&self.stop);
         let start = Arc::clone(&self.motion_start);
-        let plant = cfg.scenario.plant.clone();
-        let model = cfg.scenario.model;
+        // the scenario's plant (ctr-mpc's, as in `sim`): its robot and transmissions; the
+        // simulated drives are the drive dynamics
+        let mut plant = ctr_mpc::Plant::new(
+            cfg.scenario.plant.clone(),
+            cfg.scenario.model,
+            &cfg.scenario.config.plant,
+            &cfg.scenario.config.start_q,
+        )?;
         let period = Duration::from_secs_f64(1.0 / cfg.file.sil.plant_rate_hz);
         let faults: Vec<_> = cfg
             .file
@@ -277,10 +280,9 @@ impl Sil {
                             })
                             .unwrap_or(false);
                         if ok
-                            && let Ok(next_eq) = follow(&plant, &model, &eq, &q, None)
+                            && let Ok(snapped) = plant.set_motors(&q)
                         {
-                            let snapped = next_eq.snaps;
-                            eq = next_eq;
+                            let eq = plant.equilibrium();
                             let mut g = truth.lock().unwrap_or_else(|p| p.into_inner());
                             g.tip = eq.tip.position.into();
                             g.stability = eq.stability.measure();
@@ -307,6 +309,11 @@ impl Sil {
         // The attacks' second session (same key: a faulty sender, not an outsider).
         let mut second = TipSender::new(target, 1)?.with_key(cfg.tip_key.clone());
         let rx = &cfg.file.tracker;
+        let camera_cfg = ctr_mpc::TrackerConfig {
+            noise_std_m: sl.tracker_noise_std_m,
+            dropout: sl.tracker_dropout,
+            ..cfg.scenario.config.tracker.clone()
+        };
         // The simulated tracker reports in the tracker frame: invert the receiver's registration.
         let r = rx.tracker_to_base_rotation;
         let tr = rx.tracker_to_base_translation_m;
@@ -315,9 +322,14 @@ impl Sil {
                 .name("sil-tracker".into())
                 .spawn(move || {
                     let period = Duration::from_secs_f64(1.0 / sl.tracker_rate_hz);
-                    let mut rng = ChaCha8Rng::seed_from_u64(sl.seed);
-                    let noise = Normal::new(0.0, sl.tracker_noise_std_m.max(1e-300))
-                        .unwrap_or_else(|_| Normal::new(0.0, 1e-300).expect("valid"));
+                    // the frame's noise, dropout and registration error: ctr-mpc's tracker, as
+                    // in `sim` (the real-time frame clock and latency queue are this thread's)
+                    let mut camera = ctr_mpc::Tracker::new(&camera_cfg, sl.seed);
+                    let sigma = sl.tracker_noise_std_m;
+                    let covariance = (sigma > 0.0).then(|| {
+                        let v = (sigma * sigma) as f32;
+                        [v, 0.0, 0.0, v, 0.0, v]
+                    });
                     let latency = Duration::from_secs_f64(sl.tracker_latency_ms * 1e-3);
                     let mut queue: VecDeque<(Instant, Wire)> = VecDeque::new();
                     let mut next =
@@ -362,19 +374,15 @@ impl Sil {
                             if active(FaultKind::TrackerSilence) {
                                 continue;
                             }
-                            let mut p = to_tracker(tip);
-                            if sl.tracker_noise_std_m > 0.0 {
-                                for pi in &mut p {
-                                    *pi += noise.sample(&mut rng);
-                                }
-                            }
-                            let Ok(d) = sender.next_datagram(capture, Some(p), f32::NAN, None)
+                            let seen = camera.measure(t.unwrap_or(0.0), &tip.into());
+                            let p = to_tracker(seen.map_or(tip, |(_, m)| m.position.into()));
+                            let Ok(d) =
+                                sender.next_datagram(capture, Some(p), f32::NAN, covariance)
                             else {
                                 continue;
                             };
                             // A dropout loses the frame after its sequence number was used.
-                            if sl.tracker_dropout > 0.0 && rng.random::<f64>() < sl.tracker_dropout
-                            {
+                            if seen.is_none() {
                                 continue;
                             }
                             let mut b = sender.encode(&d);

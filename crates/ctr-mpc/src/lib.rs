@@ -6,8 +6,12 @@
 //!   in real-time-iteration or converged mode, with an optional stability-margin constraint.
 //! - [`JacobianController`]: the paper's resolved-rate baselines (pseudo-inverse, eq. 19, and
 //!   damped least squares).
-//! - [`simulate`]: the closed-loop simulator on a plant with perturbed moduli that follows its
-//!   equilibrium branch (and snaps when it ends), with the paper's metrics.
+//! - [`Estimator`]: the tip-state estimator every controller gets its tip from (a Kalman filter
+//!   of the model-to-plant disturbance with delay compensation and innovation gating).
+//! - [`simulate`]: the closed-loop simulator on a plant as a lab has it ([`Plant`]: parameter
+//!   errors, drive lag, backlash, twist deadband; [`Tracker`]: frame rate, latency, noise,
+//!   dropouts, registration error) that follows its equilibrium branch (and snaps when it
+//!   ends), with the paper's metrics and joint chatter.
 //!
 //! Conventions (those of `ctr-model`): SI units; joints `q = [beta_1..beta_N, theta_1..theta_N]`
 //! (m, rad), tube 1 innermost; base torsions `psi` (1/m); tip positions in the world frame
@@ -20,7 +24,9 @@ pub mod baseline;
 pub mod constraints;
 pub mod controller;
 pub mod error;
+pub mod estimator;
 pub mod mpc;
+pub mod plant;
 mod qp;
 pub mod scenario;
 pub mod settings;
@@ -31,8 +37,10 @@ pub use baseline::JacobianController;
 pub use constraints::{JointConstraints, RowKind, Violation};
 pub use controller::{ControlStep, Controller, HoldReason, StepStatus};
 pub use error::{MpcError, Result};
+pub use estimator::{Estimator, EstimatorSettings, EstimatorStats, Update};
 pub use mpc::{Mpc, stability_measure};
-pub use scenario::{Origin, PlantConfig, RandomSteps, Scenario, ScenarioConfig};
+pub use plant::{Measurement, Perturbation, Plant, PlantConfig, Tracker, TrackerConfig};
+pub use scenario::{Origin, RandomSteps, Scenario, ScenarioConfig};
 pub use settings::{JacobianLaw, JacobianSettings, MpcSettings, SolveMode};
 pub use sim::{ControllerKind, Sample, SimResult, StepMetrics, Summary, simulate};
 pub use trajectory::Trajectory;

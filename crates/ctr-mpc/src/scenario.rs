@@ -10,34 +10,11 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{MpcError, Result, invalid, parse_toml, read_file};
+use crate::estimator::EstimatorSettings;
+pub use crate::plant::PlantConfig;
+use crate::plant::{Perturbation, TrackerConfig};
 use crate::settings::MpcSettings;
 use crate::trajectory::Trajectory;
-
-/// The plant of a simulation: the nominal robot with perturbed moduli, sensors.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct PlantConfig {
-    /// Largest relative error of every tube's Young's and shear modulus, in [0, 0.5]; each is
-    /// drawn uniformly in `[-e, e]` from the seed. Default 0.10 (the paper's +-10%).
-    pub moduli_error: f64,
-    /// Seed of the moduli perturbation and of the measurement noise. Default 1.
-    pub seed: u64,
-    /// Standard deviation of the tip measurement noise per axis (m), >= 0. Default 0.
-    pub noise_std_m: f64,
-    /// Measurement delay (s), >= 0, rounded to whole samples. Default 0.
-    pub delay_s: f64,
-}
-
-impl Default for PlantConfig {
-    fn default() -> Self {
-        PlantConfig {
-            moduli_error: 0.10,
-            seed: 1,
-            noise_std_m: 0.0,
-            delay_s: 0.0,
-        }
-    }
-}
 
 /// Random point-to-point steps: targets are tips of random valid configurations of the nominal
 /// robot (so they are reachable), within `max_distance_m` of the start tip.
@@ -94,9 +71,17 @@ pub struct ScenarioConfig {
     /// Origin of the trajectory's positions. Default `start-tip`.
     #[serde(default)]
     pub origin: Origin,
-    /// The plant.
+    /// The plant: parameter errors, drives and transmissions (every effect but the moduli's
+    /// +-10% off by default).
     #[serde(default)]
     pub plant: PlantConfig,
+    /// The tracker: frame rate, latency, noise, dropouts, registration error (default: perfect
+    /// and instantaneous).
+    #[serde(default)]
+    pub tracker: TrackerConfig,
+    /// The tip-state estimator shared by every controller.
+    #[serde(default)]
+    pub estimator: EstimatorSettings,
     /// The reference (exactly one of `trajectory` and `random_steps`).
     #[serde(default)]
     pub trajectory: Option<Trajectory>,
@@ -131,10 +116,13 @@ pub struct Scenario {
     pub config: ScenarioConfig,
     /// The controllers' (nominal) robot.
     pub robot: Robot,
-    /// The plant: the robot with perturbed moduli.
+    /// The plant's robot: the nominal one with perturbed moduli (and precurvatures and lengths
+    /// where configured).
     pub plant: Robot,
     /// The perturbation factors applied to E and G per tube.
     pub moduli_scale: (Vec<f64>, Vec<f64>),
+    /// Every parameter the plant was drawn with.
+    pub perturbation: Perturbation,
     /// Model settings of both.
     pub model: ModelSettings,
     /// MPC settings (sample time set to the scenario's).
@@ -189,31 +177,9 @@ impl Scenario {
             Some(p) => MpcSettings::from_toml_file(resolve(p))?,
             None => MpcSettings::default(),
         };
-        let pl = &cfg.plant;
-        if !(pl.moduli_error >= 0.0 && pl.moduli_error <= 0.5) {
-            return Err(invalid(
-                "scenario",
-                "plant.moduli_error",
-                pl.moduli_error,
-                "must be in [0, 0.5]",
-            ));
-        }
-        if !(pl.noise_std_m >= 0.0 && pl.noise_std_m.is_finite()) {
-            return Err(invalid(
-                "scenario",
-                "plant.noise_std_m",
-                pl.noise_std_m,
-                "must be finite and >= 0",
-            ));
-        }
-        if !(pl.delay_s >= 0.0 && pl.delay_s <= 10.0) {
-            return Err(invalid(
-                "scenario",
-                "plant.delay_s",
-                pl.delay_s,
-                "must be in [0, 10] s",
-            ));
-        }
+        cfg.plant.validate(&robot)?;
+        cfg.tracker.validate()?;
+        cfg.estimator.validate()?;
         if !(cfg.sample_time_s > 0.0 && cfg.sample_time_s <= 10.0) {
             return Err(invalid(
                 "scenario",
@@ -232,7 +198,6 @@ impl Scenario {
         }
         mpc.sample_time_s = cfg.sample_time_s;
         mpc.validate()?;
-        let n = robot.n_tubes();
         robot
             .check_joints(&cfg.start_q)
             .map_err(|e| MpcError::InvalidStart(e.to_string()))?;
@@ -249,15 +214,11 @@ impl Scenario {
                 "the nominal model has no stable equilibrium at start_q".into(),
             ));
         }
-        let mut rng = ChaCha8Rng::seed_from_u64(pl.seed);
-        let e = pl.moduli_error;
-        let es: Vec<f64> = (0..n)
-            .map(|_| 1.0 + rng.random_range(-1.0..=1.0) * e)
-            .collect();
-        let gs: Vec<f64> = (0..n)
-            .map(|_| 1.0 + rng.random_range(-1.0..=1.0) * e)
-            .collect();
-        let plant = robot.with_scaled_moduli(&es, &gs)?;
+        let (plant, perturbation) = cfg.plant.perturbed(&robot)?;
+        let (es, gs) = (
+            perturbation.youngs_scale.clone(),
+            perturbation.shear_scale.clone(),
+        );
         let origin = match cfg.origin {
             Origin::StartTip => start.tip.position,
             Origin::World => Vector3::zeros(),
@@ -306,6 +267,7 @@ impl Scenario {
             robot,
             plant,
             moduli_scale: (es, gs),
+            perturbation,
             model,
             mpc,
             trajectory,

@@ -1,27 +1,34 @@
 //! The closed-loop simulator: a controller steering the perturbed plant along a scenario's
 //! trajectory, and the paper's metrics.
 //!
-//! Per sample `t_j = j Ts`: the controller gets the plant's joints and its measured tip (with
-//! the scenario's noise and delay), returns a command; its preparation step runs; the plant
-//! follows its equilibrium branch from `q_j` to the command (so it snaps when the branch ends);
-//! the tip error is taken at `t_{j+1}` against `x_d(t_{j+1})`.
+//! Per sample `t_j = j Ts`: the estimator takes the encoders' joints and the tracker's frames
+//! that have arrived by `t_j`; the controller gets the joints and the estimated tip, returns a
+//! command; its preparation step runs; over `(t_j, t_{j+1}]` the drives move towards the
+//! command (interpolated over the sample, with their lag) and the plant follows its equilibrium
+//! branch through the transmissions' play (so it snaps when the branch ends), while the
+//! tracker captures the tip on its own clock; the tip error is taken at `t_{j+1}` against
+//! `x_d(t_{j+1})`. With the default plant and tracker this is the paper's study: the plant
+//! reaches each command within the sample and the tip is seen at once, without noise.
+//!
+//! At `t = 0` the robot is at rest and the tracker has been running: the estimator starts from
+//! one frame of the resting tip.
 
 use std::io::Write;
 use std::path::Path;
 use std::time::Instant;
 
-use ctr_model::{Equilibrium, follow, solve};
+use std::collections::VecDeque;
+
 use nalgebra::Vector3;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
 use crate::baseline::JacobianController;
 use crate::constraints::JointConstraints;
 use crate::controller::{Controller, StepStatus};
 use crate::error::{MpcError, Result};
+use crate::estimator::{Estimator, EstimatorStats, Update};
 use crate::mpc::Mpc;
+use crate::plant::{Measurement, Plant, Tracker};
 use crate::scenario::Scenario;
 use crate::settings::{JacobianSettings, MpcSettings};
 
@@ -99,9 +106,18 @@ pub struct Sample {
     pub desired: [f64; 3],
     /// Actual tip of the plant (m).
     pub actual: [f64; 3],
-    /// Tip as the controller measured it at the start of the previous sample (m).
+    /// The latest tip measurement that had reached the controller at the start of the previous
+    /// sample (m; the robot's frame, with the tracker's noise, delay and registration error).
     pub measured: [f64; 3],
-    /// Plant joints (= the command applied).
+    /// The estimator's tip handed to the controller at the start of the previous sample (m).
+    pub estimated: [f64; 3],
+    /// The estimator's model-to-plant tip disturbance then (m).
+    pub disturbance: [f64; 3],
+    /// Its standard deviation per axis (m).
+    pub disturbance_std: [f64; 3],
+    /// The controller's command of the previous sample (2N).
+    pub command: Vec<f64>,
+    /// The encoders' joints at `t_s` (2N; the command itself for ideal drives).
     pub q: Vec<f64>,
     /// Tip error |actual - desired| (m).
     pub error_m: f64,
@@ -179,6 +195,17 @@ pub struct Summary {
     pub overruns: usize,
     /// Smallest stability measure of the plant along the run.
     pub min_stability: f64,
+    /// Joint chatter of the translations: RMS second difference of the commanded `beta` per
+    /// sample (mm), over every tube.
+    pub chatter_translation_mm: f64,
+    /// Joint chatter of the rotations: RMS second difference of the commanded `theta` per
+    /// sample (mrad).
+    pub chatter_rotation_mrad: f64,
+    /// Samples at which the converged NMPC stopped at its iteration limit.
+    pub iteration_cap_samples: usize,
+    /// The estimator's counters (measurements accepted, rejected, ...).
+    #[serde(default)]
+    pub estimator: EstimatorStats,
     /// Step responses (step scenarios only).
     pub steps: Vec<StepMetrics>,
 }
@@ -215,28 +242,26 @@ pub fn simulate(
         ));
     }
     let model = scenario.model;
-    let plant = &scenario.plant;
     let q_start = &scenario.config.start_q;
     let nj = q_start.len();
-    let mut eq: Equilibrium = solve(plant, &model, q_start, None)?;
-    if !eq.status.is_solution() || !eq.stability.is_stable() {
-        return Err(MpcError::InvalidStart(
-            "the perturbed plant has no stable equilibrium at start_q".into(),
-        ));
-    }
+    let mut plant = Plant::new(
+        scenario.plant.clone(),
+        model,
+        &scenario.config.plant,
+        q_start,
+    )?;
     let limits = JointConstraints::new(&scenario.robot);
-    let pl = &scenario.config.plant;
-    let mut rng = ChaCha8Rng::seed_from_u64(pl.seed ^ 0x9e37_79b9_7f4a_7c15);
-    let noise = Normal::new(0.0, pl.noise_std_m.max(1e-300)).map_err(|e| {
-        crate::error::invalid(
-            "scenario",
-            "plant.noise_std_m",
-            pl.noise_std_m,
-            e.to_string(),
-        )
-    })?;
-    let delay = (pl.delay_s / ts).round() as usize;
-    let mut history: Vec<Vector3<f64>> = vec![eq.tip.position];
+    let mut tracker = Tracker::new(&scenario.config.tracker, scenario.config.plant.seed);
+    let mut estimator = Estimator::new(
+        scenario.robot.clone(),
+        model,
+        scenario.config.estimator.clone(),
+    )?;
+    // frames on their way: (arrival, measurement), in capture order
+    let mut in_flight: VecDeque<(f64, Measurement)> = VecDeque::with_capacity(1024);
+    if let Some(f) = tracker.measure(0.0, &plant.tip()) {
+        in_flight.push_back((0.0, f.1));
+    }
     let h = controller.horizon();
     let mut reference = vec![Vector3::zeros(); h + 1];
     // a scenario's fields are public: check the count again before reserving for it
@@ -244,41 +269,57 @@ pub fn simulate(
     let total = scenario.n_samples();
     let mut samples = Vec::with_capacity(total);
     let mut q = q_start.clone();
-    let mut snaps = 0;
+    let mut x_meas = plant.tip();
     controller.reset();
     for j in 0..total {
         let t = j as f64 * ts;
-        let idx = history.len().saturating_sub(1 + delay);
-        let mut x_meas = history[idx];
-        if pl.noise_std_m > 0.0 {
-            for r in 0..3 {
-                x_meas[r] += noise.sample(&mut rng);
+        estimator.predict(t, &q)?;
+        while in_flight.front().is_some_and(|(a, _)| *a <= t + 1e-12) {
+            if let Some((_, m)) = in_flight.pop_front() {
+                x_meas = m.position;
+                let _: Update = estimator.update(&m)?;
             }
         }
+        let x_est = estimator.estimate().unwrap_or(x_meas);
         for (k, r) in reference.iter_mut().enumerate() {
             *r = scenario.desired(t + k as f64 * ts);
         }
-        let step = controller.step(&q, &x_meas, &reference)?;
+        let step = controller.step(&q, &x_est, &reference)?;
         let tp = Instant::now();
         controller.prepare()?;
         let compute = step.compute_time_s + tp.elapsed().as_secs_f64();
         let cmd = step.command();
         let violation = matches!(step.status, StepStatus::Clipped)
             || limits.violation(&q, cmd, ts, 0.0).is_some();
-        let next = follow(plant, &model, &eq, cmd, None)?;
-        let snapped = next.snaps > 0;
-        snaps += next.snaps;
-        // the plant always has a state (a failed solve keeps its last iterate)
-        eq = next;
-        q.copy_from_slice(cmd);
-        let actual = eq.tip.position;
-        history.push(actual);
+        // the sample's motion, with the tracker's frames on the way
+        plant.command(t, cmd, ts);
+        let snaps_before = plant.snaps();
+        let mut after = t;
+        while let Some(tc) = tracker.next_capture(after, t + ts) {
+            plant.advance_to(tc)?;
+            if let Some(f) = tracker.measure(tc, &plant.tip()) {
+                in_flight.push_back(f);
+            }
+            after = tc;
+        }
+        plant.advance_to(t + ts)?;
+        // jitter can reorder arrivals: keep the queue in arrival order
+        in_flight
+            .make_contiguous()
+            .sort_by(|a, b| a.0.total_cmp(&b.0));
+        let snapped = plant.snaps() > snaps_before;
+        q.copy_from_slice(plant.encoders());
+        let actual = plant.tip();
         let desired = scenario.desired(t + ts);
         samples.push(Sample {
             t_s: t + ts,
             desired: desired.into(),
             actual: actual.into(),
             measured: x_meas.into(),
+            estimated: x_est.into(),
+            disturbance: estimator.disturbance().into(),
+            disturbance_std: estimator.disturbance_std(),
+            command: cmd.to_vec(),
             q: q.clone(),
             error_m: (actual - desired).norm(),
             status: step.status.as_str().to_string(),
@@ -288,11 +329,13 @@ pub fn simulate(
             compute_s: compute,
             snapped,
             violation,
-            stability: eq.stability.measure(),
+            stability: plant.equilibrium().stability.measure(),
         });
         progress(j + 1, total);
     }
-    let summary = summarise(scenario, controller, &samples, snaps);
+    let snaps = plant.snaps();
+    let mut summary = summarise(scenario, controller, &samples, snaps);
+    summary.estimator = estimator.stats();
     let mut joint_bounds = vec![(None, None); nj];
     let lim = scenario.robot.limits();
     let n = nj / 2;
@@ -344,7 +387,7 @@ pub fn summarise(
     let e_u_max = bc.iter().cloned().fold(0.0, f64::max);
     let mut times: Vec<f64> = samples.iter().map(|s| s.compute_s * 1e3).collect();
     times.sort_by(f64::total_cmp);
-    let steps = step_metrics(scenario, samples);
+    let steps = step_metrics(scenario, samples, controller.horizon());
     Summary {
         scenario: scenario.config.name.clone(),
         controller: controller.name(),
@@ -370,19 +413,62 @@ pub fn summarise(
             .iter()
             .map(|s| s.stability)
             .fold(f64::INFINITY, f64::min),
+        chatter_translation_mm: chatter(samples, true) * 1e3,
+        chatter_rotation_mrad: chatter(samples, false) * 1e3,
+        iteration_cap_samples: samples
+            .iter()
+            .filter(|s| s.status == StepStatus::MaxIterations.as_str())
+            .count(),
+        estimator: EstimatorStats::default(),
         steps,
     }
 }
 
-fn step_metrics(scenario: &Scenario, samples: &[Sample]) -> Vec<StepMetrics> {
+/// RMS second difference of the commands of the translations (`translations`) or the
+/// rotations, per sample, over every tube (m or rad); 0 for fewer than 3 samples.
+pub fn chatter(samples: &[Sample], translations: bool) -> f64 {
+    let nj = samples.first().map(|s| s.command.len()).unwrap_or(0);
+    let n = nj / 2;
+    let range = if translations { 0..n } else { n..nj };
+    let mut sum = 0.0;
+    let mut count = 0usize;
+    for w in samples.windows(3) {
+        if w.iter().any(|s| s.command.len() != nj) {
+            continue;
+        }
+        for j in range.clone() {
+            let d2 = w[2].command[j] - 2.0 * w[1].command[j] + w[0].command[j];
+            sum += d2 * d2;
+            count += 1;
+        }
+    }
+    if count == 0 {
+        0.0
+    } else {
+        (sum / count as f64).sqrt()
+    }
+}
+
+/// Step responses judged against the target in force: over the samples from the step to the
+/// first one whose motion could already see the next target (a horizon-H controller reads the
+/// reference H samples ahead, so its state at `t_next - (H - 1) Ts` starts to move there).
+fn step_metrics(scenario: &Scenario, samples: &[Sample], horizon: usize) -> Vec<StepMetrics> {
     let targets = scenario.trajectory.step_targets();
     let hold = scenario.trajectory.duration() / targets.len().max(1) as f64;
+    let ts = scenario.config.sample_time_s;
+    let preview = horizon.saturating_sub(1) as f64 * ts;
     let mut out = Vec::new();
     for (i, (t0, rel)) in targets.iter().enumerate() {
         let target = scenario.origin + rel;
+        // the last target is in force to the end of the run
+        let end = if i + 1 < targets.len() {
+            (t0 + hold - preview).max(t0 + ts)
+        } else {
+            f64::INFINITY
+        };
         let seg: Vec<&Sample> = samples
             .iter()
-            .filter(|s| s.t_s > *t0 + 1e-9 && s.t_s <= t0 + hold + 1e-9)
+            .filter(|s| s.t_s > *t0 + 1e-9 && s.t_s < end - 1e-9)
             .collect();
         let before = samples
             .iter()
@@ -435,8 +521,9 @@ fn step_metrics(scenario: &Scenario, samples: &[Sample]) -> Vec<StepMetrics> {
 }
 
 impl SimResult {
-    /// Writes the time series as CSV: `t_s, desired xyz, actual xyz, measured xyz, q..., error,
-    /// status, iterations, kkt, bc, compute, snapped, violation, stability`.
+    /// Writes the time series as CSV: `t_s, desired xyz, actual xyz, measured xyz, estimated
+    /// xyz, disturbance xyz and its standard deviations, encoder joints q..., commanded joints,
+    /// error, status, iterations, kkt, bc, compute, snapped, violation, stability`.
     ///
     /// # Errors
     /// [`MpcError::Output`] naming the file.
@@ -451,10 +538,14 @@ impl SimResult {
         let mut header: Vec<String> = ["t_s", "xd_m", "yd_m", "zd_m", "x_m", "y_m", "z_m"]
             .iter()
             .chain(&["x_meas_m", "y_meas_m", "z_meas_m"])
+            .chain(&["x_est_m", "y_est_m", "z_est_m"])
+            .chain(&["dx_m", "dy_m", "dz_m", "dx_std_m", "dy_std_m", "dz_std_m"])
             .map(|s| s.to_string())
             .collect();
         header.extend((1..=n).map(|i| format!("beta{i}_m")));
         header.extend((1..=n).map(|i| format!("theta{i}_rad")));
+        header.extend((1..=n).map(|i| format!("beta{i}_cmd_m")));
+        header.extend((1..=n).map(|i| format!("theta{i}_cmd_rad")));
         header.extend(
             [
                 "error_m",
@@ -472,10 +563,18 @@ impl SimResult {
         w.write_record(&header).map_err(|e| out_err(&e))?;
         for s in &self.samples {
             let mut rec: Vec<String> = vec![format!("{:.4}", s.t_s)];
-            for v in s.desired.iter().chain(&s.actual).chain(&s.measured) {
+            for v in s
+                .desired
+                .iter()
+                .chain(&s.actual)
+                .chain(&s.measured)
+                .chain(&s.estimated)
+                .chain(&s.disturbance)
+                .chain(&s.disturbance_std)
+            {
                 rec.push(format!("{v:.9e}"));
             }
-            for v in &s.q {
+            for v in s.q.iter().chain(&s.command) {
                 rec.push(format!("{v:.9e}"));
             }
             rec.push(format!("{:.6e}", s.error_m));

@@ -125,8 +125,8 @@ fn seeded_runs_are_deterministic() {
 #[test]
 fn noise_and_delay_reach_the_controller() {
     let mut cfg = scenario("paper-linear").config;
-    cfg.plant.noise_std_m = 1e-4;
-    cfg.plant.delay_s = 0.3;
+    cfg.tracker.noise_std_m = 1e-4;
+    cfg.tracker.latency_s = 0.3;
     cfg.robot = None;
     cfg.mpc_settings = None;
     let sc = Scenario::from_config(cfg, std::path::Path::new(".")).unwrap();
