@@ -9,8 +9,13 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::plot;
 
-/// The default study: the circle near the workspace limits and instabilities.
-const DEFAULT_SCENARIO: &str = include_str!("../config/scenarios/paper-circle.toml");
+/// The default study: the paper's idealised circle near the workspace limits and
+/// instabilities, and the same robot as a lab has it (tracker noise and latency, parameter
+/// errors, drive lag and play) on the tilted 3D circle.
+const DEFAULT_SCENARIOS: [&str; 2] = [
+    include_str!("../config/scenarios/paper-circle.toml"),
+    include_str!("../config/scenarios/lab-all.toml"),
+];
 
 /// Stability margin of the `mpc-stable` controller when `--stability-margin` is not given.
 const DEFAULT_MARGIN: f64 = 0.3;
@@ -31,8 +36,8 @@ pub enum Which {
 /// Arguments of `sim`.
 #[derive(Args, Debug)]
 pub struct SimArgs {
-    /// Scenario file (TOML). Without it: the built-in default study (`paper-circle`, every
-    /// controller).
+    /// Scenario file (TOML). Without it: the built-in default study (`paper-circle`, the
+    /// paper's idealised one, then `lab-all`, the same robot as a lab has it; every controller).
     pub scenario: Option<PathBuf>,
     /// Controller to run.
     #[arg(long, value_enum, default_value = "mpc")]
@@ -67,26 +72,35 @@ pub struct SimArgs {
     pub realtime: bool,
 }
 
-fn load(args: &SimArgs) -> Result<Scenario> {
-    let mut sc = load_scenario(args)?;
-    sc.config.realtime |= args.realtime;
-    Ok(sc)
+fn load(args: &SimArgs) -> Result<Vec<Scenario>> {
+    let mut scs = load_scenarios(args)?;
+    for sc in &mut scs {
+        sc.config.realtime |= args.realtime;
+    }
+    Ok(scs)
 }
 
-fn load_scenario(args: &SimArgs) -> Result<Scenario> {
-    let mut cfg = match &args.scenario {
-        Some(path) => {
-            let sc = Scenario::from_file(path)
-                .with_context(|| format!("loading scenario {}", path.display()))?;
-            return apply_overrides(sc, args, path.parent().unwrap_or(Path::new(".")));
-        }
-        None => toml::from_str::<ctr_mpc::ScenarioConfig>(DEFAULT_SCENARIO)
-            .context("parsing the built-in default scenario")?,
-    };
-    if let Some(seed) = args.seed {
-        cfg.plant.seed = seed;
+fn load_scenarios(args: &SimArgs) -> Result<Vec<Scenario>> {
+    if let Some(path) = &args.scenario {
+        let sc = Scenario::from_file(path)
+            .with_context(|| format!("loading scenario {}", path.display()))?;
+        return Ok(vec![apply_overrides(
+            sc,
+            args,
+            path.parent().unwrap_or(Path::new(".")),
+        )?]);
     }
-    Ok(Scenario::from_config(cfg, Path::new("."))?)
+    DEFAULT_SCENARIOS
+        .iter()
+        .map(|text| {
+            let mut cfg = toml::from_str::<ctr_mpc::ScenarioConfig>(text)
+                .context("parsing a built-in default scenario")?;
+            if let Some(seed) = args.seed {
+                cfg.plant.seed = seed;
+            }
+            Ok(Scenario::from_config(cfg, Path::new("."))?)
+        })
+        .collect()
 }
 
 fn apply_overrides(sc: Scenario, args: &SimArgs, dir: &Path) -> Result<Scenario> {
@@ -182,12 +196,18 @@ fn table(rows: &[Summary]) -> String {
 
 /// Runs `sim`.
 pub fn run(args: &SimArgs) -> Result<()> {
-    let sc = load(args)?;
-    let horizon = args.horizon.unwrap_or(sc.mpc.horizon);
     let margin = args.stability_margin.unwrap_or(DEFAULT_MARGIN);
     if !(margin.is_finite() && margin > 0.0) {
         bail!("--stability-margin must be a positive number, got {margin}");
     }
+    for sc in load(args)? {
+        run_scenario(args, &sc, margin)?;
+    }
+    Ok(())
+}
+
+fn run_scenario(args: &SimArgs, sc: &Scenario, margin: f64) -> Result<()> {
+    let horizon = args.horizon.unwrap_or(sc.mpc.horizon);
     let compare = args.compare || args.scenario.is_none();
     let kinds: Vec<ControllerKind> = if compare {
         vec![
@@ -203,7 +223,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
     let quiet = args.quiet || args.json;
     let mut rows = Vec::new();
     for k in kinds {
-        let r = run_one(&sc, k, quiet, &args.out)?;
+        let r = run_one(sc, k, quiet, &args.out)?;
         if args.json {
             let mut v = serde_json::to_value(&r.summary)?;
             if let Some(o) = v.as_object_mut() {
