@@ -1,14 +1,17 @@
 //! Criterion benches of the controller step the control loop runs: the NMPC (real-time
 //! iteration and converged, K = 5, 10, 20) and the baselines, on the Table I robot following a
 //! moving reference. Each measured step is `step` (feedback) plus `prepare`; the plant's motion
-//! between samples is not timed.
+//! between samples is not timed. And the tip estimator's work per sample.
 #![allow(missing_docs)] // criterion_group! generates an undocumented function
 
 use std::time::{Duration, Instant};
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use ctr_model::{Equilibrium, ModelSettings, Robot, follow, solve};
-use ctr_mpc::{Controller, JacobianController, JacobianSettings, Mpc, MpcSettings, SolveMode};
+use ctr_mpc::{
+    Controller, Estimator, EstimatorSettings, JacobianController, JacobianSettings, Measurement,
+    Mpc, MpcSettings, SolveMode,
+};
 use nalgebra::Vector3;
 
 struct Loop {
@@ -108,9 +111,53 @@ fn benches(c: &mut Criterion) {
     );
 }
 
+/// The estimator's work per sample: a warm equilibrium at the new joints and the filter's
+/// prediction, then one delayed measurement's update, along a smooth joint path (the circle's
+/// joint speeds).
+fn bench_estimator(cr: &mut Criterion) {
+    let robot = Robot::khadem2020();
+    let model = ModelSettings::default();
+    let q_at = |k: usize| {
+        let s = (k % 400) as f64 * 0.15;
+        [
+            -0.33 + 0.002 * (0.4 * s).sin(),
+            -0.25,
+            -0.12,
+            0.3 + 0.1 * (0.4 * s).sin(),
+            -0.2 + 0.1 * (0.4 * s).cos(),
+            0.1,
+        ]
+    };
+    let tips: Vec<Vector3<f64>> = (0..400)
+        .map(|k| solve(&robot, &model, &q_at(k), None).unwrap().tip.position)
+        .collect();
+    let mut e = Estimator::new(robot, model, EstimatorSettings::default()).unwrap();
+    let mut k = 0usize;
+    cr.bench_function("estimator_sample", |b| {
+        b.iter_custom(|iters| {
+            let mut total = Duration::ZERO;
+            for _ in 0..iters {
+                let t = k as f64 * 0.15;
+                let m = Measurement {
+                    captured_s: t - 0.15,
+                    position: tips[k.saturating_sub(1) % 400] + Vector3::new(1e-4, -1e-4, 0.0),
+                    std_m: Some([1e-4; 3]),
+                };
+                let t0 = Instant::now();
+                e.predict(t, &q_at(k)).unwrap();
+                e.update(&m).unwrap();
+                std::hint::black_box(e.estimate());
+                total += t0.elapsed();
+                k += 1;
+            }
+            total
+        })
+    });
+}
+
 criterion_group! {
     name = group;
     config = Criterion::default().sample_size(20).measurement_time(Duration::from_secs(8));
-    targets = benches
+    targets = benches, bench_estimator
 }
 criterion_main!(group);

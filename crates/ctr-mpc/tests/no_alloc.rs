@@ -93,4 +93,42 @@ fn warm_steps_do_not_allocate() {
         let mut c = JacobianController::new(robot.clone(), model, s).unwrap();
         assert_eq!(count(&mut c, 2, 20), 0, "baseline");
     }
+    estimator_steps_do_not_allocate();
+}
+
+/// The estimator's sample (a warm equilibrium at the joints, the filter's prediction) and
+/// measurement update do not allocate. (Called from the one test: the counter is global, and
+/// tests run on parallel threads.)
+fn estimator_steps_do_not_allocate() {
+    let robot = Robot::khadem2020();
+    let model = ModelSettings::default();
+    let mut e =
+        ctr_mpc::Estimator::new(robot.clone(), model, ctr_mpc::EstimatorSettings::default())
+            .unwrap();
+    let q_at = |k: usize| {
+        let s = k as f64 * 0.01;
+        [-0.33 + 0.1 * s, -0.25, -0.12, 0.3 + s, -0.2 - s, 0.1]
+    };
+    let tips: Vec<Vector3<f64>> = (0..40)
+        .map(|k| solve(&robot, &model, &q_at(k), None).unwrap().tip.position)
+        .collect();
+    for k in 0..40usize {
+        let t = k as f64 * 0.01;
+        let m = ctr_mpc::Measurement {
+            captured_s: (t - 0.02).max(0.0),
+            position: tips[k.saturating_sub(2)] + Vector3::new(1e-4, 0.0, -2e-4),
+            std_m: Some([1e-4; 3]),
+        };
+        if k >= 5 {
+            ALLOCS.store(0, Ordering::Relaxed);
+            COUNTING.store(true, Ordering::Relaxed);
+        }
+        e.predict(t, &q_at(k)).unwrap();
+        e.update(&m).unwrap();
+        let _ = e.estimate();
+        COUNTING.store(false, Ordering::Relaxed);
+        if k >= 5 {
+            assert_eq!(ALLOCS.load(Ordering::Relaxed), 0, "sample {k}");
+        }
+    }
 }

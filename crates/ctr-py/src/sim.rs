@@ -284,13 +284,32 @@ impl SimResult {
         self.xyz(py, |s| s.actual)
     }
 
-    /// Tips as the controller measured them at the start of the previous sample (M, 3), m.
+    /// The latest tip measurement that had reached the controller at the start of the previous
+    /// sample (M, 3), m (with the tracker's noise, delay and registration error).
     #[getter]
     fn measured<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
         self.xyz(py, |s| s.measured)
     }
 
-    /// Plant joints (M, 2N): the commands applied (m, rad).
+    /// Tips the estimator handed the controller at the start of the previous sample (M, 3), m.
+    #[getter]
+    fn estimated<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        self.xyz(py, |s| s.estimated)
+    }
+
+    /// The estimator's model-to-plant tip disturbance then (M, 3), m.
+    #[getter]
+    fn disturbance<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        self.xyz(py, |s| s.disturbance)
+    }
+
+    /// Its standard deviation per axis (M, 3), m (NaN before the first measurement).
+    #[getter]
+    fn disturbance_std<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        self.xyz(py, |s| s.disturbance_std)
+    }
+
+    /// Encoder joints at `t` (M, 2N), m and rad: the commands applied, for ideal drives.
     #[getter]
     fn q<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
         let nj = self.start_q.len();
@@ -299,6 +318,19 @@ impl SimResult {
             .samples
             .iter()
             .flat_map(|s| s.q.iter().copied())
+            .collect();
+        out(py, &[self.result.samples.len(), nj], v)
+    }
+
+    /// The controller's commands of the previous sample (M, 2N), m and rad.
+    #[getter]
+    fn command<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let nj = self.start_q.len();
+        let v = self
+            .result
+            .samples
+            .iter()
+            .flat_map(|s| s.command.iter().copied())
             .collect();
         out(py, &[self.result.samples.len(), nj], v)
     }

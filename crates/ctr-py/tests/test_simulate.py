@@ -223,3 +223,22 @@ def test_controller_study_through_sweep(short_scenario: Path,
     assert [r.controller for r in out] == ["jacobian", "dls"]
     for r in out:
         same_summary(r.summary, runs[r.controller].summary)
+
+
+def test_lab_plant_tracker_and_estimator_reach_python() -> None:
+    """A lab scenario (the tracker one sample late): the measurement is the plant's tip of one
+    sample earlier, the estimator's tip, disturbance and the commands come out as arrays, and
+    the summary counts the estimator's measurements and the joint chatter."""
+    r = ctr.simulate(SCENARIOS / "lab-delay-1.toml", controller="jacobian")
+    m = len(r)
+    for name in ("estimated", "disturbance", "disturbance_std"):
+        a = getattr(r, name)
+        assert a.shape == (m, 3) and np.isfinite(a).all(), name
+    assert r.command.shape == (m, 6)
+    # ideal drives: the encoders are on the command at the end of the sample
+    np.testing.assert_array_equal(r.q, r.command)
+    # row j's measurement was captured at the end of row j - 2's sample
+    np.testing.assert_allclose(r.measured[2:], r.actual[:-2], rtol=0, atol=1e-15)
+    s = r.summary
+    assert s["estimator"]["accepted"] >= m - 2 and s["estimator"]["rejected"] == 0
+    assert s["chatter_translation_mm"] > 0 and s["iteration_cap_samples"] == 0
