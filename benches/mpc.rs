@@ -41,8 +41,13 @@ impl Loop {
         }
     }
 
-    /// One sample; returns the controller's time.
-    fn sample(&mut self, c: &mut dyn Controller) -> Duration {
+    /// One sample (returns the time taken), the tip going through `estimator` when given (timed with the step: its
+    /// prediction and update, and the equilibrium it offers the controller).
+    fn sample_with(
+        &mut self,
+        c: &mut dyn Controller,
+        estimator: Option<&mut Estimator>,
+    ) -> Duration {
         for (k, r) in self.reference.iter_mut().enumerate() {
             let t = (self.j + k) as f64 * 0.15;
             // a 5 mm circle at 2 mm/s
@@ -50,9 +55,22 @@ impl Loop {
             *r = self.x0 + Vector3::new(5e-3 * ((w * t).cos() - 1.0), 5e-3 * (w * t).sin(), 0.0);
         }
         let t0 = Instant::now();
-        let step = c
-            .step(&self.q, &self.eq.tip.position, &self.reference)
+        let mut x = self.eq.tip.position;
+        if let Some(e) = estimator {
+            let t = self.j as f64 * 0.15;
+            e.predict(t, &self.q).unwrap();
+            e.update(&Measurement {
+                captured_s: t,
+                position: x,
+                std_m: Some([1e-4; 3]),
+            })
             .unwrap();
+            x = e.estimate().unwrap();
+            if let Some(eq) = e.equilibrium() {
+                c.offer_equilibrium(eq);
+            }
+        }
+        let step = c.step(&self.q, &x, &self.reference).unwrap();
         c.prepare().unwrap();
         let dt = t0.elapsed();
         self.eq = follow(&self.robot, &self.model, &self.eq, step.command(), None).unwrap();
@@ -62,10 +80,25 @@ impl Loop {
     }
 }
 
-fn bench_controller(cr: &mut Criterion, name: &str, mut c: Box<dyn Controller>) {
+fn bench_controller(cr: &mut Criterion, name: &str, c: Box<dyn Controller>) {
+    bench_loop(cr, name, c, false);
+}
+
+/// The controller's step with the estimator in front of it (what the simulator and the robot
+/// PC's loop run): the difference to the step alone is what the estimator adds.
+fn bench_loop(cr: &mut Criterion, name: &str, mut c: Box<dyn Controller>, with_estimator: bool) {
+    let new_estimator = || {
+        Estimator::new(
+            Robot::khadem2020(),
+            ModelSettings::default(),
+            EstimatorSettings::default(),
+        )
+        .unwrap()
+    };
+    let mut est = new_estimator();
     let mut l = Loop::new(c.horizon());
     for _ in 0..5 {
-        l.sample(c.as_mut());
+        l.sample_with(c.as_mut(), with_estimator.then_some(&mut est));
     }
     cr.bench_function(name, |b| {
         b.iter_custom(|iters| {
@@ -76,9 +109,10 @@ fn bench_controller(cr: &mut Criterion, name: &str, mut c: Box<dyn Controller>) 
                     let fresh = Loop::new(c.horizon());
                     l = fresh;
                     c.reset();
-                    l.sample(c.as_mut());
+                    est = new_estimator();
+                    l.sample_with(c.as_mut(), with_estimator.then_some(&mut est));
                 }
-                total += l.sample(c.as_mut());
+                total += l.sample_with(c.as_mut(), with_estimator.then_some(&mut est));
             }
             total
         })
@@ -97,6 +131,7 @@ fn mpc(k: usize, mode: SolveMode) -> Box<dyn Controller> {
 
 fn benches(c: &mut Criterion) {
     bench_controller(c, "mpc_k5_rti", mpc(5, SolveMode::Rti));
+    bench_loop(c, "mpc_k5_rti_with_estimator", mpc(5, SolveMode::Rti), true);
     bench_controller(c, "mpc_k5_converged", mpc(5, SolveMode::Converged));
     bench_controller(c, "mpc_k10_converged", mpc(10, SolveMode::Converged));
     bench_controller(c, "mpc_k20_converged", mpc(20, SolveMode::Converged));

@@ -264,6 +264,9 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
                 stats.estimator = estimator.stats();
             }
             x_est = estimator.estimate().unwrap_or(x_meas);
+            if let Some(eq) = estimator.equilibrium() {
+                c.ctrl.offer_equilibrium(eq);
+            }
             let x_now = x_est;
             match c.ctrl.step(&q_meas[..nj], &x_now, &reference) {
                 Ok(step) => {

@@ -21,6 +21,8 @@ pub struct JacobianController {
     settings: JacobianSettings,
     limits: JointConstraints,
     meas: Option<Equilibrium>,
+    /// An equilibrium offered for the next step ([`Controller::offer_equilibrium`]).
+    offered: Option<Equilibrium>,
 }
 
 impl JacobianController {
@@ -37,6 +39,7 @@ impl JacobianController {
             model,
             settings,
             meas: None,
+            offered: None,
         })
     }
 
@@ -87,9 +90,10 @@ impl Controller for JacobianController {
         let nj = 2 * self.robot.n_tubes();
         check_inputs(nj, q_meas, x_meas, reference, 1)?;
         self.robot.check_joints(q_meas)?;
-        let eq = match &self.meas {
-            Some(prev) => follow(&self.robot, &self.model, prev, q_meas, None)?,
-            None => solve(&self.robot, &self.model, q_meas, None)?,
+        let eq = match (self.offered.take(), &self.meas) {
+            (Some(e), _) if e.q() == q_meas => e,
+            (_, Some(prev)) => follow(&self.robot, &self.model, prev, q_meas, None)?,
+            (_, None) => solve(&self.robot, &self.model, q_meas, None)?,
         };
         if !eq.status.is_solution() {
             self.meas = None;
@@ -159,5 +163,10 @@ impl Controller for JacobianController {
 
     fn reset(&mut self) {
         self.meas = None;
+        self.offered = None;
+    }
+
+    fn offer_equilibrium(&mut self, eq: &Equilibrium) {
+        self.offered = Some(*eq);
     }
 }

@@ -138,6 +138,13 @@ pub trait Controller {
     }
     /// Forgets the plan and the followed branch (e.g. after the robot was moved by hand).
     fn reset(&mut self);
+    /// An equilibrium of the nominal model at the joints that the next [`Controller::step`]
+    /// will get (the estimator's, followed along the same measured joints), so that the step
+    /// does not solve it again. It is used only when its joints equal the step's `q_meas`
+    /// exactly; otherwise the step solves its own. Default: ignored.
+    fn offer_equilibrium(&mut self, eq: &ctr_model::Equilibrium) {
+        let _ = eq;
+    }
 }
 
 pub(crate) fn check_inputs(

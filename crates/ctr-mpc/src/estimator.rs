@@ -275,6 +275,13 @@ impl Estimator {
         &self.settings
     }
 
+    /// The nominal model's equilibrium at the last sample's joints (`None` where it failed):
+    /// offer it to the controller ([`crate::Controller::offer_equilibrium`]) so that the step
+    /// does not solve it again.
+    pub fn equilibrium(&self) -> Option<&Equilibrium> {
+        self.eq.as_ref().filter(|_| self.tip_now.is_some())
+    }
+
     /// Counters.
     pub fn stats(&self) -> EstimatorStats {
         self.stats

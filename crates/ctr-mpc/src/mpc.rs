@@ -85,6 +85,8 @@ pub struct Mpc {
     scratch: IvpDerivatives,
     qp: Qp,
     meas: Option<Equilibrium>,
+    /// An equilibrium offered for the next step ([`Controller::offer_equilibrium`]).
+    offered: Option<Equilibrium>,
     q0: [f64; MAX_JOINTS],
     disturbance: Vector3<f64>,
     reference: Vec<Vector3<f64>>,
@@ -164,6 +166,7 @@ impl Mpc {
             scratch: IvpDerivatives::default(),
             qp,
             meas: None,
+            offered: None,
             q0,
             disturbance: Vector3::zeros(),
             reference: vec![Vector3::zeros(); settings.horizon],
@@ -541,9 +544,10 @@ impl Mpc {
         self.q0[..nj].copy_from_slice(q_meas);
         self.reference[..kk].copy_from_slice(&reference[1..=kk]);
         // the nominal model's equilibrium along the measured joints
-        let eq = match &self.meas {
-            Some(prev) => follow(&self.robot, &self.model, prev, q_meas, None)?,
-            None => solve(&self.robot, &self.model, q_meas, None)?,
+        let eq = match (self.offered.take(), &self.meas) {
+            (Some(e), _) if e.q() == q_meas => e,
+            (_, Some(prev)) => follow(&self.robot, &self.model, prev, q_meas, None)?,
+            (_, None) => solve(&self.robot, &self.model, q_meas, None)?,
         };
         if !eq.status.is_solution() {
             self.meas = None;
@@ -779,6 +783,10 @@ impl Controller for Mpc {
         self.prepared = false;
         self.shift_pending = false;
         self.meas = None;
+        self.offered = None;
+    }
+    fn offer_equilibrium(&mut self, eq: &Equilibrium) {
+        self.offered = Some(*eq);
     }
 }
 

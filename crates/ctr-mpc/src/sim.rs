@@ -281,6 +281,9 @@ pub fn simulate(
             }
         }
         let x_est = estimator.estimate().unwrap_or(x_meas);
+        if let Some(eq) = estimator.equilibrium() {
+            controller.offer_equilibrium(eq);
+        }
         for (k, r) in reference.iter_mut().enumerate() {
             *r = scenario.desired(t + k as f64 * ts);
         }
