@@ -82,8 +82,8 @@ fn summary(path: &Path) -> serde_json::Value {
 /// The paper-circle scenario, 10 ms real-time-iteration NMPC, in-process simulated CSP drives,
 /// 30 Hz tracker with 20 um noise, 10 ms latency and 2 % dropouts. The MPC alone (ctr-control
 /// sim, 150 ms, converged) reaches RMSE 0.0073 mm on the whole circle; this loop 0.10 mm over
-/// 40 s on an idle machine (the tip samples are moved to the sample's joints by the model, see
-/// `tipdelay`; without that 0.15 mm). Here the first 12 s are run and the true-tip RMSE must stay
+/// 40 s on an idle machine when the tip samples were only moved to the sample's joints by the
+/// model (without that 0.15 mm); ctr-mpc's estimator now does that and filters them. Here the first 12 s are run and the true-tip RMSE must stay
 /// below 0.3 mm: the margin covers the tracker's noise and dropouts, and deadline misses on a
 /// loaded 2-core machine.
 #[test]
