@@ -77,6 +77,28 @@ pub enum MpcError {
 /// Short alias for results of this crate.
 pub type Result<T> = std::result::Result<T, MpcError>;
 
+/// `v` finite and in `[lo, hi]`, or [`MpcError::InvalidSetting`] naming `section`/`field` with
+/// "must be in [lo, hi]" and `suffix` (a unit, or a note).
+pub(crate) fn check_range(
+    section: &'static str,
+    field: &str,
+    v: f64,
+    lo: f64,
+    hi: f64,
+    suffix: &str,
+) -> Result<()> {
+    if v.is_finite() && v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(invalid(
+            section,
+            field,
+            v,
+            format!("must be in [{lo}, {hi}]{suffix}"),
+        ))
+    }
+}
+
 pub(crate) fn invalid(
     section: &'static str,
     field: impl Into<String>,

@@ -36,7 +36,7 @@ use ctr_model::{Equilibrium, ModelSettings, Robot, follow, solve};
 use nalgebra::{Matrix4, RowVector4, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 
-use crate::error::{MpcError, Result, invalid};
+use crate::error::{MpcError, Result, check_range, invalid};
 use crate::plant::Measurement;
 
 /// Samples of joint history kept (9.6 s at the paper's 0.15 s, 0.64 s at 10 ms); older
@@ -128,40 +128,32 @@ impl EstimatorSettings {
                 "must be in [1e-6, 0.01] m (leave it out to use the measurements' own)",
             ));
         }
-        if !(self.walk_m_per_sqrt_s.is_finite() && (0.0..=0.01).contains(&self.walk_m_per_sqrt_s)) {
-            return Err(invalid(
-                "estimator",
-                "walk_m_per_sqrt_s",
-                self.walk_m_per_sqrt_s,
-                "must be in [0, 0.01] m/sqrt(s)",
-            ));
-        }
-        if !(self.motion_fraction.is_finite() && (0.0..=1.0).contains(&self.motion_fraction)) {
-            return Err(invalid(
-                "estimator",
-                "motion_fraction",
-                self.motion_fraction,
-                "must be in [0, 1]",
-            ));
-        }
-        if !(self.jacobian_error.is_finite() && (0.0..=1.0).contains(&self.jacobian_error)) {
-            return Err(invalid(
-                "estimator",
-                "jacobian_error",
-                self.jacobian_error,
-                "must be in [0, 1] (0: no mismatch states)",
-            ));
-        }
-        if !(self.jacobian_walk_1_sqrt_m.is_finite()
-            && (0.0..=100.0).contains(&self.jacobian_walk_1_sqrt_m))
-        {
-            return Err(invalid(
-                "estimator",
-                "jacobian_walk_1_sqrt_m",
-                self.jacobian_walk_1_sqrt_m,
-                "must be in [0, 100] 1/sqrt(m)",
-            ));
-        }
+        let e = "estimator";
+        check_range(
+            e,
+            "walk_m_per_sqrt_s",
+            self.walk_m_per_sqrt_s,
+            0.0,
+            0.01,
+            " m/sqrt(s)",
+        )?;
+        check_range(e, "motion_fraction", self.motion_fraction, 0.0, 1.0, "")?;
+        check_range(
+            e,
+            "jacobian_error",
+            self.jacobian_error,
+            0.0,
+            1.0,
+            " (0: no mismatch states)",
+        )?;
+        check_range(
+            e,
+            "jacobian_walk_1_sqrt_m",
+            self.jacobian_walk_1_sqrt_m,
+            0.0,
+            100.0,
+            " 1/sqrt(m)",
+        )?;
         if !(self.gate_sigma == 0.0 || (3.0..=100.0).contains(&self.gate_sigma)) {
             return Err(invalid(
                 "estimator",
@@ -228,7 +220,6 @@ pub struct Estimator {
     head: usize,
     len: usize,
     eq: Option<Equilibrium>,
-    tip_now: Option<Vector3<f64>>,
     /// Per axis i: `[d_i, m_i1, m_i2, m_i3]` and its covariance (the same for every axis but
     /// for the measurement noise, kept per axis for clarity).
     x: [Vector4<f64>; 3],
@@ -260,7 +251,6 @@ impl Estimator {
             head: 0,
             len: 0,
             eq: None,
-            tip_now: None,
             x: [Vector4::zeros(); 3],
             p: [Matrix4::zeros(); 3],
             has_d: false,
@@ -279,7 +269,7 @@ impl Estimator {
     /// offer it to the controller ([`crate::Controller::offer_equilibrium`]) so that the step
     /// does not solve it again.
     pub fn equilibrium(&self) -> Option<&Equilibrium> {
-        self.eq.as_ref().filter(|_| self.tip_now.is_some())
+        self.eq.as_ref()
     }
 
     /// Counters.
@@ -313,7 +303,6 @@ impl Estimator {
         self.head = 0;
         self.len = 0;
         self.eq = None;
-        self.tip_now = None;
         self.has_d = false;
         self.x = [Vector4::zeros(); 3];
         self.in_row = 0;
@@ -359,7 +348,6 @@ impl Estimator {
         let Some(eq) = solved.ok().filter(|e| e.status.is_solution()) else {
             self.stats.model_failures += 1;
             self.eq = None;
-            self.tip_now = None;
             return Ok(());
         };
         let tip = eq.tip.position;
@@ -400,7 +388,6 @@ impl Estimator {
             self.hist[i] = e;
             self.len += 1;
         }
-        self.tip_now = Some(tip);
         Ok(())
     }
 
@@ -532,8 +519,8 @@ impl Estimator {
     /// disturbance. Before any measurement, the model's tip; where the model failed at the
     /// joints, the latest raw measurement; `None` when there is neither.
     pub fn estimate(&self) -> Option<Vector3<f64>> {
-        match self.tip_now {
-            Some(t) => Some(t + self.disturbance()),
+        match &self.eq {
+            Some(eq) => Some(eq.tip.position + self.disturbance()),
             None => self.last_raw,
         }
     }

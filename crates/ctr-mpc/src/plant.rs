@@ -31,7 +31,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
-use crate::error::{MpcError, Result, invalid};
+use crate::error::{MpcError, Result, check_range, invalid};
 
 /// The plant of a simulation: the nominal robot with perturbed parameters, its drives and
 /// transmissions (`[plant]` of a scenario).
@@ -79,26 +79,6 @@ impl Default for PlantConfig {
     }
 }
 
-fn in_range(
-    section: &'static str,
-    field: &str,
-    v: f64,
-    lo: f64,
-    hi: f64,
-    unit: &str,
-) -> Result<()> {
-    if v.is_finite() && v >= lo && v <= hi {
-        Ok(())
-    } else {
-        Err(invalid(
-            section,
-            field,
-            v,
-            format!("must be in [{lo}, {hi}]{unit}"),
-        ))
-    }
-}
-
 impl PlantConfig {
     /// Checks every field against its range and the transmissions' play against the robot's
     /// limits (the play must not take a tube past a limit that its motor respects).
@@ -106,7 +86,7 @@ impl PlantConfig {
     /// # Errors
     /// [`MpcError::InvalidSetting`] naming the field (`scenario`, `plant.<field>`).
     pub fn validate(&self, robot: &Robot) -> Result<()> {
-        in_range(
+        check_range(
             "scenario",
             "plant.moduli_error",
             self.moduli_error,
@@ -114,7 +94,7 @@ impl PlantConfig {
             0.5,
             "",
         )?;
-        in_range(
+        check_range(
             "scenario",
             "plant.precurvature_error",
             self.precurvature_error,
@@ -122,7 +102,7 @@ impl PlantConfig {
             0.5,
             "",
         )?;
-        in_range(
+        check_range(
             "scenario",
             "plant.length_error_m",
             self.length_error_m,
@@ -130,7 +110,7 @@ impl PlantConfig {
             0.01,
             " m",
         )?;
-        in_range(
+        check_range(
             "scenario",
             "plant.drive_lag_s",
             self.drive_lag_s,
@@ -138,7 +118,7 @@ impl PlantConfig {
             1.0,
             " s",
         )?;
-        in_range(
+        check_range(
             "scenario",
             "plant.backlash_m",
             self.backlash_m,
@@ -146,7 +126,7 @@ impl PlantConfig {
             0.002,
             " m",
         )?;
-        in_range(
+        check_range(
             "scenario",
             "plant.twist_deadband_rad",
             self.twist_deadband_rad,
@@ -499,7 +479,7 @@ impl TrackerConfig {
                 "must be 0 (a frame every control sample) or in [1, 1000] Hz",
             ));
         }
-        in_range(
+        check_range(
             "scenario",
             "tracker.latency_s",
             self.latency_s,
@@ -507,7 +487,7 @@ impl TrackerConfig {
             10.0,
             " s",
         )?;
-        in_range(
+        check_range(
             "scenario",
             "tracker.jitter_s",
             self.jitter_s,
@@ -515,7 +495,7 @@ impl TrackerConfig {
             1.0,
             " s",
         )?;
-        in_range(
+        check_range(
             "scenario",
             "tracker.noise_std_m",
             self.noise_std_m,
@@ -523,9 +503,9 @@ impl TrackerConfig {
             0.01,
             " m",
         )?;
-        in_range("scenario", "tracker.dropout", self.dropout, 0.0, 0.9, "")?;
+        check_range("scenario", "tracker.dropout", self.dropout, 0.0, 0.9, "")?;
         for (i, v) in self.registration_offset_m.iter().enumerate() {
-            in_range(
+            check_range(
                 "scenario",
                 &format!("tracker.registration_offset_m[{i}]"),
                 *v,
@@ -535,7 +515,7 @@ impl TrackerConfig {
             )?;
         }
         for (i, v) in self.registration_rotation_rad.iter().enumerate() {
-            in_range(
+            check_range(
                 "scenario",
                 &format!("tracker.registration_rotation_rad[{i}]"),
                 *v,
