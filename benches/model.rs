@@ -3,20 +3,27 @@
 #![allow(missing_docs)] // criterion_group! generates an undocumented function
 use criterion::{Criterion, criterion_group, criterion_main};
 use ctr_model::{
-    Equilibrium, IvpDerivatives, ModelSettings, Robot, ivp, ivp_derivatives, sample, solve,
+    Equilibrium, IvpDerivatives, ModelSettings, Robot, Wrench, ivp, ivp_derivatives, sample, solve,
     solve_from, tip_jacobian,
 };
+use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use std::hint::black_box;
 
 struct Case {
     q: Vec<f64>,
+    /// the tip wrench (none for the load-free cases)
+    wrench: Option<Wrench>,
     eq: Equilibrium,
+    /// `eq`'s unknowns: base torsions, then the moment unknowns when loaded
+    guess: Vec<f64>,
     /// a nearby configuration (one control step away: 0.5 mm, 0.02 rad)
     q_near: Vec<f64>,
 }
 
-fn cases(robot: &Robot, s: &ModelSettings, count: usize) -> Vec<Case> {
+/// Seeded valid configurations; with `max_force` > 0 each gets a tip force of uniform random
+/// direction and a magnitude uniform in [0, max_force] (N).
+fn cases(robot: &Robot, s: &ModelSettings, count: usize, max_force: f64) -> Vec<Case> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
     let mut out = Vec::new();
     while out.len() < count {
@@ -29,8 +36,30 @@ fn cases(robot: &Robot, s: &ModelSettings, count: usize) -> Vec<Case> {
         if robot.check_joints(&q_near).is_err() {
             continue;
         }
-        let eq = solve(robot, s, &q, None).unwrap();
-        out.push(Case { q, eq, q_near });
+        let wrench = (max_force > 0.0).then(|| {
+            let dir = loop {
+                let v = Vector3::from_fn(|_, _| 2.0 * rng.random::<f64>() - 1.0);
+                if (0.1..=1.0).contains(&v.norm()) {
+                    break v.normalize();
+                }
+            };
+            Wrench::force(dir * (max_force * rng.random::<f64>()))
+        });
+        let eq = solve(robot, s, &q, wrench.as_ref()).unwrap();
+        if !eq.status.is_solution() {
+            continue;
+        }
+        let mut guess = eq.psi().to_vec();
+        if eq.loaded() {
+            guess.extend(eq.moment0);
+        }
+        out.push(Case {
+            q,
+            wrench,
+            eq,
+            guess,
+            q_near,
+        });
     }
     out
 }
@@ -38,45 +67,51 @@ fn cases(robot: &Robot, s: &ModelSettings, count: usize) -> Vec<Case> {
 fn bench(c: &mut Criterion) {
     let robot = Robot::khadem2020();
     let s = ModelSettings::default();
-    let cs = cases(&robot, &s, 64);
+    let free = cases(&robot, &s, 64, 0.0);
+    let loaded = cases(&robot, &s, 64, 0.5);
     let mut k = 0;
-    let mut next = || {
-        k = (k + 1) % cs.len();
-        &cs[k]
+    let mut next = |len: usize| {
+        k = (k + 1) % len;
+        k
     };
     c.bench_function("ivp_tip", |b| {
         b.iter(|| {
-            let cs = next();
+            let cs = &free[next(free.len())];
             black_box(ivp(&robot, &s, &cs.q, cs.eq.psi()).unwrap())
         })
     });
     let mut d = IvpDerivatives::default();
     c.bench_function("ivp_derivatives_3x9", |b| {
         b.iter(|| {
-            let cs = next();
+            let cs = &free[next(free.len())];
             ivp_derivatives(&robot, &s, &cs.q, cs.eq.psi(), &mut d).unwrap();
             black_box(&d);
         })
     });
-    c.bench_function("bvp_warm_nearby", |b| {
-        b.iter(|| {
-            let cs = next();
-            black_box(solve_from(&robot, &s, &cs.q_near, cs.eq.psi(), None).unwrap())
-        })
-    });
-    c.bench_function("bvp_warm_plus_tip_jacobian", |b| {
-        b.iter(|| {
-            let cs = next();
-            let e = solve_from(&robot, &s, &cs.q_near, cs.eq.psi(), None).unwrap();
-            black_box(tip_jacobian(&robot, &s, &e).unwrap())
-        })
-    });
-    c.bench_function("bvp_cold", |b| {
-        b.iter(|| {
-            let cs = next();
-            black_box(solve(&robot, &s, &cs.q, None).unwrap())
-        })
-    });
+    // load-free, then with tip forces to 0.5 N (`_loaded`)
+    for (name, set) in [("", &free), ("_loaded", &loaded)] {
+        c.bench_function(&format!("bvp_warm_nearby{name}"), |b| {
+            b.iter(|| {
+                let cs = &set[next(set.len())];
+                black_box(
+                    solve_from(&robot, &s, &cs.q_near, &cs.guess, cs.wrench.as_ref()).unwrap(),
+                )
+            })
+        });
+        c.bench_function(&format!("bvp_warm_plus_tip_jacobian{name}"), |b| {
+            b.iter(|| {
+                let cs = &set[next(set.len())];
+                let e = solve_from(&robot, &s, &cs.q_near, &cs.guess, cs.wrench.as_ref()).unwrap();
+                black_box(tip_jacobian(&robot, &s, &e).unwrap())
+            })
+        });
+        c.bench_function(&format!("bvp_cold{name}"), |b| {
+            b.iter(|| {
+                let cs = &set[next(set.len())];
+                black_box(solve(&robot, &s, &cs.q, cs.wrench.as_ref()).unwrap())
+            })
+        });
+    }
 }
 
 criterion_group! {

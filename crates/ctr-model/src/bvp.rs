@@ -122,7 +122,11 @@ pub struct Equilibrium {
     pub residual_norm: f64,
     /// Newton iterations spent (all continuation steps together).
     pub iterations: usize,
-    /// Snaps met on the way (continuation only).
+    /// Snaps met on the way: by [`follow`], folds where the followed branch ended and the robot
+    /// jumped (status [`SolveStatus::Snapped`]); by a cold loaded [`solve`], folds the ramp of
+    /// the load from zero met (status `Converged`: the solution is a stable equilibrium under
+    /// the load, on another branch than the one the unloaded robot's equilibrium continues to).
+    /// A cold load-free solve reports 0.
     pub snaps: usize,
     /// Tip pose, distal residuals and elastic energy.
     pub tip: IvpSolution,
@@ -211,7 +215,7 @@ impl Problem<'_> {
             let y = integrate_n::<_, _, N>(
                 c,
                 &controls(self.settings),
-                Mode::Loaded,
+                Mode::LoadedResidual,
                 xd,
                 None,
                 |_, _| {},
@@ -975,12 +979,12 @@ fn solve_dim<const D: usize, const N: usize>(
                 z0[i] = e0.psi[i];
             }
             let out = continuation::<D, N>(p, &unloaded, target, z0);
+            // As for the load-free cold solve, a fold on the load ramp is how the solve got
+            // here, not a jump of the robot (it has no previous state): the answer is a stable
+            // equilibrium under the load. `snaps` keeps the count (another branch than the
+            // unloaded robot's continues to).
             let status = if out.reached {
-                if out.snaps > 0 {
-                    SolveStatus::Snapped
-                } else {
-                    SolveStatus::Converged
-                }
+                SolveStatus::Converged
             } else {
                 SolveStatus::NotConverged
             };
@@ -1168,9 +1172,71 @@ pub fn follow(
     Ok(by_unknowns!(n, loaded, follow_dim, &p, from, &to))
 }
 
-/// One step along a joint path: [`follow`] from `prev` when it is a solution, a cold [`solve`]
-/// otherwise (no previous point, or the previous solve failed: there is no branch to follow).
-/// What the path commands (`ctr-control fk`, Python's `Robot.follow`) do per row.
+/// The largest change from one row of a joint path to the next that [`follow_or_solve`] follows
+/// as a move of the robot. A row that changes more is not the next point of the same motion
+/// (a random sample, the start of another path): following the straight line to it would cost
+/// more than a cold solve (which turns the tubes at most half a turn from the aligned
+/// configuration) and would report snaps of a motion nobody made, so it is solved cold.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PathStep {
+    /// Largest change of any tube translation (m).
+    pub translation_m: f64,
+    /// Largest change of any tube rotation (rad).
+    pub rotation_rad: f64,
+    /// Largest change of the tip force, 2-norm (N).
+    pub force_n: f64,
+    /// Largest change of the tip moment, 2-norm (N m).
+    pub moment_nm: f64,
+}
+
+/// The limits [`follow_or_solve`] uses: 20 mm, 1 rad, 0.25 N, 0.01 N m. A robot moving at a
+/// lab's rates (10-30 mm/s, 1-3 rad/s) changes far less between two samples of a path written at
+/// 10 Hz or faster; uniform random configurations of the Table I robot differ by more in all
+/// but a few in 10 000 pairs.
+pub const PATH_STEP: PathStep = PathStep {
+    translation_m: 0.02,
+    rotation_rad: 1.0,
+    force_n: 0.25,
+    moment_nm: 0.01,
+};
+
+impl PathStep {
+    /// True when the move from `(from_q, from_wrench)` to `(to_q, to_wrench)` is within every
+    /// limit (joints `[beta_1..beta_N, theta_1..theta_N]` of the same length; a missing wrench
+    /// is zero). Joints of different lengths, or values that are not finite, are not a step.
+    pub fn contains(
+        &self,
+        from_q: &[f64],
+        from_wrench: Option<&Wrench>,
+        to_q: &[f64],
+        to_wrench: Option<&Wrench>,
+    ) -> bool {
+        if from_q.len() != to_q.len() || from_q.len() % 2 != 0 {
+            return false;
+        }
+        let n = from_q.len() / 2;
+        let joints = from_q.iter().zip(to_q).enumerate().all(|(i, (a, b))| {
+            let limit = if i < n {
+                self.translation_m
+            } else {
+                self.rotation_rad
+            };
+            (b - a).abs() <= limit
+        });
+        let zero = Wrench::default();
+        let (wa, wb) = (from_wrench.unwrap_or(&zero), to_wrench.unwrap_or(&zero));
+        joints
+            && (wb.force - wa.force).norm() <= self.force_n
+            && (wb.moment - wa.moment).norm() <= self.moment_nm
+    }
+}
+
+/// One step along a joint path: [`follow`] from `prev` when it is a solution and `q_new` (with
+/// `wrench`) is within [`PATH_STEP`] of it; a cold [`solve`] otherwise (no previous point, the
+/// previous solve failed so there is no branch to follow, or the row is not the next point of
+/// the same motion). [`Equilibrium::start`] says which was done. What the path commands
+/// (`ctr-control fk`, Python's `Robot.follow`) do per row; a row solved cold never depends on
+/// the rows before it, so a path can be cut there and its pieces solved in parallel.
 ///
 /// # Errors
 /// As [`follow`] and [`solve`].
@@ -1182,7 +1248,12 @@ pub fn follow_or_solve(
     wrench: Option<&Wrench>,
 ) -> Result<Equilibrium> {
     match prev {
-        Some(p) if p.status.is_solution() => follow(robot, settings, p, q_new, wrench),
+        Some(p)
+            if p.status.is_solution()
+                && PATH_STEP.contains(p.q(), Some(&p.wrench), q_new, wrench) =>
+        {
+            follow(robot, settings, p, q_new, wrench)
+        }
         _ => solve(robot, settings, q_new, wrench),
     }
 }
@@ -1329,13 +1400,15 @@ fn jac_free<const D: usize, const N: usize>(
     }
 }
 
-/// Directions for loaded derivatives: `[q (2N), z (N+2), force (3)]`, D = 3N + 5.
+/// Directions for loaded derivatives: `[q (2N), z (N+2), force (3)]`, D = 3N + 5; or without
+/// the force directions (D = 3N + 2: the tip Jacobian alone, the compliance is then NaN).
 fn jac_loaded<const D: usize, const N: usize>(
     robot: &Robot,
     settings: &ModelSettings,
     eq: &Equilibrium,
 ) -> (SMatrix<f64, 3, MAX_JOINTS>, SMatrix<f64, 3, 3>) {
     let n = robot.n_tubes();
+    let with_force = D == 3 * n + 5;
     let nz = n + 2;
     let mut x = Point {
         q: eq.q,
@@ -1351,7 +1424,7 @@ fn jac_loaded<const D: usize, const N: usize>(
             Some(n),
             Some(2 * n),
             Some(3 * n),
-            Some(3 * n + 2),
+            with_force.then_some(3 * n + 2),
             None,
         ],
     );
@@ -1373,7 +1446,7 @@ fn jac_loaded<const D: usize, const N: usize>(
         for j in 0..2 * n {
             dr_dqf[(i, j)] = g[j];
         }
-        for j in 0..3 {
+        for j in 0..3 * usize::from(with_force) {
             dr_dqf[(i, MAX_JOINTS + j)] = g[3 * n + 2 + j];
         }
         for j in 0..nz {
@@ -1385,7 +1458,7 @@ fn jac_loaded<const D: usize, const N: usize>(
         for j in 0..2 * n {
             dt_dqf[(k, j)] = g[j];
         }
-        for j in 0..3 {
+        for j in 0..3 * usize::from(with_force) {
             dt_dqf[(k, MAX_JOINTS + j)] = g[3 * n + 2 + j];
         }
         for j in 0..nz {
@@ -1395,16 +1468,31 @@ fn jac_loaded<const D: usize, const N: usize>(
     match dr_dz.lu().solve(&dr_dqf) {
         Some(dz) => {
             let full = dt_dqf - dt_dz * dz;
-            (
-                full.fixed_columns::<MAX_JOINTS>(0).into_owned(),
-                full.fixed_columns::<3>(MAX_JOINTS).into_owned(),
-            )
+            let compliance = if with_force {
+                full.fixed_columns::<3>(MAX_JOINTS).into_owned()
+            } else {
+                SMatrix::from_element(f64::NAN)
+            };
+            (full.fixed_columns::<MAX_JOINTS>(0).into_owned(), compliance)
         }
         None => (
             SMatrix::from_element(f64::NAN),
             SMatrix::from_element(f64::NAN),
         ),
     }
+}
+
+macro_rules! by_3n_plus2 {
+    ($n:expr, $f:ident, $($arg:expr),*) => {
+        match $n {
+            1 => $f::<5, 1>($($arg),*),
+            2 => $f::<8, 2>($($arg),*),
+            3 => $f::<11, 3>($($arg),*),
+            4 => $f::<14, 4>($($arg),*),
+            5 => $f::<17, 5>($($arg),*),
+            _ => $f::<20, 6>($($arg),*),
+        }
+    };
 }
 
 macro_rules! by_3n_plus5 {
@@ -1448,7 +1536,8 @@ pub fn tip_jacobian(
 ) -> Result<SMatrix<f64, 3, MAX_JOINTS>> {
     check_eq(robot, eq)?;
     if eq.loaded() {
-        return Ok(by_3n_plus5!(robot.n_tubes(), jac_loaded, robot, settings, eq).0);
+        // the tip Jacobian needs no force directions
+        return Ok(by_3n_plus2!(robot.n_tubes(), jac_loaded, robot, settings, eq).0);
     }
     Ok(match robot.n_tubes() {
         1 => jac_free::<3, 1>(robot, settings, eq),

@@ -159,6 +159,7 @@ pub(crate) fn controls(s: &ModelSettings) -> Controls {
     Controls {
         method: Method::Gbs(s.extrapolation_columns),
         max_step: s.max_step_m,
+        max_step_angle: s.max_step_angle_rad,
         closed_form: true,
     }
 }
@@ -483,6 +484,7 @@ pub fn ivp_reference_rk4(robot: &Robot, q: &[f64], psi: &[f64], step: f64) -> Re
     let ctl = Controls {
         method: Method::Rk4,
         max_step: step,
+        max_step_angle: f64::INFINITY,
         closed_form: false,
     };
     let y = integrate(c, &ctl, Mode::Full, &x, None, |_, _| {});

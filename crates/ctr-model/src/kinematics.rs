@@ -64,6 +64,10 @@ pub(crate) enum Mode {
     Full,
     /// Plus the internal moment, with a tip wrench.
     Loaded,
+    /// As `Loaded`, without the position, twist angles and energy: what the loaded boundary
+    /// conditions need (the moment follows the tangent, not the position), for the Newton
+    /// iterations, at two thirds of the work per step.
+    LoadedResidual,
 }
 
 /// Integration method for segments that have no closed form.
@@ -223,6 +227,13 @@ pub(crate) trait Ode<T: Num, C> {
     fn closed(&self, seg: &Segment<T, C>) -> bool;
     /// Exact step of length `h` on a segment for which `closed` is true.
     fn exact(&self, seg: &Segment<T, C>, y: &mut Self::S, h: T);
+    /// A bound on how fast the backbone frame turns on the segment (1/m), known before the
+    /// integration: the integrator then takes steps over which the frame turns by at most
+    /// [`Controls::max_step_angle`]. `None` when there is no such bound: steps of at most
+    /// [`Controls::max_step`].
+    fn turn_rate(&self, _seg: &Segment<T, C>) -> Option<f64> {
+        None
+    }
 }
 
 struct TorsionOde<'a, C, const N: usize> {
@@ -293,21 +304,24 @@ struct FullOde<'a, T, C, const N: usize> {
     c: &'a Consts<C>,
     x: &'a Inputs<T>,
     loaded: bool,
+    /// Position, twist angles and energy are integrated (all modes but `LoadedResidual`).
+    position: bool,
     closed_form: bool,
+    /// Loaded segments are stepped by the turn of the frame ([`Controls::max_step_angle`]).
+    angle_steps: bool,
 }
 
 impl<C: Num, T: Scalar<C>, const N: usize> Ode<T, C> for FullOde<'_, T, C, N> {
     type S = State<T, N>;
     #[inline(always)]
     fn rhs(&self, seg: &Segment<T, C>, y: &State<T, N>) -> State<T, N> {
-        rhs_full(self.c, seg, self.loaded, self.x, y)
+        rhs_full(self.c, seg, self.loaded, self.position, self.x, y)
     }
     #[inline(always)]
     fn axpy(&self, y: &mut State<T, N>, a: T, k: &State<T, N>) {
         let n = tubes::<C, N>(self.c);
         let ar = re(a);
         for i in 0..n {
-            y.theta[i] += ar * k.theta[i];
             y.uz[i] += a * k.uz[i];
         }
         for i in 1..n {
@@ -318,9 +332,16 @@ impl<C: Num, T: Scalar<C>, const N: usize> Ode<T, C> for FullOde<'_, T, C, N> {
             for i in 0..3 {
                 y.r[j][i] += a * k.r[j][i];
             }
-            y.p[j] += a * k.p[j];
         }
-        y.energy += ar * k.energy;
+        if self.position {
+            for i in 0..n {
+                y.theta[i] += ar * k.theta[i];
+            }
+            for j in 0..3 {
+                y.p[j] += a * k.p[j];
+            }
+            y.energy += ar * k.energy;
+        }
         if self.loaded {
             for j in 0..3 {
                 y.m[j] += a * k.m[j];
@@ -331,7 +352,6 @@ impl<C: Num, T: Scalar<C>, const N: usize> Ode<T, C> for FullOde<'_, T, C, N> {
     fn axpy_f(&self, y: &mut State<T, N>, a: f64, k: &State<T, N>) {
         let n = tubes::<C, N>(self.c);
         for i in 0..n {
-            y.theta[i] += k.theta[i] * a;
             y.uz[i] += k.uz[i] * a;
         }
         for i in 1..n {
@@ -342,9 +362,16 @@ impl<C: Num, T: Scalar<C>, const N: usize> Ode<T, C> for FullOde<'_, T, C, N> {
             for i in 0..3 {
                 y.r[j][i] += k.r[j][i] * a;
             }
-            y.p[j] += k.p[j] * a;
         }
-        y.energy += k.energy * a;
+        if self.position {
+            for i in 0..n {
+                y.theta[i] += k.theta[i] * a;
+            }
+            for j in 0..3 {
+                y.p[j] += k.p[j] * a;
+            }
+            y.energy += k.energy * a;
+        }
         if self.loaded {
             for j in 0..3 {
                 y.m[j] += k.m[j] * a;
@@ -355,7 +382,6 @@ impl<C: Num, T: Scalar<C>, const N: usize> Ode<T, C> for FullOde<'_, T, C, N> {
     fn scale_f(&self, y: &mut State<T, N>, a: f64) {
         let n = tubes::<C, N>(self.c);
         for i in 0..n {
-            y.theta[i] *= a;
             y.uz[i] *= a;
         }
         for i in 1..n {
@@ -366,10 +392,17 @@ impl<C: Num, T: Scalar<C>, const N: usize> Ode<T, C> for FullOde<'_, T, C, N> {
             for i in 0..3 {
                 y.r[j][i] *= a;
             }
-            y.p[j] *= a;
             y.m[j] *= a;
         }
-        y.energy *= a;
+        if self.position {
+            for i in 0..n {
+                y.theta[i] *= a;
+            }
+            for j in 0..3 {
+                y.p[j] *= a;
+            }
+            y.energy *= a;
+        }
     }
     fn closed(&self, seg: &Segment<T, C>) -> bool {
         self.closed_form && !self.loaded && (seg.curved == 0 || seg.n_present == 1)
@@ -380,6 +413,33 @@ impl<C: Num, T: Scalar<C>, const N: usize> Ode<T, C> for FullOde<'_, T, C, N> {
         } else {
             helix_step(self.c, y, h);
         }
+    }
+    /// Loaded: the bending curvature is `(sum of E I U of the curved tubes + m_xy) / sum(E I)`
+    /// and the internal moment is `m(s) = M + (p(tip) - p(s)) x F`, so `|m(s)| <= |M| + |F|
+    /// (tip - s)` (the chord is no longer than the arc) at the solution. The torsions share
+    /// `m_z = sum (G J)_i u_iz`: bounded by `|m| / min (G J)_i`. (The torsion the precurvatures
+    /// wind up without a load, a few 1/m, is left out.)
+    fn turn_rate(&self, seg: &Segment<T, C>) -> Option<f64> {
+        if !self.loaded || !self.angle_steps {
+            return None;
+        }
+        let c = self.c;
+        let norm = |v: &[T; 3]| (re(v[0]).powi(2) + re(v[1]).powi(2) + re(v[2]).powi(2)).sqrt();
+        let tip = re(self.x.beta[0]) + re(c.length[0]);
+        let moment = norm(&self.x.moment) + norm(&self.x.force) * (tip - re(seg.start)).max(0.0);
+        let mut pre = 0.0;
+        for i in 0..seg.n_present {
+            if seg.curved & (1 << i) != 0 {
+                pre += re(c.kb[i]) * (re(c.ux[i]).powi(2) + re(c.uy[i]).powi(2)).sqrt();
+            }
+        }
+        // torsion: the moment's twisting part is shared by the present tubes, `sum (G J)_i u_iz
+        // = m_z`; bounded by what the most compliant of them would take alone
+        let mut kt_min = f64::INFINITY;
+        for i in 0..seg.n_present {
+            kt_min = kt_min.min(re(c.kt[i]));
+        }
+        Some((pre + moment) / re(seg.kb_sum) + moment / kt_min)
     }
 }
 
@@ -560,6 +620,7 @@ fn rhs_full<C: Num, T: Scalar<C>, const N: usize>(
     c: &Consts<C>,
     seg: &Segment<T, C>,
     loaded: bool,
+    position: bool,
     x: &Inputs<T>,
     y: &State<T, N>,
 ) -> State<T, N> {
@@ -589,8 +650,19 @@ fn rhs_full<C: Num, T: Scalar<C>, const N: usize>(
         d.r[0][i] = r[1][i] * uz - r[2][i] * uy;
         d.r[1][i] = r[2][i] * ux - r[0][i] * uz;
         d.r[2][i] = r[0][i] * uy - r[1][i] * ux;
-        d.p[i] = r[2][i];
     }
+    if loaded {
+        // m' = -p' x F
+        let (t0, t1, t2) = (r[2][0], r[2][1], r[2][2]);
+        let f = &x.force;
+        d.m[0] = -(t1 * f[2] - t2 * f[1]);
+        d.m[1] = -(t2 * f[0] - t0 * f[2]);
+        d.m[2] = -(t0 * f[1] - t1 * f[0]);
+    }
+    if !position {
+        return d;
+    }
+    d.p = r[2];
     // energy density (values): sum over present tubes of 1/2 kb |u_i,xy - U_i|^2 + 1/2 kt u_iz^2
     let (ux, uy) = (re(ux), re(uy));
     let u2 = ux * ux + uy * uy;
@@ -611,14 +683,6 @@ fn rhs_full<C: Num, T: Scalar<C>, const N: usize>(
         e += b * (re(c.kb[i]) * 0.5) + uzi * uzi * (re(c.kt[i]) * 0.5);
     }
     d.energy = e;
-    if loaded {
-        // m' = -p' x F
-        let (t0, t1, t2) = (r[2][0], r[2][1], r[2][2]);
-        let f = &x.force;
-        d.m[0] = -(t1 * f[2] - t2 * f[1]);
-        d.m[1] = -(t2 * f[0] - t0 * f[2]);
-        d.m[2] = -(t0 * f[1] - t1 * f[0]);
-    }
     d
 }
 
@@ -649,7 +713,7 @@ pub(crate) fn initial_state<C: Num, T: Scalar<C>, const N: usize>(
         e -= psi * psi * re(x.beta[i]) * (re(c.kt[i]) * 0.5);
     }
     y.energy = e;
-    if mode == Mode::Loaded {
+    if mode != Mode::Full {
         let mut mz = T::from(0.0);
         for i in 0..n {
             mz += x.psi[i] * c.kt[i];
@@ -685,8 +749,12 @@ pub(crate) fn initial_torsion<C: Num, T: Scalar<C>, const N: usize>(
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Controls {
     pub method: Method,
-    /// Largest step on segments without a closed form (m).
+    /// Largest step on segments without a closed form and without a bound of the turn rate
+    /// (m).
     pub max_step: f64,
+    /// Largest turn of the backbone frame in one step (rad) where the equation bounds it
+    /// ([`Ode::turn_rate`]); infinite: steps of at most `max_step` everywhere.
+    pub max_step_angle: f64,
     /// Use the exact closed-form steps on straight and single-tube segments (load-free).
     pub closed_form: bool,
 }
@@ -874,7 +942,11 @@ fn drive<C, T: Num, O: Ode<T, C>>(
         let mut steps = if closed {
             1
         } else {
-            (re(len) / ctl.max_step).ceil().max(1.0) as usize
+            let steps = match o.turn_rate(seg) {
+                Some(rate) => re(len) * rate / ctl.max_step_angle,
+                None => re(len) / ctl.max_step,
+            };
+            steps.ceil().max(1.0) as usize
         };
         if let Some(ds) = sample_step {
             steps = steps.max((re(len) / ds).ceil().max(1.0) as usize);
@@ -938,8 +1010,10 @@ pub(crate) fn integrate_n<C: Num, T: Scalar<C>, const N: usize>(
     let o = FullOde::<T, C, N> {
         c,
         x,
-        loaded: mode == Mode::Loaded,
+        loaded: mode != Mode::Full,
+        position: mode != Mode::LoadedResidual,
         closed_form: ctl.closed_form,
+        angle_steps: ctl.max_step_angle.is_finite(),
     };
     drive(
         &o,

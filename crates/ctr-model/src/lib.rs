@@ -36,8 +36,8 @@ pub mod sample;
 pub mod settings;
 
 pub use bvp::{
-    ColdStart, Equilibrium, SolveStatus, Stability, compliance, equilibria, follow,
-    follow_or_solve, solve, solve_from, tip_jacobian,
+    ColdStart, Equilibrium, PATH_STEP, PathStep, SolveStatus, Stability, compliance, equilibria,
+    follow, follow_or_solve, solve, solve_from, tip_jacobian,
 };
 pub use calibrate::{Calibration, CalibrationData, CalibrationSettings, calibrate};
 pub use config::{LimitsConfig, RobotConfig, TubeConfig};

@@ -5,12 +5,24 @@ use serde::{Deserialize, Serialize};
 use crate::error::{ModelError, Result};
 
 /// Numerical settings. The defaults give tip positions within 1 micrometre of a converged
-/// integration for the Table I robot (checked by a test) and solve the BVP to 1e-9 1/m.
+/// integration for the Table I robot, load-free and under tip forces to 0.5 N and moments to
+/// 0.02 N m (checked by the tests in `tests/accuracy.rs`, and against independent reference
+/// solutions in `tests/reference_data.rs`), and solve the BVP to 1e-9 1/m.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ModelSettings {
-    /// Largest integration step on segments without a closed form (m), in (0, 1]. Default 0.07.
+    /// Load-free solves: largest integration step on segments without a closed form (m), in
+    /// (0, 1]. Default 0.07. (Loaded solves are stepped by `max_step_angle_rad`.)
     pub max_step_m: f64,
+    /// Loaded solves: largest turn of the backbone frame in one integration step (rad), in
+    /// (0, 2]. Default 1.0. Each segment between tube ends and curve starts gets
+    /// `ceil(length * bound / max_step_angle_rad)` steps, where `bound` is what the segment's
+    /// curvature can be at the solution: `(sum of E I |U| of its curved tubes + |M| + |F| (tip -
+    /// s_start)) / sum(E I)`, plus the torsion that moment can cause, `(|M| + |F| (tip - s_start))
+    /// / min (G J)` over the segment's tubes. A tube bent hard by the load gets the steps its bending needs and a stiff,
+    /// barely loaded segment a single one: the error of the order-8 step depends only on the
+    /// turn per step, so the error is spread evenly along the robot.
+    pub max_step_angle_rad: f64,
     /// Columns of the midpoint extrapolation (integration order 2k), 1..=4. Default 4.
     pub extrapolation_columns: usize,
     /// BVP convergence: max-norm of the distal residual (1/m), in (0, 1e-3]. Default 1e-9.
@@ -34,6 +46,7 @@ impl Default for ModelSettings {
     fn default() -> Self {
         ModelSettings {
             max_step_m: 0.07,
+            max_step_angle_rad: 1.0,
             extrapolation_columns: 4,
             bvp_tolerance: 1e-9,
             max_newton_iterations: 30,
@@ -67,6 +80,12 @@ impl ModelSettings {
             "max_step_m",
             self.max_step_m,
             "in (0, 1] m",
+        )?;
+        check(
+            self.max_step_angle_rad > 0.0 && self.max_step_angle_rad <= 2.0,
+            "max_step_angle_rad",
+            self.max_step_angle_rad,
+            "in (0, 2] rad",
         )?;
         check(
             (1..=4).contains(&self.extrapolation_columns),

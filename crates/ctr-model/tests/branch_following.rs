@@ -122,3 +122,55 @@ fn table1_robot_follows_paths_without_losing_the_branch() {
         assert!(eq.residual_norm < 1e-9);
     }
 }
+
+#[test]
+fn path_rule_solves_unrelated_rows_cold_and_follows_the_rest() {
+    let robot = Robot::khadem2020();
+    let s = ModelSettings::default();
+    let mut r = rng(16);
+    let mut prev: Option<Equilibrium> = None;
+    let (mut cold_iterations, mut rule_iterations) = (0, 0);
+    for k in 0..40 {
+        // unrelated rows: independent random configurations, with a load on every other one
+        let q = random_q(&robot, &mut r);
+        let w = (k % 2 == 1).then(|| Wrench::force(nalgebra::Vector3::new(0.2, -0.1, 0.05)));
+        let eq = follow_or_solve(&robot, &s, prev.as_ref(), &q, w.as_ref()).unwrap();
+        let cold = solve(&robot, &s, &q, w.as_ref()).unwrap();
+        if let Some(p) = &prev {
+            assert!(
+                !PATH_STEP.contains(p.q(), Some(&p.wrench), &q, w.as_ref()),
+                "row {k}"
+            );
+        }
+        // the same numbers as the cold solve, and no follow paid for first
+        assert_ne!(eq.start, ColdStart::Continuation, "row {k}");
+        assert_eq!(eq.tip.position, cold.tip.position, "row {k}");
+        assert_eq!(eq.iterations, cold.iterations, "row {k}");
+        cold_iterations += cold.iterations;
+        rule_iterations += eq.iterations;
+        prev = Some(eq);
+    }
+    assert_eq!(rule_iterations, cold_iterations);
+    // a row within the step limits is followed; one beyond any of them is solved cold
+    let q0 = [-0.25, -0.2, -0.1, 0.3, -0.5, 1.0];
+    let e0 = solve(&robot, &s, &q0, None).unwrap();
+    let mut near = q0;
+    near[0] += 0.9 * PATH_STEP.translation_m;
+    near[4] -= 0.9 * PATH_STEP.rotation_rad;
+    let followed = follow_or_solve(&robot, &s, Some(&e0), &near, None).unwrap();
+    assert_eq!(followed.start, ColdStart::Continuation);
+    let mut far = q0;
+    far[5] += 1.1 * PATH_STEP.rotation_rad;
+    let jumped = follow_or_solve(&robot, &s, Some(&e0), &far, None).unwrap();
+    assert_ne!(jumped.start, ColdStart::Continuation);
+    let loaded = Wrench::force(nalgebra::Vector3::new(1.1 * PATH_STEP.force_n, 0.0, 0.0));
+    let pushed = follow_or_solve(&robot, &s, Some(&e0), &q0, Some(&loaded)).unwrap();
+    assert_ne!(pushed.start, ColdStart::Continuation);
+    // a step within every limit but in another dimension of joints is not a step
+    assert!(!PATH_STEP.contains(&q0, None, &q0[..4], None));
+    // an explicit `follow` follows however far the step is
+    assert_eq!(
+        follow(&robot, &s, &e0, &far, None).unwrap().start,
+        ColdStart::Continuation
+    );
+}

@@ -12,6 +12,7 @@ fn zero_wrench_equals_load_free() {
     // integrations are converged far below the tolerance used here
     let s = ModelSettings {
         max_step_m: 0.005,
+        max_step_angle_rad: 0.05,
         ..ModelSettings::default()
     };
     let mut r = rng(21);
