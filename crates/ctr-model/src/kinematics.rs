@@ -426,7 +426,8 @@ impl<C: Num, T: Scalar<C>, const N: usize> Ode<T, C> for FullOde<'_, T, C, N> {
         let c = self.c;
         let norm = |v: &[T; 3]| (re(v[0]).powi(2) + re(v[1]).powi(2) + re(v[2]).powi(2)).sqrt();
         let tip = re(self.x.beta[0]) + re(c.length[0]);
-        let moment = norm(&self.x.moment) + norm(&self.x.force) * (tip - re(seg.start)).max(0.0);
+        let force_moment = norm(&self.x.force) * (tip - re(seg.start)).max(0.0);
+        let moment = norm(&self.x.moment) + force_moment;
         let mut pre = 0.0;
         for i in 0..seg.n_present {
             if seg.curved & (1 << i) != 0 {
@@ -434,12 +435,15 @@ impl<C: Num, T: Scalar<C>, const N: usize> Ode<T, C> for FullOde<'_, T, C, N> {
             }
         }
         // torsion: the moment's twisting part is shared by the present tubes, `sum (G J)_i u_iz
-        // = m_z`; bounded by what the most compliant of them would take alone
-        let mut kt_min = f64::INFINITY;
+        // = m_z`. The tip moment can twist the most compliant of them alone; the force's moment
+        // is mostly bending (its twisting part vanishes where the robot is straight), shared
+        let (mut kt_min, mut kt_sum) = (f64::INFINITY, 0.0);
         for i in 0..seg.n_present {
             kt_min = kt_min.min(re(c.kt[i]));
+            kt_sum += re(c.kt[i]);
         }
-        Some((pre + moment) / re(seg.kb_sum) + moment / kt_min)
+        let torsion = norm(&self.x.moment) / kt_min + force_moment / kt_sum;
+        Some((pre + moment) / re(seg.kb_sum) + torsion)
     }
 }
 
