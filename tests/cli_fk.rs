@@ -303,3 +303,164 @@ fn rows_outside_the_joint_limits_are_marked_with_the_limit() {
     // still solved: the tip is there
     assert!(rows[2][col("x")].parse::<f64>().is_ok());
 }
+
+/// A CSV (with wrench columns) of `m` random configurations of the Table I robot, seeded, a
+/// tip load on every fourth row; then short paths (small steps, followed along the path) from
+/// random starts, some with a ramping tip force, with an unreadable row and a row outside the
+/// joint limits inside some of them.
+fn random_input(seed: u64, m: usize) -> String {
+    use rand::{Rng, SeedableRng};
+    let robot = ctr_model::Robot::khadem2020();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let draw = |rng: &mut rand_chacha::ChaCha8Rng| {
+        ctr_model::sample::random_valid_q(&robot, || rng.random::<f64>()).unwrap()
+    };
+    let row = |q: &[f64], w: [f64; 6]| {
+        q[..6]
+            .iter()
+            .chain(&w)
+            .map(|v| format!("{v:.6}"))
+            .collect::<Vec<_>>()
+            .join(",")
+    };
+    let mut lines = vec![W_HEADER.to_string()];
+    for k in 0..m {
+        let q = draw(&mut rng);
+        let w = if k % 4 == 1 {
+            [0.1 * rng.random::<f64>(), -0.05, 0.02, 0.0, 0.001, 0.0]
+        } else {
+            [0.0; 6]
+        };
+        lines.push(row(&q, w));
+    }
+    for p in 0..12 {
+        let start = draw(&mut rng);
+        let loaded = p % 3 == 0;
+        for s in 0..rng.random_range(2..15) {
+            let mut q = start;
+            let t = f64::from(s);
+            q[3] += 0.04 * t;
+            q[4] -= 0.03 * t;
+            q[5] += 0.02 * t;
+            let f = if loaded { 0.01 * t } else { 0.0 };
+            if s == 1 && p % 4 == 1 {
+                lines.push("-0.25,-0.2,-0.1,0.3,oops,1.0,0,0,0,0,0,0".to_string());
+            }
+            if s == 1 && p % 4 == 2 {
+                lines.push(row(&[-0.45, -0.37, -0.30, 0.0, 0.0, 0.0], [0.0; 6]));
+            }
+            lines.push(row(&q, [f, 0.0, 0.0, 0.0, 0.0, 0.0]));
+        }
+    }
+    lines.join("\n") + "\n"
+}
+
+/// Runs `fk` on `input` and returns the output file and the backbone file (when asked for
+/// with `--backbone-step`), failing the test when `fk` fails.
+fn fk_bytes(name: &str, input: &str, extra: &[&str]) -> (Vec<u8>, Option<Vec<u8>>) {
+    let dir = tmp(name);
+    let (inp, out) = (dir.join("in.csv"), dir.join("out.csv"));
+    let bb = out.with_extension("backbone.csv");
+    std::fs::write(&inp, input).unwrap();
+    let _ = std::fs::remove_file(&out);
+    let _ = std::fs::remove_file(&bb);
+    let o = bin()
+        .args(["fk", "--robot", &robot_path()])
+        .args(["--input", inp.to_str().unwrap()])
+        .args(["--output", out.to_str().unwrap()])
+        .args(extra)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "fk {extra:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    (std::fs::read(&out).unwrap(), std::fs::read(&bb).ok())
+}
+
+#[test]
+fn results_do_not_depend_on_the_thread_count() {
+    let root = env!("CARGO_MANIFEST_DIR");
+    let sample = std::fs::read_to_string(format!("{root}/config/samples/khadem2020_path.csv"))
+        .expect("the sample path");
+    let random = random_input(16, 200);
+    for (name, input) in [("sample", &sample), ("random", &random)] {
+        for mode in [&[][..], &["--cold"][..], &["--backbone-step", "0.02"][..]] {
+            let run = |extra: &[&str]| {
+                let args: Vec<&str> = mode.iter().chain(extra).copied().collect();
+                fk_bytes(&format!("threads-{name}"), input, &args)
+            };
+            let (one, one_bb) = run(&["--threads", "1"]);
+            assert!(one.len() > 1000 && one_bb.is_some() == mode.len().eq(&2));
+            // more threads; and batches of 7 rows, so that paths go on across batches
+            for extra in [
+                &["--threads", "2"][..],
+                &["--threads", "3"][..],
+                &["--threads", "2", "--batch-rows", "7"][..],
+                &["--threads", "1", "--batch-rows", "1"][..],
+            ] {
+                let (out, bb) = run(extra);
+                assert!(
+                    out == one,
+                    "{name} {mode:?} {extra:?}: the output differs from one thread's"
+                );
+                assert!(
+                    bb == one_bb,
+                    "{name} {mode:?} {extra:?}: the backbone differs from one thread's"
+                );
+            }
+        }
+    }
+    // the random input has what the comparison should cover: loads, bad rows, followed rows
+    let (o, rows) = fk("threads-check", &random, &["--threads", "2"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rows = rows.unwrap();
+    let h = &rows[0];
+    let col = |name: &str| h.iter().position(|c| c == name).unwrap();
+    let count = |status: &str| {
+        rows[1..]
+            .iter()
+            .filter(|r| &r[col("status")] == status)
+            .count()
+    };
+    assert!(count("converged") > 200, "{}", count("converged"));
+    assert!(
+        count("invalid_input") >= 3 && count("outside_limits") >= 3,
+        "{} invalid, {} outside the limits",
+        count("invalid_input"),
+        count("outside_limits")
+    );
+    assert!(
+        rows[1..]
+            .iter()
+            .any(|r| r[col("fx")].parse::<f64>().unwrap() > 0.0)
+    );
+}
+
+#[test]
+fn threads_must_be_a_positive_whole_number() {
+    let input = format!("{Q_HEADER}\n-0.25,-0.2,-0.1,0.3,-0.5,1.0\n");
+    for bad in ["0", "abc", "-1", "1.5", "100000"] {
+        let arg = format!("--threads={bad}");
+        let (o, rows) = fk("threads-bad", &input, &[&arg]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "--threads {bad}: {err}");
+        assert!(
+            err.contains("--threads")
+                && err.contains(&format!(
+                    "expected a number of worker threads from 1 to 1024, got `{bad}`"
+                )),
+            "--threads {bad}: {err}"
+        );
+        assert!(rows.is_none(), "--threads {bad}: nothing is written");
+    }
+    let (o, rows) = fk("threads-ok", &input, &["--threads", "1"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert_eq!(rows.unwrap().len(), 2);
+    assert!(
+        err.contains("1 converged") && err.contains("1 thread)"),
+        "{err}"
+    );
+}

@@ -11,11 +11,12 @@ use ctr_model::{
 };
 use nalgebra::Vector3;
 use numpy::PyArrayDyn;
-use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList, PyTuple};
 use pythonize::pythonize;
 use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
 
 use crate::convert::{self, Dim, broadcast_rows, out, rows, vector};
 use crate::errors::{Error, Result, at_row};
@@ -71,6 +72,123 @@ pub(crate) fn rows_detached<T: Send>(
         });
         chunk?;
         py.check_signals()?;
+    }
+    Ok(out)
+}
+
+/// Largest `threads` of a batch call.
+pub(crate) const MAX_THREADS: usize = 1024;
+
+/// Largest block of rows a parallel batch runs between two looks for signals.
+const MAX_BLOCK: usize = 1 << 16;
+
+/// Stack of a worker thread: the size of a main thread, as the calling thread has (the solvers
+/// keep their work arrays on the stack).
+const WORKER_STACK: usize = 8 << 20;
+
+/// The threads a batch call runs its rows on (its `threads` argument).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Threads {
+    /// One per core: a pool shared by every call (`RAYON_NUM_THREADS` sets its size).
+    All,
+    /// This many (1: the calling thread alone, row after row).
+    Exactly(usize),
+}
+
+/// Reads `threads`: None (every core) or an integer in `1..=MAX_THREADS`.
+///
+/// # Errors
+/// `TypeError` for a value that is not an integer (booleans included), `ValueError` for an
+/// integer out of range; both name `threads` and what is allowed.
+pub(crate) fn threads_arg(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Threads> {
+    let Some(obj) = obj.filter(|o| !o.is_none()) else {
+        return Ok(Threads::All);
+    };
+    let allowed = format!("None (one thread per core) or an integer from 1 to {MAX_THREADS}");
+    let is_int = !obj.is_instance_of::<pyo3::types::PyBool>()
+        && (obj.is_instance_of::<pyo3::types::PyInt>() || obj.hasattr("__index__")?);
+    if !is_int {
+        return Err(PyTypeError::new_err(format!(
+            "`threads`: expected {allowed}, got {}",
+            obj.get_type().name()?
+        )));
+    }
+    match obj.extract::<i128>() {
+        Ok(n) if (1..=MAX_THREADS as i128).contains(&n) => Ok(Threads::Exactly(n as usize)),
+        _ => Err(PyValueError::new_err(format!(
+            "`threads`: expected {allowed}, got {}",
+            obj.repr()?
+        ))),
+    }
+}
+
+/// A pool of `n` worker threads (`None`: rayon's default size, one per core).
+fn build_pool(n: Option<usize>) -> std::result::Result<rayon::ThreadPool, String> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n.unwrap_or(0))
+        .stack_size(WORKER_STACK)
+        .thread_name(|i| format!("ctr-batch-{i}"))
+        .build()
+        .map_err(|e| match n {
+            Some(n) => format!("could not start {n} worker threads: {e}"),
+            None => format!("could not start the worker threads: {e}"),
+        })
+}
+
+/// The pool of [`Threads::All`], started by the first call that needs it.
+fn shared_pool() -> PyResult<&'static rayon::ThreadPool> {
+    static POOL: std::sync::OnceLock<std::result::Result<rayon::ThreadPool, String>> =
+        std::sync::OnceLock::new();
+    POOL.get_or_init(|| build_pool(None))
+        .as_ref()
+        .map_err(|e| PyRuntimeError::new_err(e.clone()))
+}
+
+/// `f(0), .., f(m - 1)` without the GIL on `threads` threads, the results in row order and the
+/// same as [`rows_detached`]'s: the error is the first failing row's (lowest index). The rows
+/// run in blocks of about [`SIGNAL_CHECK`] each; between two blocks the GIL is taken to let
+/// Python handle signals, so Ctrl-C stops a long batch with `KeyboardInterrupt`.
+/// `Threads::Exactly(1)` is [`rows_detached`] (on the calling thread).
+pub(crate) fn rows_parallel<T: Send>(
+    py: Python<'_>,
+    m: usize,
+    threads: Threads,
+    f: impl Fn(usize) -> Result<T> + Send + Sync,
+) -> PyResult<Vec<T>> {
+    let own;
+    let pool = match threads {
+        Threads::Exactly(1) => return rows_detached(py, m, f),
+        _ if m == 0 => return Ok(Vec::new()),
+        Threads::Exactly(n) => {
+            own = py
+                .detach(|| build_pool(Some(n)))
+                .map_err(PyRuntimeError::new_err)?;
+            &own
+        }
+        Threads::All => shared_pool()?,
+    };
+    let workers = pool.current_num_threads().max(1);
+    let mut out = Vec::with_capacity(m);
+    // first block: one row per thread, then sized from the time the rows took
+    let mut size = workers;
+    while out.len() < m {
+        let (start, end) = (out.len(), (out.len() + size).min(m));
+        let t0 = std::time::Instant::now();
+        let block: Vec<Result<T>> =
+            py.detach(|| pool.install(|| (start..end).into_par_iter().map(&f).collect()));
+        let took = t0.elapsed().as_secs_f64();
+        for r in block {
+            out.push(r?);
+        }
+        py.check_signals()?;
+        let rows = (end - start) as f64;
+        let fits = if took > 0.0 {
+            SIGNAL_CHECK.as_secs_f64() / took * rows
+        } else {
+            f64::INFINITY
+        };
+        let most = (8 * size).min(MAX_BLOCK).max(workers);
+        size = (fits as usize).clamp(workers, most);
     }
     Ok(out)
 }
@@ -228,13 +346,15 @@ impl PyRobot {
         Ok(eq)
     }
 
-    /// Solves every row of `q` (cold, or warm from `psi0`), in order.
+    /// Solves every row of `q` (cold, or warm from `psi0`) on `threads` threads; the results
+    /// in row order.
     fn solve_rows(
         &self,
         py: Python<'_>,
         q: &Bound<'_, PyAny>,
         psi0: Option<&Bound<'_, PyAny>>,
         wrench: Option<&Bound<'_, PyAny>>,
+        threads: Threads,
     ) -> PyResult<Vec<Equilibrium>> {
         let n = self.n();
         let (q, m) = rows(q, "q", 2 * n)?;
@@ -246,7 +366,7 @@ impl PyRobot {
         }
         let w = broadcast_rows(wrench, "wrench", m, 6)?;
         let model = self.model.clone();
-        rows_detached(py, m, |r| {
+        rows_parallel(py, m, threads, |r| {
             let w = w.as_ref().map(|w| wrench_of(&w[r]));
             let g = psi0.as_ref().map(|p| p[r].as_slice());
             solve_one(&model, &q[r * 2 * n..(r + 1) * 2 * n], g, w.as_ref()).map_err(at_row(r))
@@ -604,9 +724,13 @@ impl PyRobot {
 
     /// Branch following along the joint path `q_path` (M, 2N), as the robot moves: row 0 is
     /// solved cold (or followed from `start`, a solution of this robot), every further row by
-    /// continuation from the previous solution (a cold solve after an unconverged row). Snaps
-    /// (the branch ends at a fold) are reported per row (`snapped`, `snap_indices`).
-    /// `wrench`: (6,) for every row or (M, 6).
+    /// continuation from the previous solution; a row is solved cold after an unconverged row
+    /// and when it is not the next point of the same motion (a step beyond
+    /// `ctr_model::PATH_STEP`: 20 mm, 1 rad, 0.25 N or 0.01 N m), as `ctr-control fk` does.
+    /// Snaps (the branch ends at a fold) are reported per row (`snapped`, `snap_indices`).
+    /// `wrench`: (6,) for every row or (M, 6). Runs without the GIL, row after row on the
+    /// calling thread (each row goes on from the one before; for many independent rows use
+    /// `solve_batch`).
     #[pyo3(signature = (q_path, wrench=None, start=None))]
     fn follow(
         &self,
@@ -645,31 +769,42 @@ impl PyRobot {
     }
 
     /// `solve` for every row of `q` (M, 2N), independently; `psi0` (N,) or (M, N), `wrench`
-    /// (6,) or (M, 6). Equals the loop over `solve`; runs without the GIL.
-    #[pyo3(signature = (q, psi0=None, wrench=None))]
+    /// (6,) or (M, 6). Equals the loop over `solve`. Runs without the GIL, the rows in
+    /// parallel on `threads` threads: None (the default) uses one thread per core (a pool
+    /// shared by every call; `RAYON_NUM_THREADS` sets its size), an integer from 1 to 1024
+    /// that many (1: the calling thread alone). The results are in row order and the same for
+    /// every thread count; an error names the first failing row; Ctrl-C stops the batch.
+    #[pyo3(signature = (q, psi0=None, wrench=None, *, threads=None))]
     fn solve_batch(
         &self,
         py: Python<'_>,
         q: &Bound<'_, PyAny>,
         psi0: Option<&Bound<'_, PyAny>>,
         wrench: Option<&Bound<'_, PyAny>>,
+        threads: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<SolutionBatch> {
-        let eqs = self.solve_rows(py, q, psi0, wrench)?;
+        let threads = threads_arg(threads)?;
+        let eqs = self.solve_rows(py, q, psi0, wrench, threads)?;
         Ok(SolutionBatch::new(self.model.clone(), eqs))
     }
 
-    /// `solve_ivp` for every row of `q` (M, 2N) and `psi` (M, N).
+    /// `solve_ivp` for every row of `q` (M, 2N) and `psi` (M, N); `threads` as in
+    /// `solve_batch` (the rows in parallel, the results in row order and the same for every
+    /// thread count).
+    #[pyo3(signature = (q, psi, *, threads=None))]
     fn solve_ivp_batch(
         &self,
         py: Python<'_>,
         q: &Bound<'_, PyAny>,
         psi: &Bound<'_, PyAny>,
+        threads: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<IvpBatch> {
+        let threads = threads_arg(threads)?;
         let n = self.n();
         let (q, m) = rows(q, "q", 2 * n)?;
         let psi = convert::array(psi, "psi", &[&[Dim::Fixed(m), Dim::Fixed(n)]])?.data;
         let model = self.model.clone();
-        let sols = rows_detached(py, m, |r| {
+        let sols = rows_parallel(py, m, threads, |r| {
             ivp(
                 &model.robot,
                 &model.settings,
@@ -681,33 +816,40 @@ impl PyRobot {
         Ok(IvpBatch::new(n, sols))
     }
 
-    /// `jacobian` for every row of `q` (M, 2N): (M, 3, 2N).
-    #[pyo3(signature = (q, wrench=None))]
+    /// `jacobian` for every row of `q` (M, 2N): (M, 3, 2N); `threads` as in `solve_batch`.
+    /// Every row is solved before the first Jacobian, so a row that cannot be solved is
+    /// reported before an unconverged one.
+    #[pyo3(signature = (q, wrench=None, *, threads=None))]
     fn jacobian_batch<'py>(
         &self,
         py: Python<'py>,
         q: &Bound<'py, PyAny>,
         wrench: Option<&Bound<'py, PyAny>>,
+        threads: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        let eqs = self.solve_rows(py, q, None, wrench)?;
+        let threads = threads_arg(threads)?;
+        let eqs = self.solve_rows(py, q, None, wrench, threads)?;
         let m = eqs.len();
         let model = self.model.clone();
-        let blocks = rows_detached(py, m, |r| jacobian_of(&model, &eqs[r], Some(r)))?;
+        let blocks = rows_parallel(py, m, threads, |r| jacobian_of(&model, &eqs[r], Some(r)))?;
         out(py, &[m, 3, 2 * self.n()], blocks.concat())
     }
 
-    /// `compliance` for every row of `q` (M, 2N): (M, 3, 3) in m/N.
-    #[pyo3(signature = (q, wrench=None))]
+    /// `compliance` for every row of `q` (M, 2N): (M, 3, 3) in m/N; `threads` as in
+    /// `solve_batch`. Every row is solved before the first compliance, as in `jacobian_batch`.
+    #[pyo3(signature = (q, wrench=None, *, threads=None))]
     fn compliance_batch<'py>(
         &self,
         py: Python<'py>,
         q: &Bound<'py, PyAny>,
         wrench: Option<&Bound<'py, PyAny>>,
+        threads: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        let eqs = self.solve_rows(py, q, None, wrench)?;
+        let threads = threads_arg(threads)?;
+        let eqs = self.solve_rows(py, q, None, wrench, threads)?;
         let m = eqs.len();
         let model = self.model.clone();
-        let blocks = rows_detached(py, m, |r| compliance_of(&model, &eqs[r], Some(r)))?;
+        let blocks = rows_parallel(py, m, threads, |r| compliance_of(&model, &eqs[r], Some(r)))?;
         out(py, &[m, 3, 3], blocks.concat())
     }
 

@@ -7,7 +7,7 @@ use std::sync::Arc;
 use ctr_model::calibrate::equilibrium_backbone;
 use ctr_model::{
     BackbonePoint, ColdStart, Equilibrium, IvpSolution, MAX_TUBES, SolveStatus, Stability,
-    backbone, follow_or_solve,
+    backbone, follow, solve,
 };
 use nalgebra::{Matrix3, Vector3};
 use numpy::PyArrayDyn;
@@ -318,9 +318,11 @@ impl Solution {
         out(py, &[3, 3], c)
     }
 
-    /// Follows this solution's branch to joints `q` (2N,) with an optional `wrench` (6,); the
-    /// result's status is `snapped` when the branch ended on the way. From an unconverged
-    /// solution (no branch to follow) it solves cold, as `Robot.follow` does.
+    /// Follows this solution's branch to joints `q` (2N,) with an optional `wrench` (6,),
+    /// however far the step is; the result's status is `snapped` when the branch ended on the
+    /// way. From an unconverged solution (no branch to follow) it solves cold, as
+    /// `Robot.follow` does (which also solves a row cold when it is farther than
+    /// `ctr_model::PATH_STEP` from the row before).
     #[pyo3(signature = (q, wrench=None))]
     fn follow(
         &self,
@@ -336,7 +338,11 @@ impl Solution {
         let (model, from) = (self.model.clone(), self.eq);
         let eq = py
             .detach(move || {
-                follow_or_solve(&model.robot, &model.settings, Some(&from), &q, w.as_ref())
+                if from.status.is_solution() {
+                    follow(&model.robot, &model.settings, &from, &q, w.as_ref())
+                } else {
+                    solve(&model.robot, &model.settings, &q, w.as_ref())
+                }
             })
             .map_err(Error::from)?;
         Ok(Solution::new(self.model.clone(), eq))

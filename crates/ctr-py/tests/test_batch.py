@@ -232,8 +232,9 @@ def speedup(work: Callable[[int], object], tries: int) -> float:
 
 
 def test_threads_are_faster_than_serial_on_two_cores(robot: ctr.Robot) -> None:
-    """Two Python threads, each running a batch of 250 cold solves, beat running the batches
-    one after the other: throughput at least 1.3x (ideal 2x on 2 free cores), best of 5.
+    """Two Python threads, each running a batch of 250 cold solves on its own thread
+    (`threads=1`), beat running the batches one after the other: throughput at least 1.3x
+    (ideal 2x on 2 free cores), best of 5.
 
     A control measures what the machine offers at the same moment: hashlib hashing, which
     releases the GIL, in the same two threads. When even the control gets no second core (other
@@ -245,10 +246,10 @@ def test_threads_are_faster_than_serial_on_two_cores(robot: ctr.Robot) -> None:
     robot.solve_batch(qs[0][:5])  # warm up
     blob = b"ctr" * (30 * 1024 * 1024)
 
-    ours = speedup(lambda i: robot.solve_batch(qs[i]), 5)
+    ours = speedup(lambda i: robot.solve_batch(qs[i], threads=1), 5)
     control = speedup(lambda i: hashlib.sha256(blob).digest(), 3)
     if ours <= 1.3:
-        ours = max(ours, speedup(lambda i: robot.solve_batch(qs[i]), 5))
+        ours = max(ours, speedup(lambda i: robot.solve_batch(qs[i], threads=1), 5))
     print(f"two threads vs serial: ctr {ours:.2f}x, GIL-free control {control:.2f}x")
     if ours <= 1.3 and control < 1.5:
         pytest.skip(f"no free second core now (control {control:.2f}x, ctr {ours:.2f}x)")

@@ -77,12 +77,27 @@ class Robot:
         wrench: Optional[ArrayLike] = None,
         start: Optional[Solution] = None,
     ) -> SolutionBatch: ...
+    # The four batch calls run their rows in parallel without the GIL: `threads` None (one
+    # thread per core, a pool shared by every call; RAYON_NUM_THREADS sets its size) or an int
+    # from 1 to 1024 (1: the calling thread alone). Results in row order, the same for every
+    # thread count; an error names the first failing row. `follow` runs row after row.
     def solve_batch(
-        self, q: ArrayLike, psi0: Optional[ArrayLike] = None, wrench: Optional[ArrayLike] = None
+        self,
+        q: ArrayLike,
+        psi0: Optional[ArrayLike] = None,
+        wrench: Optional[ArrayLike] = None,
+        *,
+        threads: Optional[int] = None,
     ) -> SolutionBatch: ...
-    def solve_ivp_batch(self, q: ArrayLike, psi: ArrayLike) -> IvpBatch: ...
-    def jacobian_batch(self, q: ArrayLike, wrench: Optional[ArrayLike] = None) -> _F64: ...
-    def compliance_batch(self, q: ArrayLike, wrench: Optional[ArrayLike] = None) -> _F64: ...
+    def solve_ivp_batch(
+        self, q: ArrayLike, psi: ArrayLike, *, threads: Optional[int] = None
+    ) -> IvpBatch: ...
+    def jacobian_batch(
+        self, q: ArrayLike, wrench: Optional[ArrayLike] = None, *, threads: Optional[int] = None
+    ) -> _F64: ...
+    def compliance_batch(
+        self, q: ArrayLike, wrench: Optional[ArrayLike] = None, *, threads: Optional[int] = None
+    ) -> _F64: ...
     def calibrate(
         self,
         data: _CalibrationData,

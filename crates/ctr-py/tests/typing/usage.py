@@ -82,6 +82,9 @@ def use_robot(path: str) -> None:
     ivps: ctr.IvpBatch = robot.solve_ivp_batch(q, batch.psi)
     jb: F64 = robot.jacobian_batch(q)
     cb: F64 = robot.compliance_batch(q)
+    par: ctr.SolutionBatch = robot.solve_batch(q, threads=2)
+    print(par.tip, robot.solve_ivp_batch(q, batch.psi, threads=None).tip,
+          robot.jacobian_batch(q, threads=1), robot.compliance_batch(q, None, threads=2))
     print(bb, jac, comp, eqs, first, tips, arrays, more, flags, snaps, statuses, len(batch),
           batch.robot, ivps.tip, ivps.rotation, ivps.residual, ivps.energy, len(ivps), jb, cb)
 
