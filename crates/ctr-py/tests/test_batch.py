@@ -194,8 +194,9 @@ def test_follow_with_wrench_and_start(robot: ctr.Robot) -> None:
 
 def test_gil_is_released_during_a_batch(robot: ctr.Robot) -> None:
     """While one thread is inside a long batch, the main thread keeps running Python code.
-    (If the call held the GIL, the main thread could not run at all until it returned.)"""
-    q = robot.sample_joints(300, seed=12)
+    (If the call held the GIL, the main thread could not run at all until it returned.) The
+    batch runs on every core (the default `threads`), long enough to tell even so."""
+    q = robot.sample_joints(2000, seed=12)
     done = threading.Event()
 
     def work() -> None:
