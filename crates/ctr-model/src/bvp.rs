@@ -1211,7 +1211,7 @@ impl PathStep {
         to_q: &[f64],
         to_wrench: Option<&Wrench>,
     ) -> bool {
-        if from_q.len() != to_q.len() || from_q.len() % 2 != 0 {
+        if from_q.len() != to_q.len() || !from_q.len().is_multiple_of(2) {
             return false;
         }
         let n = from_q.len() / 2;

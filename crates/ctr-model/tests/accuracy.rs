@@ -78,7 +78,7 @@ fn random_wrench(
         } else {
             f * 0.0
         },
-        moment: if k % 3 > 0 {
+        moment: if !k.is_multiple_of(3) {
             m * (max_moment * b)
         } else {
             m * 0.0
