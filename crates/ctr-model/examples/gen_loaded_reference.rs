@@ -180,7 +180,7 @@ fn random_wrench(k: usize, rng: &mut impl Rng) -> Wrench {
         } else {
             Vector3::zeros()
         },
-        moment: if k % 3 > 0 {
+        moment: if !k.is_multiple_of(3) {
             m * (0.02 * b)
         } else {
             Vector3::zeros()
