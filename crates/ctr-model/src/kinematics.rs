@@ -848,6 +848,10 @@ fn helix_step<C: Num, T: Scalar<C>, const N: usize>(c: &Consts<C>, y: &mut State
     y.energy += uzr * uzr * (re(c.kt[0]) * 0.5) * re(h);
 }
 
+/// Most steps the turn-rate rule gives one segment (the tip forces to 0.5 N and moments to
+/// 0.02 N m of the accuracy tests need at most about 10 on the Table I robot).
+const MAX_ANGLE_STEPS: f64 = 32.0;
+
 /// Extrapolation weights for the midpoint sequence 2, 4, 6, 8 (Lagrange at h^2 = 0).
 const GBS_SEQ: [usize; 4] = [2, 4, 6, 8];
 fn gbs_weights(cols: usize) -> [f64; 4] {
@@ -947,7 +951,10 @@ fn drive<C, T: Num, O: Ode<T, C>>(
             1
         } else {
             let steps = match o.turn_rate(seg) {
-                Some(rate) => re(len) * rate / ctl.max_step_angle,
+                // capped: a load far beyond what the tubes carry (hundreds of newtons) must not
+                // turn one solve into millions of steps (a finer `max_step` raises the cap)
+                Some(rate) => (re(len) * rate / ctl.max_step_angle)
+                    .min(MAX_ANGLE_STEPS.max((re(len) / ctl.max_step).ceil())),
                 None => re(len) / ctl.max_step,
             };
             steps.ceil().max(1.0) as usize

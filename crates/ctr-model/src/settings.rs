@@ -19,7 +19,8 @@ pub struct ModelSettings {
     /// `ceil(length * bound / max_step_angle_rad)` steps, where `bound` is what the segment's
     /// curvature can be at the solution: `(sum of E I |U| of its curved tubes + |M| + |F| (tip -
     /// s_start)) / sum(E I)`, plus the torsion that moment can cause, `(|M| + |F| (tip - s_start))
-    /// / min (G J)` over the segment's tubes. A tube bent hard by the load gets the steps its bending needs and a stiff,
+    /// / min (G J)` over the segment's tubes. At most 32 steps a segment: loads far beyond what
+    /// the tubes carry are solved, but without the 1 um promise. A tube bent hard by the load gets the steps its bending needs and a stiff,
     /// barely loaded segment a single one: the error of the order-8 step depends only on the
     /// turn per step, so the error is spread evenly along the robot.
     pub max_step_angle_rad: f64,

@@ -11,8 +11,8 @@ fn zero_wrench_equals_load_free() {
     // the loaded formulation has no closed-form segments: compare at a step where both
     // integrations are converged far below the tolerance used here
     let s = ModelSettings {
-        max_step_m: 0.005,
-        max_step_angle_rad: 0.05,
+        max_step_m: 0.002,
+        max_step_angle_rad: 0.1,
         ..ModelSettings::default()
     };
     let mut r = rng(21);
