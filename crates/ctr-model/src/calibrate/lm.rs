@@ -9,8 +9,6 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use super::CalibrationStatus;
-
 /// The problem: residuals, and residuals with their Jacobian.
 pub(crate) trait LeastSquares {
     /// Residuals at a trial point; `None` where the model cannot be evaluated (the step is
@@ -27,11 +25,23 @@ pub(crate) struct LmSettings {
     pub gradient_tolerance: f64,
 }
 
+/// How the iterations ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum LmStatus {
+    /// A convergence test was met (gradient, step or cost change below its tolerance), or no
+    /// step reduces the cost while a Gauss-Newton step would gain less than 1e-6 of it.
+    Converged,
+    /// No step could reduce the cost any more.
+    Stalled,
+    /// The iteration limit was reached first.
+    MaxIterations,
+}
+
 pub(crate) struct LmOutcome {
     pub x: DVector<f64>,
     pub iterations: usize,
     pub evaluations: usize,
-    pub status: CalibrationStatus,
+    pub status: LmStatus,
 }
 
 fn clamp(x: &DVector<f64>, lo: &DVector<f64>, hi: &DVector<f64>) -> DVector<f64> {
@@ -84,7 +94,7 @@ pub(crate) fn minimize(
     let mut iterations = 0;
     let status = loop {
         if iterations >= s.max_iterations {
-            break CalibrationStatus::MaxIterations;
+            break LmStatus::MaxIterations;
         }
         iterations += 1;
         let a = jac.transpose() * &jac;
@@ -99,7 +109,7 @@ pub(crate) fn minimize(
             .map(|k| g[k].abs() / (a[(k, k)].sqrt() * rn))
             .fold(0.0, f64::max);
         if rn == 0.0 || cosine <= s.gradient_tolerance {
-            break CalibrationStatus::Converged;
+            break LmStatus::Converged;
         }
         for k in 0..n {
             d[k] = d[k].max(a[(k, k)]);
@@ -164,9 +174,9 @@ pub(crate) fn minimize(
             // reduction is below the resolution of the model evaluations: converged when even
             // the (nearly) undamped step promises less than 1e-6 of the cost.
             break if gauss_newton_gain(&a, &g, &free, &d, floor) <= 1e-6 * cost.max(1e-300) {
-                CalibrationStatus::Converged
+                LmStatus::Converged
             } else {
-                CalibrationStatus::Stalled
+                LmStatus::Stalled
             };
         };
         let cost_t = 0.5 * rt.norm_squared();
@@ -177,10 +187,10 @@ pub(crate) fn minimize(
         jac = jt;
         cost = cost_t;
         if actual_rel.abs() <= s.cost_tolerance && pred_rel <= s.cost_tolerance {
-            break CalibrationStatus::Converged;
+            break LmStatus::Converged;
         }
         if step.amax() <= s.step_tolerance * (1.0 + x.amax()) {
-            break CalibrationStatus::Converged;
+            break LmStatus::Converged;
         }
     };
     LmOutcome {
@@ -226,7 +236,7 @@ mod tests {
         let first = Rosen.linearize(&x0).unwrap();
         let big = DVector::from_element(2, 10.0);
         let out = minimize(&mut Rosen, x0, first, &(-&big), &big, &settings());
-        assert_eq!(out.status, CalibrationStatus::Converged);
+        assert_eq!(out.status, LmStatus::Converged);
         assert!(
             (out.x[0] - 1.0).abs() < 1e-8 && (out.x[1] - 1.0).abs() < 1e-8,
             "{}",
@@ -242,7 +252,7 @@ mod tests {
         let lo = DVector::from_vec(vec![-5.0, -5.0]);
         let hi = DVector::from_vec(vec![0.5, 5.0]);
         let out = minimize(&mut Rosen, x0, first, &lo, &hi, &settings());
-        assert!(out.status != CalibrationStatus::MaxIterations);
+        assert!(out.status != LmStatus::MaxIterations);
         assert!((out.x[0] - 0.5).abs() < 1e-12, "{}", out.x);
         assert!((out.x[1] - 0.25).abs() < 1e-7, "{}", out.x);
     }

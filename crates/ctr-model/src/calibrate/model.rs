@@ -15,7 +15,7 @@ use nalgebra::{DMatrix, DVector, Matrix3, Rotation3, Vector3};
 
 use super::data::{CalibrationData, Measurement};
 use super::lm::LeastSquares;
-use super::{CalibrationSettings, ParameterKind, Spec, base_rotation};
+use super::settings::{CalibrationSettings, ParameterKind, Spec};
 use crate::bvp::{Equilibrium, MAX_UNKNOWNS, equilibria, loaded_residual, solve, solve_from};
 use crate::config::RobotConfig;
 use crate::error::{ModelError, Result};
@@ -872,6 +872,22 @@ pub(crate) fn model_points(
     Ok((eq.tip.position, pts))
 }
 
+/// `R_0 R_x(a) R_y(b) R_z(c)` and its derivatives with respect to `(a, b, c)`.
+pub(crate) fn base_rotation(r0: &Matrix3<f64>, abc: [f64; 3]) -> (Matrix3<f64>, [Matrix3<f64>; 3]) {
+    let rx = Rotation3::from_axis_angle(&Vector3::x_axis(), abc[0]).into_inner();
+    let ry = Rotation3::from_axis_angle(&Vector3::y_axis(), abc[1]).into_inner();
+    let rz = Rotation3::from_axis_angle(&Vector3::z_axis(), abc[2]).into_inner();
+    let hat = |v: Vector3<f64>| v.cross_matrix();
+    // d/da R_x(a) = R_x(a) hat(e_x), and likewise for y and z
+    let dx = rx * hat(Vector3::x());
+    let dy = ry * hat(Vector3::y());
+    let dz = rz * hat(Vector3::z());
+    (
+        r0 * rx * ry * rz,
+        [r0 * dx * ry * rz, r0 * rx * dy * rz, r0 * rx * ry * dz],
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -904,5 +920,21 @@ mod tests {
         // beyond the end: nearest is the end point, not interior
         let (k, sig, interior) = nearest(&samples, &Vector3::new(0.0, 0.0, -0.01));
         assert_eq!((k, sig, interior), (0, 0.0, false));
+    }
+
+    #[test]
+    fn base_rotation_derivatives_match_finite_differences() {
+        let r0 = Rotation3::new(Vector3::new(0.3, -0.2, 0.9)).into_inner();
+        let abc = [0.1, -0.3, 0.2];
+        let (_, d) = base_rotation(&r0, abc);
+        for k in 0..3 {
+            let h = 1e-6;
+            let mut p = abc;
+            p[k] += h;
+            let mut m = abc;
+            m[k] -= h;
+            let fd = (base_rotation(&r0, p).0 - base_rotation(&r0, m).0) / (2.0 * h);
+            assert!((fd - d[k]).norm() < 1e-8, "{k}: {fd} {}", d[k]);
+        }
     }
 }

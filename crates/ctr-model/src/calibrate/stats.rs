@@ -1,5 +1,15 @@
 //! Student's t distribution for confidence intervals (log-gamma by the Lanczos series, the
 //! regularised incomplete beta function by its continued fraction, the quantile by bisection).
+//!
+//! The statistics of a fit ([`statistics`]): covariance, standard errors and confidence
+//! intervals, and the identifiability analysis (singular values of the column-normalised
+//! Jacobian, null directions, warnings).
+
+use nalgebra::{DMatrix, DVector};
+
+use super::model;
+use super::report::{FittedParameter, Identifiability, NullDirection};
+use super::settings::{CalibrationSettings, ParameterKind, Spec};
 
 /// ln Gamma(x) for x > 0 (Lanczos, g = 7, 9 terms; relative error about 1e-15).
 fn ln_gamma(x: f64) -> f64 {
@@ -129,6 +139,200 @@ pub fn student_t_quantile(p: f64, dof: f64) -> f64 {
         }
     }
     0.5 * (lo + hi)
+}
+
+pub(super) struct Stats {
+    pub(super) parameters: Vec<FittedParameter>,
+    pub(super) identifiability: Identifiability,
+    pub(super) residual_scale: f64,
+    pub(super) dof: usize,
+    pub(super) warnings: Vec<String>,
+}
+
+pub(super) fn statistics(
+    specs: &[Spec],
+    x: &DVector<f64>,
+    lo: &DVector<f64>,
+    hi: &DVector<f64>,
+    fin: &model::Evaluation,
+    jac: &DMatrix<f64>,
+    settings: &CalibrationSettings,
+) -> Stats {
+    let np = specs.len();
+    let mut warnings = Vec::new();
+    let at_bound: Vec<bool> = (0..np)
+        .map(|k| {
+            let tol = 1e-9 * (hi[k] - lo[k]);
+            x[k] <= lo[k] + tol || x[k] >= hi[k] - tol
+        })
+        .collect();
+    let free: Vec<usize> = (0..np).filter(|&k| !at_bound[k]).collect();
+    let nf = free.len();
+    let m = jac.nrows();
+    // column-normalised Jacobian of the parameters not at a bound, padded to at least nf rows
+    let norms: Vec<f64> = free.iter().map(|&k| jac.column(k).norm()).collect();
+    let mut js = DMatrix::<f64>::zeros(m.max(nf), nf);
+    for (c, &k) in free.iter().enumerate() {
+        let s = if norms[c] > 0.0 { 1.0 / norms[c] } else { 0.0 };
+        for i in 0..m {
+            js[(i, c)] = jac[(i, k)] * s;
+        }
+    }
+    let mut rank = 0;
+    let mut rel_sv = Vec::new();
+    let mut null_dirs = Vec::new();
+    let mut identifiable = vec![true; np];
+    let mut cov = DMatrix::<f64>::zeros(nf, nf);
+    if nf > 0 {
+        let svd = js.clone().svd(false, true);
+        let sv = svd.singular_values.clone();
+        let v_t = svd.v_t.clone().unwrap_or_else(|| DMatrix::identity(nf, nf));
+        let smax = sv.iter().copied().fold(0.0, f64::max);
+        for i in 0..nf {
+            let rel = if smax > 0.0 { sv[i] / smax } else { 0.0 };
+            rel_sv.push(rel);
+            let v = v_t.row(i).transpose();
+            if rel > settings.rank_tolerance {
+                rank += 1;
+                // covariance (of x) contribution of this direction: w w^T / sigma^2, w = v / norm
+                let w = DVector::from_iterator(
+                    nf,
+                    (0..nf).map(|c| if norms[c] > 0.0 { v[c] / norms[c] } else { 0.0 }),
+                );
+                cov += &w * w.transpose() / (sv[i] * sv[i]);
+            } else {
+                // the direction as relative changes (E, G, curvature) or in scaled units,
+                // largest weight 1
+                let dx: Vec<f64> = (0..nf)
+                    .map(|c| {
+                        let s = &specs[free[c]];
+                        let dx = if norms[c] > 0.0 {
+                            v[c] / norms[c]
+                        } else {
+                            v[c]
+                        };
+                        let value = s.nominal + s.scale * x[free[c]];
+                        let relative = matches!(
+                            s.kind,
+                            ParameterKind::YoungsModulus
+                                | ParameterKind::ShearModulus
+                                | ParameterKind::Curvature
+                        );
+                        if relative && value != 0.0 {
+                            dx * s.scale / value.abs()
+                        } else {
+                            dx
+                        }
+                    })
+                    .collect();
+                let big = dx.iter().fold(0.0f64, |a, b| a.max(b.abs())).max(1e-300);
+                let mut parameters = Vec::new();
+                for c in 0..nf {
+                    if v[c].abs() >= 0.05 {
+                        identifiable[free[c]] = false;
+                    }
+                    let w = dx[c] / big;
+                    if w.abs() >= 0.05 || v[c].abs() >= 0.05 {
+                        parameters.push((specs[free[c]].name.clone(), w));
+                    }
+                }
+                null_dirs.push(NullDirection {
+                    relative_singular_value: rel,
+                    parameters,
+                });
+            }
+        }
+    }
+    let dof = fin.independent_residuals.saturating_sub(rank);
+    let ssr = fin.residuals.norm_squared();
+    let s2 = if dof > 0 { ssr / dof as f64 } else { f64::NAN };
+    let tq = if dof > 0 {
+        student_t_quantile(0.5 + 0.5 * settings.confidence_level, dof as f64)
+    } else {
+        f64::NAN
+    };
+    if dof == 0 {
+        warnings.push(
+            "the data have no redundancy (no more independent residuals than parameters): no \
+             standard errors"
+                .to_string(),
+        );
+    }
+    let mut parameters = Vec::with_capacity(np);
+    for (k, s) in specs.iter().enumerate() {
+        let value = s.nominal + s.scale * x[k];
+        let c = free.iter().position(|&f| f == k);
+        let se = match c {
+            Some(c) if identifiable[k] && s2.is_finite() => {
+                Some(s.scale * (s2 * cov[(c, c)]).max(0.0).sqrt())
+            }
+            _ => None,
+        };
+        if at_bound[k] {
+            warnings.push(format!(
+                "{} ended at a bound ({:.6e} {}): widen the bounds or fix it",
+                s.name,
+                value,
+                s.kind.unit()
+            ));
+        }
+        parameters.push(FittedParameter {
+            parameter: s.kind,
+            tube: s.kind.is_tube_parameter().then_some(s.tube + 1),
+            name: s.name.clone(),
+            unit: s.kind.unit().to_string(),
+            initial: s.nominal,
+            value,
+            bounds: [s.lo, s.hi],
+            standard_error: se,
+            confidence_interval: se.map(|e| [value - tq * e, value + tq * e]),
+            at_bound: at_bound[k],
+            identifiable: identifiable[k],
+        });
+    }
+    for d in &null_dirs {
+        let combo: Vec<String> = d
+            .parameters
+            .iter()
+            .map(|(n, w)| format!("{w:+.3} {n}"))
+            .collect();
+        warnings.push(format!(
+            "parameters not identifiable from these data: changing them together as ({}) does \
+             not change the residuals (relative singular value {:.1e}); fix one of them, or add \
+             data that separate them (e.g. tip loads for a common scale of E and G)",
+            combo.join(", "),
+            d.relative_singular_value
+        ));
+    }
+    // strong correlations between identifiable parameters
+    for a in 0..nf {
+        for b in (a + 1)..nf {
+            let (ka, kb) = (free[a], free[b]);
+            if !(identifiable[ka] && identifiable[kb]) {
+                continue;
+            }
+            let rho = cov[(a, b)] / (cov[(a, a)] * cov[(b, b)]).sqrt();
+            if rho.abs() > 0.999 {
+                warnings.push(format!(
+                    "{} and {} are strongly correlated (correlation {rho:.4}): the data hardly \
+                     separate them",
+                    specs[ka].name, specs[kb].name
+                ));
+            }
+        }
+    }
+    Stats {
+        parameters,
+        identifiability: Identifiability {
+            rank,
+            n_parameters: nf,
+            relative_singular_values: rel_sv,
+            null_directions: null_dirs,
+        },
+        residual_scale: s2.sqrt(),
+        dof,
+        warnings,
+    }
 }
 
 #[cfg(test)]
