@@ -227,12 +227,12 @@ pub(crate) trait Ode<T: Num, C> {
     fn closed(&self, seg: &Segment<T, C>) -> bool;
     /// Exact step of length `h` on a segment for which `closed` is true.
     fn exact(&self, seg: &Segment<T, C>, y: &mut Self::S, h: T);
-    /// A bound on how fast the backbone frame turns on the segment (1/m), known before the
-    /// integration: the integrator then takes steps over which the frame turns by at most
-    /// [`Controls::max_step_angle`]. `None` when there is no such bound: steps of at most
-    /// [`Controls::max_step`].
-    fn turn_rate(&self, _seg: &Segment<T, C>) -> Option<f64> {
-        None
+    /// Bounds on how fast the backbone frame turns on each segment (1/m), known before the
+    /// integration, written to `out[k]` for `segs[k]`: the integrator then takes steps over
+    /// which the frame turns by at most [`Controls::max_step_angle`]. False when there are no
+    /// such bounds (`out` untouched): steps of at most [`Controls::max_step`].
+    fn turn_rates(&self, _segs: &[Segment<T, C>], _out: &mut [f64]) -> bool {
+        false
     }
 }
 
@@ -416,34 +416,51 @@ impl<C: Num, T: Scalar<C>, const N: usize> Ode<T, C> for FullOde<'_, T, C, N> {
     }
     /// Loaded: the bending curvature is `(sum of E I U of the curved tubes + m_xy) / sum(E I)`
     /// and the internal moment is `m(s) = M + (p(tip) - p(s)) x F`, so `|m(s)| <= |M| + |F|
-    /// (tip - s)` (the chord is no longer than the arc) at the solution. The torsions share
-    /// `m_z = sum (G J)_i u_iz`: bounded by `|m| / min (G J)_i`. (The torsion the precurvatures
-    /// wind up without a load, a few 1/m, is left out.)
-    fn turn_rate(&self, seg: &Segment<T, C>) -> Option<f64> {
+    /// (tip - s)` (the chord is no longer than the arc) at the solution: on a segment the
+    /// bending is at most `b = (pre + |M| + |F| (tip - start)) / sum(E I)`. The frame turns
+    /// about its tangent with tube 1's torsion: `|M| / (G J)_1` at the tip, plus what tube 1's
+    /// precurvature winds up distal to the point, `|u_1z'| = (E I / G J)_1 |(u x U_1)_z| <=
+    /// (E I / G J)_1 |U_1| min(|u|, |u - U_1|)` on its curved part (integrated back from the
+    /// tip; a few 1/m without any load). The force's
+    /// twisting moment is shared by the present tubes: `|F| (tip - start) / sum (G J)`.
+    fn turn_rates(&self, segs: &[Segment<T, C>], out: &mut [f64]) -> bool {
         if !self.loaded || !self.angle_steps {
-            return None;
+            return false;
         }
         let c = self.c;
         let norm = |v: &[T; 3]| (re(v[0]).powi(2) + re(v[1]).powi(2) + re(v[2]).powi(2)).sqrt();
         let tip = re(self.x.beta[0]) + re(c.length[0]);
-        let force_moment = norm(&self.x.force) * (tip - re(seg.start)).max(0.0);
-        let moment = norm(&self.x.moment) + force_moment;
-        let mut pre = 0.0;
-        for i in 0..seg.n_present {
-            if seg.curved & (1 << i) != 0 {
-                pre += re(c.kb[i]) * (re(c.ux[i]).powi(2) + re(c.uy[i]).powi(2)).sqrt();
+        let (m_tip, f_tip) = (norm(&self.x.moment), norm(&self.x.force));
+        let curvature = |i: usize| (re(c.ux[i]).powi(2) + re(c.uy[i]).powi(2)).sqrt();
+        let wind_rate = re(c.ratio[0]) * curvature(0);
+        // tube 1's wound torsion at the proximal end of the segments done so far
+        let mut wound = 0.0;
+        for (seg, out) in segs.iter().zip(out.iter_mut()).rev() {
+            let force_moment = f_tip * (tip - re(seg.start)).max(0.0);
+            let mut pre = 0.0;
+            let (mut kt_min, mut kt_sum) = (f64::INFINITY, 0.0);
+            for i in 0..seg.n_present {
+                if seg.curved & (1 << i) != 0 {
+                    pre += re(c.kb[i]) * curvature(i);
+                }
+                kt_min = kt_min.min(re(c.kt[i]));
+                kt_sum += re(c.kt[i]);
             }
+            let bending = (pre + m_tip + force_moment) / re(seg.kb_sum);
+            if seg.curved & 1 != 0 {
+                // `u x U_1 = (u - U_1) x U_1`: tube 1 winds up only as far as the others and
+                // the moment bend it away from its precurvature
+                let mut away = m_tip + force_moment;
+                for i in 1..seg.n_present {
+                    let own = if seg.curved & (1 << i) != 0 { curvature(i) } else { 0.0 };
+                    away += re(c.kb[i]) * (own + curvature(0));
+                }
+                let away = away / re(seg.kb_sum);
+                wound += wind_rate * bending.min(away) * re(seg.end - seg.start).max(0.0);
+            }
+            *out = bending + m_tip / kt_min + force_moment / kt_sum + wound;
         }
-        // torsion: the moment's twisting part is shared by the present tubes, `sum (G J)_i u_iz
-        // = m_z`. The tip moment can twist the most compliant of them alone; the force's moment
-        // is mostly bending (its twisting part vanishes where the robot is straight), shared
-        let (mut kt_min, mut kt_sum) = (f64::INFINITY, 0.0);
-        for i in 0..seg.n_present {
-            kt_min = kt_min.min(re(c.kt[i]));
-            kt_sum += re(c.kt[i]);
-        }
-        let torsion = norm(&self.x.moment) / kt_min + force_moment / kt_sum;
-        Some((pre + moment) / re(seg.kb_sum) + torsion)
+        true
     }
 }
 
@@ -757,7 +774,7 @@ pub(crate) struct Controls {
     /// (m).
     pub max_step: f64,
     /// Largest turn of the backbone frame in one step (rad) where the equation bounds it
-    /// ([`Ode::turn_rate`]); infinite: steps of at most `max_step` everywhere.
+    /// ([`Ode::turn_rates`]); infinite: steps of at most `max_step` everywhere.
     pub max_step_angle: f64,
     /// Use the exact closed-form steps on straight and single-tube segments (load-free).
     pub closed_form: bool,
@@ -943,19 +960,22 @@ fn drive<C, T: Num, O: Ode<T, C>>(
     if sample_step.is_some() {
         sample(T::from(0.0), &y);
     }
-    for seg in segs {
+    let mut rates = [0.0; MAX_SEGMENTS];
+    let bounded = o.turn_rates(segs, &mut rates[..segs.len()]);
+    for (si, seg) in segs.iter().enumerate() {
         let len = seg.end - seg.start;
         // closed-form segments take one step (or as many as the sampling asks for)
         let closed = o.closed(seg);
         let mut steps = if closed {
             1
         } else {
-            let steps = match o.turn_rate(seg) {
+            let steps = if bounded {
                 // capped: a load far beyond what the tubes carry (hundreds of newtons) must not
                 // turn one solve into millions of steps (a finer `max_step` raises the cap)
-                Some(rate) => (re(len) * rate / ctl.max_step_angle)
-                    .min(MAX_ANGLE_STEPS.max((re(len) / ctl.max_step).ceil())),
-                None => re(len) / ctl.max_step,
+                (re(len) * rates[si] / ctl.max_step_angle)
+                    .min(MAX_ANGLE_STEPS.max((re(len) / ctl.max_step).ceil()))
+            } else {
+                re(len) / ctl.max_step
             };
             steps.ceil().max(1.0) as usize
         };

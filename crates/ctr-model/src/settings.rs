@@ -15,14 +15,18 @@ pub struct ModelSettings {
     /// (0, 1]. Default 0.07. (Loaded solves are stepped by `max_step_angle_rad`.)
     pub max_step_m: f64,
     /// Loaded solves: largest turn of the backbone frame in one integration step (rad), in
-    /// (0, 2]. Default 1.0. Each segment between tube ends and curve starts gets
-    /// `ceil(length * bound / max_step_angle_rad)` steps, where `bound` is what the segment's
-    /// curvature can be at the solution: `(sum of E I |U| of its curved tubes + |M| + |F| (tip -
-    /// s_start)) / sum(E I)`, plus the torsion that moment can cause, `(|M| + |F| (tip - s_start))
-    /// / min (G J)` over the segment's tubes. At most 32 steps a segment: loads far beyond what
-    /// the tubes carry are solved, but without the 1 um promise. A tube bent hard by the load gets the steps its bending needs and a stiff,
-    /// barely loaded segment a single one: the error of the order-8 step depends only on the
-    /// turn per step, so the error is spread evenly along the robot.
+    /// (0, 2]. Default 1.25. Each segment between tube ends and curve starts gets
+    /// `ceil(length * bound / max_step_angle_rad)` steps, where `bound` is how fast the frame
+    /// can turn there at the solution, known from the inputs alone (so that Newton sees one
+    /// discretisation): the bending, `b = (sum of E I |U| of its curved tubes + |M| + |F| (tip -
+    /// s_start)) / sum(E I)`; the torsion the load can cause, `|M| / min (G J) + |F| (tip -
+    /// s_start) / sum (G J)` over the segment's tubes; and the torsion that tube 1's
+    /// precurvature winds up distal to the segment, the integral of `(E I / G J)_1 |U_1|
+    /// min(b, |u - U_1|)` over its curved part. At most 32 steps a segment (or `length /
+    /// max_step_m` if more): loads far beyond what the tubes carry are solved, but without
+    /// the 1 um promise. A tube bent hard by the load gets the steps its bending needs and a
+    /// stiff, barely loaded segment a single one: the error of the order-8 step depends only
+    /// on the turn per step, so the error is spread evenly along the robot.
     pub max_step_angle_rad: f64,
     /// Columns of the midpoint extrapolation (integration order 2k), 1..=4. Default 4.
     pub extrapolation_columns: usize,
@@ -47,7 +51,7 @@ impl Default for ModelSettings {
     fn default() -> Self {
         ModelSettings {
             max_step_m: 0.07,
-            max_step_angle_rad: 1.0,
+            max_step_angle_rad: 1.25,
             extrapolation_columns: 4,
             bvp_tolerance: 1e-9,
             max_newton_iterations: 30,

@@ -7,9 +7,11 @@ use nalgebra::Vector3;
 
 fn fd_settings() -> ModelSettings {
     // the derivatives are exact for the discrete integrator; a fine step keeps the finite
-    // differences smooth
+    // differences smooth (and the loaded integration close enough to the continuous model for
+    // the compliance's symmetry, a property of the exact model, to show to 1e-6)
     ModelSettings {
         max_step_m: 0.01,
+        max_step_angle_rad: 0.25,
         bvp_tolerance: 1e-12,
         ..ModelSettings::default()
     }
