@@ -452,7 +452,11 @@ impl<C: Num, T: Scalar<C>, const N: usize> Ode<T, C> for FullOde<'_, T, C, N> {
                 // the moment bend it away from its precurvature
                 let mut away = m_tip + force_moment;
                 for i in 1..seg.n_present {
-                    let own = if seg.curved & (1 << i) != 0 { curvature(i) } else { 0.0 };
+                    let own = if seg.curved & (1 << i) != 0 {
+                        curvature(i)
+                    } else {
+                        0.0
+                    };
                     away += re(c.kb[i]) * (own + curvature(0));
                 }
                 let away = away / re(seg.kb_sum);
