@@ -1,0 +1,101 @@
+//! Multiple equilibria at one configuration: Newton from the cold solution and from a
+//! deterministic low-discrepancy spread of base torsions, without duplicates ([`equilibria`]).
+
+use nalgebra::SVector;
+
+use super::newton::{MAX_UNKNOWNS, Point, Problem, newton};
+use super::solve::{Start, by_unknowns, check_inputs, finish, solve_dim};
+use super::status::{ColdStart, Equilibrium, SolveStatus};
+use crate::error::Result;
+use crate::ivp::Wrench;
+use crate::robot::{MAX_TUBES, Robot};
+use crate::settings::ModelSettings;
+
+fn multi_dim<const D: usize, const N: usize>(
+    p: &Problem,
+    pt: &Point,
+    starts: &[SVector<f64, MAX_UNKNOWNS>],
+) -> Vec<Equilibrium> {
+    let n = p.n();
+    let mut found: Vec<Equilibrium> = Vec::new();
+    for s in starts {
+        let mut z0 = SVector::<f64, D>::zeros();
+        for i in 0..D {
+            z0[i] = s[i];
+        }
+        let out = newton::<D, N>(p, pt, z0, p.settings.max_newton_iterations.max(50));
+        if !out.converged {
+            continue;
+        }
+        let dup = found
+            .iter()
+            .any(|e| (0..n).all(|i| (e.psi[i] - out.z[i]).abs() < 1e-6 * (1.0 + out.z[i].abs())));
+        if !dup {
+            found.push(finish::<D, N>(
+                p,
+                pt,
+                &out.z,
+                &out.r,
+                &out.jac,
+                (
+                    SolveStatus::Converged,
+                    ColdStart::MultiStart,
+                    out.iterations,
+                    0,
+                ),
+            ));
+        }
+    }
+    found
+}
+
+/// Every equilibrium found at `q` from the cold solve and from `n_starts` further initial
+/// guesses (a seeded quasi-random spread of base torsions up to `psi_range` 1/m), without
+/// duplicates, each with its stability measure and energy; sorted by energy. Allocates the
+/// result.
+///
+/// # Errors
+/// As [`solve`].
+pub fn equilibria(
+    robot: &Robot,
+    settings: &ModelSettings,
+    q: &[f64],
+    wrench: Option<&Wrench>,
+    n_starts: usize,
+    psi_range: f64,
+) -> Result<Vec<Equilibrium>> {
+    let pt = check_inputs(robot, q, wrench)?;
+    let n = robot.n_tubes();
+    let loaded = !pt.wrench.is_zero();
+    let p = Problem {
+        robot,
+        settings,
+        loaded,
+        cold_landing: true,
+    };
+    let cold = by_unknowns!(n, loaded, solve_dim, &p, &pt, Start::Cold);
+    let mut starts: Vec<SVector<f64, MAX_UNKNOWNS>> = Vec::with_capacity(n_starts + 1);
+    let mut s0 = SVector::<f64, MAX_UNKNOWNS>::zeros();
+    s0.as_mut_slice()[..n].copy_from_slice(cold.psi());
+    s0[n] = cold.moment0[0];
+    s0[n + 1] = cold.moment0[1];
+    starts.push(s0);
+    // Halton-like low-discrepancy points in [-psi_range, psi_range]^N (deterministic)
+    const PRIMES: [u32; MAX_TUBES] = [2, 3, 5, 7, 11, 13];
+    for k in 1..=n_starts {
+        let mut s = SVector::<f64, MAX_UNKNOWNS>::zeros();
+        for i in 0..n {
+            let (mut f, mut r, mut idx) = (1.0, 0.0, k as u32);
+            while idx > 0 {
+                f /= PRIMES[i] as f64;
+                r += f * (idx % PRIMES[i]) as f64;
+                idx /= PRIMES[i];
+            }
+            s[i] = (2.0 * r - 1.0) * psi_range;
+        }
+        starts.push(s);
+    }
+    let mut all = by_unknowns!(n, loaded, multi_dim, &p, &pt, &starts);
+    all.sort_by(|a, b| a.tip.energy.total_cmp(&b.tip.energy));
+    Ok(all)
+}

@@ -1,0 +1,169 @@
+//! Branch following along a joint path ([`follow`]), the step limits that tell a move of the
+//! robot from a jump to another configuration ([`PathStep`], [`PATH_STEP`]), and the per-row
+//! choice between following and a cold solve ([`follow_or_solve`]).
+
+use nalgebra::SVector;
+
+use super::continuation::continuation;
+use super::newton::{Point, Problem};
+use super::solve::{by_unknowns, check_inputs, cold_dim, finish, solve};
+use super::status::{ColdStart, Equilibrium, SolveStatus};
+use crate::error::{ModelError, Result};
+use crate::ivp::Wrench;
+use crate::robot::Robot;
+use crate::settings::ModelSettings;
+
+fn follow_dim<const D: usize, const N: usize>(
+    p: &Problem,
+    from: &Equilibrium,
+    to: &Point,
+) -> Equilibrium {
+    let n = p.n();
+    let a = Point {
+        q: from.q,
+        wrench: from.wrench,
+    };
+    let mut z0 = SVector::<f64, D>::zeros();
+    for i in 0..n {
+        z0[i] = from.psi[i];
+    }
+    if p.loaded {
+        z0[n] = from.moment0[0];
+        z0[n + 1] = from.moment0[1];
+    }
+    let out = continuation::<D, N>(p, &a, to, z0, cold_dim::<D, N>);
+    let status = match (out.reached, out.snaps) {
+        (false, _) => SolveStatus::NotConverged,
+        (true, 0) => SolveStatus::Converged,
+        _ => SolveStatus::Snapped,
+    };
+    finish::<D, N>(
+        p,
+        to,
+        &out.z,
+        &out.r,
+        &out.jac,
+        (status, ColdStart::Continuation, out.iterations, out.snaps),
+    )
+}
+
+/// Branch following: moves the equilibrium `from` along the straight joint (and wrench) path
+/// to `q_new`, by continuation with adaptive steps. When the branch ends on the way (a fold:
+/// the stability matrix becomes singular), the robot snaps: the returned solution is the stable
+/// equilibrium it jumps to, with status [`SolveStatus::Snapped`] and the count in
+/// [`Equilibrium::snaps`]. This makes a simulated robot path-dependent like the real one.
+/// Does not allocate.
+///
+/// # Errors
+/// Invalid `q_new` or wrench, or `from` made for a robot with another number of tubes.
+pub fn follow(
+    robot: &Robot,
+    settings: &ModelSettings,
+    from: &Equilibrium,
+    q_new: &[f64],
+    wrench: Option<&Wrench>,
+) -> Result<Equilibrium> {
+    let n = robot.n_tubes();
+    if from.n != n {
+        return Err(ModelError::Dimension {
+            argument: "from.psi",
+            expected: n,
+            actual: from.n,
+        });
+    }
+    let to = check_inputs(robot, q_new, wrench)?;
+    let loaded = from.loaded() || !to.wrench.is_zero();
+    let p = Problem {
+        robot,
+        settings,
+        loaded,
+        cold_landing: true,
+    };
+    Ok(by_unknowns!(n, loaded, follow_dim, &p, from, &to))
+}
+
+/// The largest change from one row of a joint path to the next that [`follow_or_solve`] follows
+/// as a move of the robot. A row that changes more is not the next point of the same motion
+/// (a random sample, the start of another path): following the straight line to it would cost
+/// more than a cold solve (which turns the tubes at most half a turn from the aligned
+/// configuration) and would report snaps of a motion nobody made, so it is solved cold.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PathStep {
+    /// Largest change of any tube translation (m).
+    pub translation_m: f64,
+    /// Largest change of any tube rotation (rad).
+    pub rotation_rad: f64,
+    /// Largest change of the tip force, 2-norm (N).
+    pub force_n: f64,
+    /// Largest change of the tip moment, 2-norm (N m).
+    pub moment_nm: f64,
+}
+
+/// The limits [`follow_or_solve`] uses: 20 mm, 1 rad, 0.25 N, 0.01 N m. A robot moving at a
+/// lab's rates (10-30 mm/s, 1-3 rad/s) changes far less between two samples of a path written at
+/// 10 Hz or faster; uniform random configurations of the Table I robot differ by more in all
+/// but a few in 10 000 pairs.
+pub const PATH_STEP: PathStep = PathStep {
+    translation_m: 0.02,
+    rotation_rad: 1.0,
+    force_n: 0.25,
+    moment_nm: 0.01,
+};
+
+impl PathStep {
+    /// True when the move from `(from_q, from_wrench)` to `(to_q, to_wrench)` is within every
+    /// limit (joints `[beta_1..beta_N, theta_1..theta_N]` of the same length; a missing wrench
+    /// is zero). Joints of different lengths, or values that are not finite, are not a step.
+    pub fn contains(
+        &self,
+        from_q: &[f64],
+        from_wrench: Option<&Wrench>,
+        to_q: &[f64],
+        to_wrench: Option<&Wrench>,
+    ) -> bool {
+        if from_q.len() != to_q.len() || !from_q.len().is_multiple_of(2) {
+            return false;
+        }
+        let n = from_q.len() / 2;
+        let joints = from_q.iter().zip(to_q).enumerate().all(|(i, (a, b))| {
+            let limit = if i < n {
+                self.translation_m
+            } else {
+                self.rotation_rad
+            };
+            (b - a).abs() <= limit
+        });
+        let zero = Wrench::default();
+        let (wa, wb) = (from_wrench.unwrap_or(&zero), to_wrench.unwrap_or(&zero));
+        joints
+            && (wb.force - wa.force).norm() <= self.force_n
+            && (wb.moment - wa.moment).norm() <= self.moment_nm
+    }
+}
+
+/// One step along a joint path: [`follow`] from `prev` when it is a solution and `q_new` (with
+/// `wrench`) is within [`PATH_STEP`] of it; a cold [`solve`] otherwise (no previous point, the
+/// previous solve failed so there is no branch to follow, or the row is not the next point of
+/// the same motion). [`Equilibrium::start`] says which was done. What the path commands
+/// (`ctr-control fk`, Python's `Robot.follow`) do per row; a row solved cold never depends on
+/// the rows before it, so a path can be cut there and its pieces solved in parallel.
+///
+/// # Errors
+/// As [`follow`] and [`solve`].
+pub fn follow_or_solve(
+    robot: &Robot,
+    settings: &ModelSettings,
+    prev: Option<&Equilibrium>,
+    q_new: &[f64],
+    wrench: Option<&Wrench>,
+) -> Result<Equilibrium> {
+    match prev {
+        Some(p)
+            if p.status.is_solution()
+                && PATH_STEP.contains(p.q(), Some(&p.wrench), q_new, wrench) =>
+        {
+            follow(robot, settings, p, q_new, wrench)
+        }
+        _ => solve(robot, settings, q_new, wrench),
+    }
+}

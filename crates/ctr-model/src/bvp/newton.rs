@@ -1,0 +1,402 @@
+//! The BVP as a Newton problem: a [`Problem`] evaluates the residuals and their exact Jacobian
+//! with respect to the unknowns at a [`Point`] (joints and wrench); damped Newton on it; the
+//! small dense linear algebra on the padded `MAX_UNKNOWNS x MAX_UNKNOWNS` matrices; the
+//! stability measures of a Jacobian.
+
+use nalgebra::{SMatrix, SVector};
+
+use super::status::Stability;
+use crate::ivp::{MAX_JOINTS, Wrench, controls};
+use crate::kinematics::{Dual, Inputs, Mode, Num, Scalar, integrate_n, integrate_torsion};
+use crate::robot::{MAX_TUBES, Robot};
+use crate::settings::ModelSettings;
+
+/// Largest number of BVP unknowns (N base torsions + 2 moment components).
+pub const MAX_UNKNOWNS: usize = MAX_TUBES + 2;
+
+// ---------------------------------------------------------------------------------------------
+// Residual evaluation
+
+#[derive(Clone, Copy)]
+pub(super) struct Problem<'a> {
+    pub(super) robot: &'a Robot,
+    pub(super) settings: &'a ModelSettings,
+    pub(super) loaded: bool,
+    /// May a lost branch be re-found by a cold solve (false inside that cold solve, so that
+    /// the search never recurses)?
+    pub(super) cold_landing: bool,
+}
+
+/// A point on a path: joints and wrench.
+#[derive(Clone, Copy)]
+pub(super) struct Point {
+    pub(super) q: [f64; MAX_JOINTS],
+    pub(super) wrench: Wrench,
+}
+
+impl Point {
+    pub(super) fn inputs(&self, n: usize) -> Inputs<f64> {
+        let mut x = Inputs::zeros();
+        x.beta[..n].copy_from_slice(&self.q[..n]);
+        x.theta[..n].copy_from_slice(&self.q[n..2 * n]);
+        for k in 0..3 {
+            x.force[k] = self.wrench.force[k];
+            x.moment[k] = self.wrench.moment[k];
+        }
+        x
+    }
+    pub(super) fn lerp(a: &Point, b: &Point, t: f64, n: usize) -> Point {
+        let mut q = a.q;
+        for i in 0..2 * n {
+            q[i] = a.q[i] + t * (b.q[i] - a.q[i]);
+        }
+        Point {
+            q,
+            wrench: Wrench {
+                force: a.wrench.force + (b.wrench.force - a.wrench.force) * t,
+                moment: a.wrench.moment + (b.wrench.moment - a.wrench.moment) * t,
+            },
+        }
+    }
+}
+
+impl Problem<'_> {
+    pub(super) fn n(&self) -> usize {
+        self.robot.n_tubes()
+    }
+
+    /// The residual (its first `D` entries) from inputs lifted to `E` dual directions.
+    fn residual_lifted<const D: usize, const E: usize, const N: usize>(
+        &self,
+        xd: &Inputs<Dual<E>>,
+    ) -> [Dual<E>; D] {
+        let n = self.n();
+        let c = &self.robot.consts;
+        let mut out = [Dual::<E>::from(0.0); D];
+        if !self.loaded {
+            let y = integrate_torsion::<_, _, N>(c, &controls(self.settings), xd);
+            out[..n].copy_from_slice(&y.uz[..n]);
+        } else {
+            let y = integrate_n::<_, _, N>(
+                c,
+                &controls(self.settings),
+                Mode::LoadedResidual,
+                xd,
+                None,
+                |_, _| {},
+            );
+            let res = loaded_residual(&y, xd, n, c.kb_total);
+            out.copy_from_slice(&res[..D]);
+        }
+        out
+    }
+
+    /// The plain inputs at `pt` with the unknowns `z`.
+    fn inputs_at<const D: usize>(&self, pt: &Point, z: &SVector<f64, D>) -> Inputs<f64> {
+        let n = self.n();
+        let mut x = pt.inputs(n);
+        x.psi[..n].copy_from_slice(&z.as_slice()[..n]);
+        if self.loaded {
+            x.m0 = [z[n], z[n + 1]];
+        }
+        x
+    }
+
+    /// Residual and its Jacobian with respect to the unknowns `z`.
+    fn eval<const D: usize, const N: usize>(
+        &self,
+        pt: &Point,
+        z: &SVector<f64, D>,
+    ) -> (SVector<f64, D>, SMatrix<f64, D, D>) {
+        let n = self.n();
+        let x = self.inputs_at(pt, z);
+        let m0 = if self.loaded { Some(n) } else { None };
+        let xd = x.lift::<D>(n, [None, None, Some(0), m0, None, None]);
+        let res = self.residual_lifted::<D, D, N>(&xd);
+        let mut r = SVector::<f64, D>::zeros();
+        let mut jac = SMatrix::<f64, D, D>::zeros();
+        for i in 0..D {
+            r[i] = res[i].re;
+            jac.set_row(i, &grad(&res[i]).transpose());
+        }
+        (r, jac)
+    }
+
+    /// The derivative of the residual along the straight path `a -> b` (per unit of the path
+    /// parameter) at the point `pt` on it, with the unknowns `z` held: one pass with a single dual
+    /// direction.
+    pub(super) fn path_derivative<const D: usize, const N: usize>(
+        &self,
+        pt: &Point,
+        z: &SVector<f64, D>,
+        a: &Point,
+        b: &Point,
+    ) -> SVector<f64, D> {
+        let n = self.n();
+        let x = self.inputs_at(pt, z);
+        let mut xd = x.lift::<1>(n, [None; 6]);
+        for i in 0..n {
+            xd.beta[i].eps[0] = b.q[i] - a.q[i];
+            xd.theta[i].eps[0] = b.q[n + i] - a.q[n + i];
+        }
+        for k in 0..3 {
+            xd.force[k].eps[0] = b.wrench.force[k] - a.wrench.force[k];
+            xd.moment[k].eps[0] = b.wrench.moment[k] - a.wrench.moment[k];
+        }
+        let res = self.residual_lifted::<D, 1, N>(&xd);
+        SVector::<f64, D>::from_fn(|i, _| res[i].eps[0])
+    }
+}
+
+pub(super) fn grad<const D: usize>(x: &Dual<D>) -> SVector<f64, D> {
+    SVector::from(x.eps)
+}
+
+/// Loaded residuals: `e_2..e_N`, then `(m(tip) - M) / kb_total` (world x, y, z).
+pub(crate) fn loaded_residual<C: Num, T: Scalar<C>, const N: usize>(
+    y: &crate::kinematics::State<T, N>,
+    x: &Inputs<T>,
+    n: usize,
+    kb_total: C,
+) -> [T; MAX_UNKNOWNS] {
+    let mut r = [T::from(0.0); MAX_UNKNOWNS];
+    r[..(n - 1)].copy_from_slice(&y.uz[1..n]);
+    let inv = C::from(1.0) / kb_total;
+    for k in 0..3 {
+        r[n - 1 + k] = (y.m[k] - x.moment[k]) * inv;
+    }
+    r
+}
+
+// ---------------------------------------------------------------------------------------------
+// Small dense linear algebra on a fixed 8 x 8 matrix (the D x D block padded with identity)
+
+type Pad = SMatrix<f64, MAX_UNKNOWNS, MAX_UNKNOWNS>;
+
+pub(super) fn pad<const D: usize>(m: &SMatrix<f64, D, D>) -> Pad {
+    let mut p = Pad::identity();
+    for j in 0..D {
+        for i in 0..D {
+            p[(i, j)] = m[(i, j)];
+        }
+    }
+    p
+}
+
+/// Smallest singular value of the leading `d x d` block.
+fn sv_min(m: &Pad, d: usize) -> f64 {
+    macro_rules! block {
+        ($k:literal) => {
+            m.fixed_view::<$k, $k>(0, 0)
+                .into_owned()
+                .singular_values()
+                .min()
+        };
+    }
+    match d {
+        1 => m[(0, 0)].abs(),
+        2 => block!(2),
+        3 => block!(3),
+        4 => block!(4),
+        5 => block!(5),
+        6 => block!(6),
+        7 => block!(7),
+        _ => block!(8),
+    }
+}
+
+pub(super) fn lin_solve<const D: usize>(
+    m: &SMatrix<f64, D, D>,
+    b: &SVector<f64, D>,
+) -> Option<SVector<f64, D>> {
+    let mut bb = SVector::<f64, MAX_UNKNOWNS>::zeros();
+    for i in 0..D {
+        bb[i] = b[i];
+    }
+    let x = pad(m).lu().solve(&bb)?;
+    let mut out = SVector::<f64, D>::zeros();
+    for i in 0..D {
+        out[i] = x[i];
+    }
+    Some(out)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Newton (generic over the number of unknowns D)
+
+pub(super) struct NewtonOut<const D: usize> {
+    pub(super) z: SVector<f64, D>,
+    pub(super) r: SVector<f64, D>,
+    pub(super) jac: SMatrix<f64, D, D>,
+    pub(super) iterations: usize,
+    pub(super) converged: bool,
+}
+
+pub(super) fn newton<const D: usize, const N: usize>(
+    p: &Problem,
+    pt: &Point,
+    z0: SVector<f64, D>,
+    max_iter: usize,
+) -> NewtonOut<D> {
+    newton_monitored::<D, N>(p, pt, z0, max_iter, p.settings.bvp_tolerance, false, None)
+}
+
+/// Damped Newton. With `monitor`, it gives up as soon as the full steps stop contracting
+/// (a step longer than half the previous one): the corrector of a continuation must not wander
+/// off to another branch. With `tether = (z_a, d)`, it also gives up as soon as an iterate is
+/// farther than `d` (max-norm) from `z_a` (a continuation step that moves that far is refused
+/// anyway, so its iterations would be wasted).
+pub(super) fn newton_monitored<const D: usize, const N: usize>(
+    p: &Problem,
+    pt: &Point,
+    z0: SVector<f64, D>,
+    max_iter: usize,
+    tol: f64,
+    monitor: bool,
+    tether: Option<(&SVector<f64, D>, f64)>,
+) -> NewtonOut<D> {
+    let mut z = z0;
+    let (mut r, mut jac) = p.eval::<D, N>(pt, &z);
+    let mut iterations = 0;
+    let mut prev_step = f64::INFINITY;
+    loop {
+        let rn = r.amax();
+        if rn < tol {
+            return NewtonOut {
+                z,
+                r,
+                jac,
+                iterations,
+                converged: true,
+            };
+        }
+        if iterations >= max_iter || !rn.is_finite() {
+            return NewtonOut {
+                z,
+                r,
+                jac,
+                iterations,
+                converged: false,
+            };
+        }
+        iterations += 1;
+        let Some(mut dz) = lin_solve(&jac, &(-r)) else {
+            return NewtonOut {
+                z,
+                r,
+                jac,
+                iterations,
+                converged: false,
+            };
+        };
+        let step = dz.amax();
+        if !step.is_finite() || (monitor && step > 0.5 * prev_step && step > tol) {
+            return NewtonOut {
+                z,
+                r,
+                jac,
+                iterations,
+                converged: false,
+            };
+        }
+        prev_step = step;
+        if step > p.settings.max_newton_step {
+            dz *= p.settings.max_newton_step / step;
+        }
+        // backtracking on the 2-norm of the residual
+        let r0 = r.norm();
+        let mut t = 1.0;
+        let mut accepted = false;
+        for _ in 0..12 {
+            let zt = z + dz * t;
+            let (rt, jt) = p.eval::<D, N>(pt, &zt);
+            let rtn = rt.norm();
+            if rtn.is_finite() && (rtn <= (1.0 - 1e-4 * t) * r0 || rt.amax() < tol) {
+                z = zt;
+                r = rt;
+                jac = jt;
+                accepted = true;
+                break;
+            }
+            t *= 0.5;
+        }
+        let off = tether.is_some_and(|(za, d)| (z - za).amax() > d && r.amax() >= tol);
+        if !accepted || off {
+            return NewtonOut {
+                z,
+                r,
+                jac,
+                iterations,
+                converged: false,
+            };
+        }
+    }
+}
+
+/// Determinant and smallest singular value of the stability matrix.
+pub(super) fn stability_of<const D: usize>(
+    jac: &SMatrix<f64, D, D>,
+    n: usize,
+    loaded: bool,
+) -> Stability {
+    if !loaded {
+        let m = pad(jac);
+        return Stability {
+            det: m.determinant(),
+            min_singular_value: sv_min(&m, D),
+        };
+    }
+    // Loaded: rows [e_2..e_N, m_x, m_y, m_z], columns [psi_1..psi_N, m0x, m0y]. Eliminate the
+    // two moment unknowns with the moment rows x, y: the Schur complement is the N x N torsional
+    // block (rows e_2..e_N, m_z; columns psi).
+    let mut out = Stability {
+        det: f64::NAN,
+        min_singular_value: f64::NAN,
+    };
+    // Reorder into a fixed MAX_UNKNOWNS matrix [[A, B], [C, Dm]] with A: N x N (rows e_2..e_N,
+    // m_z; cols psi), B: N x 2, C: 2 x N (rows m_x, m_y), Dm: 2 x 2.
+    let row_of = |k: usize| if k + 1 < n { k } else { n + 1 }; // k in 0..N: e_{k+2} or m_z
+    let mut a = SMatrix::<f64, MAX_TUBES, MAX_TUBES>::identity();
+    let mut b = SMatrix::<f64, MAX_TUBES, 2>::zeros();
+    let mut cm = SMatrix::<f64, 2, MAX_TUBES>::zeros();
+    let mut dm = SMatrix::<f64, 2, 2>::zeros();
+    for k in 0..n {
+        let row = row_of(k);
+        for j in 0..n {
+            a[(k, j)] = jac[(row, j)];
+        }
+        b[(k, 0)] = jac[(row, n)];
+        b[(k, 1)] = jac[(row, n + 1)];
+    }
+    for k in 0..2 {
+        for j in 0..n {
+            cm[(k, j)] = jac[(n - 1 + k, j)];
+        }
+        dm[(k, 0)] = jac[(n - 1 + k, n)];
+        dm[(k, 1)] = jac[(n - 1 + k, n + 1)];
+    }
+    if let Some(dinv) = dm.try_inverse() {
+        // rows and columns past N of `b` and `cm` are zero, so the padding of `a` stays the
+        // identity: det and the smallest singular value are those of the N x N block
+        let s = a - b * dinv * cm;
+        out.det = s.determinant();
+        let mut p = Pad::identity();
+        p.fixed_view_mut::<MAX_TUBES, MAX_TUBES>(0, 0).copy_from(&s);
+        out.min_singular_value = sv_min(&p, n);
+    }
+    out
+}
+
+/// The stability determinant only (cheap: no SVD). Loaded: `det(J) / det(J_mm)`.
+pub(super) fn stability_det<const D: usize>(
+    jac: &SMatrix<f64, D, D>,
+    n: usize,
+    loaded: bool,
+) -> f64 {
+    let det = pad(jac).determinant();
+    if !loaded {
+        return det;
+    }
+    let dm = jac[(n - 1, n)] * jac[(n, n + 1)] - jac[(n - 1, n + 1)] * jac[(n, n)];
+    det / dm
+}

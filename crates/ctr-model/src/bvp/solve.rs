@@ -1,0 +1,381 @@
+//! Cold and warm solves at given joints: input checks, the cold load-free solve by continuation
+//! from the aligned configuration (with the alternative windings), the cold loaded solve by
+//! continuation in the wrench, warm Newton, and the [`Equilibrium`] a solve reports.
+
+use std::f64::consts::PI;
+
+use nalgebra::{SMatrix, SVector};
+
+use super::continuation::{ContOut, continuation};
+use super::newton::{Point, Problem, newton, stability_of};
+use super::status::{ColdStart, Equilibrium, SolveStatus, Stability};
+use crate::error::{ModelError, Result};
+use crate::ivp::{MAX_JOINTS, Wrench, controls, solution_of};
+use crate::kinematics::{Mode, integrate_n};
+use crate::robot::{MAX_TUBES, Robot};
+use crate::settings::ModelSettings;
+
+/// Where a solve starts.
+#[derive(Debug, Clone, Copy)]
+pub(super) enum Start<'a> {
+    Cold,
+    Guess(&'a [f64]),
+}
+
+pub(super) fn check_inputs(robot: &Robot, q: &[f64], wrench: Option<&Wrench>) -> Result<Point> {
+    robot.check_joints(q)?;
+    let w = wrench.copied().unwrap_or_default();
+    w.check()?;
+    let mut qq = [0.0; MAX_JOINTS];
+    qq[..q.len()].copy_from_slice(q);
+    Ok(Point { q: qq, wrench: w })
+}
+
+pub(super) fn finish<const D: usize, const N: usize>(
+    p: &Problem,
+    pt: &Point,
+    z: &SVector<f64, D>,
+    r: &SVector<f64, D>,
+    jac: &SMatrix<f64, D, D>,
+    meta: (SolveStatus, ColdStart, usize, usize),
+) -> Equilibrium {
+    let n = p.n();
+    let c = &p.robot.consts;
+    let mut x = pt.inputs(n);
+    x.psi[..n].copy_from_slice(&z.as_slice()[..n]);
+    let mode = if p.loaded {
+        x.m0 = [z[n], z[n + 1]];
+        Mode::Loaded
+    } else {
+        Mode::Full
+    };
+    let y = integrate_n::<_, _, N>(c, &controls(p.settings), mode, &x, None, |_, _| {});
+    let mut tip = solution_of(n, &y);
+    if p.loaded {
+        // e_1 of the loaded problem: tube 1's torsion against the tip moment's twisting part
+        let mt = tip.rotation.column(2).dot(&pt.wrench.moment);
+        tip.residual[0] = y.uz[0] - mt / c.kt[0];
+    }
+    let mut psi = [0.0; MAX_TUBES];
+    psi[..n].copy_from_slice(&z.as_slice()[..n]);
+    let moment0 = if p.loaded { [z[n], z[n + 1]] } else { [0.0; 2] };
+    let (mut status, start, iterations, snaps) = meta;
+    // `amax` skips NaN entries: check finiteness first. An iterate that overflowed is no
+    // solution, whatever the solver said, and has neither a residual nor a stability.
+    let finite = z.iter().chain(r.iter()).all(|v| v.is_finite()) && tip.non_finite().is_none();
+    let (residual_norm, stability) = if !finite {
+        status = SolveStatus::NotConverged;
+        (
+            f64::INFINITY,
+            Stability {
+                det: f64::NAN,
+                min_singular_value: f64::NAN,
+            },
+        )
+    } else if status.is_solution() {
+        (r.amax(), stability_of(jac, n, p.loaded))
+    } else {
+        // a failed solve's last iterate may belong to an intermediate point of a continuation:
+        // report the residual at the requested joints too (the distal torsions there)
+        let at_target = tip.residual().iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        (r.amax().max(at_target), stability_of(jac, n, p.loaded))
+    };
+    Equilibrium {
+        n,
+        q: pt.q,
+        psi,
+        moment0,
+        wrench: pt.wrench,
+        status,
+        start,
+        residual_norm,
+        iterations,
+        snaps,
+        tip,
+        stability,
+    }
+}
+
+fn wrap_pi(a: f64) -> f64 {
+    let mut x = (a + PI).rem_euclid(2.0 * PI) - PI;
+    if x <= -PI {
+        x += 2.0 * PI;
+    }
+    x
+}
+
+/// Relative rotations `d_i` from the aligned configuration (all precurvatures parallel) to `q`.
+fn aligned_offsets(robot: &Robot, q: &[f64]) -> ([f64; MAX_TUBES], [f64; MAX_TUBES]) {
+    let n = robot.n_tubes();
+    let c = &robot.consts;
+    let phi = |i: usize| {
+        if c.ux[i] == 0.0 && c.uy[i] == 0.0 {
+            0.0
+        } else {
+            c.uy[i].atan2(c.ux[i])
+        }
+    };
+    let mut aligned = [0.0; MAX_TUBES];
+    let mut d = [0.0; MAX_TUBES];
+    for i in 0..n {
+        aligned[i] = q[n] + phi(0) - phi(i);
+        d[i] = if i == 0 {
+            0.0
+        } else {
+            wrap_pi(q[n + i] - aligned[i])
+        };
+    }
+    (aligned, d)
+}
+
+/// Load-free cold solve by continuation from the aligned configuration; tries the other
+/// winding of each tube when the first way meets a fold.
+fn cold_free<const D: usize, const N: usize>(
+    p: &Problem,
+    target: &Point,
+) -> (Point, SVector<f64, D>, ContOut<D>, ColdStart) {
+    let n = p.n();
+    let (aligned, d) = aligned_offsets(p.robot, &target.q);
+    let run = |dd: &[f64; MAX_TUBES]| {
+        let mut a = *target;
+        let mut b = *target;
+        for i in 0..n {
+            a.q[n + i] = aligned[i];
+            b.q[n + i] = aligned[i] + dd[i];
+        }
+        let out = continuation::<D, N>(p, &a, &b, SVector::zeros(), cold_dim::<D, N>);
+        (b, out)
+    };
+    let (b0, first) = run(&d);
+    if first.reached && first.snaps == 0 {
+        return (b0, first.z, first, ColdStart::ContinuationFromAligned);
+    }
+    // Alternatives: turn any subset of tubes 2..N the other way round.
+    let mut best = (b0, first, ColdStart::ContinuationFromAligned);
+    let combos = 1usize << (n - 1);
+    for mask in 1..combos.min(8) {
+        let mut dd = d;
+        for i in 1..n {
+            if mask & (1 << (i - 1)) != 0 {
+                dd[i] = if d[i] >= 0.0 {
+                    d[i] - 2.0 * PI
+                } else {
+                    d[i] + 2.0 * PI
+                };
+            }
+        }
+        let (b, out) = run(&dd);
+        let better = match (&best.1, &out) {
+            (old, new) if !old.reached => new.reached,
+            (old, new) => new.reached && (new.snaps < old.snaps),
+        };
+        if better {
+            best = (b, out, ColdStart::AlternativeWinding);
+            if best.1.snaps == 0 {
+                break;
+            }
+        }
+    }
+    let (b, out, how) = best;
+    (b, out.z, out, how)
+}
+
+pub(super) fn solve_dim<const D: usize, const N: usize>(
+    p: &Problem,
+    target: &Point,
+    start: Start,
+) -> Equilibrium {
+    let n = p.n();
+    let st = p.settings;
+    match start {
+        Start::Guess(g) => {
+            let mut z0 = SVector::<f64, D>::zeros();
+            for (i, v) in g.iter().enumerate().take(D) {
+                z0[i] = *v;
+            }
+            let out = newton::<D, N>(p, target, z0, st.max_newton_iterations);
+            if out.converged {
+                return finish::<D, N>(
+                    p,
+                    target,
+                    &out.z,
+                    &out.r,
+                    &out.jac,
+                    (SolveStatus::Converged, ColdStart::Warm, out.iterations, 0),
+                );
+            }
+            // fall back to a cold solve, and say so in `start`
+            let mut e = solve_dim::<D, N>(p, target, Start::Cold);
+            e.iterations += out.iterations;
+            e
+        }
+        Start::Cold if !p.loaded => {
+            // the continuation ends at `target` up to whole turns of the tubes, which change
+            // nothing: report the solution at the caller's joints
+            let (_, z, out, how) = cold_free::<D, N>(p, target);
+            let status = match (out.reached, out.snaps) {
+                (false, _) => SolveStatus::NotConverged,
+                _ => SolveStatus::Converged,
+            };
+            // a cold solve jumps nowhere: snaps on the way from the aligned state are only how it
+            // got here, the solution itself is a stable equilibrium at `target`
+            finish::<D, N>(
+                p,
+                target,
+                &z,
+                &out.r,
+                &out.jac,
+                (status, how, out.iterations, 0),
+            )
+        }
+        Start::Cold => {
+            // loaded: the load-free cold solution, then continuation in the wrench 0 -> 1
+            let free = Problem {
+                loaded: false,
+                ..*p
+            };
+            let mut unloaded = *target;
+            unloaded.wrench = Wrench::default();
+            let e0 = match n {
+                1 => solve_dim::<1, 1>(&free, &unloaded, Start::Cold),
+                2 => solve_dim::<2, 2>(&free, &unloaded, Start::Cold),
+                3 => solve_dim::<3, 3>(&free, &unloaded, Start::Cold),
+                4 => solve_dim::<4, 4>(&free, &unloaded, Start::Cold),
+                5 => solve_dim::<5, 5>(&free, &unloaded, Start::Cold),
+                _ => solve_dim::<6, 6>(&free, &unloaded, Start::Cold),
+            };
+            let mut z0 = SVector::<f64, D>::zeros();
+            for i in 0..n {
+                z0[i] = e0.psi[i];
+            }
+            let out = continuation::<D, N>(p, &unloaded, target, z0, cold_dim::<D, N>);
+            // As for the load-free cold solve, a fold on the load ramp is how the solve got
+            // here, not a jump of the robot (it has no previous state): the answer is a stable
+            // equilibrium under the load. `snaps` keeps the count (another branch than the
+            // unloaded robot's continues to).
+            let status = if out.reached {
+                SolveStatus::Converged
+            } else {
+                SolveStatus::NotConverged
+            };
+            finish::<D, N>(
+                p,
+                target,
+                &out.z,
+                &out.r,
+                &out.jac,
+                (status, e0.start, e0.iterations + out.iterations, out.snaps),
+            )
+        }
+    }
+}
+
+/// A cold solve: what [`continuation`] falls back on when no Newton start lands past a fold.
+pub(super) fn cold_dim<const D: usize, const N: usize>(p: &Problem, pt: &Point) -> Equilibrium {
+    solve_dim::<D, N>(p, pt, Start::Cold)
+}
+
+/// Calls `$f::<D, N>` for the number of unknowns D of `$n` tubes (load-free or loaded).
+macro_rules! by_unknowns {
+    ($n:expr, $loaded:expr, $f:ident, $($arg:expr),*) => {
+        match ($n, $loaded) {
+            (1, false) => $f::<1, 1>($($arg),*),
+            (2, false) => $f::<2, 2>($($arg),*),
+            (3, false) => $f::<3, 3>($($arg),*),
+            (4, false) => $f::<4, 4>($($arg),*),
+            (5, false) => $f::<5, 5>($($arg),*),
+            (_, false) => $f::<6, 6>($($arg),*),
+            (1, true) => $f::<3, 1>($($arg),*),
+            (2, true) => $f::<4, 2>($($arg),*),
+            (3, true) => $f::<5, 3>($($arg),*),
+            (4, true) => $f::<6, 4>($($arg),*),
+            (5, true) => $f::<7, 5>($($arg),*),
+            (_, true) => $f::<8, 6>($($arg),*),
+        }
+    };
+}
+pub(super) use by_unknowns;
+
+/// Cold BVP solve at joints `q` with an optional tip wrench.
+///
+/// Load-free: continuation in the relative tube rotations from the aligned configuration (the
+/// unique stable solution `psi = 0`), so the result is the stable equilibrium connected to it;
+/// if that path meets a fold, the other winding of the tubes is tried ([`ColdStart`] says which
+/// was used). With a wrench: the load-free solution, then continuation in the wrench.
+/// Never panics on bad input; an unsolved BVP is a [`SolveStatus::NotConverged`] value.
+/// Does not allocate.
+///
+/// # Errors
+/// Invalid `q` (length, non-finite, kinematic ordering) or a non-finite wrench.
+///
+/// ```
+/// use ctr_model::{Robot, ModelSettings, solve, SolveStatus};
+/// let robot = Robot::khadem2020();
+/// let q = [-0.25, -0.2, -0.1, 0.3, -0.5, 1.0];
+/// let eq = solve(&robot, &ModelSettings::default(), &q, None).unwrap();
+/// assert_eq!(eq.status, SolveStatus::Converged);
+/// assert!(eq.residual_norm < 1e-9 && eq.stability.is_stable());
+/// ```
+pub fn solve(
+    robot: &Robot,
+    settings: &ModelSettings,
+    q: &[f64],
+    wrench: Option<&Wrench>,
+) -> Result<Equilibrium> {
+    let pt = check_inputs(robot, q, wrench)?;
+    let p = Problem {
+        robot,
+        settings,
+        loaded: !pt.wrench.is_zero(),
+        cold_landing: true,
+    };
+    Ok(by_unknowns!(
+        robot.n_tubes(),
+        p.loaded,
+        solve_dim,
+        &p,
+        &pt,
+        Start::Cold
+    ))
+}
+
+/// Warm BVP solve: damped Newton from the initial guess `guess` (`psi`, N entries; for a loaded
+/// solve optionally followed by the 2 moment unknowns of [`Equilibrium::moment0`]). Falls back to
+/// a cold solve when Newton fails ([`Equilibrium::start`] then is not `Warm`). Does not allocate.
+///
+/// # Errors
+/// As [`solve`], and a guess of the wrong length or with non-finite entries.
+pub fn solve_from(
+    robot: &Robot,
+    settings: &ModelSettings,
+    q: &[f64],
+    guess: &[f64],
+    wrench: Option<&Wrench>,
+) -> Result<Equilibrium> {
+    let pt = check_inputs(robot, q, wrench)?;
+    let n = robot.n_tubes();
+    let loaded = !pt.wrench.is_zero();
+    let ok_len = guess.len() == n || (loaded && guess.len() == n + 2);
+    if !ok_len {
+        return Err(ModelError::Dimension {
+            argument: "guess",
+            expected: n,
+            actual: guess.len(),
+        });
+    }
+    crate::robot::check_finite("guess", guess)?;
+    let p = Problem {
+        robot,
+        settings,
+        loaded,
+        cold_landing: true,
+    };
+    Ok(by_unknowns!(
+        n,
+        loaded,
+        solve_dim,
+        &p,
+        &pt,
+        Start::Guess(guess)
+    ))
+}
