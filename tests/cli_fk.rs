@@ -131,17 +131,15 @@ fn tmp(name: &str) -> std::path::PathBuf {
     dir
 }
 
-/// Runs `fk` on `input` (written to a file) with `extra` arguments; returns the output and
-/// its rows (header first) when it was written.
-fn fk(
-    name: &str,
-    input: &str,
-    extra: &[&str],
-) -> (std::process::Output, Option<Vec<csv::StringRecord>>) {
+/// Runs `fk` on `input` (written to a file in a folder of its own) with `extra` arguments,
+/// after removing what an earlier run left; returns the process output and the output path
+/// (its backbone file is `out.with_extension("backbone.csv")`).
+fn run_fk(name: &str, input: &str, extra: &[&str]) -> (std::process::Output, std::path::PathBuf) {
     let dir = tmp(name);
     let (inp, out) = (dir.join("in.csv"), dir.join("out.csv"));
     std::fs::write(&inp, input).unwrap();
     let _ = std::fs::remove_file(&out);
+    let _ = std::fs::remove_file(out.with_extension("backbone.csv"));
     let o = bin()
         .args(["fk", "--robot", &robot_path()])
         .args(["--input", inp.to_str().unwrap()])
@@ -149,6 +147,17 @@ fn fk(
         .args(extra)
         .output()
         .unwrap();
+    (o, out)
+}
+
+/// Runs `fk` on `input` (written to a file) with `extra` arguments; returns the output and
+/// its rows (header first) when it was written.
+fn fk(
+    name: &str,
+    input: &str,
+    extra: &[&str],
+) -> (std::process::Output, Option<Vec<csv::StringRecord>>) {
+    let (o, out) = run_fk(name, input, extra);
     let rows = out.exists().then(|| {
         let mut rdr = csv::ReaderBuilder::new()
             .has_headers(false)
@@ -358,19 +367,8 @@ fn random_input(seed: u64, m: usize) -> String {
 /// Runs `fk` on `input` and returns the output file and the backbone file (when asked for
 /// with `--backbone-step`), failing the test when `fk` fails.
 fn fk_bytes(name: &str, input: &str, extra: &[&str]) -> (Vec<u8>, Option<Vec<u8>>) {
-    let dir = tmp(name);
-    let (inp, out) = (dir.join("in.csv"), dir.join("out.csv"));
+    let (o, out) = run_fk(name, input, extra);
     let bb = out.with_extension("backbone.csv");
-    std::fs::write(&inp, input).unwrap();
-    let _ = std::fs::remove_file(&out);
-    let _ = std::fs::remove_file(&bb);
-    let o = bin()
-        .args(["fk", "--robot", &robot_path()])
-        .args(["--input", inp.to_str().unwrap()])
-        .args(["--output", out.to_str().unwrap()])
-        .args(extra)
-        .output()
-        .unwrap();
     assert!(
         o.status.success(),
         "fk {extra:?}: {}",
