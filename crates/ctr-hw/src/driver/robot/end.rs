@@ -8,9 +8,10 @@
 //! (0x1016:01 = 0); every node is then sent NMT enter pre-operational. A node that is not confirmed off keeps
 //! watching the master's heartbeat, so it faults (and cuts its power stage) once the PC stops beating.
 
-use super::{ALL, Robot, StopCause};
+use super::{ALL, Robot};
 use crate::canopen::cia402::{CW_DISABLE_VOLTAGE, State402};
 use crate::canopen::nmt::NmtCommand;
+use crate::driver::status::StopCause;
 use crate::epos4::od;
 use crate::error::HwError;
 use crate::transport::CanTransport;
