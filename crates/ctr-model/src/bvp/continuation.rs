@@ -229,3 +229,81 @@ fn land<const D: usize, const N: usize>(
     }
     best
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ivp::{MAX_JOINTS, Wrench};
+    use crate::robot::Robot;
+    use crate::settings::ModelSettings;
+    use crate::{SolveStatus, solve};
+
+    const Q0: [f64; 6] = [-0.25, -0.2, -0.1, 0.3, -0.5, 1.0];
+
+    fn point(q: &[f64], wrench: Wrench) -> Point {
+        let mut qq = [0.0; MAX_JOINTS];
+        qq[..q.len()].copy_from_slice(q);
+        Point { q: qq, wrench }
+    }
+
+    /// A fold-free path must never need the cold fallback.
+    fn no_cold(_: &Problem, _: &Point) -> Equilibrium {
+        panic!("continuation fell back on a cold solve")
+    }
+
+    #[test]
+    fn follows_a_fold_free_rotation_to_the_solution_at_its_end() {
+        let robot = Robot::khadem2020();
+        let settings = ModelSettings::default();
+        let p = Problem {
+            robot: &robot,
+            settings: &settings,
+            loaded: false,
+            cold_landing: true,
+        };
+        let from = solve(&robot, &settings, &Q0, None).unwrap();
+        let mut q1 = Q0;
+        q1[4] += 0.3;
+        q1[5] -= 0.2;
+        let to = solve(&robot, &settings, &q1, None).unwrap();
+        assert_eq!(to.status, SolveStatus::Converged);
+        let z0 = SVector::<f64, 3>::from_column_slice(from.psi());
+        let a = point(&Q0, Wrench::default());
+        let b = point(&q1, Wrench::default());
+        let out = continuation::<3, 3>(&p, &a, &b, z0, no_cold);
+        assert!(out.reached && out.snaps == 0);
+        assert!(out.r.amax() < settings.bvp_tolerance);
+        let psi_b = SVector::<f64, 3>::from_column_slice(to.psi());
+        assert!((out.z - psi_b).amax() < 1e-7, "{}", out.z - psi_b);
+    }
+
+    #[test]
+    fn ramps_a_tip_force_from_the_load_free_solution() {
+        let robot = Robot::khadem2020();
+        let settings = ModelSettings::default();
+        let p = Problem {
+            robot: &robot,
+            settings: &settings,
+            loaded: true,
+            cold_landing: true,
+        };
+        let free = solve(&robot, &settings, &Q0, None).unwrap();
+        let w = Wrench::force(nalgebra::Vector3::new(0.05, 0.0, -0.02));
+        let mut z0 = SVector::<f64, 5>::zeros();
+        z0.as_mut_slice()[..3].copy_from_slice(free.psi());
+        let out = continuation::<5, 3>(
+            &p,
+            &point(&Q0, Wrench::default()),
+            &point(&Q0, w),
+            z0,
+            no_cold,
+        );
+        assert!(out.reached && out.snaps == 0);
+        assert!(out.r.amax() < settings.bvp_tolerance);
+        // the load bends the robot: the entry moment is no longer zero
+        assert!(out.z[3].abs() + out.z[4].abs() > 1e-6, "{}", out.z);
+        let loaded = solve(&robot, &settings, &Q0, Some(&w)).unwrap();
+        assert!((out.z[0] - loaded.psi[0]).abs() < 1e-7);
+        assert!((out.z[3] - loaded.moment0[0]).abs() < 1e-7);
+    }
+}

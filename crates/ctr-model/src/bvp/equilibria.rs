@@ -99,3 +99,44 @@ pub fn equilibria(
     all.sort_by(|a, b| a.tip.energy.total_cmp(&b.tip.energy));
     Ok(all)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::solve;
+
+    const Q0: [f64; 6] = [-0.25, -0.2, -0.1, 0.3, -0.5, 1.0];
+
+    #[test]
+    fn distinct_solutions_sorted_by_energy_including_the_cold_one() {
+        let robot = Robot::khadem2020();
+        let s = ModelSettings::default();
+        let all = equilibria(&robot, &s, &Q0, None, 12, 20.0).unwrap();
+        assert!(!all.is_empty());
+        for e in &all {
+            assert_eq!(
+                (e.status, e.start),
+                (SolveStatus::Converged, ColdStart::MultiStart)
+            );
+            assert!(e.residual_norm < s.bvp_tolerance);
+            assert_eq!(e.q(), &Q0);
+        }
+        for w in all.windows(2) {
+            assert!(w[0].tip.energy <= w[1].tip.energy);
+        }
+        for (i, a) in all.iter().enumerate() {
+            for b in &all[i + 1..] {
+                let same =
+                    (0..3).all(|k| (a.psi[k] - b.psi[k]).abs() < 1e-6 * (1.0 + b.psi[k].abs()));
+                assert!(!same, "duplicate {:?}", a.psi());
+            }
+        }
+        let cold = solve(&robot, &s, &Q0, None).unwrap();
+        assert!(
+            all.iter()
+                .any(|e| (0..3).all(|k| (e.psi[k] - cold.psi[k]).abs() < 1e-8)),
+            "the cold solution is missing"
+        );
+        assert!(equilibria(&robot, &s, &Q0[..4], None, 2, 1.0).is_err());
+    }
+}

@@ -167,3 +167,89 @@ pub fn follow_or_solve(
         _ => solve(robot, settings, q_new, wrench),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Vector3;
+
+    use super::*;
+
+    const Q0: [f64; 6] = [-0.25, -0.2, -0.1, 0.3, -0.5, 1.0];
+
+    #[test]
+    fn path_step_limits_are_inclusive_and_per_kind() {
+        let s = PATH_STEP;
+        let q = [0.0, 0.0];
+        assert!(s.contains(&q, None, &q, None));
+        // one tube: index 0 is a translation, index 1 a rotation
+        assert!(s.contains(&q, None, &[0.02, 0.0], None));
+        assert!(!s.contains(&q, None, &[0.0201, 0.0], None));
+        assert!(s.contains(&q, None, &[0.0, -1.0], None));
+        assert!(!s.contains(&q, None, &[0.0, 1.001], None));
+        assert!(!s.contains(&q, None, &[0.5, 0.0], None));
+        assert!(s.contains(&q, None, &[0.0, 0.5], None));
+        // joints that are not a step
+        assert!(!s.contains(&q, None, &[0.0, 0.0, 0.0, 0.0], None));
+        assert!(!s.contains(&[0.0; 3], None, &[0.0; 3], None));
+        assert!(!s.contains(&q, None, &[f64::NAN, 0.0], None));
+        // wrenches: a missing one is zero
+        let zero = Wrench::default();
+        assert!(s.contains(&q, Some(&zero), &q, None));
+        let f = |x| Wrench::force(Vector3::new(0.0, x, 0.0));
+        assert!(s.contains(&q, None, &q, Some(&f(0.25))));
+        assert!(!s.contains(&q, None, &q, Some(&f(0.26))));
+        assert!(s.contains(&q, Some(&f(1.0)), &q, Some(&f(1.2))));
+        let mut m = Wrench::default();
+        m.moment.x = 0.011;
+        assert!(!s.contains(&q, Some(&m), &q, None));
+        m.moment.x = 0.01;
+        assert!(s.contains(&q, Some(&m), &q, None));
+    }
+
+    #[test]
+    fn follow_moves_a_solution_along_a_short_path() {
+        let robot = Robot::khadem2020();
+        let s = ModelSettings::default();
+        let from = solve(&robot, &s, &Q0, None).unwrap();
+        let mut q1 = Q0;
+        q1[4] += 0.2;
+        q1[0] -= 0.005;
+        let e = follow(&robot, &s, &from, &q1, None).unwrap();
+        assert_eq!(e.status, SolveStatus::Converged);
+        assert_eq!((e.start, e.snaps), (ColdStart::Continuation, 0));
+        assert_eq!(e.q(), &q1);
+        assert!(e.residual_norm < s.bvp_tolerance && e.stability.is_stable());
+        let cold = solve(&robot, &s, &q1, None).unwrap();
+        assert!((e.tip.position - cold.tip.position).amax() < 1e-9);
+        // an equilibrium of another robot
+        let mut other = from;
+        other.n = 2;
+        assert!(matches!(
+            follow(&robot, &s, &other, &q1, None),
+            Err(ModelError::Dimension {
+                argument: "from.psi",
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn follow_or_solve_follows_only_steps_from_a_solution() {
+        let robot = Robot::khadem2020();
+        let s = ModelSettings::default();
+        let first = follow_or_solve(&robot, &s, None, &Q0, None).unwrap();
+        assert_ne!(first.start, ColdStart::Continuation);
+        let mut near = Q0;
+        near[5] += 0.1;
+        let next = follow_or_solve(&robot, &s, Some(&first), &near, None).unwrap();
+        assert_eq!(next.start, ColdStart::Continuation);
+        let mut far = Q0;
+        far[5] += 1.5;
+        let jump = follow_or_solve(&robot, &s, Some(&first), &far, None).unwrap();
+        assert_ne!(jump.start, ColdStart::Continuation);
+        let mut failed = first;
+        failed.status = SolveStatus::NotConverged;
+        let again = follow_or_solve(&robot, &s, Some(&failed), &near, None).unwrap();
+        assert_ne!(again.start, ColdStart::Continuation);
+    }
+}

@@ -223,3 +223,113 @@ pub fn compliance(
     check_eq(robot, eq)?;
     Ok(by_3n_plus5!(robot.n_tubes(), jac_loaded, robot, settings, eq).1)
 }
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Vector3;
+
+    use super::*;
+    use crate::sample::random_valid_q;
+    use crate::{ColdStart, SolveStatus, solve, solve_from};
+
+    /// A seeded random valid configuration with a stable, converged cold solution.
+    fn random_equilibrium(robot: &Robot, s: &ModelSettings, seed: u64) -> Equilibrium {
+        let mut state = seed;
+        let mut uniform = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        loop {
+            let q = random_valid_q(robot, &mut uniform).unwrap();
+            let eq = solve(robot, s, &q[..2 * robot.n_tubes()], None).unwrap();
+            if eq.status == SolveStatus::Converged && eq.stability.measure() > 0.05 {
+                return eq;
+            }
+        }
+    }
+
+    #[test]
+    fn tip_jacobian_is_finite_uses_2n_columns_and_matches_differences() {
+        let robot = Robot::khadem2020();
+        let s = ModelSettings::default();
+        let eq = random_equilibrium(&robot, &s, 17);
+        let j = tip_jacobian(&robot, &s, &eq).unwrap();
+        assert_eq!(j.shape(), (3, MAX_JOINTS));
+        assert!(j.iter().all(|v| v.is_finite()), "{j}");
+        assert!(j.columns(6, MAX_JOINTS - 6).iter().all(|v| *v == 0.0));
+        // insertion of tube 1 (column 0) and rotation of tube 3 (column 5)
+        for (col, h) in [(0, 1e-6), (5, 1e-6)] {
+            let tip = |dq: f64| {
+                let mut q = eq.q;
+                q[col] += dq;
+                let e = solve_from(&robot, &s, &q[..6], eq.psi(), None).unwrap();
+                assert_eq!(e.start, ColdStart::Warm);
+                e.tip.position
+            };
+            let fd = (tip(h) - tip(-h)) / (2.0 * h);
+            let err = (fd - j.column(col)).amax();
+            assert!(
+                err < 1e-4 * (1.0 + fd.amax()),
+                "column {col}: {fd} vs {}",
+                j.column(col)
+            );
+        }
+        assert!(j.columns(0, 6).amax() > 0.0);
+    }
+
+    #[test]
+    fn the_loaded_formulation_at_zero_load_gives_the_same_jacobian() {
+        let robot = Robot::khadem2020();
+        let s = ModelSettings::default();
+        let eq = random_equilibrium(&robot, &s, 5);
+        let free = jac_free::<9, 3>(&robot, &s, &eq);
+        let (loaded, c) = jac_loaded::<14, 3>(&robot, &s, &eq);
+        assert!(
+            (free - loaded).amax() < 1e-6 * (1.0 + free.amax()),
+            "{free} vs {loaded}"
+        );
+        assert_eq!(c, compliance(&robot, &s, &eq).unwrap());
+        // without the force directions: the same Jacobian, no compliance
+        let (alone, none) = jac_loaded::<11, 3>(&robot, &s, &eq);
+        assert!((alone - loaded).amax() < 1e-12 * (1.0 + loaded.amax()));
+        assert!(none.iter().all(|v| v.is_nan()));
+    }
+
+    #[test]
+    fn compliance_yields_along_the_force() {
+        let robot = Robot::khadem2020();
+        let s = ModelSettings::default();
+        let q = [-0.25, -0.2, -0.1, 0.3, -0.5, 1.0];
+        let w = Wrench::force(Vector3::new(0.03, 0.0, 0.0));
+        let eq = solve(&robot, &s, &q, Some(&w)).unwrap();
+        assert!(eq.loaded() && eq.status == SolveStatus::Converged);
+        let c = compliance(&robot, &s, &eq).unwrap();
+        assert!(c.iter().all(|v| v.is_finite()), "{c}");
+        for k in 0..3 {
+            assert!(c[(k, k)] > 0.0, "{c}");
+        }
+        let j = tip_jacobian(&robot, &s, &eq).unwrap();
+        assert!(j.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn equilibria_of_another_robot_or_with_bad_values_are_errors() {
+        let robot = Robot::khadem2020();
+        let s = ModelSettings::default();
+        let eq = solve(&robot, &s, &[-0.25, -0.2, -0.1, 0.3, -0.5, 1.0], None).unwrap();
+        let mut other = eq;
+        other.n = 2;
+        assert!(matches!(
+            tip_jacobian(&robot, &s, &other),
+            Err(ModelError::Dimension { .. })
+        ));
+        let mut bad = eq;
+        bad.psi[1] = f64::NAN;
+        assert!(compliance(&robot, &s, &bad).is_err());
+        let mut bad = eq;
+        bad.wrench.force.x = f64::INFINITY;
+        assert!(tip_jacobian(&robot, &s, &bad).is_err());
+    }
+}

@@ -400,3 +400,142 @@ pub(super) fn stability_det<const D: usize>(
     let dm = jac[(n - 1, n)] * jac[(n, n + 1)] - jac[(n - 1, n + 1)] * jac[(n, n)];
     det / dm
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::solve;
+
+    const Q0: [f64; 6] = [-0.25, -0.2, -0.1, 0.3, -0.5, 1.0];
+
+    #[test]
+    fn lin_solve_solves_a_known_system_and_refuses_a_singular_one() {
+        let m = SMatrix::<f64, 3, 3>::new(2.0, 1.0, 0.0, 1.0, 3.0, 1.0, 0.0, 1.0, 4.0);
+        let x = SVector::<f64, 3>::new(1.0, -2.0, 3.0);
+        let got = lin_solve(&m, &(m * x)).unwrap();
+        assert!((got - x).amax() < 1e-12, "{got}");
+        let singular = SMatrix::<f64, 2, 2>::new(1.0, 2.0, 2.0, 4.0);
+        assert!(lin_solve(&singular, &SVector::<f64, 2>::new(1.0, 1.0)).is_none());
+    }
+
+    #[test]
+    fn pad_keeps_the_block_and_sv_min_sees_only_it() {
+        let m = SMatrix::<f64, 3, 3>::from_diagonal(&SVector::<f64, 3>::new(3.0, -0.5, 2.0));
+        let p = pad(&m);
+        for i in 0..MAX_UNKNOWNS {
+            for j in 0..MAX_UNKNOWNS {
+                let want = if i < 3 && j < 3 {
+                    m[(i, j)]
+                } else if i == j {
+                    1.0
+                } else {
+                    0.0
+                };
+                assert_eq!(p[(i, j)], want, "({i}, {j})");
+            }
+        }
+        assert!((sv_min(&p, 3) - 0.5).abs() < 1e-12);
+        // the padding's singular values (1) are not part of the block's
+        let tiny = pad(&SMatrix::<f64, 2, 2>::from_diagonal(
+            &SVector::<f64, 2>::new(4.0, 5.0),
+        ));
+        assert!((sv_min(&tiny, 2) - 4.0).abs() < 1e-12);
+        assert_eq!(sv_min(&pad(&SMatrix::<f64, 1, 1>::new(-0.25)), 1), 0.25);
+    }
+
+    #[test]
+    fn stability_of_a_hand_made_load_free_jacobian() {
+        let stable = SMatrix::<f64, 2, 2>::new(2.0, 0.0, 0.0, 3.0);
+        let s = stability_of(&stable, 2, false);
+        assert!((s.det - 6.0).abs() < 1e-12 && (s.min_singular_value - 2.0).abs() < 1e-12);
+        assert!(s.is_stable());
+        let unstable = SMatrix::<f64, 2, 2>::new(2.0, 0.0, 0.0, -3.0);
+        let s = stability_of(&unstable, 2, false);
+        assert!((s.det + 6.0).abs() < 1e-12 && (s.measure() + 2.0).abs() < 1e-12);
+        assert!(!s.is_stable());
+        assert_eq!(stability_det(&unstable, 2, false), s.det);
+    }
+
+    #[test]
+    fn stability_of_a_hand_made_loaded_jacobian_is_its_schur_complement() {
+        // one tube: rows [m_x, m_y, m_z], columns [psi, m0x, m0y]; Schur complement
+        // 3 - [1 1] [[2 0] [0 1]]^-1 [1 0.5]^T = 2, and det(J) / det(J_mm) = 4 / 2
+        let j = SMatrix::<f64, 3, 3>::new(1.0, 2.0, 0.0, 0.5, 0.0, 1.0, 3.0, 1.0, 1.0);
+        let s = stability_of(&j, 1, true);
+        assert!((s.det - 2.0).abs() < 1e-12, "{s:?}");
+        assert!((s.min_singular_value - 2.0).abs() < 1e-12);
+        assert!((stability_det(&j, 1, true) - 2.0).abs() < 1e-12);
+        // m_z row [0 1 1]: Schur complement -1, unstable
+        let mut j = j;
+        j[(2, 0)] = 0.0;
+        let s = stability_of(&j, 1, true);
+        assert!((s.det + 1.0).abs() < 1e-12 && (s.measure() + 1.0).abs() < 1e-12);
+        // three tubes (D = 5): the cheap determinant agrees with the Schur complement's
+        let j = SMatrix::<f64, 5, 5>::from_fn(|i, k| {
+            let v = ((7 * i + 3 * k + 1) % 11) as f64 - 5.0;
+            if i == k { v + 9.0 } else { v / 3.0 }
+        });
+        let s = stability_of(&j, 3, true);
+        let cheap = stability_det(&j, 3, true);
+        assert!(s.det.is_finite() && s.det != 0.0);
+        assert!(
+            (cheap - s.det).abs() < 1e-10 * s.det.abs(),
+            "{cheap} vs {}",
+            s.det
+        );
+    }
+
+    fn problem<'a>(robot: &'a Robot, settings: &'a ModelSettings, loaded: bool) -> Problem<'a> {
+        Problem {
+            robot,
+            settings,
+            loaded,
+            cold_landing: true,
+        }
+    }
+
+    fn point(q: &[f64], wrench: Wrench) -> Point {
+        let mut qq = [0.0; MAX_JOINTS];
+        qq[..q.len()].copy_from_slice(q);
+        Point { q: qq, wrench }
+    }
+
+    #[test]
+    fn eval_jacobian_matches_central_differences() {
+        let robot = Robot::khadem2020();
+        let settings = ModelSettings::default();
+        let w = Wrench::force(nalgebra::Vector3::new(0.02, -0.01, 0.0));
+        let pt = point(&Q0, w);
+        let p = problem(&robot, &settings, true);
+        let z = SVector::<f64, 5>::new(0.5, -1.0, 2.0, 0.3, -0.2);
+        let (_, jac) = p.eval::<5, 3>(&pt, &z);
+        let h = 1e-6;
+        for k in 0..5 {
+            let mut dz = SVector::<f64, 5>::zeros();
+            dz[k] = h;
+            let (rp, _) = p.eval::<5, 3>(&pt, &(z + dz));
+            let (rm, _) = p.eval::<5, 3>(&pt, &(z - dz));
+            let fd = (rp - rm) / (2.0 * h);
+            let err = (fd - jac.column(k)).amax();
+            assert!(err < 1e-5 * (1.0 + fd.amax()), "column {k}: {err}");
+        }
+    }
+
+    #[test]
+    fn newton_returns_to_a_solution_from_near_it() {
+        let robot = Robot::khadem2020();
+        let settings = ModelSettings::default();
+        let eq = solve(&robot, &settings, &Q0, None).unwrap();
+        let p = problem(&robot, &settings, false);
+        let pt = point(&Q0, Wrench::default());
+        let exact = SVector::<f64, 3>::from_column_slice(eq.psi());
+        let start = exact + SVector::<f64, 3>::new(0.05, -0.05, 0.02);
+        let out = newton::<3, 3>(&p, &pt, start, settings.max_newton_iterations);
+        assert!(out.converged && out.iterations > 0);
+        assert!(out.r.amax() < settings.bvp_tolerance);
+        assert!((out.z - exact).amax() < 1e-8, "{}", out.z - exact);
+        // one iteration is not enough from there
+        let out = newton::<3, 3>(&p, &pt, start, 1);
+        assert!(!out.converged && out.iterations == 1);
+    }
+}

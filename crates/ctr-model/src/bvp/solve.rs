@@ -379,3 +379,128 @@ pub fn solve_from(
         Start::Guess(guess)
     ))
 }
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Vector3;
+
+    use super::*;
+
+    const Q0: [f64; 6] = [-0.25, -0.2, -0.1, 0.3, -0.5, 1.0];
+
+    #[test]
+    fn wrap_pi_lands_in_the_half_open_range_by_whole_turns() {
+        for k in -400..=400 {
+            let a = 0.05 * k as f64 + 0.001;
+            let w = wrap_pi(a);
+            assert!(w > -PI && w <= PI, "{a} -> {w}");
+            let turns = (a - w) / (2.0 * PI);
+            assert!((turns - turns.round()).abs() < 1e-9, "{a} -> {w}");
+            if a > -PI && a <= PI {
+                assert!((w - a).abs() < 1e-12, "{a} -> {w}");
+            }
+        }
+        assert_eq!(wrap_pi(PI), PI);
+        assert_eq!(wrap_pi(-PI), PI);
+        assert_eq!(wrap_pi(0.0), 0.0);
+    }
+
+    #[test]
+    fn aligned_offsets_vanish_in_the_aligned_configuration() {
+        let robot = Robot::khadem2020();
+        let (aligned, d) = aligned_offsets(&robot, &Q0);
+        assert_eq!(d[0], 0.0);
+        for i in 0..3 {
+            assert!(d[i].abs() <= PI);
+            assert!((wrap_pi(Q0[3 + i] - aligned[i] - d[i])).abs() < 1e-12);
+        }
+        let mut q = Q0;
+        q[3..6].copy_from_slice(&aligned[..3]);
+        let (again, d) = aligned_offsets(&robot, &q);
+        assert_eq!(again[..3], aligned[..3]);
+        assert!(d.iter().all(|v| v.abs() < 1e-12), "{d:?}");
+    }
+
+    #[test]
+    fn solve_then_solve_from_round_trip() {
+        let robot = Robot::khadem2020();
+        let s = ModelSettings::default();
+        let cold = solve(&robot, &s, &Q0, None).unwrap();
+        assert_eq!(cold.status, SolveStatus::Converged);
+        assert_ne!(cold.start, ColdStart::Warm);
+        assert_eq!(cold.q(), &Q0);
+        assert!(cold.residual_norm < s.bvp_tolerance && cold.stability.is_stable());
+        let warm = solve_from(&robot, &s, &Q0, cold.psi(), None).unwrap();
+        assert_eq!(warm.status, SolveStatus::Converged);
+        assert_eq!(warm.start, ColdStart::Warm);
+        assert!(warm.iterations <= 2, "{}", warm.iterations);
+        for i in 0..3 {
+            assert!((warm.psi[i] - cold.psi[i]).abs() < 1e-9);
+        }
+        assert!((warm.tip.position - cold.tip.position).amax() < 1e-12);
+        // loaded: the guess may carry the entry moment too
+        let w = Wrench::force(Vector3::new(0.02, 0.01, 0.0));
+        let cold = solve(&robot, &s, &Q0, Some(&w)).unwrap();
+        assert_eq!(cold.status, SolveStatus::Converged);
+        assert!(cold.loaded() && cold.moment0 != [0.0; 2]);
+        let guess = [
+            cold.psi[0],
+            cold.psi[1],
+            cold.psi[2],
+            cold.moment0[0],
+            cold.moment0[1],
+        ];
+        let warm = solve_from(&robot, &s, &Q0, &guess, Some(&w)).unwrap();
+        assert_eq!(warm.start, ColdStart::Warm);
+        assert!((warm.moment0[1] - cold.moment0[1]).abs() < 1e-9);
+    }
+
+    #[test]
+    fn bad_guesses_and_joints_are_errors() {
+        let robot = Robot::khadem2020();
+        let s = ModelSettings::default();
+        match solve_from(&robot, &s, &Q0, &[0.0, 0.0], None) {
+            Err(ModelError::Dimension {
+                argument: "guess",
+                expected: 3,
+                actual: 2,
+            }) => {}
+            other => panic!("{other:?}"),
+        }
+        // the moment unknowns are only for a loaded solve
+        assert!(solve_from(&robot, &s, &Q0, &[0.0; 5], None).is_err());
+        assert!(solve_from(&robot, &s, &Q0, &[0.0, f64::NAN, 0.0], None).is_err());
+        assert!(solve(&robot, &s, &Q0[..5], None).is_err());
+        let bad = Wrench::force(Vector3::new(f64::INFINITY, 0.0, 0.0));
+        assert!(solve(&robot, &s, &Q0, Some(&bad)).is_err());
+        let pt = check_inputs(&robot, &Q0, None).unwrap();
+        assert_eq!(pt.q[..6], Q0);
+        assert!(pt.q[6..].iter().all(|v| *v == 0.0) && pt.wrench.is_zero());
+    }
+
+    #[test]
+    fn finish_reports_an_overflowed_iterate_as_no_solution() {
+        let robot = Robot::khadem2020();
+        let s = ModelSettings::default();
+        let p = Problem {
+            robot: &robot,
+            settings: &s,
+            loaded: false,
+            cold_landing: true,
+        };
+        let pt = check_inputs(&robot, &Q0, None).unwrap();
+        let z = SVector::<f64, 3>::new(f64::NAN, 0.0, 0.0);
+        let e = finish::<3, 3>(
+            &p,
+            &pt,
+            &z,
+            &SVector::zeros(),
+            &SMatrix::identity(),
+            (SolveStatus::Converged, ColdStart::Warm, 4, 0),
+        );
+        assert_eq!(e.status, SolveStatus::NotConverged);
+        assert_eq!(e.residual_norm, f64::INFINITY);
+        assert!(e.stability.det.is_nan() && e.stability.min_singular_value.is_nan());
+        assert_eq!((e.start, e.iterations), (ColdStart::Warm, 4));
+    }
+}

@@ -124,3 +124,81 @@ impl Equilibrium {
         !self.wrench.is_zero()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::{Matrix3, Vector3};
+
+    use super::*;
+
+    #[test]
+    fn every_status_has_its_csv_name_and_solution_flag() {
+        let all = [
+            (SolveStatus::Converged, "converged", true),
+            (SolveStatus::NotConverged, "not_converged", false),
+            (SolveStatus::Snapped, "snapped", true),
+        ];
+        for (status, name, solution) in all {
+            assert_eq!(status.as_str(), name);
+            assert_eq!(status.is_solution(), solution, "{name}");
+        }
+    }
+
+    #[test]
+    fn stability_measure_carries_the_sign_of_the_determinant() {
+        let stable = Stability {
+            det: 2.5,
+            min_singular_value: 0.3,
+        };
+        assert_eq!(stable.measure(), 0.3);
+        assert!(stable.is_stable());
+        let unstable = Stability {
+            det: -1e-3,
+            min_singular_value: 0.3,
+        };
+        assert_eq!(unstable.measure(), -0.3);
+        assert!(!unstable.is_stable());
+        let unknown = Stability {
+            det: f64::NAN,
+            min_singular_value: 0.3,
+        };
+        assert!(unknown.measure().is_nan());
+        assert!(!unknown.is_stable());
+    }
+
+    #[test]
+    fn equilibrium_views_use_only_the_tubes_it_has() {
+        let mut q = [9.0; MAX_JOINTS];
+        q[..4].copy_from_slice(&[-0.2, -0.1, 0.5, -0.5]);
+        let mut psi = [7.0; MAX_TUBES];
+        psi[..2].copy_from_slice(&[1.0, -2.0]);
+        let mut eq = Equilibrium {
+            n: 2,
+            q,
+            psi,
+            moment0: [0.0; 2],
+            wrench: Wrench::default(),
+            status: SolveStatus::Converged,
+            start: ColdStart::Warm,
+            residual_norm: 0.0,
+            iterations: 0,
+            snaps: 0,
+            tip: IvpSolution {
+                n: 2,
+                position: Vector3::zeros(),
+                rotation: Matrix3::identity(),
+                residual: [0.0; MAX_TUBES],
+                energy: 0.0,
+            },
+            stability: Stability {
+                det: 1.0,
+                min_singular_value: 1.0,
+            },
+        };
+        assert_eq!(eq.q(), &[-0.2, -0.1, 0.5, -0.5]);
+        assert_eq!(eq.psi(), &[1.0, -2.0]);
+        assert!(!eq.loaded());
+        eq.wrench.moment.z = 1e-12;
+        assert!(eq.loaded());
+    }
+}
