@@ -55,7 +55,7 @@ fn multi_dim<const D: usize, const N: usize>(
 /// result.
 ///
 /// # Errors
-/// As [`solve`].
+/// As [`solve`](crate::solve).
 pub fn equilibria(
     robot: &Robot,
     settings: &ModelSettings,
