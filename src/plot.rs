@@ -255,7 +255,7 @@ fn error_panel<DB: DrawingBackend>(
         .draw_series(
             r.samples
                 .iter()
-                .filter(|s| s.status == "hold")
+                .filter(|s| s.status.is_hold())
                 .map(|s| Circle::new((s.t_s, e(s)), 4, MAGENTA.filled())),
         )?
         .label("safe hold")

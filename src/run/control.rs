@@ -16,7 +16,7 @@ use nalgebra::Vector3;
 
 use super::config::{FaultKind, JointMap, RunConfig};
 use super::io::{Command, Exchange, IoEnd, MAX_AXES};
-use super::log::{Event, LogMsg, Row};
+use super::log::{Event, LogMsg, Row, RunStatus};
 use super::safety::Safety;
 use super::sil::Truth;
 
@@ -222,7 +222,7 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
         }
         let t_step = Instant::now();
         let mut x_est = x_meas;
-        let mut status: &'static str;
+        let mut status: RunStatus;
         let (mut iterations, mut bc, mut kkt) = (0, f64::NAN, f64::NAN);
         let mut failed = false;
         let mut event = None;
@@ -236,7 +236,7 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
             }
             was_stale = true;
             q_cmd[..nj].copy_from_slice(&q_meas[..nj]);
-            status = "hold-tracker";
+            status = RunStatus::HoldTracker;
         } else {
             if was_stale {
                 // The plan is outdated after a hold: start over from the measurement.
@@ -270,7 +270,7 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
             let x_now = x_est;
             match c.ctrl.step(&q_meas[..nj], &x_now, &reference) {
                 Ok(step) => {
-                    status = step.status.as_str();
+                    status = RunStatus::Step(step.status);
                     iterations = step.iterations;
                     bc = step.bc_residual;
                     kkt = step.kkt_residual;
@@ -281,7 +281,7 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
                     }
                 }
                 Err(_) => {
-                    status = "error";
+                    status = RunStatus::Error;
                     failed = true;
                     event = Some(Event::StepError);
                     q_cmd[..nj].copy_from_slice(&q_meas[..nj]);
@@ -298,7 +298,7 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
             refused = true;
             stats.refused += 1;
             q_cmd[..nj].copy_from_slice(&q_meas[..nj]);
-            status = "refused";
+            status = RunStatus::Refused;
         }
         if failed {
             stats.failed_steps += 1;

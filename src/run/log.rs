@@ -10,9 +10,54 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use ctr_model::MAX_JOINTS;
+use ctr_mpc::{HoldReason, StepStatus};
 
 /// Capacity of the log channel (rows).
 pub const LOG_CAPACITY: usize = 8192;
+
+/// What the loop did in one sample: the controller's step, or a hold of the loop's own.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum RunStatus {
+    /// The controller stepped (its own status, which may be a hold).
+    Step(StepStatus),
+    /// The tip measurement was stale: the loop held the measured joints without a step.
+    HoldTracker,
+    /// The controller's step returned an error: the loop held the measured joints.
+    Error,
+    /// The safety layer refused the command: the loop held the measured joints.
+    Refused,
+}
+
+impl RunStatus {
+    /// The word of the run CSV's `status` column: the step's ([`StepStatus::as_str`]) or
+    /// `hold-tracker`, `error`, `refused`.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            RunStatus::Step(s) => s.as_str(),
+            RunStatus::HoldTracker => "hold-tracker",
+            RunStatus::Error => "error",
+            RunStatus::Refused => "refused",
+        }
+    }
+
+    /// As a controller status, for the report shared with `sim`: the loop's own holds are
+    /// holds with their reason.
+    pub fn step_status(&self) -> StepStatus {
+        match *self {
+            RunStatus::Step(s) => s,
+            RunStatus::HoldTracker => StepStatus::Hold(HoldReason::MeasurementStale),
+            RunStatus::Error => StepStatus::Hold(HoldReason::StepError),
+            RunStatus::Refused => StepStatus::Hold(HoldReason::Refused),
+        }
+    }
+}
+
+impl std::fmt::Display for RunStatus {
+    /// [`RunStatus::as_str`].
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
 
 /// One sample of the loop.
 #[derive(Debug, Clone, Copy)]
@@ -47,8 +92,8 @@ pub struct Row {
     pub solve_ms: f64,
     /// Preparation step time of the previous sample (ms).
     pub prepare_ms: f64,
-    /// Status (`iterated`, `converged`, ..., `hold`, `hold-tracker`, `refused`).
-    pub status: &'static str,
+    /// Status of the sample.
+    pub status: RunStatus,
     /// SQP iterations.
     pub iterations: usize,
     /// Boundary-condition residual (1/m).
@@ -286,7 +331,7 @@ pub fn spawn_logger(
                         }
                         rec.push(format!("{:.4}", r.solve_ms));
                         rec.push(format!("{:.4}", r.prepare_ms));
-                        rec.push(r.status.to_string());
+                        rec.push(r.status.as_str().to_string());
                         rec.push(r.iterations.to_string());
                         rec.push(format!("{:.3e}", r.bc_residual));
                         rec.push(format!("{:.3e}", r.kkt_residual));
@@ -306,7 +351,7 @@ pub fn spawn_logger(
                             command: r.q_cmd[..nj].to_vec(),
                             q: r.q_meas[..nj].to_vec(),
                             error_m: err_m,
-                            status: r.status.to_string(),
+                            status: r.status.step_status(),
                             iterations: r.iterations,
                             kkt_residual: r.kkt_residual,
                             bc_residual: r.bc_residual,
@@ -321,7 +366,7 @@ pub fn spawn_logger(
                             let _ = write!(
                                 e,
                                 "\r\x1b[2K[{:6.1}/{:.1} s] error {:7.3} mm  solve {:6.2} ms  {:<12} misses {}",
-                                r.t_s, total_s, err_m * 1e3, r.solve_ms, r.status, rep.misses
+                                r.t_s, total_s, err_m * 1e3, r.solve_ms, r.status.as_str(), rep.misses
                             );
                             let _ = e.flush();
                         }

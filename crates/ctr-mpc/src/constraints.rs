@@ -4,12 +4,14 @@
 //! every controller's command is checked against them before it leaves.
 
 use ctr_model::{MAX_JOINTS, Robot};
+use serde::{Deserialize, Serialize};
 
 /// The outermost tube must pass the entry by at least this much (m), so the model stays defined.
 pub const MIN_EXPOSED_OUTER_M: f64 = 1e-3;
 
 /// What a constraint row limits (1-based tube numbers in messages).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum RowKind {
     /// `beta_i >= min_base_i`.
     Stroke(usize),
@@ -71,7 +73,8 @@ impl Row {
 }
 
 /// A broken limit.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Violation {
     /// A position limit (row) broken by `amount` (m or rad).
     Position {

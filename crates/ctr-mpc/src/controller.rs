@@ -3,14 +3,17 @@
 use ctr_model::MAX_JOINTS;
 use nalgebra::Vector3;
 
+use serde::{Deserialize, Serialize};
+
 use crate::constraints::Violation;
 use crate::error::Result;
 
 /// Why a step returned a safe hold (the command is the measured joint state).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum HoldReason {
     /// The QP solver did not return a usable solution.
-    QpFailed(clarabel::solver::SolverStatus),
+    QpFailed(#[serde(with = "solver_status")] clarabel::solver::SolverStatus),
     /// The model could not be evaluated at the plan (invalid joints, non-finite values).
     ModelFailed,
     /// The nominal model found no equilibrium at the measured joints.
@@ -20,6 +23,12 @@ pub enum HoldReason {
     /// The command broke a limit when checked right before it left (never expected; the
     /// optimiser's output is checked independently).
     LimitCheck(Violation),
+    /// A loop around the controller held: the tip measurement was stale (no step was taken).
+    MeasurementStale,
+    /// A loop around the controller held: the step returned an error.
+    StepError,
+    /// A loop around the controller held: its safety layer refused the command.
+    Refused,
 }
 
 impl std::fmt::Display for HoldReason {
@@ -30,12 +39,55 @@ impl std::fmt::Display for HoldReason {
             HoldReason::NoEquilibrium => write!(f, "no equilibrium at the measured joints"),
             HoldReason::SingularJacobian => write!(f, "tip Jacobian singular or not finite"),
             HoldReason::LimitCheck(v) => write!(f, "limit check: {v}"),
+            HoldReason::MeasurementStale => write!(f, "stale tip measurement"),
+            HoldReason::StepError => write!(f, "the controller step failed"),
+            HoldReason::Refused => write!(f, "command refused by the safety layer"),
         }
     }
 }
 
-/// Outcome of one control step.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Serde of Clarabel's solver status (which has none) by its variant name.
+mod solver_status {
+    use clarabel::solver::SolverStatus;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    const ALL: [SolverStatus; 12] = [
+        SolverStatus::Unsolved,
+        SolverStatus::Solved,
+        SolverStatus::PrimalInfeasible,
+        SolverStatus::DualInfeasible,
+        SolverStatus::AlmostSolved,
+        SolverStatus::AlmostPrimalInfeasible,
+        SolverStatus::AlmostDualInfeasible,
+        SolverStatus::MaxIterations,
+        SolverStatus::MaxTime,
+        SolverStatus::NumericalError,
+        SolverStatus::InsufficientProgress,
+        SolverStatus::CallbackTerminated,
+    ];
+
+    pub fn serialize<S: Serializer>(v: &SolverStatus, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&format!("{v:?}"))
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<SolverStatus, D::Error> {
+        let name = String::deserialize(d)?;
+        ALL.into_iter()
+            .find(|v| format!("{v:?}") == name)
+            .ok_or_else(|| {
+                let names: Vec<String> = ALL.iter().map(|v| format!("{v:?}")).collect();
+                serde::de::Error::custom(format!(
+                    "unknown QP solver status {name:?}; one of {}",
+                    names.join(", ")
+                ))
+            })
+    }
+}
+
+/// Outcome of one control step. Serde writes a unit variant as its short name
+/// ([`StepStatus::as_str`]) and a hold as `{"hold": reason}`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum StepStatus {
     /// Converged mode: the SQP met its tolerances.
     Converged,
@@ -74,6 +126,24 @@ impl StepStatus {
     /// True for a safe hold.
     pub fn is_hold(&self) -> bool {
         matches!(self, StepStatus::Hold(_))
+    }
+
+    /// Why the step held, for a safe hold.
+    pub fn hold_reason(&self) -> Option<HoldReason> {
+        match self {
+            StepStatus::Hold(r) => Some(*r),
+            _ => None,
+        }
+    }
+}
+
+impl std::fmt::Display for StepStatus {
+    /// The short name ([`StepStatus::as_str`]); a hold adds its reason after a colon.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            StepStatus::Hold(r) => write!(f, "hold: {r}"),
+            s => f.write_str(s.as_str()),
+        }
     }
 }
 
@@ -190,4 +260,64 @@ pub(crate) fn check_inputs(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::constraints::RowKind;
+    use clarabel::solver::SolverStatus;
+
+    #[test]
+    fn statuses_serialise_by_their_log_names_and_holds_keep_their_reason() {
+        let units = [
+            StepStatus::Converged,
+            StepStatus::Iterated,
+            StepStatus::MaxIterations,
+            StepStatus::Deadline,
+            StepStatus::NoProgress,
+            StepStatus::Clipped,
+            StepStatus::Ok,
+        ];
+        for s in units {
+            let text = serde_json::to_string(&s).unwrap();
+            assert_eq!(text, format!("\"{}\"", s.as_str()));
+            assert_eq!(s.to_string(), s.as_str());
+            assert_eq!(serde_json::from_str::<StepStatus>(&text).unwrap(), s);
+            assert!(!s.is_hold() && s.hold_reason().is_none());
+        }
+        let holds = [
+            HoldReason::QpFailed(SolverStatus::PrimalInfeasible),
+            HoldReason::QpFailed(SolverStatus::CallbackTerminated),
+            HoldReason::ModelFailed,
+            HoldReason::NoEquilibrium,
+            HoldReason::SingularJacobian,
+            HoldReason::LimitCheck(Violation::Position {
+                kind: RowKind::Collar(1),
+                amount: 1e-3,
+            }),
+            HoldReason::LimitCheck(Violation::Rate {
+                joint: 4,
+                amount: 0.5,
+            }),
+            HoldReason::LimitCheck(Violation::NotFinite { joint: 2 }),
+            HoldReason::MeasurementStale,
+            HoldReason::StepError,
+            HoldReason::Refused,
+        ];
+        for r in holds {
+            let s = StepStatus::Hold(r);
+            let text = serde_json::to_string(&s).unwrap();
+            assert!(text.starts_with("{\"hold\":"), "{text}");
+            assert_eq!(serde_json::from_str::<StepStatus>(&text).unwrap(), s);
+            assert!(s.is_hold());
+            assert_eq!(s.hold_reason(), Some(r));
+            assert_eq!(s.as_str(), "hold");
+            assert_eq!(s.to_string(), format!("hold: {r}"));
+        }
+        let e = serde_json::from_str::<StepStatus>(r#"{"hold":{"qp_failed":"Bogus"}}"#)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("Bogus") && e.contains("PrimalInfeasible"), "{e}");
+    }
 }

@@ -121,8 +121,9 @@ pub struct Sample {
     pub q: Vec<f64>,
     /// Tip error |actual - desired| (m).
     pub error_m: f64,
-    /// Controller status ([`StepStatus::as_str`]).
-    pub status: String,
+    /// Controller status (with the reason of a hold; CSV and serde write
+    /// [`StepStatus::as_str`]).
+    pub status: StepStatus,
     /// SQP iterations.
     pub iterations: usize,
     /// KKT residual.
@@ -183,7 +184,8 @@ pub struct Summary {
     pub violations: usize,
     /// Snaps of the plant.
     pub snaps: usize,
-    /// Safe holds.
+    /// Samples that held the measured joints ([`StepStatus::is_hold`], whatever the reason:
+    /// in `ctr-control run` also stale measurements, step errors and refused commands).
     pub holds: usize,
     /// Mean compute time per step (ms).
     pub step_ms_mean: f64,
@@ -325,7 +327,7 @@ pub fn simulate(
             command: cmd.to_vec(),
             q: q.clone(),
             error_m: (actual - desired).norm(),
-            status: step.status.as_str().to_string(),
+            status: step.status,
             iterations: step.iterations,
             kkt_residual: step.kkt_residual,
             bc_residual: step.bc_residual,
@@ -404,7 +406,7 @@ pub fn summarise(
         e_u_max,
         violations: samples.iter().filter(|s| s.violation).count(),
         snaps,
-        holds: samples.iter().filter(|s| s.status == "hold").count(),
+        holds: samples.iter().filter(|s| s.status.is_hold()).count(),
         step_ms_mean: times.iter().sum::<f64>() / m,
         step_ms_p99: percentile(&times, 0.99),
         step_ms_max: times.last().cloned().unwrap_or(f64::NAN),
@@ -420,7 +422,7 @@ pub fn summarise(
         chatter_rotation_mrad: chatter(samples, false) * 1e3,
         iteration_cap_samples: samples
             .iter()
-            .filter(|s| s.status == StepStatus::MaxIterations.as_str())
+            .filter(|s| s.status == StepStatus::MaxIterations)
             .count(),
         estimator: EstimatorStats::default(),
         steps,
@@ -581,7 +583,7 @@ impl SimResult {
                 rec.push(format!("{v:.9e}"));
             }
             rec.push(format!("{:.6e}", s.error_m));
-            rec.push(s.status.clone());
+            rec.push(s.status.as_str().to_string());
             rec.push(s.iterations.to_string());
             rec.push(format!("{:.3e}", s.kkt_residual));
             rec.push(format!("{:.3e}", s.bc_residual));

@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use ctr_mpc::{ControllerKind, Scenario, SimResult, simulate};
+use ctr_mpc::{ControllerKind, Scenario, SimResult, StepStatus, simulate};
 
 fn scenario(name: &str) -> Scenario {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -113,7 +113,7 @@ fn seeded_runs_are_deterministic() {
     cut.config.realtime = true;
     let rt = run(&cut, ControllerKind::Mpc { horizon: 2 });
     assert!(rt.samples.iter().all(|s| s.iterations == 1));
-    assert!(rt.samples.iter().any(|s| s.status == "deadline"));
+    assert!(rt.samples.iter().any(|s| s.status == StepStatus::Deadline));
     // another seed perturbs the plant differently
     let mut cfg = sc.config.clone();
     cfg.plant.seed += 1;

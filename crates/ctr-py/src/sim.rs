@@ -347,7 +347,7 @@ impl SimResult {
         self.result
             .samples
             .iter()
-            .map(|s| s.status.clone())
+            .map(|s| s.status.as_str().to_string())
             .collect()
     }
 

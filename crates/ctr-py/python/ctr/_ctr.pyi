@@ -1,7 +1,7 @@
 # Hand-written stubs of the native module `ctr._ctr` (crates/ctr-py/src). Keep in step with the
 # Rust signatures; the tests run mypy on code that uses every name here.
 import os
-from typing import Any, Dict, Iterable, Iterator, List, Mapping, Optional, Sequence, Union, final
+from typing import Any, Dict, Iterable, Iterator, List, Literal, Mapping, Optional, Sequence, Union, final
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -9,6 +9,11 @@ from numpy.typing import ArrayLike, NDArray
 __version__: str
 MAX_TUBES: int
 
+# A controller step's status (``ControlStep.status``, ``SimResult.status``); ``hold_reason``
+# says why for ``"hold"``.
+_StepStatus = Literal[
+    "converged", "iterated", "max_iterations", "deadline", "no_progress", "clipped", "ok", "hold"
+]
 _F64 = NDArray[np.float64]
 _Path = Union[str, "os.PathLike[str]"]
 _Settings = Optional[Mapping[str, Any]]
@@ -306,7 +311,7 @@ class ControlStep:
     @property
     def command(self) -> _F64: ...
     @property
-    def status(self) -> str: ...
+    def status(self) -> _StepStatus: ...
     @property
     def hold_reason(self) -> Optional[str]: ...
     @property
@@ -425,7 +430,7 @@ class SimResult:
     @property
     def error(self) -> _F64: ...
     @property
-    def status(self) -> List[str]: ...
+    def status(self) -> List[_StepStatus]: ...
     @property
     def iterations(self) -> NDArray[np.int64]: ...
     @property
