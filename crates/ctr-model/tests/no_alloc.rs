@@ -1,25 +1,45 @@
 //! The real-time paths do not allocate (counting global allocator over warm calls).
 #![allow(unsafe_code)] // a counting global allocator needs `unsafe impl GlobalAlloc`
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::cell::Cell;
 
 use ctr_model::*;
 
 struct Counting;
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
 
+thread_local! {
+    // per thread: the test harness's own threads allocate while the test runs
+    static COUNT: Cell<bool> = const { Cell::new(false) };
+    static ALLOCS: Cell<usize> = const { Cell::new(0) };
+}
+
+// SAFETY: forwards to the system allocator unchanged; only counts calls (per thread) on
+// threads that opted in (the default `realloc` calls `alloc`, so it is counted too).
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        if COUNT.with(|c| c.get()) {
+            ALLOCS.with(|a| a.set(a.get() + 1));
+        }
+        // SAFETY: same contract as the caller's.
         unsafe { System.alloc(l) }
     }
     unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        // SAFETY: same contract as the caller's.
         unsafe { System.dealloc(p, l) }
     }
 }
 
 #[global_allocator]
 static A: Counting = Counting;
+
+/// Allocations made by this thread in `f`.
+fn allocations(f: impl FnOnce()) -> usize {
+    let before = ALLOCS.with(|a| a.get());
+    COUNT.with(|c| c.set(true));
+    f();
+    COUNT.with(|c| c.set(false));
+    ALLOCS.with(|a| a.get()) - before
+}
 
 #[test]
 fn ivp_bvp_jacobian_and_following_do_not_allocate() {
@@ -30,26 +50,26 @@ fn ivp_bvp_jacobian_and_following_do_not_allocate() {
     let mut d = IvpDerivatives::default();
     let mut pts = Vec::with_capacity(1000);
     let w = Wrench::force(nalgebra::Vector3::new(0.01, 0.0, -0.02));
-    let before = ALLOCS.load(Ordering::SeqCst);
     let mut eq = eq0;
-    for k in 0..100 {
-        // 100 changing problems on the same (stack) workspace
-        let mut q = q0;
-        q[3] += 0.01 * k as f64;
-        q[0] -= 1e-4 * k as f64;
-        let sol = ivp(&robot, &s, &q, eq.psi()).unwrap();
-        std::hint::black_box(sol);
-        ivp_derivatives(&robot, &s, &q, eq.psi(), &mut d).unwrap();
-        eq = follow(&robot, &s, &eq, &q, None).unwrap();
-        let warm = solve_from(&robot, &s, &q, eq.psi(), None).unwrap();
-        std::hint::black_box(tip_jacobian(&robot, &s, &warm).unwrap());
-        if k % 20 == 0 {
-            std::hint::black_box(solve(&robot, &s, &q, None).unwrap());
-            std::hint::black_box(compliance(&robot, &s, &warm).unwrap());
-            std::hint::black_box(solve(&robot, &s, &q, Some(&w)).unwrap());
-            backbone(&robot, &s, &q, eq.psi(), 0.001, &mut pts).unwrap();
+    let n = allocations(|| {
+        for k in 0..100 {
+            // 100 changing problems on the same (stack) workspace
+            let mut q = q0;
+            q[3] += 0.01 * k as f64;
+            q[0] -= 1e-4 * k as f64;
+            let sol = ivp(&robot, &s, &q, eq.psi()).unwrap();
+            std::hint::black_box(sol);
+            ivp_derivatives(&robot, &s, &q, eq.psi(), &mut d).unwrap();
+            eq = follow(&robot, &s, &eq, &q, None).unwrap();
+            let warm = solve_from(&robot, &s, &q, eq.psi(), None).unwrap();
+            std::hint::black_box(tip_jacobian(&robot, &s, &warm).unwrap());
+            if k % 20 == 0 {
+                std::hint::black_box(solve(&robot, &s, &q, None).unwrap());
+                std::hint::black_box(compliance(&robot, &s, &warm).unwrap());
+                std::hint::black_box(solve(&robot, &s, &q, Some(&w)).unwrap());
+                backbone(&robot, &s, &q, eq.psi(), 0.001, &mut pts).unwrap();
+            }
         }
-    }
-    let after = ALLOCS.load(Ordering::SeqCst);
-    assert_eq!(after - before, 0, "allocations in warm model calls");
+    });
+    assert_eq!(n, 0, "allocations in warm model calls");
 }

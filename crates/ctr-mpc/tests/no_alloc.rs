@@ -4,21 +4,24 @@
 //! test pins that count exactly so that any allocation of ours fails it.
 
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::cell::Cell;
 
 use ctr_model::{ModelSettings, Robot, solve};
 use ctr_mpc::{Controller, JacobianController, JacobianSettings, Mpc, MpcSettings, SolveMode};
 use nalgebra::Vector3;
 
 struct Counting;
-static COUNTING: AtomicBool = AtomicBool::new(false);
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+thread_local! {
+    // per thread: the test harness's threads and the other tests allocate meanwhile
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static ALLOCS: Cell<usize> = const { Cell::new(0) };
+}
 
 #[allow(unsafe_code)]
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        if COUNTING.with(|c| c.get()) {
+            ALLOCS.with(|a| a.set(a.get() + 1));
         }
         unsafe { System.alloc(layout) }
     }
@@ -26,8 +29,8 @@ unsafe impl GlobalAlloc for Counting {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        if COUNTING.with(|c| c.get()) {
+            ALLOCS.with(|a| a.set(a.get() + 1));
         }
         unsafe { System.realloc(ptr, layout, new_size) }
     }
@@ -54,16 +57,16 @@ fn count(c: &mut dyn Controller, warm: usize, steps: usize) -> isize {
             *r = x0 + Vector3::new(1e-3 * t.sin(), 0.5e-3 * t, -0.3e-3 * t);
         }
         if j >= warm {
-            ALLOCS.store(0, Ordering::Relaxed);
-            COUNTING.store(true, Ordering::Relaxed);
+            ALLOCS.with(|a| a.set(0));
+            COUNTING.with(|c| c.set(true));
         }
         let step = c.step(&q, &eq.tip.position, &reference).unwrap();
-        let in_step = ALLOCS.load(Ordering::Relaxed);
+        let in_step = ALLOCS.with(|a| a.get());
         c.prepare().unwrap();
-        COUNTING.store(false, Ordering::Relaxed);
+        COUNTING.with(|c| c.set(false));
         if j >= warm {
             assert_eq!(
-                ALLOCS.load(Ordering::Relaxed),
+                ALLOCS.with(|a| a.get()),
                 in_step,
                 "the preparation step allocated"
             );
@@ -120,15 +123,15 @@ fn estimator_steps_do_not_allocate() {
             std_m: Some([1e-4; 3]),
         };
         if k >= 5 {
-            ALLOCS.store(0, Ordering::Relaxed);
-            COUNTING.store(true, Ordering::Relaxed);
+            ALLOCS.with(|a| a.set(0));
+            COUNTING.with(|c| c.set(true));
         }
         e.predict(t, &q_at(k)).unwrap();
         e.update(&m).unwrap();
         let _ = e.estimate();
-        COUNTING.store(false, Ordering::Relaxed);
+        COUNTING.with(|c| c.set(false));
         if k >= 5 {
-            assert_eq!(ALLOCS.load(Ordering::Relaxed), 0, "sample {k}");
+            assert_eq!(ALLOCS.with(|a| a.get()), 0, "sample {k}");
         }
     }
 }
