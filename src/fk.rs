@@ -49,7 +49,7 @@ pub struct FkArgs {
     pub input: PathBuf,
     /// Output CSV (the input columns, then x,y,z, r11..r33, psi1..psiN, residual, stability,
     /// status, reason). Status: converged, snapped, not_converged (the values are the last
-    /// iterate), outside_limits (a row outside the robot's [limits], solved all the same) or
+    /// iterate), outside_limits (a row outside the robot's `[limits]`, solved all the same) or
     /// invalid_input; every status but converged has a reason. A value that is not finite is
     /// left empty, never written as NaN.
     #[arg(long)]

@@ -16,11 +16,11 @@
 //! ## Layout
 //! A [`Robot`] is validated once and immutable. The algorithms are free functions over
 //! `(&Robot, &ModelSettings, inputs)` that keep their scratch data on the stack (fixed-size
-//! arrays sized for 6 tubes): [`ivp`], [`ivp_derivatives`], [`solve`], [`follow`],
+//! arrays sized for 6 tubes): [`ivp()`], [`ivp_derivatives`], [`solve`], [`follow`],
 //! [`equilibria`], [`tip_jacobian`], [`compliance`]. Nothing in them allocates except
 //! [`backbone`] (into a caller's `Vec`) and [`equilibria`] (its result list).
 //!
-//! [`calibrate()`] (module [`calibrate`]) fits tube parameters to measured tips and backbone
+//! [`calibrate()`] (module [`calibrate`](mod@calibrate)) fits tube parameters to measured tips and backbone
 //! points, with exact Jacobians, standard errors and an identifiability check.
 #![warn(missing_docs)]
 

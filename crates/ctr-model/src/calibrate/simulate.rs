@@ -106,7 +106,7 @@ pub fn simulate(
 /// point (s = 0) to the tip, at most `step` metres apart and at every segment boundary, with
 /// the frame of tube 1 and every tube's torsion and twist (as [`crate::backbone`], which
 /// covers the load-free case from `(q, psi)` only). With a wrench, the integration carries the
-/// internal moment from the solution's entry moment [`Equilibrium::moment0`], as the loaded
+/// internal moment from the solution's entry moment [`Equilibrium::moment0`](crate::Equilibrium::moment0), as the loaded
 /// BVP and the calibration's point-to-curve residuals do; the last sample is the tip of `eq`
 /// (with a wrench, to the integrator's accuracy: the samples split its steps).
 /// Clears `out` and appends; allocates only if `out` lacks capacity.
