@@ -3,8 +3,11 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use clap::{Args, ValueEnum};
-use ctr_mpc::{ControllerKind, Scenario, SimResult, Summary, simulate};
+use clap::Args;
+use ctr_mpc::{
+    ControllerKind, ControllerName, DEFAULT_STABILITY_MARGIN, Scenario, SimResult, Summary,
+    simulate,
+};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::plot;
@@ -17,22 +20,6 @@ const DEFAULT_SCENARIOS: [&str; 2] = [
     include_str!("../config/scenarios/lab-all.toml"),
 ];
 
-/// Stability margin of the `mpc-stable` controller when `--stability-margin` is not given.
-const DEFAULT_MARGIN: f64 = 0.3;
-
-/// Which controller `sim` runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum Which {
-    /// The NMPC (horizon from --horizon or the scenario's settings).
-    Mpc,
-    /// The NMPC with the stability-margin constraint (beyond the paper).
-    MpcStable,
-    /// Resolved-rate pseudo-inverse control (paper eq. 19).
-    Jacobian,
-    /// Damped least squares.
-    Dls,
-}
-
 /// Arguments of `sim`.
 #[derive(Args, Debug)]
 pub struct SimArgs {
@@ -41,7 +28,7 @@ pub struct SimArgs {
     pub scenario: Option<PathBuf>,
     /// Controller to run.
     #[arg(long, value_enum, default_value = "mpc")]
-    pub controller: Which,
+    pub controller: ControllerName,
     /// NMPC horizon K (overrides the scenario's controller settings).
     #[arg(long)]
     pub horizon: Option<usize>,
@@ -111,15 +98,6 @@ fn apply_overrides(sc: Scenario, args: &SimArgs, dir: &Path) -> Result<Scenario>
             cfg.plant.seed = seed;
             Ok(Scenario::from_config(cfg, dir)?)
         }
-    }
-}
-
-fn kind(which: Which, horizon: usize, margin: f64) -> ControllerKind {
-    match which {
-        Which::Mpc => ControllerKind::Mpc { horizon },
-        Which::MpcStable => ControllerKind::MpcStable { horizon, margin },
-        Which::Jacobian => ControllerKind::Jacobian,
-        Which::Dls => ControllerKind::Dls,
     }
 }
 
@@ -196,7 +174,7 @@ fn table(rows: &[Summary]) -> String {
 
 /// Runs `sim`.
 pub fn run(args: &SimArgs) -> Result<()> {
-    let margin = args.stability_margin.unwrap_or(DEFAULT_MARGIN);
+    let margin = args.stability_margin.unwrap_or(DEFAULT_STABILITY_MARGIN);
     if !(margin.is_finite() && margin > 0.0) {
         bail!("--stability-margin must be a positive number, got {margin}");
     }
@@ -218,7 +196,7 @@ fn run_scenario(args: &SimArgs, sc: &Scenario, margin: f64) -> Result<()> {
             ControllerKind::MpcStable { horizon: 5, margin },
         ]
     } else {
-        vec![kind(args.controller, horizon, margin)]
+        vec![args.controller.kind(horizon, margin)]
     };
     let quiet = args.quiet || args.json;
     let mut rows = Vec::new();

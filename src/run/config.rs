@@ -9,24 +9,12 @@ use anyhow::{Context, Result, anyhow, bail};
 use ctr_hw::epos4::od::OperationMode;
 use ctr_hw::udp::TipReceiverConfig;
 use ctr_hw::{AxisKind, HardwareConfig, InterfaceConfig};
-use ctr_mpc::{ControllerKind, MpcSettings, Scenario, SolveMode};
+use ctr_mpc::{
+    ControllerKind, ControllerName, DEFAULT_STABILITY_MARGIN, MpcSettings, Scenario, SolveMode,
+};
 use serde::{Deserialize, Serialize};
 
 use super::reference::Reference;
-
-/// Which controller the loop runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "kebab-case")]
-pub enum ControllerChoice {
-    /// The NMPC (settings from the scenario or `mpc_settings`).
-    Mpc,
-    /// The NMPC with the stability-margin constraint.
-    MpcStable,
-    /// Resolved-rate pseudo-inverse (paper eq. 19).
-    Jacobian,
-    /// Damped least squares.
-    Dls,
-}
 
 /// NMPC solve mode override.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -236,7 +224,7 @@ pub struct RunFile {
     pub hardware: String,
     /// Controller. Default `mpc`.
     #[serde(default = "default_controller")]
-    pub controller: ControllerChoice,
+    pub controller: ControllerName,
     /// NMPC settings file, replacing the scenario's. Optional.
     #[serde(default)]
     pub mpc_settings: Option<String>,
@@ -281,8 +269,8 @@ pub struct RunFile {
     pub sil: SilConfig,
 }
 
-fn default_controller() -> ControllerChoice {
-    ControllerChoice::Mpc
+fn default_controller() -> ControllerName {
+    ControllerName::Mpc
 }
 fn default_true() -> bool {
     true
@@ -299,7 +287,7 @@ pub struct Overrides {
     /// SIL transport.
     pub sil_transport: Option<SilTransport>,
     /// Controller.
-    pub controller: Option<ControllerChoice>,
+    pub controller: Option<ControllerName>,
     /// NMPC mode.
     pub mode: Option<ModeChoice>,
     /// EPOS4 operating mode, replacing the hardware file's.
@@ -520,19 +508,12 @@ impl RunConfig {
             .validate()
             .context("NMPC settings of the run")?;
         let horizon = scenario.mpc.horizon;
-        let controller = match file.controller {
-            ControllerChoice::Mpc => ControllerKind::Mpc { horizon },
-            ControllerChoice::MpcStable => ControllerKind::MpcStable {
-                horizon,
-                margin: if scenario.mpc.stability_margin > 0.0 {
-                    scenario.mpc.stability_margin
-                } else {
-                    0.3
-                },
-            },
-            ControllerChoice::Jacobian => ControllerKind::Jacobian,
-            ControllerChoice::Dls => ControllerKind::Dls,
+        let margin = if scenario.mpc.stability_margin > 0.0 {
+            scenario.mpc.stability_margin
+        } else {
+            DEFAULT_STABILITY_MARGIN
         };
+        let controller = file.controller.kind(horizon, margin);
         // Hardware.
         let hw_path = resolve(&dir, &file.hardware);
         let mut hardware: HardwareConfig = read_toml(&hw_path, "hardware")?;

@@ -38,11 +38,10 @@ use clap::Args;
 use ctr_hw::Robot;
 use ctr_hw::driver::{CycleStatus, ShutdownReport};
 use ctr_hw::udp::TipReceiver;
-use ctr_mpc::Controller;
+use ctr_mpc::{Controller, ControllerName};
 
 use config::{
-    ControllerChoice, DriveModeChoice, FaultConfig, FaultKind, ModeChoice, Overrides, RunConfig,
-    SilTransport,
+    DriveModeChoice, FaultConfig, FaultKind, ModeChoice, Overrides, RunConfig, SilTransport,
 };
 use control::{LoopCtx, LoopEnd, LoopStats};
 use io::{Drives, Exchange, Finish, IoParams, Timed};
@@ -86,7 +85,7 @@ pub struct RunArgs {
     pub sil_transport: Option<SilTransport>,
     /// Controller (overrides the file).
     #[arg(long, value_enum)]
-    pub controller: Option<ControllerChoice>,
+    pub controller: Option<ControllerName>,
     /// NMPC mode (overrides the settings).
     #[arg(long, value_enum)]
     pub mode: Option<ModeChoice>,

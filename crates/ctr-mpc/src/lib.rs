@@ -42,5 +42,8 @@ pub use mpc::{Mpc, stability_measure};
 pub use plant::{Measurement, Perturbation, Plant, PlantConfig, Tracker, TrackerConfig};
 pub use scenario::{Origin, RandomSteps, Scenario, ScenarioConfig};
 pub use settings::{JacobianLaw, JacobianSettings, MpcSettings, SolveMode};
-pub use sim::{ControllerKind, Sample, SimResult, StepMetrics, Summary, simulate};
+pub use sim::{
+    ControllerKind, ControllerName, DEFAULT_STABILITY_MARGIN, Sample, SimResult, StepMetrics,
+    Summary, UnknownController, simulate,
+};
 pub use trajectory::Trajectory;

@@ -32,6 +32,77 @@ use crate::plant::{Measurement, Plant, Tracker};
 use crate::scenario::Scenario;
 use crate::settings::{JacobianSettings, MpcSettings};
 
+/// Margin of the stability measure of `mpc-stable` where none is given (the command line,
+/// the run file's scenario without one, Python).
+pub const DEFAULT_STABILITY_MARGIN: f64 = 0.3;
+
+/// A controller by name: the one vocabulary of the command line (`--controller`, with the
+/// `clap` feature), the run file (`controller = "..."`, serde) and Python (`FromStr`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "kebab-case")]
+pub enum ControllerName {
+    /// The NMPC (the paper's; horizon from the settings or `--horizon`).
+    Mpc,
+    /// The NMPC with the stability-margin constraint (beyond the paper).
+    MpcStable,
+    /// Resolved-rate pseudo-inverse control (paper eq. 19).
+    Jacobian,
+    /// Damped least squares.
+    Dls,
+}
+
+impl ControllerName {
+    /// Every controller, in the order of the help texts.
+    pub const ALL: [ControllerName; 4] = [
+        ControllerName::Mpc,
+        ControllerName::MpcStable,
+        ControllerName::Jacobian,
+        ControllerName::Dls,
+    ];
+
+    /// The name (`mpc`, `mpc-stable`, `jacobian`, `dls`).
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            ControllerName::Mpc => "mpc",
+            ControllerName::MpcStable => "mpc-stable",
+            ControllerName::Jacobian => "jacobian",
+            ControllerName::Dls => "dls",
+        }
+    }
+
+    /// The controller to build: the NMPCs with `horizon`, `mpc-stable` with `margin`.
+    pub fn kind(self, horizon: usize, margin: f64) -> ControllerKind {
+        match self {
+            ControllerName::Mpc => ControllerKind::Mpc { horizon },
+            ControllerName::MpcStable => ControllerKind::MpcStable { horizon, margin },
+            ControllerName::Jacobian => ControllerKind::Jacobian,
+            ControllerName::Dls => ControllerKind::Dls,
+        }
+    }
+}
+
+impl std::fmt::Display for ControllerName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// A name that is not a controller's: the name, and the ones there are.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown controller {0:?}: expected \"mpc\", \"mpc-stable\", \"jacobian\" or \"dls\"")]
+pub struct UnknownController(pub String);
+
+impl std::str::FromStr for ControllerName {
+    type Err = UnknownController;
+    fn from_str(s: &str) -> std::result::Result<Self, UnknownController> {
+        ControllerName::ALL
+            .into_iter()
+            .find(|c| c.as_str() == s)
+            .ok_or_else(|| UnknownController(s.to_string()))
+    }
+}
+
 /// Which controller to simulate.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum ControllerKind {
@@ -611,5 +682,55 @@ impl SimResult {
         f.write_all(text.as_bytes()).map_err(|e| out_err(&e))?;
         f.write_all(b"\n").map_err(|e| out_err(&e))?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn controller_names_parse_print_and_deserialise_alike() {
+        for c in ControllerName::ALL {
+            assert_eq!(c.as_str().parse::<ControllerName>(), Ok(c));
+            assert_eq!(c.to_string(), c.as_str());
+            let json = format!("\"{}\"", c.as_str());
+            assert_eq!(serde_json::from_str::<ControllerName>(&json).unwrap(), c);
+            assert_eq!(serde_json::to_string(&c).unwrap(), json);
+        }
+        let e = "MPC".parse::<ControllerName>().unwrap_err();
+        assert_eq!(e, UnknownController("MPC".into()));
+        let text = e.to_string();
+        assert!(
+            text.contains("\"MPC\"") && text.contains("\"mpc-stable\""),
+            "{text}"
+        );
+        assert_eq!(
+            ControllerName::MpcStable.kind(7, 0.2),
+            ControllerKind::MpcStable {
+                horizon: 7,
+                margin: 0.2
+            }
+        );
+        assert_eq!(
+            ControllerName::Mpc.kind(5, DEFAULT_STABILITY_MARGIN),
+            ControllerKind::Mpc { horizon: 5 }
+        );
+        assert_eq!(ControllerName::Dls.kind(5, 0.3), ControllerKind::Dls);
+        assert_eq!(
+            ControllerName::Jacobian.kind(5, 0.3),
+            ControllerKind::Jacobian
+        );
+    }
+
+    #[cfg(feature = "clap")]
+    #[test]
+    fn the_command_line_spells_controllers_as_everyone_else() {
+        use clap::ValueEnum;
+        for c in ControllerName::ALL {
+            let v = c.to_possible_value().unwrap();
+            assert_eq!(v.get_name(), c.as_str());
+            assert_eq!(ControllerName::from_str(c.as_str(), false), Ok(c));
+        }
     }
 }

@@ -7,7 +7,10 @@
 
 use std::path::{Path, PathBuf};
 
-use ctr_mpc::{ControllerKind, MpcError, Scenario, ScenarioConfig, SimResult as RustSim, simulate};
+use ctr_mpc::{
+    ControllerKind, ControllerName, DEFAULT_STABILITY_MARGIN, MpcError, Scenario, ScenarioConfig,
+    SimResult as RustSim, simulate,
+};
 use numpy::PyArrayDyn;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -17,9 +20,6 @@ use pythonize::pythonize;
 use crate::control::over;
 use crate::convert::{self, out};
 use crate::errors::Error;
-
-/// Stability margin of the `mpc-stable` controller when none is given (as `ctr-control sim`).
-pub const DEFAULT_MARGIN: f64 = 0.3;
 
 /// The controller names `simulate` accepts.
 const CONTROLLERS: &str = "\"mpc\", \"mpc-stable\", \"jacobian\" or \"dls\"";
@@ -65,23 +65,18 @@ fn load(
 }
 
 fn controller_kind(name: &str, horizon: usize, margin: Option<f64>) -> PyResult<ControllerKind> {
-    let margin = margin.unwrap_or(DEFAULT_MARGIN);
+    let margin = margin.unwrap_or(DEFAULT_STABILITY_MARGIN);
     if !(margin.is_finite() && margin > 0.0) {
         return Err(PyValueError::new_err(format!(
             "`stability_margin`: expected a finite value > 0, got {margin}"
         )));
     }
-    Ok(match name {
-        "mpc" => ControllerKind::Mpc { horizon },
-        "mpc-stable" => ControllerKind::MpcStable { horizon, margin },
-        "jacobian" => ControllerKind::Jacobian,
-        "dls" => ControllerKind::Dls,
-        other => {
-            return Err(PyValueError::new_err(format!(
-                "`controller`: expected {CONTROLLERS}, got {other:?}"
-            )));
-        }
-    })
+    let which: ControllerName = name.parse().map_err(|_| {
+        PyValueError::new_err(format!(
+            "`controller`: expected {CONTROLLERS}, got {name:?}"
+        ))
+    })?;
+    Ok(which.kind(horizon, margin))
 }
 
 /// Simulates `controller` steering the scenario's perturbed plant along its trajectory (as
