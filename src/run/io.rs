@@ -2,7 +2,7 @@
 //! measurement of every cycle (joint feedback and the newest tip sample), hands the
 //! controller's commands to the drives, and performs the end of the run (disable, or quick stop
 //! then disable). It never leaves the drives powered without saying so: every path ends in
-//! [`ctr_hw::Robot::quick_stop_and_shutdown`] or [`ctr_hw::Robot::shutdown`], which disable every
+//! [`ctr_hw::Drives::quick_stop_and_shutdown`] or [`ctr_hw::Drives::shutdown`], which disable every
 //! drive until its statusword shows the power stage off, also when the controller thread dies
 //! (watchdog) or this thread panics (drop guard); the end state of every node is left in the
 //! [`Exchange`] ([`Exchange::take_end_report`]).
@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 
 use ctr_hw::driver::{CycleStatus, ShutdownReport, StopEvent};
 use ctr_hw::udp::{TipSample, TipSlot};
-use ctr_hw::{CanTransport, Frame, HwError, Robot};
+use ctr_hw::{CanTransport, Drives, Frame, HwError};
 
 use super::log::LogMsg;
 
@@ -89,7 +89,7 @@ impl<T: CanTransport> CanTransport for Timed<T> {
 }
 
 /// The drive driver as the loop uses it.
-pub type Drives = Robot<Timed<Box<dyn CanTransport + Send>>>;
+pub type TimedDrives = Drives<Timed<Box<dyn CanTransport + Send>>>;
 
 /// The measurement of one SYNC cycle.
 #[derive(Debug, Clone, Copy)]
@@ -295,7 +295,7 @@ pub struct IoReport {
 /// Owns the drives; on drop (also on a panic) quick-stops and disables them if that was not
 /// done. The end state goes to the exchange.
 struct Guard {
-    robot: Drives,
+    robot: TimedDrives,
     shut: bool,
     hold: Duration,
     ex: Arc<Exchange>,
@@ -327,7 +327,7 @@ impl Drop for Guard {
     }
 }
 
-fn snapshot(robot: &Drives, cycle: u64, slot: &TipSlot) -> Snapshot {
+fn snapshot(robot: &TimedDrives, cycle: u64, slot: &TipSlot) -> Snapshot {
     let fb = robot.feedback();
     let mut axis_pos = [0.0; MAX_AXES];
     for (a, f) in axis_pos.iter_mut().zip(fb) {
@@ -346,7 +346,7 @@ fn snapshot(robot: &Drives, cycle: u64, slot: &TipSlot) -> Snapshot {
 /// set by the signal handler makes the I/O thread quick-stop at once, without waiting for the
 /// controller.
 pub fn io_main(
-    robot: Drives,
+    robot: TimedDrives,
     ex: Arc<Exchange>,
     slot: Arc<TipSlot>,
     p: IoParams,

@@ -35,7 +35,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
-use ctr_hw::Robot;
+use ctr_hw::Drives;
 use ctr_hw::driver::{CycleStatus, ShutdownReport};
 use ctr_hw::udp::TipReceiver;
 use ctr_mpc::{Controller, ControllerName};
@@ -44,7 +44,7 @@ use config::{
     DriveModeChoice, FaultConfig, FaultKind, ModeChoice, Overrides, RunConfig, SilTransport,
 };
 use control::{LoopCtx, LoopEnd, LoopStats};
-use io::{Drives, Exchange, Finish, IoParams, Timed};
+use io::{Exchange, Finish, IoParams, Timed, TimedDrives};
 use safety::Safety;
 
 /// The run completed.
@@ -182,7 +182,7 @@ struct StartupEnd {
 /// Quick-stops and disables the drives if start-up ends after the enable began; the end state
 /// goes to `out`.
 struct StartupGuard<'a> {
-    robot: Option<Drives>,
+    robot: Option<TimedDrives>,
     hold: Duration,
     sil: Option<&'a sil::Sil>,
     out: &'a mut Option<StartupEnd>,
@@ -442,8 +442,8 @@ fn run_with_probe(
                 .context("opening the CAN interface")?,
         )
     };
-    let robot: Drives =
-        Robot::new(cfg.hardware.clone(), Timed::new(bus)).context("building the drive driver")?;
+    let robot: TimedDrives =
+        Drives::new(cfg.hardware.clone(), Timed::new(bus)).context("building the drive driver")?;
     let hold = Duration::from_millis(u64::from(cfg.file.safety.quick_stop_hold_ms));
     let mut guard = StartupGuard {
         robot: Some(robot),

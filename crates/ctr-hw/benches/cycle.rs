@@ -7,14 +7,14 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use ctr_hw::canopen::pdo::{MapEntry, PdoMapping};
 use ctr_hw::udp::{FLAG_TRACKING_VALID, TipDatagram, TipFilter, TipReceiverConfig};
-use ctr_hw::{HardwareConfig, InterfaceConfig, Robot, SimNetwork};
+use ctr_hw::{Drives, HardwareConfig, InterfaceConfig, SimNetwork};
 use std::hint::black_box;
 use std::time::Duration;
 
 fn benches(c: &mut Criterion) {
     let cfg = HardwareConfig::six_axis_example(InterfaceConfig::Sim);
     let sim = SimNetwork::from_config(&cfg).unwrap();
-    let mut r = Robot::new(cfg, sim).unwrap();
+    let mut r = Drives::new(cfg, sim).unwrap();
     r.bring_up().unwrap();
     let mut k = 0u32;
     c.bench_function("robot_cycle_six_axes_sim", |b| {

@@ -172,7 +172,7 @@ pub enum HwError {
         /// What was attempted.
         what: &'static str,
     },
-    /// The robot has not been brought up (call `Robot::bring_up` first) or was shut down.
+    /// The robot has not been brought up (call `Drives::bring_up` first) or was shut down.
     #[error("the robot is not brought up (call bring_up first)")]
     NotBroughtUp,
     /// A configuration value is invalid.

@@ -5,21 +5,21 @@
 //! * [`canopen`]: sans-IO CiA 301/402 state machines fed `(now, frame)`.
 //! * [`epos4`]: EPOS4 object indices, the hardware TOML ([`HardwareConfig`]) and SI <-> increments
 //!   ([`AxisScale`]).
-//! * [`driver`]: the CANopen master helpers and the multi-axis [`Robot`] driver.
+//! * [`driver`]: the CANopen master helpers and the multi-axis [`Drives`] driver.
 //! * [`udp`]: the "CTRP" v1 tip-position datagram, receiver with validation, sender and CSV replay.
 //!
 //! Conventions: times are `Duration`s since the transport's origin; positions are radians (rotation axes) or
 //! metres (translation axes) at the robot side, increments at the drive; CAN frames are classic 11-bit
 //! ([`Frame`], `Copy`, never heap-allocated). Nothing on the steady-state command/feedback path
-//! ([`Robot::cycle`]) allocates with the simulated and SocketCAN transports (the socketcand client formats text).
+//! ([`Drives::cycle`]) allocates with the simulated and SocketCAN transports (the socketcand client formats text).
 //!
 //! # Example: six simulated drives
 //! ```
 //! use ctr_hw::driver::CycleStatus;
-//! use ctr_hw::{HardwareConfig, InterfaceConfig, Robot};
+//! use ctr_hw::{HardwareConfig, InterfaceConfig, Drives};
 //!
 //! let cfg = HardwareConfig::six_axis_example(InterfaceConfig::Sim);
-//! let mut robot = Robot::open(cfg)?; // SocketCAN / socketcand / sim, from the TOML's [interface]
+//! let mut robot = Drives::open(cfg)?; // SocketCAN / socketcand / sim, from the TOML's [interface]
 //! robot.bring_up()?; // reset, configure, NMT start, enable all axes together
 //! robot.command_position(0, 0.5)?; // rad on tube 1's rotation (PPM, change set immediately)
 //! for _ in 0..200 {
@@ -41,7 +41,7 @@ pub mod socketcand;
 pub mod transport;
 pub mod udp;
 
-pub use driver::{Robot, StopCause};
+pub use driver::{Drives, StopCause};
 pub use epos4::config::{AxisConfig, HardwareConfig, InterfaceConfig};
 pub use epos4::scale::{AxisKind, AxisScale};
 pub use error::HwError;

@@ -8,7 +8,7 @@ use ctr_hw::canopen::nmt::{decode_heartbeat, decode_nmt};
 use ctr_hw::canopen::sdo::SdoClient;
 use ctr_hw::sim::{SimDriveConfig, SimNetwork};
 use ctr_hw::socketcand::parse_message;
-use ctr_hw::{CanTransport, Frame, HardwareConfig, HwError, InterfaceConfig, Robot};
+use ctr_hw::{CanTransport, Drives, Frame, HardwareConfig, HwError, InterfaceConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::time::Duration;
@@ -106,12 +106,12 @@ impl CanTransport for Noisy {
 fn running_driver_survives_random_frames_and_stops_safely() {
     let cfg = HardwareConfig::six_axis_example(InterfaceConfig::Sim);
     let sim = SimNetwork::from_config(&cfg).unwrap();
-    let mut r = Robot::new(cfg, sim).unwrap();
+    let mut r = Drives::new(cfg, sim).unwrap();
     r.bring_up().unwrap();
     let sim = std::mem::replace(r.bus_mut(), SimNetwork::new(&[]));
     let cfg = r.config().clone();
     drop(r);
-    let mut r = Robot::new(
+    let mut r = Drives::new(
         cfg,
         Noisy {
             sim,

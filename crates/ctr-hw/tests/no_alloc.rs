@@ -6,7 +6,7 @@
 use ctr_hw::driver::CycleStatus;
 use ctr_hw::epos4::od::OperationMode;
 use ctr_hw::udp::{FLAG_TRACKING_VALID, TipDatagram, TipFilter, TipKey, TipReceiverConfig, Wire};
-use ctr_hw::{CanTransport, HardwareConfig, InterfaceConfig, Robot, SimNetwork};
+use ctr_hw::{CanTransport, Drives, HardwareConfig, InterfaceConfig, SimNetwork};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::time::Duration;
@@ -53,11 +53,11 @@ fn counted<R>(f: impl FnOnce() -> R) -> (R, usize) {
     (r, ALLOCS.with(|a| a.get()) - before)
 }
 
-fn robot(mode: OperationMode) -> Robot<SimNetwork> {
+fn robot(mode: OperationMode) -> Drives<SimNetwork> {
     let mut cfg = HardwareConfig::six_axis_example(InterfaceConfig::Sim);
     cfg.mode = mode;
     let sim = SimNetwork::from_config(&cfg).unwrap();
-    let mut r = Robot::new(cfg, sim).unwrap();
+    let mut r = Drives::new(cfg, sim).unwrap();
     r.bring_up().unwrap();
     r
 }

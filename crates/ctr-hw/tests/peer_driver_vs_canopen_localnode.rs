@@ -10,7 +10,7 @@ use ctr_hw::canopen::nmt::NmtCommand;
 use ctr_hw::canopen::sdo;
 use ctr_hw::driver::{CycleStatus, Master};
 use ctr_hw::socketcand::{SocketcandBus, SocketcandHub};
-use ctr_hw::{CanTransport, HardwareConfig, HwError, InterfaceConfig, Robot};
+use ctr_hw::{CanTransport, Drives, HardwareConfig, HwError, InterfaceConfig};
 use std::time::Duration;
 
 fn start(nodes: &str) -> (SocketcandHub, common::Peer) {
@@ -136,7 +136,7 @@ fn six_axis_bring_up_against_python_canopen_standins() {
     let (hub, peer) = start("1,2,3,4,5,6");
     let cfg = standin_config(&hub);
     let bus = SocketcandBus::connect(hub.addr(), "can0", Duration::from_secs(5)).unwrap();
-    let mut r = Robot::new(cfg, bus).unwrap();
+    let mut r = Drives::new(cfg, bus).unwrap();
     r.bring_up().unwrap();
     assert!(
         r.feedback()
@@ -243,7 +243,7 @@ fn every_end_leaves_the_python_canopen_standins_de_energised() {
     let mut cfg = standin_config(&hub);
     cfg.disable_timeout_ms = 1000;
     let bus = SocketcandBus::connect(hub.addr(), "can0", Duration::from_secs(5)).unwrap();
-    let mut r = Robot::new(cfg, bus).unwrap();
+    let mut r = Drives::new(cfg, bus).unwrap();
     let t = Duration::from_secs(10);
     for case in ["requested", "fault", "heartbeat", "orderly"] {
         r.bring_up().unwrap_or_else(|e| panic!("{case}: {e}"));

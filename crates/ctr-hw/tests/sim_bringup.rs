@@ -3,14 +3,14 @@
 use ctr_hw::canopen::cia402::State402;
 use ctr_hw::driver::CycleStatus;
 use ctr_hw::epos4::od::OperationMode;
-use ctr_hw::{CanTransport, HardwareConfig, InterfaceConfig, Robot, SimNetwork};
+use ctr_hw::{CanTransport, Drives, HardwareConfig, InterfaceConfig, SimNetwork};
 use std::time::Duration;
 
-fn robot(mode: OperationMode) -> Robot<SimNetwork> {
+fn robot(mode: OperationMode) -> Drives<SimNetwork> {
     let mut cfg = HardwareConfig::six_axis_example(InterfaceConfig::Sim);
     cfg.mode = mode;
     let sim = SimNetwork::from_config(&cfg).unwrap();
-    Robot::new(cfg, sim).unwrap()
+    Drives::new(cfg, sim).unwrap()
 }
 
 #[test]
@@ -172,7 +172,7 @@ fn define_home_and_current_threshold_homing() {
 #[test]
 fn open_from_config_with_the_sim_interface() {
     let cfg = HardwareConfig::six_axis_example(InterfaceConfig::Sim);
-    let mut r = Robot::open(cfg).unwrap();
+    let mut r = Drives::open(cfg).unwrap();
     r.bring_up().unwrap();
     assert_eq!(
         r.run_for(Duration::from_millis(100)).unwrap(),
@@ -182,7 +182,7 @@ fn open_from_config_with_the_sim_interface() {
     let cfg = HardwareConfig::six_axis_example(InterfaceConfig::Socketcan {
         name: "ctrnocan9".into(),
     });
-    let e = Robot::open(cfg).err().unwrap().to_string();
+    let e = Drives::open(cfg).err().unwrap().to_string();
     assert!(e.contains("missing") || e.contains("kernel"), "{e}");
 }
 
@@ -190,7 +190,7 @@ fn open_from_config_with_the_sim_interface() {
 fn cycle_requires_bring_up_and_shutdown_disables_all() {
     let cfg = HardwareConfig::six_axis_example(InterfaceConfig::Sim);
     let sim = SimNetwork::from_config(&cfg).unwrap();
-    let mut r = Robot::new(cfg, sim).unwrap();
+    let mut r = Drives::new(cfg, sim).unwrap();
     assert!(matches!(r.cycle(), Err(ctr_hw::HwError::NotBroughtUp)));
     r.bring_up().unwrap();
     let rep = r.shutdown();
@@ -234,10 +234,10 @@ impl CanTransport for RebootNode2On {
     }
 }
 
-fn rebooting_robot(trigger: fn(&ctr_hw::Frame) -> bool, times: u32) -> Robot<RebootNode2On> {
+fn rebooting_robot(trigger: fn(&ctr_hw::Frame) -> bool, times: u32) -> Drives<RebootNode2On> {
     let cfg = HardwareConfig::six_axis_example(InterfaceConfig::Sim);
     let sim = SimNetwork::from_config(&cfg).unwrap();
-    Robot::new(
+    Drives::new(
         cfg,
         RebootNode2On {
             sim,
@@ -297,7 +297,7 @@ fn a_heartbeat_in_flight_across_the_nmt_start_is_not_a_fault() {
         cfg.feedback_wait_ms = 15;
         let mut sim = SimNetwork::from_config(&cfg).unwrap();
         sim.set_delay(5, Duration::from_millis(delay_ms));
-        let mut r = Robot::new(cfg, sim).unwrap();
+        let mut r = Drives::new(cfg, sim).unwrap();
         r.bring_up()
             .unwrap_or_else(|e| panic!("delay {delay_ms} ms: {e}"));
         assert_eq!(
@@ -317,7 +317,7 @@ fn csp_command_over_five_syncs_ramps_from_the_last_position_sent() {
     r.bring_up().unwrap();
     r.run_for(Duration::from_millis(50)).unwrap();
     let target_inc =
-        |r: &Robot<SimNetwork>, axis: usize| r.bus().drives()[axis].od().value(0x607A, 0) as i32;
+        |r: &Drives<SimNetwork>, axis: usize| r.bus().drives()[axis].od().value(0x607A, 0) as i32;
     let start: Vec<f64> = r.feedback().iter().map(|f| f.position).collect();
     let mut targets = start.clone();
     targets[0] += 0.05; // rad

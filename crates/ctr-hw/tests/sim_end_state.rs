@@ -8,7 +8,7 @@ use ctr_hw::canopen::cia402::{CW_DISABLE_VOLTAGE, CW_QUICK_STOP, State402};
 use ctr_hw::canopen::nmt::NmtState;
 use ctr_hw::driver::{CycleStatus, ShutdownReport};
 use ctr_hw::epos4::od::OperationMode;
-use ctr_hw::{CanTransport, HardwareConfig, InterfaceConfig, Robot, SimNetwork};
+use ctr_hw::{CanTransport, Drives, HardwareConfig, InterfaceConfig, SimNetwork};
 use std::time::Duration;
 
 const MS: Duration = Duration::from_millis(1);
@@ -25,11 +25,11 @@ enum End {
     TransportErrorPasses,
 }
 
-fn moving_robot(mode: OperationMode) -> Robot<SimNetwork> {
+fn moving_robot(mode: OperationMode) -> Drives<SimNetwork> {
     let mut cfg = HardwareConfig::six_axis_example(InterfaceConfig::Sim);
     cfg.mode = mode;
     let sim = SimNetwork::from_config(&cfg).unwrap();
-    let mut r = Robot::new(cfg, sim).unwrap();
+    let mut r = Drives::new(cfg, sim).unwrap();
     r.bring_up().unwrap();
     let targets = [3.0, 0.09, -3.0, 0.09, 3.0, 0.09];
     if mode == OperationMode::Csp {
@@ -43,7 +43,7 @@ fn moving_robot(mode: OperationMode) -> Robot<SimNetwork> {
 }
 
 /// The controlwords sent to `node` through its RPDO1 (0x200 + node), in order.
-fn controlwords(r: &Robot<SimNetwork>, node: u8) -> Vec<u16> {
+fn controlwords(r: &Drives<SimNetwork>, node: u8) -> Vec<u16> {
     r.bus()
         .captured()
         .iter()
@@ -52,7 +52,7 @@ fn controlwords(r: &Robot<SimNetwork>, node: u8) -> Vec<u16> {
         .collect()
 }
 
-fn end_with(mode: OperationMode, how: End) -> (Robot<SimNetwork>, ShutdownReport) {
+fn end_with(mode: OperationMode, how: End) -> (Drives<SimNetwork>, ShutdownReport) {
     let mut r = moving_robot(mode);
     let rep = match how {
         End::Orderly => r.shutdown(),
@@ -293,7 +293,7 @@ fn transport_errors_during_the_end_do_not_leave_a_drive_powered() {
     for fail in [1, 2, 3, 7, 12] {
         let cfg = HardwareConfig::six_axis_example(InterfaceConfig::Sim);
         let net = SimNetwork::from_config(&cfg).unwrap();
-        let mut r = Robot::new(cfg, Flaky { net, fail: 0 }).unwrap();
+        let mut r = Drives::new(cfg, Flaky { net, fail: 0 }).unwrap();
         r.bring_up().unwrap();
         r.command_positions(&[3.0, 0.09, -3.0, 0.09, 3.0, 0.09])
             .unwrap();
@@ -313,7 +313,7 @@ fn transport_errors_during_the_end_do_not_leave_a_drive_powered() {
     // An SDO transfer whose request could not be sent frees its client: the next one works.
     let cfg = HardwareConfig::six_axis_example(InterfaceConfig::Sim);
     let net = SimNetwork::from_config(&cfg).unwrap();
-    let mut r = Robot::new(cfg, Flaky { net, fail: 0 }).unwrap();
+    let mut r = Drives::new(cfg, Flaky { net, fail: 0 }).unwrap();
     r.bring_up().unwrap();
     r.bus_mut().fail = 1;
     assert!(r.read_statusword(0).is_err());

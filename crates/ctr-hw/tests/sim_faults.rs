@@ -4,17 +4,17 @@ use ctr_hw::canopen::cia402::State402;
 use ctr_hw::driver::{CycleStatus, StopEvent};
 use ctr_hw::epos4::od::OperationMode;
 use ctr_hw::{
-    CanTransport, HardwareConfig, HwError, InterfaceConfig, Robot, SimNetwork, StopCause,
+    CanTransport, Drives, HardwareConfig, HwError, InterfaceConfig, SimNetwork, StopCause,
 };
 use std::time::Duration;
 
 const MS: Duration = Duration::from_millis(1);
 
-fn moving_robot() -> Robot<SimNetwork> {
+fn moving_robot() -> Drives<SimNetwork> {
     let mut cfg = HardwareConfig::six_axis_example(InterfaceConfig::Sim);
     cfg.mode = OperationMode::Ppm;
     let sim = SimNetwork::from_config(&cfg).unwrap();
-    let mut r = Robot::new(cfg, sim).unwrap();
+    let mut r = Drives::new(cfg, sim).unwrap();
     r.bring_up().unwrap();
     r.command_positions(&[3.0, 0.09, -3.0, 0.09, 3.0, 0.09])
         .unwrap();
@@ -29,14 +29,14 @@ fn moving_robot() -> Robot<SimNetwork> {
     r
 }
 
-fn run_until_stopped(r: &mut Robot<SimNetwork>, limit: Duration) -> StopEvent {
+fn run_until_stopped(r: &mut Drives<SimNetwork>, limit: Duration) -> StopEvent {
     match r.run_for(limit).unwrap() {
         CycleStatus::Stopped(e) => e,
         CycleStatus::Running => panic!("no stop within {limit:?}"),
     }
 }
 
-fn assert_all_stopped(r: &mut Robot<SimNetwork>) {
+fn assert_all_stopped(r: &mut Drives<SimNetwork>) {
     // Keep cycling (quick-stop ramp) and check that every motor came to rest and none is enabled.
     let _ = r.hold_for(2000 * MS);
     for d in r.bus().drives() {
@@ -162,7 +162,7 @@ fn silent_sdo_server_times_out_with_abort() {
     let mut sim = SimNetwork::from_config(&cfg).unwrap();
     sim.set_sdo_silent(3, true);
     sim.set_capture(true);
-    let mut r = Robot::new(cfg, sim).unwrap();
+    let mut r = Drives::new(cfg, sim).unwrap();
     match r.bring_up() {
         Err(HwError::SdoTimeout { node: 3, .. }) => {}
         other => panic!("{other:?}"),

@@ -18,7 +18,7 @@ use crate::transport::CanTransport;
 use std::time::Duration;
 
 #[cfg(doc)]
-use super::status::CycleStatus; // named by the docs of `Robot`
+use super::status::CycleStatus; // named by the docs of `Drives`
 
 mod bring_up;
 mod command;
@@ -49,11 +49,11 @@ struct AxisRt {
 
 /// The multi-axis EPOS4 driver (six axes on the robot).
 ///
-/// Typical use: [`Robot::new`], [`Robot::bring_up`] (reset, configure, start, enable all together), then call
-/// [`Robot::cycle`] every SYNC period after setting targets with [`Robot::command_position`] (PPM) or
-/// [`Robot::push_waypoint`] (CSP). Any fault, EMCY, heartbeat loss, unexpected boot-up or lost feedback on one axis
-/// quick-stops all axes; [`Robot::cycle`] then returns [`CycleStatus::Stopped`] naming the axis and cause.
-pub struct Robot<T: CanTransport> {
+/// Typical use: [`Drives::new`], [`Drives::bring_up`] (reset, configure, start, enable all together), then call
+/// [`Drives::cycle`] every SYNC period after setting targets with [`Drives::command_position`] (PPM) or
+/// [`Drives::push_waypoint`] (CSP). Any fault, EMCY, heartbeat loss, unexpected boot-up or lost feedback on one axis
+/// quick-stops all axes; [`Drives::cycle`] then returns [`CycleStatus::Stopped`] naming the axis and cause.
+pub struct Drives<T: CanTransport> {
     m: Master<T>,
     cfg: HardwareConfig,
     axes: Vec<AxisRt>,
@@ -70,16 +70,16 @@ pub struct Robot<T: CanTransport> {
 
 const ALL: usize = usize::MAX;
 
-impl Robot<Box<dyn CanTransport + Send>> {
+impl Drives<Box<dyn CanTransport + Send>> {
     /// Builds the driver on the transport named by `cfg.interface` (see [`crate::transport::open_transport`]).
-    /// Nothing is sent until [`Robot::bring_up`].
+    /// Nothing is sent until [`Drives::bring_up`].
     pub fn open(cfg: HardwareConfig) -> Result<Self, HwError> {
         let bus = crate::transport::open_transport(&cfg)?;
-        Robot::new(cfg, bus)
+        Drives::new(cfg, bus)
     }
 }
 
-impl<T: CanTransport> Robot<T> {
+impl<T: CanTransport> Drives<T> {
     /// Validates `cfg` and builds the driver on `bus` (no frames are sent yet).
     pub fn new(cfg: HardwareConfig, bus: T) -> Result<Self, HwError> {
         cfg.validate()?;
@@ -121,7 +121,7 @@ impl<T: CanTransport> Robot<T> {
             axes.len()
         ];
         let now = m.now();
-        Ok(Robot {
+        Ok(Drives {
             max_missed: cfg.max_missed_feedback,
             sync: SyncProducer::new(ms(u64::from(cfg.sync_period_ms)), now),
             rpdo: PdoMapping::new(&[
@@ -168,8 +168,8 @@ impl<T: CanTransport> Robot<T> {
         &self.fb
     }
 
-    /// True from the moment [`Robot::bring_up`] starts the PDO cycle that enables the drives until the end
-    /// ([`Robot::shutdown`] / [`Robot::quick_stop_and_shutdown`]): the drives may be energised.
+    /// True from the moment [`Drives::bring_up`] starts the PDO cycle that enables the drives until the end
+    /// ([`Drives::shutdown`] / [`Drives::quick_stop_and_shutdown`]): the drives may be energised.
     pub fn enable_attempted(&self) -> bool {
         self.running
     }

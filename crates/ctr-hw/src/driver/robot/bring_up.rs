@@ -1,7 +1,7 @@
 //! Bring-up of the drive group: NMT reset, boot-up, SDO configuration of each drive, NMT start, and enabling all
 //! axes together through the PDO cycle.
 
-use super::{Ppm, Robot};
+use super::{Drives, Ppm};
 use crate::canopen::cia402::State402;
 use crate::canopen::cob;
 use crate::canopen::heartbeat::HeartbeatEvent;
@@ -15,10 +15,10 @@ use crate::error::HwError;
 use crate::transport::CanTransport;
 use std::time::Duration;
 
-/// How many times [`Robot::bring_up`] configures the drives before it gives up on one that keeps booting up.
+/// How many times [`Drives::bring_up`] configures the drives before it gives up on one that keeps booting up.
 const BRING_UP_CONFIGURE_ROUNDS: usize = 3;
 
-impl<T: CanTransport> Robot<T> {
+impl<T: CanTransport> Drives<T> {
     /// Full bring-up of all axes (also the recovery after any stop, e.g. a drive that rebooted and lost its
     /// configuration): NMT reset communication, wait for every boot-up, configure each drive by SDO
     /// (heartbeats, software limits read back, following-error window, profile, mode, PDO remap read back;

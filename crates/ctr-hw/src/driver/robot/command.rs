@@ -1,13 +1,13 @@
 //! Position targets: PPM set points, CSP waypoints and ramps, validated against the configured limits.
 
-use super::{Ppm, Robot};
+use super::{Drives, Ppm};
 use crate::epos4::config::MAX_AXES;
 use crate::epos4::od::OperationMode;
 use crate::error::HwError;
 use crate::transport::CanTransport;
 use std::time::Duration;
 
-impl<T: CanTransport> Robot<T> {
+impl<T: CanTransport> Drives<T> {
     /// One target per axis, each valid: their increments (the configuration has at most
     /// [`MAX_AXES`] axes).
     fn check_targets(&self, positions: &[f64]) -> Result<[i32; MAX_AXES], HwError> {
@@ -72,7 +72,7 @@ impl<T: CanTransport> Robot<T> {
     /// `syncs`-th SYNC from now on (`syncs` >= 1). CSP: a linear ramp per axis from the position sent at the last
     /// SYNC to the target: the host-side interpolation of a control sample that spans `syncs` SYNC periods
     /// (`syncs = 1`: the target goes out with the next SYNC). Waypoints from an earlier call that lie ahead are
-    /// replaced. PPM: as [`Robot::command_positions`] (the drive's profile plans the motion). No allocation.
+    /// replaced. PPM: as [`Drives::command_positions`] (the drive's profile plans the motion). No allocation.
     pub fn command_positions_over(&mut self, positions: &[f64], syncs: u32) -> Result<(), HwError> {
         if self.cfg.mode != OperationMode::Csp {
             return self.command_positions(positions);

@@ -1,7 +1,7 @@
 //! The cyclic step: RPDO commands, SYNC, TPDO feedback, and the detection of faults, EMCY, heartbeat loss,
 //! boot-ups and lost feedback that quick-stop all axes.
 
-use super::{ALL, Ppm, Robot};
+use super::{ALL, Drives, Ppm};
 use crate::canopen::cia402::{
     CW_CHANGE_IMMEDIATELY, CW_NEW_SETPOINT, SW_SETPOINT_ACK, State402, Target402,
 };
@@ -16,12 +16,12 @@ use crate::frame::Frame;
 use crate::transport::CanTransport;
 use std::time::Duration;
 
-impl<T: CanTransport> Robot<T> {
+impl<T: CanTransport> Drives<T> {
     /// One control cycle (call every SYNC period): waits for the SYNC deadline while handling incoming frames,
     /// sends every axis's RPDO1 (controlword + target), the SYNC, then collects the TPDO1 feedback of every axis.
     /// Checks faults, EMCY, heartbeats, boot-ups and missing feedback; on any of them all axes are quick-stopped.
     ///
-    /// Returns the status; feedback is in [`Robot::feedback`]. Errors only for transport failures (bus-off,
+    /// Returns the status; feedback is in [`Drives::feedback`]. Errors only for transport failures (bus-off,
     /// I/O), after recording the stop. Does not allocate.
     pub fn cycle(&mut self) -> Result<CycleStatus, HwError> {
         match self.cycle_inner() {

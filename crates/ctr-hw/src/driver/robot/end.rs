@@ -8,7 +8,7 @@
 //! (0x1016:01 = 0); every node is then sent NMT enter pre-operational. A node that is not confirmed off keeps
 //! watching the master's heartbeat, so it faults (and cuts its power stage) once the PC stops beating.
 
-use super::{ALL, Robot};
+use super::{ALL, Drives};
 use crate::canopen::cia402::{CW_DISABLE_VOLTAGE, State402};
 use crate::canopen::nmt::NmtCommand;
 use crate::driver::status::StopCause;
@@ -29,7 +29,7 @@ pub enum Confirmation {
     NotConfirmed,
 }
 
-/// The end state of one node after [`Robot::shutdown`] / [`Robot::quick_stop_and_shutdown`].
+/// The end state of one node after [`Drives::shutdown`] / [`Drives::quick_stop_and_shutdown`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct NodeEnd {
     /// Axis index.
@@ -105,14 +105,14 @@ const SDO_ATTEMPTS: usize = 3;
 /// Consecutive cycles without motion (at most one increment) after which a quick-stop ramp counts as done.
 const STILL_CYCLES: u32 = 3;
 
-impl<T: CanTransport> Robot<T> {
+impl<T: CanTransport> Drives<T> {
     /// Orderly end: disables every axis (controlword 0x0000 through the PDOs until each TPDO statusword shows
     /// the power stage off, up to `disable_timeout_ms`; SDO write of the controlword and SDO read of the
     /// statusword for a node not confirmed that way), switches off the heartbeat supervision of the nodes
     /// confirmed off (0x1016:01 = 0) and sends NMT enter pre-operational to every node. Afterwards
-    /// [`Robot::cycle`] returns [`crate::HwError::NotBroughtUp`].
+    /// [`Drives::cycle`] returns [`crate::HwError::NotBroughtUp`].
     ///
-    /// Disabling wins over a pending quick stop: call [`Robot::quick_stop_and_shutdown`] to ramp down first.
+    /// Disabling wins over a pending quick stop: call [`Drives::quick_stop_and_shutdown`] to ramp down first.
     /// Returns the end state of every node (check [`ShutdownReport::all_off`]): a node that cannot be reached
     /// is reported [`Confirmation::NotConfirmed`] with the error met. Allocates.
     pub fn shutdown(&mut self) -> ShutdownReport {
@@ -121,7 +121,7 @@ impl<T: CanTransport> Robot<T> {
 
     /// End after a fault or interruption: quick stop of all axes (controlword 0x0002; an existing stop keeps its
     /// cause), cycles until every axis is still for a few cycles or `ramp` after the stop began (whichever is
-    /// first), then as [`Robot::shutdown`]. Allocates.
+    /// first), then as [`Drives::shutdown`]. Allocates.
     pub fn quick_stop_and_shutdown(&mut self, ramp: Duration) -> ShutdownReport {
         self.end(ramp.max(Duration::from_nanos(1)))
     }

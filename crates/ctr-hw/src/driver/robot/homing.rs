@@ -1,6 +1,6 @@
 //! Homing of one axis through the EPOS4 homing mode (HMM), and define-home.
 
-use super::{Ppm, Robot};
+use super::{Drives, Ppm};
 use crate::canopen::cia402::{SW_FOLLOWING_ERROR, SW_SETPOINT_ACK, SW_TARGET_REACHED};
 use crate::driver::status::CycleStatus;
 use crate::epos4::od::{self, OperationMode};
@@ -8,7 +8,7 @@ use crate::error::HwError;
 use crate::transport::CanTransport;
 use std::time::Duration;
 
-impl<T: CanTransport> Robot<T> {
+impl<T: CanTransport> Drives<T> {
     /// Homing of `axis` with EPOS4 method `method` (37 = define the current position), setting the home to
     /// `home_position` (rad or m; written to 0x30B0). Switches to HMM by SDO, starts homing through the
     /// controlword, waits for "homing attained" (statusword bit 12) up to `timeout`, and switches back to the
