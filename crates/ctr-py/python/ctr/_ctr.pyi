@@ -9,8 +9,8 @@ from numpy.typing import ArrayLike, NDArray
 __version__: str
 MAX_TUBES: int
 
-# A controller step's status (``ControlStep.status``, ``SimResult.status``); ``hold_reason``
-# says why for ``"hold"``.
+# A controller step's status (``ControlStep.status``; ``SimResult.status`` holds the same
+# words, typed ``List[str]`` since lists are invariant); ``hold_reason`` says why for ``"hold"``.
 _StepStatus = Literal[
     "converged", "iterated", "max_iterations", "deadline", "no_progress", "clipped", "ok", "hold"
 ]
@@ -430,7 +430,7 @@ class SimResult:
     @property
     def error(self) -> _F64: ...
     @property
-    def status(self) -> List[_StepStatus]: ...
+    def status(self) -> List[str]: ...
     @property
     def iterations(self) -> NDArray[np.int64]: ...
     @property
