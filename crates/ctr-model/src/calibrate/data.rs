@@ -363,10 +363,15 @@ impl CalibrationData {
             header.extend(opt);
         }
         header.extend(["x", "y", "z"].map(String::from));
-        let mut out = header.join(",");
-        out.push('\n');
+        // the csv writer quotes a label with a comma, quote or line break
+        let mut w = csv::Writer::from_writer(Vec::new());
+        // (writing into memory: the writer's only errors are the sink's)
+        let put = |w: &mut csv::Writer<Vec<u8>>, f: &[String]| {
+            w.write_record(f).expect("CSV into memory");
+        };
+        put(&mut w, &header);
         for m in &self.measurements {
-            let mut row = |kind: &str, p: &[f64; 3]| {
+            let row = |kind: &str, p: &[f64; 3]| {
                 let mut f = vec![m.label.clone(), kind.to_string()];
                 f.extend(m.q.iter().map(|v| format!("{v:.9e}")));
                 if with_force {
@@ -376,17 +381,17 @@ impl CalibrationData {
                     }
                 }
                 f.extend(p.iter().map(|v| format!("{v:.9e}")));
-                out.push_str(&f.join(","));
-                out.push('\n');
+                f
             };
             if let Some(t) = &m.tip {
-                row("tip", t);
+                put(&mut w, &row("tip", t));
             }
             for p in &m.backbone {
-                row("backbone", p);
+                put(&mut w, &row("backbone", p));
             }
         }
-        out
+        let bytes = w.into_inner().expect("CSV into memory");
+        String::from_utf8(bytes).expect("the fields are UTF-8 strings")
     }
 
     /// Number of measured tips and backbone points.
@@ -574,6 +579,20 @@ a,backbone,,,,,,,0.0,0.001,0.05
 b,backbone,-0.3,-0.25,-0.15,0,0,0,0.0,0.0,0.1
 a,backbone,-0.25,-0.2,-0.1,0.3,-0.5,1.0,0.0,0.002,0.1
 ";
+
+    #[test]
+    fn labels_with_commas_and_quotes_round_trip() {
+        let robot = Robot::khadem2020();
+        let text = "config,kind,beta1,beta2,beta3,theta1,theta2,theta3,x,y,z\n\
+                    \"left, 1 \"\"a\"\"\",tip,-0.25,-0.2,-0.1,0.3,-0.5,1.0,0.01,0.02,0.2\n";
+        let d = CalibrationData::from_csv_str(&robot, text, "<t>", false).unwrap();
+        assert_eq!(d.measurements[0].label, "left, 1 \"a\"");
+        let out = d.to_csv_string(3);
+        let again = CalibrationData::from_csv_str(&robot, &out, "<t>", false).unwrap();
+        assert_eq!(again.measurements.len(), 1, "{out}");
+        assert_eq!(again.measurements[0].label, d.measurements[0].label);
+        assert_eq!(again.measurements[0].tip, d.measurements[0].tip);
+    }
 
     #[test]
     fn groups_rows_by_configuration_and_round_trips() {
