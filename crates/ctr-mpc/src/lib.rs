@@ -18,6 +18,28 @@
 //! (entry point at the origin, z along the insertion axis). Every controller's command is
 //! checked against every joint and rate limit right before it is returned; a step that cannot
 //! produce a safe command returns a hold ([`StepStatus::Hold`]) with its reason.
+//!
+//! ## Example: one NMPC step toward a tip 1 mm away
+//! ```
+//! use ctr_model::{ModelSettings, Robot, solve};
+//! use ctr_mpc::{Controller, Mpc, MpcSettings};
+//! use nalgebra::Vector3;
+//!
+//! let robot = Robot::khadem2020();
+//! let model = ModelSettings::default();
+//! let q = [-0.33, -0.25, -0.12, 0.3, -0.2, 0.1];
+//! let tip = solve(&robot, &model, &q, None)?.tip.position;
+//! let mut mpc = Mpc::new(robot, model, MpcSettings::default())?;
+//! // the desired tip at t0, t0 + Ts, ..., t0 + K Ts
+//! let goal = tip + Vector3::new(1e-3, 0.0, 0.0);
+//! let reference = vec![goal; mpc.horizon() + 1];
+//! let step = mpc.step(&q, &tip, &reference)?;
+//! assert!(!step.status.is_hold(), "{}", step.status);
+//! let command = step.command(); // 2N joints within every joint and rate limit
+//! assert_eq!(command.len(), 6);
+//! mpc.prepare()?; // after the command is out: the next step's preparation
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
 #![warn(missing_docs)]
 
 pub mod baseline;
