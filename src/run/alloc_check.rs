@@ -6,45 +6,13 @@
 //! `Timers::reset`), as ctr-mpc's own no_alloc test documents: the controller thread's count is
 //! reduced by one per SQP iteration (one QP each), and must then be zero.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
 
-struct Counting;
-
-thread_local! {
-    static ON: Cell<bool> = const { Cell::new(false) };
-    static COUNT: Cell<i64> = const { Cell::new(0) };
-}
-
-fn note() {
-    // try_with: no panic during thread teardown.
-    let _ = ON.try_with(|on| {
-        if on.get() {
-            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        }
-    });
-}
-
-#[allow(unsafe_code)]
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
+// counts per thread: the controller and I/O threads opt in for their warm samples and cycles
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: ctr_alloc_count::CountingAllocator = ctr_alloc_count::CountingAllocator;
 
 static CTRL_EXCESS: AtomicI64 = AtomicI64::new(0);
 static CTRL_SAMPLES: AtomicU64 = AtomicU64::new(0);
@@ -53,13 +21,9 @@ static IO_CYCLES: AtomicU64 = AtomicU64::new(0);
 
 fn ctrl_probe(_k: u64, iterations: Option<usize>) {
     match iterations {
-        None => {
-            COUNT.with(|c| c.set(0));
-            ON.with(|o| o.set(true));
-        }
+        None => ctr_alloc_count::start(),
         Some(it) => {
-            ON.with(|o| o.set(false));
-            let n = COUNT.with(|c| c.get());
+            let n = ctr_alloc_count::stop() as i64;
             CTRL_EXCESS.fetch_add(n - it as i64, Ordering::Relaxed);
             CTRL_SAMPLES.fetch_add(1, Ordering::Relaxed);
         }
@@ -68,11 +32,9 @@ fn ctrl_probe(_k: u64, iterations: Option<usize>) {
 
 fn io_probe(_c: u64, start: bool) {
     if start {
-        COUNT.with(|c| c.set(0));
-        ON.with(|o| o.set(true));
+        ctr_alloc_count::start();
     } else {
-        ON.with(|o| o.set(false));
-        IO_ALLOCS.fetch_add(COUNT.with(|c| c.get()), Ordering::Relaxed);
+        IO_ALLOCS.fetch_add(ctr_alloc_count::stop() as i64, Ordering::Relaxed);
         IO_CYCLES.fetch_add(1, Ordering::Relaxed);
     }
 }

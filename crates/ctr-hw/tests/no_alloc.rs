@@ -1,57 +1,15 @@
 //! The steady-state control cycle (PDO packing, SYNC, receive, heartbeats, new targets, CSP interpolation) does
 //! not allocate: checked with a counting global allocator over warm cycles on the simulated network.
 
-#![allow(unsafe_code)]
-
+use ctr_alloc_count::allocations;
 use ctr_hw::driver::CycleStatus;
 use ctr_hw::epos4::od::OperationMode;
 use ctr_hw::udp::{FLAG_TRACKING_VALID, TipDatagram, TipFilter, TipKey, TipReceiverConfig, Wire};
 use ctr_hw::{CanTransport, Drives, HardwareConfig, InterfaceConfig, SimNetwork};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::time::Duration;
 
-struct Counting;
-
-thread_local! {
-    static COUNT: Cell<bool> = const { Cell::new(false) };
-    static ALLOCS: Cell<usize> = const { Cell::new(0) };
-}
-
-fn bump() {
-    if COUNT.with(|c| c.get()) {
-        ALLOCS.with(|a| a.set(a.get() + 1));
-    }
-}
-
-// SAFETY: forwards to the system allocator unchanged; only counts calls (per thread) on threads that opted in.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        bump();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        bump();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn counted<R>(f: impl FnOnce() -> R) -> (R, usize) {
-    let before = ALLOCS.with(|a| a.get());
-    COUNT.with(|c| c.set(true));
-    let r = f();
-    COUNT.with(|c| c.set(false));
-    (r, ALLOCS.with(|a| a.get()) - before)
-}
+static A: ctr_alloc_count::CountingAllocator = ctr_alloc_count::CountingAllocator;
 
 fn robot(mode: OperationMode) -> Drives<SimNetwork> {
     let mut cfg = HardwareConfig::six_axis_example(InterfaceConfig::Sim);
@@ -64,7 +22,7 @@ fn robot(mode: OperationMode) -> Drives<SimNetwork> {
 
 #[test]
 fn the_counter_sees_allocations() {
-    let (v, n) = counted(|| vec![1u8; 100]);
+    let (v, n) = allocations(|| vec![1u8; 100]);
     assert!(n >= 1 && v.len() == 100);
 }
 
@@ -78,7 +36,7 @@ fn ppm_cycles_do_not_allocate() {
         }
         r.cycle().unwrap();
     }
-    let (status, n) = counted(|| {
+    let (status, n) = allocations(|| {
         let mut s = CycleStatus::Running;
         for k in 0..300 {
             if k % 15 == 0 {
@@ -107,7 +65,7 @@ fn csp_cycles_do_not_allocate() {
     for _ in 0..100 {
         r.cycle().unwrap();
     }
-    let (status, n) = counted(|| {
+    let (status, n) = allocations(|| {
         let mut s = CycleStatus::Running;
         for k in 0..300u32 {
             if k % 15 == 0 {
@@ -144,7 +102,7 @@ fn valid_datagram() -> TipDatagram {
 fn tip_filter_does_not_allocate() {
     let mut f = TipFilter::new(TipReceiverConfig::default()).unwrap();
     let mut d = valid_datagram();
-    let ((), n) = counted(|| {
+    let ((), n) = allocations(|| {
         for k in 0..1000u32 {
             d.sequence = k;
             d.capture_time_ns = u64::from(k) * 10_000_000;
@@ -162,7 +120,7 @@ fn authenticated_tip_path_does_not_allocate() {
     let key = TipKey::new(1, &[0x11; 32]).unwrap();
     let mut f = TipFilter::with_key(TipReceiverConfig::default(), Some(key.clone()));
     let mut d = valid_datagram();
-    let ((), n) = counted(|| {
+    let ((), n) = allocations(|| {
         for k in 0..1000u32 {
             d.sequence = k;
             d.capture_time_ns = u64::from(k) * 10_000_000;

@@ -1,45 +1,9 @@
 //! The real-time paths do not allocate (counting global allocator over warm calls).
-#![allow(unsafe_code)] // a counting global allocator needs `unsafe impl GlobalAlloc`
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
+use ctr_alloc_count::allocations;
 use ctr_model::*;
 
-struct Counting;
-
-thread_local! {
-    // per thread: the test harness's own threads allocate while the test runs
-    static COUNT: Cell<bool> = const { Cell::new(false) };
-    static ALLOCS: Cell<usize> = const { Cell::new(0) };
-}
-
-// SAFETY: forwards to the system allocator unchanged; only counts calls (per thread) on
-// threads that opted in (the default `realloc` calls `alloc`, so it is counted too).
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        if COUNT.with(|c| c.get()) {
-            ALLOCS.with(|a| a.set(a.get() + 1));
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(p, l) }
-    }
-}
-
 #[global_allocator]
-static A: Counting = Counting;
-
-/// Allocations made by this thread in `f`.
-fn allocations(f: impl FnOnce()) -> usize {
-    let before = ALLOCS.with(|a| a.get());
-    COUNT.with(|c| c.set(true));
-    f();
-    COUNT.with(|c| c.set(false));
-    ALLOCS.with(|a| a.get()) - before
-}
+static A: ctr_alloc_count::CountingAllocator = ctr_alloc_count::CountingAllocator;
 
 #[test]
 fn ivp_bvp_jacobian_and_following_do_not_allocate() {
@@ -51,7 +15,7 @@ fn ivp_bvp_jacobian_and_following_do_not_allocate() {
     let mut pts = Vec::with_capacity(1000);
     let w = Wrench::force(nalgebra::Vector3::new(0.01, 0.0, -0.02));
     let mut eq = eq0;
-    let n = allocations(|| {
+    let ((), n) = allocations(|| {
         for k in 0..100 {
             // 100 changing problems on the same (stack) workspace
             let mut q = q0;

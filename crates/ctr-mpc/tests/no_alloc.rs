@@ -3,41 +3,13 @@
 //! sub-timers into a hash map that `solve()` clears first: `timers.rs`, `Timers::reset`); the
 //! test pins that count exactly so that any allocation of ours fails it.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use ctr_model::{ModelSettings, Robot, solve};
 use ctr_mpc::{Controller, JacobianController, JacobianSettings, Mpc, MpcSettings, SolveMode};
 use nalgebra::Vector3;
 
-struct Counting;
-thread_local! {
-    // per thread: the test harness's threads and the other tests allocate meanwhile
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static ALLOCS: Cell<usize> = const { Cell::new(0) };
-}
-
-#[allow(unsafe_code)]
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.with(|c| c.get()) {
-            ALLOCS.with(|a| a.set(a.get() + 1));
-        }
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.with(|c| c.get()) {
-            ALLOCS.with(|a| a.set(a.get() + 1));
-        }
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
+// counts per thread: the test harness's threads and the other tests allocate meanwhile
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static A: ctr_alloc_count::CountingAllocator = ctr_alloc_count::CountingAllocator;
 
 /// Runs `steps` samples of a moving reference with the plant = the nominal model; counts the
 /// allocations of samples after the first `warm` ones, minus one per QP solve (SQP iteration).
@@ -57,19 +29,14 @@ fn count(c: &mut dyn Controller, warm: usize, steps: usize) -> isize {
             *r = x0 + Vector3::new(1e-3 * t.sin(), 0.5e-3 * t, -0.3e-3 * t);
         }
         if j >= warm {
-            ALLOCS.with(|a| a.set(0));
-            COUNTING.with(|c| c.set(true));
+            ctr_alloc_count::start();
         }
         let step = c.step(&q, &eq.tip.position, &reference).unwrap();
-        let in_step = ALLOCS.with(|a| a.get());
+        let in_step = ctr_alloc_count::so_far();
         c.prepare().unwrap();
-        COUNTING.with(|c| c.set(false));
+        let in_both = ctr_alloc_count::stop();
         if j >= warm {
-            assert_eq!(
-                ALLOCS.with(|a| a.get()),
-                in_step,
-                "the preparation step allocated"
-            );
+            assert_eq!(in_both, in_step, "the preparation step allocated");
             allocs += in_step as isize - step.iterations as isize;
         }
         eq = ctr_model::follow(&robot, &model, &eq, step.command(), None).unwrap();
@@ -123,15 +90,14 @@ fn estimator_steps_do_not_allocate() {
             std_m: Some([1e-4; 3]),
         };
         if k >= 5 {
-            ALLOCS.with(|a| a.set(0));
-            COUNTING.with(|c| c.set(true));
+            ctr_alloc_count::start();
         }
         e.predict(t, &q_at(k)).unwrap();
         e.update(&m).unwrap();
         let _ = e.estimate();
-        COUNTING.with(|c| c.set(false));
+        let n = ctr_alloc_count::stop();
         if k >= 5 {
-            assert_eq!(ALLOCS.with(|a| a.get()), 0, "sample {k}");
+            assert_eq!(n, 0, "sample {k}");
         }
     }
 }
