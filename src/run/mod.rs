@@ -675,13 +675,7 @@ fn run_with_probe(
     summary.estimator = stats.estimator;
     let mut lat: Vec<f64> = rep.latencies.iter().map(|v| v * 1e3).collect();
     lat.sort_by(f64::total_cmp);
-    let pct = |p: f64| {
-        if lat.is_empty() {
-            f64::NAN
-        } else {
-            lat[((p * (lat.len() - 1) as f64).round() as usize).min(lat.len() - 1)]
-        }
-    };
+    let pct = |p: f64| ctr_mpc::percentile(&lat, p);
     let (p50, p99, pmax) = (pct(0.5), pct(0.99), lat.last().copied().unwrap_or(f64::NAN));
     println!(
         "run: {} of {} samples, {:?}; {} / {} (Ts {} s, {} SYNC/sample)",

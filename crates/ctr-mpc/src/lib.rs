@@ -66,6 +66,6 @@ pub use scenario::{Origin, RandomSteps, Scenario, ScenarioConfig};
 pub use settings::{JacobianLaw, JacobianSettings, MpcSettings, SolveMode};
 pub use sim::{
     ControllerKind, ControllerName, DEFAULT_STABILITY_MARGIN, Sample, SimResult, StepMetrics,
-    Summary, UnknownController, simulate,
+    Summary, UnknownController, percentile, simulate,
 };
 pub use trajectory::Trajectory;

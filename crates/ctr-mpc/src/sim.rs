@@ -431,7 +431,10 @@ pub fn simulate(
     })
 }
 
-fn percentile(sorted: &[f64], p: f64) -> f64 {
+/// The `p` quantile (0..=1) of ascending `sorted` values: the sample at rank
+/// `ceil(p (n - 1))` (never below the interpolated quantile: a p99 is not flattered). NaN
+/// for no values. The one rule of every percentile the project reports.
+pub fn percentile(sorted: &[f64], p: f64) -> f64 {
     if sorted.is_empty() {
         return f64::NAN;
     }
@@ -721,6 +724,17 @@ mod tests {
             ControllerName::Jacobian.kind(5, 0.3),
             ControllerKind::Jacobian
         );
+    }
+
+    #[test]
+    fn percentiles_take_the_sample_at_the_rounded_up_rank() {
+        let v = [1.0, 2.0, 3.0, 4.0, 5.0];
+        assert_eq!(percentile(&v, 0.0), 1.0);
+        assert_eq!(percentile(&v, 0.3), 3.0); // rank 1.2 -> 2
+        assert_eq!(percentile(&v, 0.5), 3.0);
+        assert_eq!(percentile(&v, 0.99), 5.0); // rank 3.96 -> 4
+        assert_eq!(percentile(&v, 1.0), 5.0);
+        assert!(percentile(&[], 0.5).is_nan());
     }
 
     #[cfg(feature = "clap")]
