@@ -72,7 +72,8 @@ impl Waypoints {
 }
 
 impl Reference {
-    /// Reads a waypoint CSV with the header `t_s,x_m,y_m,z_m` (robot base frame, metres);
+    /// Reads a waypoint CSV with the header `t_s,x_m,y_m,z_m` (or `time_s,x_m,y_m,z_m`, as
+    /// `tip-send` reads; robot base frame, metres);
     /// `#` starts a comment line.
     ///
     /// # Errors
@@ -88,10 +89,12 @@ impl Reference {
             .headers()
             .with_context(|| format!("reading the header of {}", path.display()))?
             .clone();
+        // `time_s` (the header of `tip-send`'s CSVs) is the same column as `t_s`
         let want = ["t_s", "x_m", "y_m", "z_m"];
-        if header.len() != 4 || header.iter().zip(want).any(|(a, b)| a != b) {
+        let same = |a: &str, b: &str| a == b || (b == "t_s" && a == "time_s");
+        if header.len() != 4 || header.iter().zip(want).any(|(a, b)| !same(a, b)) {
             bail!(
-                "{}: header must be `t_s,x_m,y_m,z_m`, found `{}`",
+                "{}: header must be `t_s,x_m,y_m,z_m` (or `time_s,...`), found `{}`",
                 path.display(),
                 header.iter().collect::<Vec<_>>().join(",")
             );
@@ -135,6 +138,30 @@ mod tests {
         assert!((w.position(2.0) - Vector3::new(1.0, 1.0, 0.0)).norm() < 1e-12);
         assert_eq!(w.position(10.0), Vector3::new(1.0, 2.0, 0.0));
         assert_eq!(w.duration(), 3.0);
+    }
+
+    #[test]
+    fn reads_t_s_and_time_s_headers_alike() {
+        let dir = std::env::temp_dir().join(format!("ctr-ref-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let body = "0.0,0,0,0.1\n1.0,0.001,0,0.1\n";
+        for head in ["t_s,x_m,y_m,z_m", "time_s,x_m,y_m,z_m"] {
+            let p = dir.join("ref.csv");
+            std::fs::write(&p, format!("{head}\n{body}")).unwrap();
+            let Reference::Waypoints(w) = Reference::from_csv(&p).unwrap() else {
+                panic!("{head}: not waypoints");
+            };
+            assert_eq!(w.duration(), 1.0, "{head}");
+            assert!((w.position(0.5) - Vector3::new(0.0005, 0.0, 0.1)).norm() < 1e-12);
+        }
+        let p = dir.join("bad.csv");
+        std::fs::write(&p, format!("t,x_m,y_m,z_m\n{body}")).unwrap();
+        let e = format!("{:#}", Reference::from_csv(&p).unwrap_err());
+        assert!(
+            e.contains("bad.csv") && e.contains("`t_s,x_m,y_m,z_m`"),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -203,7 +203,7 @@ pub struct ReplayReport {
     pub session_id: u32,
 }
 
-/// One row: `time_s,x_m,y_m,z_m` (times from the start of the file, non-decreasing); an empty x/y/z or `nan`
+/// One row: `time_s,x_m,y_m,z_m` (`t_s` is accepted for `time_s`; times from the start of the file, non-decreasing); an empty x/y/z or `nan`
 /// sends "no measurement".
 #[derive(Debug, Clone, Copy)]
 struct Row {
@@ -231,14 +231,16 @@ fn read_rows(path: &Path) -> Result<Vec<Row>, HwError> {
             detail: e.to_string(),
         })?
         .clone();
+    // `t_s` (the header of `run`'s reference CSVs) is the same column as `time_s`
     let want = ["time_s", "x_m", "y_m", "z_m"];
+    let same = |h: &str, w: &str| h == w || (w == "time_s" && h == "t_s");
     let cols: Vec<usize> = want
         .iter()
         .map(|w| {
-            headers.iter().position(|h| h == *w).ok_or(HwError::Csv {
+            headers.iter().position(|h| same(h, w)).ok_or(HwError::Csv {
                 file: file.clone(),
                 line: 1,
-                detail: format!("missing column {w} (need time_s,x_m,y_m,z_m)"),
+                detail: format!("missing column {w} (need time_s or t_s, x_m, y_m, z_m)"),
             })
         })
         .collect::<Result<_, _>>()?;
@@ -339,4 +341,26 @@ pub fn replay_csv(
         }
     }
     Ok(rep)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn time_column_is_time_s_or_t_s() {
+        let dir = std::env::temp_dir().join(format!("ctr-hw-rows-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("tips.csv");
+        for head in ["time_s,x_m,y_m,z_m", "t_s,x_m,y_m,z_m"] {
+            std::fs::write(&p, format!("{head}\n0.0,0,0,0.1\n0.5,,,\n")).unwrap();
+            let rows = read_rows(&p).unwrap();
+            assert_eq!(rows.len(), 2, "{head}");
+            assert_eq!((rows[1].t, rows[1].p), (0.5, None), "{head}");
+        }
+        std::fs::write(&p, "t,x_m,y_m,z_m\n0.0,0,0,0.1\n").unwrap();
+        let e = read_rows(&p).unwrap_err().to_string();
+        assert!(e.contains("time_s or t_s"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }
