@@ -16,16 +16,6 @@ use serde::{Deserialize, Serialize};
 
 use super::reference::Reference;
 
-/// NMPC solve mode override.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "kebab-case")]
-pub enum ModeChoice {
-    /// Real-time iteration: one SQP iteration per sample, split into preparation and feedback.
-    Rti,
-    /// Iterate to convergence or to the settings' deadline every sample.
-    Converged,
-}
-
 /// EPOS4 operating mode override.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
@@ -230,7 +220,7 @@ pub struct RunFile {
     pub mpc_settings: Option<String>,
     /// NMPC mode override. Optional.
     #[serde(default)]
-    pub mode: Option<ModeChoice>,
+    pub mode: Option<SolveMode>,
     /// Sample period (s), a whole multiple of the hardware's SYNC period. Default: the
     /// scenario's.
     #[serde(default)]
@@ -289,7 +279,7 @@ pub struct Overrides {
     /// Controller.
     pub controller: Option<ControllerName>,
     /// NMPC mode.
-    pub mode: Option<ModeChoice>,
+    pub mode: Option<SolveMode>,
     /// EPOS4 operating mode, replacing the hardware file's.
     pub drive_mode: Option<DriveModeChoice>,
     /// Sample period (s).
@@ -474,10 +464,7 @@ impl RunConfig {
             scenario.mpc = s;
         }
         if let Some(m) = file.mode {
-            scenario.mpc.mode = match m {
-                ModeChoice::Rti => SolveMode::Rti,
-                ModeChoice::Converged => SolveMode::Converged,
-            };
+            scenario.mpc.mode = m;
         }
         scenario.mpc.sample_time_s = ts;
         if let Some(e) = &file.estimator {

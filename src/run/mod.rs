@@ -38,11 +38,9 @@ use clap::Args;
 use ctr_hw::Drives;
 use ctr_hw::driver::{CycleStatus, ShutdownReport};
 use ctr_hw::udp::TipReceiver;
-use ctr_mpc::{Controller, ControllerName};
+use ctr_mpc::{Controller, ControllerName, SolveMode};
 
-use config::{
-    DriveModeChoice, FaultConfig, FaultKind, ModeChoice, Overrides, RunConfig, SilTransport,
-};
+use config::{DriveModeChoice, FaultConfig, FaultKind, Overrides, RunConfig, SilTransport};
 use control::{LoopCtx, LoopEnd, LoopStats};
 use io::{Exchange, Finish, IoParams, Timed, TimedDrives};
 use safety::Safety;
@@ -88,7 +86,7 @@ pub struct RunArgs {
     pub controller: Option<ControllerName>,
     /// NMPC mode (overrides the settings).
     #[arg(long, value_enum)]
-    pub mode: Option<ModeChoice>,
+    pub mode: Option<SolveMode>,
     /// EPOS4 operating mode, replacing the hardware file's: `ppm` (the drive plans each
     /// sample's ramp) or `csp` (the host ramps each sample's target over its SYNC periods).
     #[arg(long, value_enum)]

@@ -6,8 +6,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, invalid, parse_toml, read_file};
 
-/// How many SQP iterations a sample gets.
+/// How many SQP iterations a sample gets (the settings' `mode`, the run file's `mode` and
+/// `ctr-control run --mode`, a clap `ValueEnum` with the `clap` feature).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum SolveMode {
     /// Real-time iteration: one SQP iteration per sample, split into a preparation step
