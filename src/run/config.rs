@@ -379,6 +379,106 @@ fn read_toml<T: serde::de::DeserializeOwned>(path: &Path, what: &str) -> Result<
     })
 }
 
+impl SafetyConfig {
+    /// Checks every field on its own (what the run file's `[safety]` may hold).
+    ///
+    /// # Errors
+    /// The first field outside its range, named as in the run file.
+    pub fn validate(&self) -> Result<()> {
+        let s = self;
+        for (name, v) in [
+            ("safety.tracker_stale_ms", s.tracker_stale_ms),
+            ("safety.tracker_lost_ms", s.tracker_lost_ms),
+            ("safety.tracker_startup_ms", s.tracker_startup_ms),
+            ("safety.limit_tolerance", s.limit_tolerance),
+            ("safety.start_tip_mismatch_m", s.start_tip_mismatch_m),
+            ("safety.controller_watchdog_ms", s.controller_watchdog_ms),
+        ] {
+            finite_pos(name, v)?;
+        }
+        if s.tracker_lost_ms < s.tracker_stale_ms {
+            bail!(
+                "safety.tracker_lost_ms = {} must be >= safety.tracker_stale_ms = {}",
+                s.tracker_lost_ms,
+                s.tracker_stale_ms
+            );
+        }
+        if s.max_consecutive_holds == 0 || s.max_consecutive_holds > 1000 {
+            bail!(
+                "safety.max_consecutive_holds = {}: must be in 1..=1000",
+                s.max_consecutive_holds
+            );
+        }
+        if s.limit_tolerance > 1e-3 {
+            bail!(
+                "safety.limit_tolerance = {}: must be <= 1e-3 (m or rad)",
+                s.limit_tolerance
+            );
+        }
+        if !(10..=10_000).contains(&s.quick_stop_hold_ms) {
+            bail!(
+                "safety.quick_stop_hold_ms = {}: must be in 10..=10000",
+                s.quick_stop_hold_ms
+            );
+        }
+        Ok(())
+    }
+}
+
+impl SilConfig {
+    /// Checks every field on its own (what the run file's `[sil]` may hold); the fault nodes
+    /// are checked against the hardware file by [`RunConfig::load`].
+    ///
+    /// # Errors
+    /// The first field outside its range, named as in the run file.
+    pub fn validate(&self) -> Result<()> {
+        let sl = self;
+        if !(sl.tracker_rate_hz >= 1.0 && sl.tracker_rate_hz <= 1000.0) {
+            bail!(
+                "sil.tracker_rate_hz = {}: must be in [1, 1000]",
+                sl.tracker_rate_hz
+            );
+        }
+        if !(sl.plant_rate_hz >= 10.0 && sl.plant_rate_hz <= 1000.0) {
+            bail!(
+                "sil.plant_rate_hz = {}: must be in [10, 1000]",
+                sl.plant_rate_hz
+            );
+        }
+        if !(sl.tracker_noise_std_m >= 0.0 && sl.tracker_noise_std_m < 0.01) {
+            bail!(
+                "sil.tracker_noise_std_m = {}: must be in [0, 0.01)",
+                sl.tracker_noise_std_m
+            );
+        }
+        if !(sl.tracker_latency_ms >= 0.0 && sl.tracker_latency_ms <= 1000.0) {
+            bail!(
+                "sil.tracker_latency_ms = {}: must be in [0, 1000]",
+                sl.tracker_latency_ms
+            );
+        }
+        if !(sl.tracker_start_delay_ms >= 0.0 && sl.tracker_start_delay_ms <= 60_000.0) {
+            bail!(
+                "sil.tracker_start_delay_ms = {}: must be in [0, 60000]",
+                sl.tracker_start_delay_ms
+            );
+        }
+        if !(sl.tracker_dropout >= 0.0 && sl.tracker_dropout <= 0.9) {
+            bail!(
+                "sil.tracker_dropout = {}: must be in [0, 0.9]",
+                sl.tracker_dropout
+            );
+        }
+        for (i, f) in sl.faults.iter().enumerate() {
+            if !(f.at_s.is_finite() && f.at_s >= 0.0) {
+                bail!("sil.faults[{i}].at_s = {}: must be finite and >= 0", f.at_s);
+            }
+            finite_pos(&format!("sil.faults[{i}].duration_s"), f.duration_s)?;
+        }
+        Ok(())
+    }
+}
+
 fn finite_pos(field: &str, v: f64) -> Result<()> {
     if v.is_finite() && v > 0.0 {
         Ok(())
@@ -562,84 +662,9 @@ impl RunConfig {
             ),
             None => None,
         };
-        let s = &file.safety;
-        for (name, v) in [
-            ("safety.tracker_stale_ms", s.tracker_stale_ms),
-            ("safety.tracker_lost_ms", s.tracker_lost_ms),
-            ("safety.tracker_startup_ms", s.tracker_startup_ms),
-            ("safety.limit_tolerance", s.limit_tolerance),
-            ("safety.start_tip_mismatch_m", s.start_tip_mismatch_m),
-            ("safety.controller_watchdog_ms", s.controller_watchdog_ms),
-        ] {
-            finite_pos(name, v)?;
-        }
-        if s.tracker_lost_ms < s.tracker_stale_ms {
-            bail!(
-                "safety.tracker_lost_ms = {} must be >= safety.tracker_stale_ms = {}",
-                s.tracker_lost_ms,
-                s.tracker_stale_ms
-            );
-        }
-        if s.max_consecutive_holds == 0 || s.max_consecutive_holds > 1000 {
-            bail!(
-                "safety.max_consecutive_holds = {}: must be in 1..=1000",
-                s.max_consecutive_holds
-            );
-        }
-        if s.limit_tolerance > 1e-3 {
-            bail!(
-                "safety.limit_tolerance = {}: must be <= 1e-3 (m or rad)",
-                s.limit_tolerance
-            );
-        }
-        if !(10..=10_000).contains(&s.quick_stop_hold_ms) {
-            bail!(
-                "safety.quick_stop_hold_ms = {}: must be in 10..=10000",
-                s.quick_stop_hold_ms
-            );
-        }
-        let sl = &file.sil;
-        if !(sl.tracker_rate_hz >= 1.0 && sl.tracker_rate_hz <= 1000.0) {
-            bail!(
-                "sil.tracker_rate_hz = {}: must be in [1, 1000]",
-                sl.tracker_rate_hz
-            );
-        }
-        if !(sl.plant_rate_hz >= 10.0 && sl.plant_rate_hz <= 1000.0) {
-            bail!(
-                "sil.plant_rate_hz = {}: must be in [10, 1000]",
-                sl.plant_rate_hz
-            );
-        }
-        if !(sl.tracker_noise_std_m >= 0.0 && sl.tracker_noise_std_m < 0.01) {
-            bail!(
-                "sil.tracker_noise_std_m = {}: must be in [0, 0.01)",
-                sl.tracker_noise_std_m
-            );
-        }
-        if !(sl.tracker_latency_ms >= 0.0 && sl.tracker_latency_ms <= 1000.0) {
-            bail!(
-                "sil.tracker_latency_ms = {}: must be in [0, 1000]",
-                sl.tracker_latency_ms
-            );
-        }
-        if !(sl.tracker_start_delay_ms >= 0.0 && sl.tracker_start_delay_ms <= 60_000.0) {
-            bail!(
-                "sil.tracker_start_delay_ms = {}: must be in [0, 60000]",
-                sl.tracker_start_delay_ms
-            );
-        }
-        if !(sl.tracker_dropout >= 0.0 && sl.tracker_dropout <= 0.9) {
-            bail!(
-                "sil.tracker_dropout = {}: must be in [0, 0.9]",
-                sl.tracker_dropout
-            );
-        }
-        for (i, f) in sl.faults.iter().enumerate() {
-            if !(f.at_s.is_finite() && f.at_s >= 0.0) {
-                bail!("sil.faults[{i}].at_s = {}: must be finite and >= 0", f.at_s);
-            }
-            finite_pos(&format!("sil.faults[{i}].duration_s"), f.duration_s)?;
+        file.safety.validate()?;
+        file.sil.validate()?;
+        for (i, f) in file.sil.faults.iter().enumerate() {
             if !hardware.axes.iter().any(|a| a.node_id == f.node) {
                 bail!(
                     "sil.faults[{i}].node = {}: not a node of the hardware file",
@@ -647,7 +672,7 @@ impl RunConfig {
                 );
             }
         }
-        if !sl.faults.is_empty() && !sil {
+        if !file.sil.faults.is_empty() && !sil {
             bail!(
                 "sil.faults are only allowed in a software-in-the-loop run (--sim or interface kind = \"sim\")"
             );
@@ -829,4 +854,34 @@ fn check_joint_map(
         let _ = ts;
     }
     Ok(map)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn safety_and_sil_defaults_are_valid_and_bad_fields_are_named() {
+        SafetyConfig::default().validate().unwrap();
+        SilConfig::default().validate().unwrap();
+        let s = SafetyConfig {
+            tracker_lost_ms: 1.0,
+            tracker_stale_ms: 2.0,
+            ..SafetyConfig::default()
+        };
+        let e = s.validate().unwrap_err().to_string();
+        assert!(e.contains("safety.tracker_lost_ms"), "{e}");
+        let s = SafetyConfig {
+            controller_watchdog_ms: f64::NAN,
+            ..SafetyConfig::default()
+        };
+        let e = s.validate().unwrap_err().to_string();
+        assert!(e.contains("safety.controller_watchdog_ms = NaN"), "{e}");
+        let sl = SilConfig {
+            tracker_dropout: 0.95,
+            ..SilConfig::default()
+        };
+        let e = sl.validate().unwrap_err().to_string();
+        assert!(e.contains("sil.tracker_dropout = 0.95"), "{e}");
+    }
 }
