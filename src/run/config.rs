@@ -385,40 +385,39 @@ impl SafetyConfig {
     /// # Errors
     /// The first field outside its range, named as in the run file.
     pub fn validate(&self) -> Result<()> {
-        let s = self;
         for (name, v) in [
-            ("safety.tracker_stale_ms", s.tracker_stale_ms),
-            ("safety.tracker_lost_ms", s.tracker_lost_ms),
-            ("safety.tracker_startup_ms", s.tracker_startup_ms),
-            ("safety.limit_tolerance", s.limit_tolerance),
-            ("safety.start_tip_mismatch_m", s.start_tip_mismatch_m),
-            ("safety.controller_watchdog_ms", s.controller_watchdog_ms),
+            ("safety.tracker_stale_ms", self.tracker_stale_ms),
+            ("safety.tracker_lost_ms", self.tracker_lost_ms),
+            ("safety.tracker_startup_ms", self.tracker_startup_ms),
+            ("safety.limit_tolerance", self.limit_tolerance),
+            ("safety.start_tip_mismatch_m", self.start_tip_mismatch_m),
+            ("safety.controller_watchdog_ms", self.controller_watchdog_ms),
         ] {
             finite_pos(name, v)?;
         }
-        if s.tracker_lost_ms < s.tracker_stale_ms {
+        if self.tracker_lost_ms < self.tracker_stale_ms {
             bail!(
                 "safety.tracker_lost_ms = {} must be >= safety.tracker_stale_ms = {}",
-                s.tracker_lost_ms,
-                s.tracker_stale_ms
+                self.tracker_lost_ms,
+                self.tracker_stale_ms
             );
         }
-        if s.max_consecutive_holds == 0 || s.max_consecutive_holds > 1000 {
+        if self.max_consecutive_holds == 0 || self.max_consecutive_holds > 1000 {
             bail!(
                 "safety.max_consecutive_holds = {}: must be in 1..=1000",
-                s.max_consecutive_holds
+                self.max_consecutive_holds
             );
         }
-        if s.limit_tolerance > 1e-3 {
+        if self.limit_tolerance > 1e-3 {
             bail!(
                 "safety.limit_tolerance = {}: must be <= 1e-3 (m or rad)",
-                s.limit_tolerance
+                self.limit_tolerance
             );
         }
-        if !(10..=10_000).contains(&s.quick_stop_hold_ms) {
+        if !(10..=10_000).contains(&self.quick_stop_hold_ms) {
             bail!(
                 "safety.quick_stop_hold_ms = {}: must be in 10..=10000",
-                s.quick_stop_hold_ms
+                self.quick_stop_hold_ms
             );
         }
         Ok(())
@@ -432,44 +431,43 @@ impl SilConfig {
     /// # Errors
     /// The first field outside its range, named as in the run file.
     pub fn validate(&self) -> Result<()> {
-        let sl = self;
-        if !(sl.tracker_rate_hz >= 1.0 && sl.tracker_rate_hz <= 1000.0) {
+        if !(self.tracker_rate_hz >= 1.0 && self.tracker_rate_hz <= 1000.0) {
             bail!(
                 "sil.tracker_rate_hz = {}: must be in [1, 1000]",
-                sl.tracker_rate_hz
+                self.tracker_rate_hz
             );
         }
-        if !(sl.plant_rate_hz >= 10.0 && sl.plant_rate_hz <= 1000.0) {
+        if !(self.plant_rate_hz >= 10.0 && self.plant_rate_hz <= 1000.0) {
             bail!(
                 "sil.plant_rate_hz = {}: must be in [10, 1000]",
-                sl.plant_rate_hz
+                self.plant_rate_hz
             );
         }
-        if !(sl.tracker_noise_std_m >= 0.0 && sl.tracker_noise_std_m < 0.01) {
+        if !(self.tracker_noise_std_m >= 0.0 && self.tracker_noise_std_m < 0.01) {
             bail!(
                 "sil.tracker_noise_std_m = {}: must be in [0, 0.01)",
-                sl.tracker_noise_std_m
+                self.tracker_noise_std_m
             );
         }
-        if !(sl.tracker_latency_ms >= 0.0 && sl.tracker_latency_ms <= 1000.0) {
+        if !(self.tracker_latency_ms >= 0.0 && self.tracker_latency_ms <= 1000.0) {
             bail!(
                 "sil.tracker_latency_ms = {}: must be in [0, 1000]",
-                sl.tracker_latency_ms
+                self.tracker_latency_ms
             );
         }
-        if !(sl.tracker_start_delay_ms >= 0.0 && sl.tracker_start_delay_ms <= 60_000.0) {
+        if !(self.tracker_start_delay_ms >= 0.0 && self.tracker_start_delay_ms <= 60_000.0) {
             bail!(
                 "sil.tracker_start_delay_ms = {}: must be in [0, 60000]",
-                sl.tracker_start_delay_ms
+                self.tracker_start_delay_ms
             );
         }
-        if !(sl.tracker_dropout >= 0.0 && sl.tracker_dropout <= 0.9) {
+        if !(self.tracker_dropout >= 0.0 && self.tracker_dropout <= 0.9) {
             bail!(
                 "sil.tracker_dropout = {}: must be in [0, 0.9]",
-                sl.tracker_dropout
+                self.tracker_dropout
             );
         }
-        for (i, f) in sl.faults.iter().enumerate() {
+        for (i, f) in self.faults.iter().enumerate() {
             if !(f.at_s.is_finite() && f.at_s >= 0.0) {
                 bail!("sil.faults[{i}].at_s = {}: must be finite and >= 0", f.at_s);
             }
