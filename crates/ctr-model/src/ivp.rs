@@ -7,7 +7,7 @@
 use nalgebra::{Matrix3, SMatrix, Vector3};
 
 use crate::error::{ModelError, Result};
-use crate::kinematics::{
+use crate::integrator::{
     Controls, Inputs, Method, Mode, Num, State, integrate, integrate_n, integrate_torsion, re,
 };
 use crate::robot::{MAX_TUBES, Robot, check_finite};

@@ -30,7 +30,7 @@ pub mod config;
 mod dual;
 pub mod error;
 pub mod ivp;
-mod kinematics;
+mod integrator;
 pub mod robot;
 pub mod sample;
 pub mod settings;

@@ -4,7 +4,7 @@ use std::f64::consts::PI;
 
 use crate::config::{LimitsConfig, RobotConfig, TubeConfig};
 use crate::error::{ModelError, Result};
-use crate::kinematics::Consts;
+use crate::integrator::Consts;
 
 /// The largest number of tubes the model supports.
 pub const MAX_TUBES: usize = 6;

@@ -7,7 +7,7 @@ use super::newton::{MAX_UNKNOWNS, Point, grad, loaded_residual};
 use super::status::Equilibrium;
 use crate::error::{ModelError, Result};
 use crate::ivp::{MAX_JOINTS, Wrench, controls};
-use crate::kinematics::{Mode, integrate_n};
+use crate::integrator::{Mode, integrate_n};
 use crate::robot::{MAX_TUBES, Robot};
 use crate::settings::ModelSettings;
 

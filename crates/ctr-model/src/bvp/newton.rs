@@ -7,7 +7,7 @@ use nalgebra::{SMatrix, SVector};
 
 use super::status::Stability;
 use crate::ivp::{MAX_JOINTS, Wrench, controls};
-use crate::kinematics::{Dual, Inputs, Mode, Num, Scalar, integrate_n, integrate_torsion};
+use crate::integrator::{Dual, Inputs, Mode, Num, Scalar, integrate_n, integrate_torsion};
 use crate::robot::{MAX_TUBES, Robot};
 use crate::settings::ModelSettings;
 
@@ -154,7 +154,7 @@ pub(super) fn grad<const D: usize>(x: &Dual<D>) -> SVector<f64, D> {
 
 /// Loaded residuals: `e_2..e_N`, then `(m(tip) - M) / kb_total` (world x, y, z).
 pub(crate) fn loaded_residual<C: Num, T: Scalar<C>, const N: usize>(
-    y: &crate::kinematics::State<T, N>,
+    y: &crate::integrator::State<T, N>,
     x: &Inputs<T>,
     n: usize,
     kb_total: C,

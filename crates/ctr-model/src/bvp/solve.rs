@@ -11,7 +11,7 @@ use super::newton::{Point, Problem, newton, stability_of};
 use super::status::{ColdStart, Equilibrium, SolveStatus, Stability};
 use crate::error::{ModelError, Result};
 use crate::ivp::{MAX_JOINTS, Wrench, controls, solution_of};
-use crate::kinematics::{Mode, integrate_n};
+use crate::integrator::{Mode, integrate_n};
 use crate::robot::{MAX_TUBES, Robot};
 use crate::settings::ModelSettings;
 

@@ -20,7 +20,7 @@ use crate::bvp::{Equilibrium, MAX_UNKNOWNS, equilibria, loaded_residual, solve, 
 use crate::config::RobotConfig;
 use crate::error::{ModelError, Result};
 use crate::ivp::{Wrench, controls};
-use crate::kinematics::{Consts, Dual, Inputs, Mode, Num, integrate};
+use crate::integrator::{Consts, Dual, Inputs, Mode, Num, integrate};
 use crate::robot::{MAX_TUBES, Robot};
 use crate::settings::ModelSettings;
 

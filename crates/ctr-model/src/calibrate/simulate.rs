@@ -132,7 +132,7 @@ pub fn equilibrium_backbone(
     }
     robot.check_joints(eq.q())?;
     crate::ivp::check_backbone_step(step, robot.tip_arclength(eq.q()))?;
-    let mut x = crate::kinematics::Inputs::zeros();
+    let mut x = crate::integrator::Inputs::zeros();
     x.beta[..n].copy_from_slice(&eq.q()[..n]);
     x.theta[..n].copy_from_slice(&eq.q()[n..2 * n]);
     x.psi[..n].copy_from_slice(eq.psi());
@@ -142,18 +142,18 @@ pub fn equilibrium_backbone(
             x.force[k] = eq.wrench.force[k];
             x.moment[k] = eq.wrench.moment[k];
         }
-        crate::kinematics::Mode::Loaded
+        crate::integrator::Mode::Loaded
     } else {
-        crate::kinematics::Mode::Full
+        crate::integrator::Mode::Full
     };
     out.clear();
-    crate::kinematics::integrate(
+    crate::integrator::integrate(
         &robot.consts,
         &crate::ivp::controls(settings),
         mode,
         &x,
         Some(step),
-        |s, y| out.push(crate::ivp::point(crate::kinematics::re(s), y)),
+        |s, y| out.push(crate::ivp::point(crate::integrator::re(s), y)),
     );
     Ok(())
 }
