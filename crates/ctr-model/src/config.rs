@@ -284,20 +284,14 @@ pub(crate) fn locate(e: ModelError, text: &str, source_name: &str) -> ModelError
     }
 }
 
-/// Formats a TOML error with its 1-based line and column, followed by the parser's message
-/// (which names the field).
+/// Formats a TOML error the one way the whole stack does: the toml crate's own report
+/// (`TOML parse error at line L, column C`, the offending line with a caret under the value, then
+/// the parser's message, which names the field), without its trailing newline. The parser counts
+/// lines and columns from its own span and the error holds the document, so `text` (the
+/// document) is not read; it stays for the callers.
 pub fn describe_toml_error(text: &str, e: &toml::de::Error) -> String {
-    match e.span() {
-        Some(span) => {
-            let before = &text[..span.start.min(text.len())];
-            let line = before.matches('\n').count() + 1;
-            let line_start = before.rfind('\n').map(|i| i + 1).unwrap_or(0);
-            let col = before.len() - line_start + 1;
-            let text_line = text[line_start..].lines().next().unwrap_or("").trim();
-            format!("line {line}, column {col} (`{text_line}`): {}", e.message())
-        }
-        None => e.message().to_string(),
-    }
+    let _ = text;
+    e.to_string().trim_end().to_owned()
 }
 
 #[cfg(test)]
@@ -309,6 +303,20 @@ mod tests {
     /// The 1-based line of the first line of `text` that starts with `prefix`.
     fn line_of(text: &str, prefix: &str) -> usize {
         text.lines().position(|l| l.starts_with(prefix)).unwrap() + 1
+    }
+
+    #[test]
+    fn toml_errors_are_the_parsers_report_with_its_line_and_column() {
+        // an unknown field at column 1 of line 3 (a hand count of the lines before the span
+        // said line 2 here), and a bad value further in
+        let text = "name = \"x\"\n# a comment\nnmae = 1\n";
+        let e = toml::from_str::<toml::Table>("a = 1\nb = \n").unwrap_err();
+        let d = super::describe_toml_error("a = 1\nb = \n", &e);
+        assert!(d.starts_with("TOML parse error at line 2, column 5"), "{d}");
+        assert!(!d.ends_with('\n'), "{d:?}");
+        let e = Robot::from_toml_str(text, "r.toml").unwrap_err().to_string();
+        assert!(e.contains("r.toml: TOML parse error at line 3, column 1"), "{e}");
+        assert!(e.contains("nmae"), "{e}");
     }
 
     #[test]
