@@ -20,6 +20,20 @@
 //!
 //! Without the allocator installed, nothing is counted: every count is 0.
 //!
+//! ## Example
+//! ```
+//! #[global_allocator]
+//! static A: ctr_alloc_count::CountingAllocator = ctr_alloc_count::CountingAllocator;
+//!
+//! fn main() {
+//!     let mut buffer = Vec::with_capacity(16);
+//!     let ((), n) = ctr_alloc_count::allocations(|| buffer.extend_from_slice(&[1.0_f64; 16]));
+//!     assert_eq!(n, 0, "within capacity: no allocation");
+//!     let (v, n) = ctr_alloc_count::allocations(|| vec![0u8; 1024]);
+//!     assert_eq!((v.len(), n), (1024, 1));
+//! }
+//! ```
+//!
 //! ## Nesting
 //! Each thread has one counter that only grows while counting is on.
 //! - [`allocations`] nests: an inner call returns the inner allocations only, the outer call

@@ -22,6 +22,35 @@
 //!
 //! [`calibrate()`] (module [`calibrate`](mod@calibrate)) fits tube parameters to measured tips and backbone
 //! points, with exact Jacobians, standard errors and an identifiability check.
+//!
+//! ## Example: the paper's robot under a tip force
+//! ```
+//! use ctr_model::{ModelSettings, Robot, Wrench, compliance, follow, solve, tip_jacobian};
+//! use nalgebra::Vector3;
+//!
+//! let robot = Robot::khadem2020(); // Table I of Khadem et al. (2020)
+//! let settings = ModelSettings::default();
+//! let q = [-0.25, -0.2, -0.1, 0.3, -0.5, 1.0]; // beta (m), theta (rad)
+//! let free = solve(&robot, &settings, &q, None)?; // cold BVP solve
+//! assert_eq!(free.status, ctr_model::SolveStatus::Converged);
+//!
+//! // 0.1 N along x at the tip: the tip moves with the force
+//! let load = Wrench::force(Vector3::new(0.1, 0.0, 0.0));
+//! let loaded = solve(&robot, &settings, &q, Some(&load))?;
+//! assert!(loaded.tip.position.x > free.tip.position.x);
+//!
+//! // exact derivatives at the loaded equilibrium: d tip / d q (3 x 2N used) and d tip / d force
+//! let j = tip_jacobian(&robot, &settings, &loaded)?;
+//! let c = compliance(&robot, &settings, &loaded)?;
+//! assert!(j.column(0).norm() > 0.0 && c[(0, 0)] > 0.0);
+//!
+//! // a small joint step, warm-started from the last equilibrium (the control loop's call)
+//! let mut q2 = q;
+//! q2[3] += 0.01;
+//! let next = follow(&robot, &settings, &loaded, &q2, Some(&load))?;
+//! assert!((next.tip.position - loaded.tip.position).norm() < 1e-3);
+//! # Ok::<(), ctr_model::ModelError>(())
+//! ```
 #![warn(missing_docs)]
 
 pub mod bvp;

@@ -9,6 +9,12 @@
 //! released (`Python::detach`) during every solve, and one error mapping ([`errors`]).
 //! No algorithm code lives here.
 //!
+//! ## Example
+//! The package's front page (`python/ctr/__init__.py`) holds the runnable example of its main
+//! use (a solve, its tip Jacobian and one NMPC step); `tests/test_doctests.py` runs it and every
+//! other docstring example of the package under pytest. A Rust doctest cannot run here: the crate
+//! is a `cdylib` for the interpreter.
+//!
 //! ## Layout
 //! - [`errors`]: Rust errors to the `ctr.CtrError` hierarchy.
 //! - [`convert`]: argument checking (shape, dtype) and output arrays.

@@ -6,11 +6,23 @@ Conventions (as the Rust crate ``ctr-model``): SI units; tube 1 is the innermost
 ``[fx, fy, fz, mx, my, mz]`` (N, N m) in the world frame (origin at the entry point, z along
 the insertion axis). Arrays are float64.
 
+Example: the paper's robot, one equilibrium, its tip Jacobian and one NMPC step toward a tip
+1 mm away (``tests/test_doctests.py`` runs this):
+
+>>> import numpy as np
 >>> import ctr
 >>> robot = ctr.Robot.khadem2020()
->>> sol = robot.solve([-0.25, -0.2, -0.1, 0.3, -0.5, 1.0])
+>>> q = [-0.25, -0.2, -0.1, 0.3, -0.5, 1.0]
+>>> sol = robot.solve(q)
 >>> sol.converged, sol.tip.shape
 (True, (3,))
+>>> robot.jacobian(q).shape  # d tip / d q, m per m or rad
+(3, 6)
+>>> mpc = ctr.Mpc(robot)
+>>> reference = np.tile(sol.tip + [1e-3, 0.0, 0.0], (mpc.horizon + 1, 1))
+>>> step = mpc.step(q, sol.tip, reference)
+>>> step.status, step.command.shape  # within every joint and rate limit
+('converged', (6,))
 """
 
 from __future__ import annotations
