@@ -314,8 +314,13 @@ mod tests {
         let d = super::describe_toml_error("a = 1\nb = \n", &e);
         assert!(d.starts_with("TOML parse error at line 2, column 5"), "{d}");
         assert!(!d.ends_with('\n'), "{d:?}");
-        let e = Robot::from_toml_str(text, "r.toml").unwrap_err().to_string();
-        assert!(e.contains("r.toml: TOML parse error at line 3, column 1"), "{e}");
+        let e = Robot::from_toml_str(text, "r.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("r.toml: TOML parse error at line 3, column 1"),
+            "{e}"
+        );
         assert!(e.contains("nmae"), "{e}");
     }
 

@@ -6,8 +6,8 @@ use nalgebra::SMatrix;
 use super::newton::{MAX_UNKNOWNS, Point, grad, loaded_residual};
 use super::status::Equilibrium;
 use crate::error::{ModelError, Result};
-use crate::ivp::{MAX_JOINTS, Wrench, controls};
 use crate::integrator::{Mode, integrate_n};
+use crate::ivp::{MAX_JOINTS, Wrench, controls};
 use crate::robot::{MAX_TUBES, Robot};
 use crate::settings::ModelSettings;
 

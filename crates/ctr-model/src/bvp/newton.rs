@@ -6,8 +6,8 @@
 use nalgebra::{SMatrix, SVector};
 
 use super::status::Stability;
-use crate::ivp::{MAX_JOINTS, Wrench, controls};
 use crate::integrator::{Dual, Inputs, Mode, Num, Scalar, integrate_n, integrate_torsion};
+use crate::ivp::{MAX_JOINTS, Wrench, controls};
 use crate::robot::{MAX_TUBES, Robot};
 use crate::settings::ModelSettings;
 

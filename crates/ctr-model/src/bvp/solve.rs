@@ -10,8 +10,8 @@ use super::continuation::{ContOut, continuation};
 use super::newton::{Point, Problem, newton, stability_of};
 use super::status::{ColdStart, Equilibrium, SolveStatus, Stability};
 use crate::error::{ModelError, Result};
-use crate::ivp::{MAX_JOINTS, Wrench, controls, solution_of};
 use crate::integrator::{Mode, integrate_n};
+use crate::ivp::{MAX_JOINTS, Wrench, controls, solution_of};
 use crate::robot::{MAX_TUBES, Robot};
 use crate::settings::ModelSettings;
 

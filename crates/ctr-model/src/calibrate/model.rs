@@ -19,8 +19,8 @@ use super::settings::{CalibrationSettings, ParameterKind, Spec};
 use crate::bvp::{Equilibrium, MAX_UNKNOWNS, equilibria, loaded_residual, solve, solve_from};
 use crate::config::RobotConfig;
 use crate::error::{ModelError, Result};
-use crate::ivp::{Wrench, controls};
 use crate::integrator::{Consts, Dual, Inputs, Mode, Num, integrate};
+use crate::ivp::{Wrench, controls};
 use crate::robot::{MAX_TUBES, Robot};
 use crate::settings::ModelSettings;
 
