@@ -369,13 +369,11 @@ fn read_toml<T: serde::de::DeserializeOwned>(path: &Path, what: &str) -> Result<
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("reading the {what} file {}", path.display()))?;
     toml::from_str(&text).map_err(|e| {
-        let line = e
-            .span()
-            .map(|s| text[..s.start.min(text.len())].lines().count().max(1));
-        match line {
-            Some(l) => anyhow!("{} (line {l}): {}", path.display(), e.message()),
-            None => anyhow!("{}: {}", path.display(), e.message()),
-        }
+        anyhow!(
+            "{}: {}",
+            path.display(),
+            ctr_model::config::describe_toml_error(&text, &e)
+        )
     })
 }
 
@@ -485,137 +483,175 @@ fn finite_pos(field: &str, v: f64) -> Result<()> {
     }
 }
 
-impl RunConfig {
-    /// The earliest time (after the start of the motion) of an injected SIL fault of `kind`.
-    pub fn fault_at(&self, kind: FaultKind) -> Option<Duration> {
-        self.file
-            .sil
-            .faults
-            .iter()
-            .filter(|f| f.kind == kind)
-            .map(|f| f.at_s)
-            .min_by(f64::total_cmp)
-            .map(Duration::from_secs_f64)
-    }
-
-    /// Loads the run file at `path`, applies `ov`, loads and checks everything it names.
+impl RunFile {
+    /// Reads the run file at `path` (file, line and field of a parse error named).
     ///
     /// # Errors
-    /// Missing files, parse errors (file, line, field), invalid values (field and allowed
-    /// range), hardware limits that contradict the robot's, a joint map that does not fit the
-    /// robot or the axes, a sample period that is no multiple of the SYNC period.
-    pub fn load(path: &Path, ov: &Overrides) -> Result<RunConfig> {
-        let mut file: RunFile = read_toml(path, "run configuration")?;
-        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+    /// A missing file or a parse error.
+    pub fn read(path: &Path) -> Result<RunFile> {
+        read_toml(path, "run configuration")
+    }
+
+    /// Applies the command-line overrides; paths of the file are resolved against `dir` (the run
+    /// file's folder), paths given on the command line are taken as they are.
+    pub fn apply(&mut self, ov: &Overrides, dir: &Path) {
         if let Some(c) = ov.controller {
-            file.controller = c;
+            self.controller = c;
         }
         if let Some(m) = ov.mode {
-            file.mode = Some(m);
+            self.mode = Some(m);
         }
         if let Some(t) = ov.sample_time_s {
-            file.sample_time_s = Some(t);
+            self.sample_time_s = Some(t);
         }
         if let Some(d) = ov.duration_s {
-            file.duration_s = Some(d);
+            self.duration_s = Some(d);
         }
         if let Some(t) = ov.sil_transport {
-            file.sil.transport = t;
+            self.sil.transport = t;
         }
         if let Some(b) = &ov.tracker_bind {
-            file.tracker.bind = b.clone();
+            self.tracker.bind = b.clone();
         }
-        file.sil.faults.extend(ov.faults.iter().copied());
+        self.sil.faults.extend(ov.faults.iter().copied());
         if let Some(p) = &ov.sil_can_trace {
-            file.sil.can_trace = Some(p.clone());
-        } else if let Some(p) = &file.sil.can_trace {
-            file.sil.can_trace = Some(dir.join(p));
+            self.sil.can_trace = Some(p.clone());
+        } else if let Some(p) = &self.sil.can_trace {
+            self.sil.can_trace = Some(dir.join(p));
         }
-        let log_csv = match &ov.log_csv {
-            Some(p) => p.clone(),
-            None => resolve(&dir, &file.log_csv),
-        };
-        // Scenario, with the sample period and the NMPC settings of the run.
-        let sc_path = resolve(&dir, &file.scenario);
-        let mut scenario = Scenario::from_file(&sc_path)
-            .with_context(|| format!("loading the scenario {}", sc_path.display()))?;
-        // the sample period the NMPC's step weights were written for
-        let mut ts_weights = scenario.config.sample_time_s;
-        if let Some(ts) = file.sample_time_s {
+        if let Some(k) = &self.tracker.key_file {
+            self.tracker.key_file = Some(resolve(dir, &k.to_string_lossy()));
+        }
+    }
+
+    /// Checks every field on its own, before any other file is read; the checks against the
+    /// scenario, the robot and the hardware are [`RunConfig::load`]'s.
+    ///
+    /// # Errors
+    /// The first field outside its range, named as in the run file (`path` names the file).
+    pub fn validate(&self, path: &Path) -> Result<()> {
+        if let Some(ts) = self.sample_time_s {
             finite_pos("sample_time_s", ts)?;
-            let mut cfg = scenario.config.clone();
-            cfg.sample_time_s = ts;
-            let sdir = sc_path.parent().map(Path::to_path_buf).unwrap_or_default();
-            scenario = Scenario::from_config(cfg, &sdir).with_context(|| {
-                format!("scenario {} with sample_time_s = {ts}", sc_path.display())
-            })?;
         }
-        let ts = scenario.config.sample_time_s;
-        // the robot PC's loop is real time: the converged NMPC stops at its deadline
-        scenario.config.realtime = true;
-        if let Some(p) = &file.mpc_settings {
-            let p = resolve(&dir, p);
-            let mut s = MpcSettings::from_toml_file(&p)
-                .with_context(|| format!("loading the NMPC settings {}", p.display()))?;
-            ts_weights = s.sample_time_s;
-            s.sample_time_s = ts;
-            scenario.mpc = s;
+        if let Some(d) = self.duration_s {
+            finite_pos("duration_s", d)?;
         }
-        if let Some(m) = file.mode {
-            scenario.mpc.mode = m;
-        }
-        scenario.mpc.sample_time_s = ts;
-        if let Some(e) = &file.estimator {
+        if let Some(e) = &self.estimator {
             e.validate().context("[estimator]")?;
-            scenario.config.estimator = e.clone();
         }
-        if !file.compensate_tip_delay {
-            scenario.config.estimator.delay_compensation = false;
-        }
-        // R weighs the joint step of one sample: at another sample period the same weight would
-        // weigh joint speed (ts_weights / ts)^2 times less (225 times from 150 ms to 10 ms) and
-        // leave the fast loop undamped. Keep the penalty on joint speed.
-        if (ts - ts_weights).abs() > 1e-12 * ts_weights {
-            let f = (ts_weights / ts).powi(2);
-            scenario.mpc.translation_step_weight_1_m2 *= f;
-            scenario.mpc.rotation_step_weight_1_rad2 *= f;
-            tracing::info!(
-                from_s = ts_weights,
-                to_s = ts,
-                factor = f,
-                translation_step_weight_1_m2 = scenario.mpc.translation_step_weight_1_m2,
-                rotation_step_weight_1_rad2 = scenario.mpc.rotation_step_weight_1_rad2,
-                "NMPC step weights scaled to the run's sample period (same penalty on joint speed)"
-            );
-        }
-        scenario
-            .mpc
+        self.tracker
             .validate()
-            .context("NMPC settings of the run")?;
-        let horizon = scenario.mpc.horizon;
-        let margin = if scenario.mpc.stability_margin > 0.0 {
-            scenario.mpc.stability_margin
-        } else {
-            DEFAULT_STABILITY_MARGIN
+            .map_err(|e| anyhow!("[tracker] of {}: {e}", path.display()))?;
+        self.safety.validate()?;
+        self.sil.validate()?;
+        for (j, jc) in self.joints.iter().enumerate() {
+            if !jc.offset.is_finite() {
+                bail!("joints[{j}].offset = {}: must be finite", jc.offset);
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The scenario of a run file with the run's sample period, NMPC settings, mode and estimator.
+fn load_scenario(file: &RunFile, dir: &Path) -> Result<Scenario> {
+    let sc_path = resolve(dir, &file.scenario);
+    let mut scenario = Scenario::from_file(&sc_path)
+        .with_context(|| format!("loading the scenario {}", sc_path.display()))?;
+    // the sample period the NMPC's step weights were written for
+    let mut ts_weights = scenario.config.sample_time_s;
+    if let Some(ts) = file.sample_time_s {
+        let mut cfg = scenario.config.clone();
+        cfg.sample_time_s = ts;
+        let sdir = sc_path.parent().map(Path::to_path_buf).unwrap_or_default();
+        scenario = Scenario::from_config(cfg, &sdir)
+            .with_context(|| format!("scenario {} with sample_time_s = {ts}", sc_path.display()))?;
+    }
+    let ts = scenario.config.sample_time_s;
+    // the robot PC's loop is real time: the converged NMPC stops at its deadline
+    scenario.config.realtime = true;
+    if let Some(p) = &file.mpc_settings {
+        let p = resolve(dir, p);
+        let mut s = MpcSettings::from_toml_file(&p)
+            .with_context(|| format!("loading the NMPC settings {}", p.display()))?;
+        ts_weights = s.sample_time_s;
+        s.sample_time_s = ts;
+        scenario.mpc = s;
+    }
+    if let Some(m) = file.mode {
+        scenario.mpc.mode = m;
+    }
+    scenario.mpc.sample_time_s = ts;
+    if let Some(e) = &file.estimator {
+        scenario.config.estimator = e.clone();
+    }
+    if !file.compensate_tip_delay {
+        scenario.config.estimator.delay_compensation = false;
+    }
+    // R weighs the joint step of one sample: at another sample period the same weight would
+    // weigh joint speed (ts_weights / ts)^2 times less (225 times from 150 ms to 10 ms) and
+    // leave the fast loop undamped. Keep the penalty on joint speed.
+    if (ts - ts_weights).abs() > 1e-12 * ts_weights {
+        let f = (ts_weights / ts).powi(2);
+        scenario.mpc.translation_step_weight_1_m2 *= f;
+        scenario.mpc.rotation_step_weight_1_rad2 *= f;
+        tracing::info!(
+            from_s = ts_weights,
+            to_s = ts,
+            factor = f,
+            translation_step_weight_1_m2 = scenario.mpc.translation_step_weight_1_m2,
+            rotation_step_weight_1_rad2 = scenario.mpc.rotation_step_weight_1_rad2,
+            "NMPC step weights scaled to the run's sample period (same penalty on joint speed)"
+        );
+    }
+    scenario
+        .mpc
+        .validate()
+        .context("NMPC settings of the run")?;
+    Ok(scenario)
+}
+
+/// The hardware file of a run file with the drive-mode override, validated; the flag is true
+/// for a software-in-the-loop run (then the interface is the simulated network).
+fn load_hardware(file: &RunFile, dir: &Path, ov: &Overrides) -> Result<(HardwareConfig, bool)> {
+    let hw_path = resolve(dir, &file.hardware);
+    let mut hardware: HardwareConfig = read_toml(&hw_path, "hardware")?;
+    if let Some(m) = ov.drive_mode {
+        hardware.mode = match m {
+            DriveModeChoice::Ppm => OperationMode::Ppm,
+            DriveModeChoice::Csp => OperationMode::Csp,
         };
-        let controller = file.controller.kind(horizon, margin);
-        // Hardware.
-        let hw_path = resolve(&dir, &file.hardware);
-        let mut hardware: HardwareConfig = read_toml(&hw_path, "hardware")?;
-        if let Some(m) = ov.drive_mode {
-            hardware.mode = match m {
-                DriveModeChoice::Ppm => OperationMode::Ppm,
-                DriveModeChoice::Csp => OperationMode::Csp,
-            };
-        }
-        hardware
-            .validate()
-            .with_context(|| format!("hardware file {}", hw_path.display()))?;
-        let sil = ov.sim || hardware.interface == InterfaceConfig::Sim;
-        if sil {
-            hardware.interface = InterfaceConfig::Sim;
-        }
-        // Timing.
+    }
+    hardware
+        .validate()
+        .with_context(|| format!("hardware file {}", hw_path.display()))?;
+    let sil = ov.sim || hardware.interface == InterfaceConfig::Sim;
+    if sil {
+        hardware.interface = InterfaceConfig::Sim;
+    }
+    Ok((hardware, sil))
+}
+
+/// How the control sample sits on the SYNC grid.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Timing {
+    /// SYNC cycles per sample.
+    syncs_per_sample: u32,
+    /// SYNC cycle in which a sample's commands are due.
+    command_syncs: u32,
+}
+
+impl Timing {
+    /// Checks that the sample period `ts` is a whole multiple of the SYNC period and places the
+    /// commands: the converged NMPC's after its deadline, every other controller's on the first
+    /// SYNC.
+    fn new(
+        ts: f64,
+        hardware: &HardwareConfig,
+        hw_file: &Path,
+        controller: ControllerKind,
+        mpc: &MpcSettings,
+    ) -> Result<Timing> {
         let sync_s = f64::from(hardware.sync_period_ms) * 1e-3;
         let ratio = ts / sync_s;
         if (ratio - ratio.round()).abs() > 1e-6 || ratio.round() < 1.0 {
@@ -633,26 +669,72 @@ impl RunConfig {
                 "PPM takes a new target every second SYNC (new-set-point handshake): with one \
                  SYNC per sample every other command is superseded before it goes out; use \
                  mode = \"csp\" in {} (or --drive-mode csp) below two SYNC periods per sample",
-                hw_path.display()
+                hw_file.display()
             );
         }
-        let command_syncs = match (controller, scenario.mpc.mode) {
+        let command_syncs = match (controller, mpc.mode) {
             (
                 ControllerKind::Mpc { .. } | ControllerKind::MpcStable { .. },
                 SolveMode::Converged,
-            ) => (((scenario.mpc.deadline_s + 0.005) / sync_s).ceil() as u32 + 1)
-                .clamp(1, syncs_per_sample),
+            ) => (((mpc.deadline_s + 0.005) / sync_s).ceil() as u32 + 1).clamp(1, syncs_per_sample),
             _ => 1,
         };
-        // Tracker, safety, SIL.
-        file.tracker
-            .validate()
-            .map_err(|e| anyhow!("[tracker] of {}: {e}", path.display()))?;
-        // The CTRP v2 key (relative to this file), read once here so that a bad key file is refused
-        // before anything moves; the SIL's simulated tracker signs with it.
-        if let Some(k) = &file.tracker.key_file {
-            file.tracker.key_file = Some(resolve(&dir, &k.to_string_lossy()));
-        }
+        Ok(Timing {
+            syncs_per_sample,
+            command_syncs,
+        })
+    }
+}
+
+impl RunConfig {
+    /// The earliest time (after the start of the motion) of an injected SIL fault of `kind`.
+    pub fn fault_at(&self, kind: FaultKind) -> Option<Duration> {
+        self.file
+            .sil
+            .faults
+            .iter()
+            .filter(|f| f.kind == kind)
+            .map(|f| f.at_s)
+            .min_by(f64::total_cmp)
+            .map(Duration::from_secs_f64)
+    }
+
+    /// Loads the run file at `path`, applies `ov`, loads and checks everything it names: the
+    /// run file's own fields first ([`RunFile::validate`]), then the scenario and the NMPC
+    /// settings, the hardware file, the timing, and last what ties them together (fault nodes,
+    /// joint map and limits, the reference).
+    ///
+    /// # Errors
+    /// Missing files, parse errors (file, line, field), invalid values (field and allowed
+    /// range), hardware limits that contradict the robot's, a joint map that does not fit the
+    /// robot or the axes, a sample period that is no multiple of the SYNC period.
+    pub fn load(path: &Path, ov: &Overrides) -> Result<RunConfig> {
+        let mut file = RunFile::read(path)?;
+        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        file.apply(ov, &dir);
+        file.validate(path)?;
+        let log_csv = match &ov.log_csv {
+            Some(p) => p.clone(),
+            None => resolve(&dir, &file.log_csv),
+        };
+        let scenario = load_scenario(&file, &dir)?;
+        let ts = scenario.config.sample_time_s;
+        let margin = if scenario.mpc.stability_margin > 0.0 {
+            scenario.mpc.stability_margin
+        } else {
+            DEFAULT_STABILITY_MARGIN
+        };
+        let controller = file.controller.kind(scenario.mpc.horizon, margin);
+        let (hardware, sil) = load_hardware(&file, &dir, ov)?;
+        let timing = Timing::new(
+            ts,
+            &hardware,
+            &resolve(&dir, &file.hardware),
+            controller,
+            &scenario.mpc,
+        )?;
+        // The CTRP v2 key, read once here so that a bad key file is refused before anything
+        // moves; the SIL's simulated tracker signs with it.
         let tip_key = match &file.tracker.key_file {
             Some(k) => Some(
                 ctr_hw::udp::TipKey::from_file(file.tracker.key_id, k)
@@ -660,24 +742,8 @@ impl RunConfig {
             ),
             None => None,
         };
-        file.safety.validate()?;
-        file.sil.validate()?;
-        for (i, f) in file.sil.faults.iter().enumerate() {
-            if !hardware.axes.iter().any(|a| a.node_id == f.node) {
-                bail!(
-                    "sil.faults[{i}].node = {}: not a node of the hardware file",
-                    f.node
-                );
-            }
-        }
-        if !file.sil.faults.is_empty() && !sil {
-            bail!(
-                "sil.faults are only allowed in a software-in-the-loop run (--sim or interface kind = \"sim\")"
-            );
-        }
-        // Joint map and limits against the robot.
-        let map = check_joint_map(&file.joints, &hardware, &scenario, ts)?;
-        // Reference.
+        check_faults(&file.sil, &hardware, sil)?;
+        let map = check_joint_map(&file.joints, &hardware, &scenario)?;
         let reference = match ov
             .reference_csv
             .clone()
@@ -690,13 +756,7 @@ impl RunConfig {
             Reference::Scenario => scenario.duration(),
             Reference::Waypoints(w) => w.duration(),
         };
-        let duration = match file.duration_s {
-            Some(d) => {
-                finite_pos("duration_s", d)?;
-                d.min(full)
-            }
-            None => full,
-        };
+        let duration = file.duration_s.map_or(full, |d| d.min(full));
         let n_samples = ((duration / ts).round() as usize).max(1);
         Ok(RunConfig {
             path: path.to_path_buf(),
@@ -707,8 +767,8 @@ impl RunConfig {
             reference,
             map,
             ts,
-            syncs_per_sample,
-            command_syncs,
+            syncs_per_sample: timing.syncs_per_sample,
+            command_syncs: timing.command_syncs,
             n_samples,
             sil,
             log_csv,
@@ -744,12 +804,29 @@ pub fn robot_joint_box(robot: &ctr_model::Robot) -> Vec<(f64, f64)> {
     b
 }
 
-fn check_joint_map(
-    joints: &[JointConfig],
-    hw: &HardwareConfig,
-    sc: &Scenario,
-    ts: f64,
-) -> Result<JointMap> {
+/// The SIL faults against the hardware file: every fault names a node of it, and faults only in
+/// a software-in-the-loop run.
+fn check_faults(sil_cfg: &SilConfig, hardware: &HardwareConfig, sil: bool) -> Result<()> {
+    for (i, f) in sil_cfg.faults.iter().enumerate() {
+        if !hardware.axes.iter().any(|a| a.node_id == f.node) {
+            bail!(
+                "sil.faults[{i}].node = {}: not a node of the hardware file",
+                f.node
+            );
+        }
+    }
+    if !sil_cfg.faults.is_empty() && !sil {
+        bail!(
+            "sil.faults are only allowed in a software-in-the-loop run (--sim or interface kind = \"sim\")"
+        );
+    }
+    Ok(())
+}
+
+/// The joint map of the run file against the robot and the hardware: names in `q` order, one
+/// axis of the right kind per joint, axis travel containing the robot's joint limits and the
+/// start, axis speed above the robot's rate limits.
+fn check_joint_map(joints: &[JointConfig], hw: &HardwareConfig, sc: &Scenario) -> Result<JointMap> {
     let robot = &sc.robot;
     let n = robot.n_tubes();
     let nj = 2 * n;
@@ -799,9 +876,6 @@ fn check_joint_map(
                 jc.axis
             );
         }
-        if !jc.offset.is_finite() {
-            bail!("joints[{j}].offset = {}: must be finite", jc.offset);
-        }
         let a = &hw.axes[ai];
         let kind_ok = if j < n {
             a.kind == AxisKind::Translation
@@ -849,7 +923,6 @@ fn check_joint_map(
                 a.max_speed
             );
         }
-        let _ = ts;
     }
     Ok(map)
 }
@@ -857,6 +930,45 @@ fn check_joint_map(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn parse_errors_name_the_file_line_and_column_of_the_toml_parser() {
+        let dir = std::env::temp_dir().join(format!("ctr-run-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("run.toml");
+        // the unknown field starts at column 1 of line 3
+        std::fs::write(
+            &p,
+            "scenario = \"s.toml\"\nhardware = \"h.toml\"\njoitns = []\n",
+        )
+        .unwrap();
+        let e = format!("{:#}", RunFile::read(&p).unwrap_err());
+        std::fs::remove_dir_all(&dir).ok();
+        assert!(e.contains("TOML parse error at line 3, column 1"), "{e}");
+        assert!(e.contains("run.toml") && e.contains("joitns"), "{e}");
+    }
+
+    #[test]
+    fn run_file_fields_are_checked_before_any_other_file_is_read() {
+        // the scenario and hardware files do not exist: the bad field is named first
+        let mut f: RunFile = toml::from_str(
+            "scenario = \"missing.toml\"\nhardware = \"missing.toml\"\njoints = []\n",
+        )
+        .unwrap();
+        f.validate(Path::new("run.toml")).unwrap();
+        f.duration_s = Some(-1.0);
+        let e = f.validate(Path::new("run.toml")).unwrap_err().to_string();
+        assert!(e.contains("duration_s = -1"), "{e}");
+        f.duration_s = None;
+        f.joints.push(JointConfig {
+            name: "beta1".into(),
+            axis: "a".into(),
+            offset: f64::INFINITY,
+            invert: false,
+        });
+        let e = f.validate(Path::new("run.toml")).unwrap_err().to_string();
+        assert!(e.contains("joints[0].offset = inf"), "{e}");
+    }
 
     #[test]
     fn safety_and_sil_defaults_are_valid_and_bad_fields_are_named() {
