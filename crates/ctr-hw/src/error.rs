@@ -193,16 +193,9 @@ pub enum HwError {
         /// Parser message, with line and field.
         message: String,
     },
-    /// A tip-position CSV could not be read.
-    #[error("CSV {file} line {line}: {detail}")]
-    Csv {
-        /// File name.
-        file: String,
-        /// 1-based line.
-        line: usize,
-        /// What was wrong.
-        detail: String,
-    },
+    /// The tip datagram layer ([`crate::udp`], the `ctr-ctrp` crate) failed: its message unchanged.
+    #[error(transparent)]
+    Ctrp(#[from] ctr_ctrp::CtrpError),
 }
 
 impl HwError {

@@ -6,7 +6,8 @@
 //! * [`epos4`]: EPOS4 object indices, the hardware TOML ([`HardwareConfig`]) and SI <-> increments
 //!   ([`AxisScale`]).
 //! * [`driver`]: the CANopen master helpers and the multi-axis [`Drives`] driver.
-//! * [`udp`]: the "CTRP" v1 tip-position datagram, receiver with validation, sender and CSV replay.
+//! * [`udp`]: the "CTRP" v1/v2 tip-position datagram, receiver with validation, sender and CSV replay: the
+//!   `ctr-ctrp` crate, re-exported (a tracker depends on `ctr-ctrp` alone).
 //!
 //! Conventions: times are `Duration`s since the transport's origin; positions are radians (rotation axes) or
 //! metres (translation axes) at the robot side, increments at the drive; CAN frames are classic 11-bit
@@ -39,7 +40,7 @@ pub mod frame;
 pub mod sim;
 pub mod socketcand;
 pub mod transport;
-pub mod udp;
+pub use ctr_ctrp as udp;
 
 pub use driver::{Drives, StopCause};
 pub use epos4::config::{AxisConfig, HardwareConfig, InterfaceConfig};

@@ -356,7 +356,7 @@ impl TriangulationConfig {
     }
 }
 
-/// UDP output of CTRP tip datagrams (see `ctr_hw::udp`): v1, or authenticated v2 with a key file.
+/// UDP output of CTRP tip datagrams (see `ctr_ctrp`): v1, or authenticated v2 with a key file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct OutputConfig {
@@ -364,7 +364,7 @@ pub struct OutputConfig {
     pub target: String,
     /// Marker id written into every datagram. Default 0.
     pub marker_id: u16,
-    /// CTRP v2 key file (hex digits, `#` comment lines; see `ctr_hw::udp::auth`): every datagram is
+    /// CTRP v2 key file (hex digits, `#` comment lines; see `ctr_ctrp::auth`): every datagram is
     /// authenticated with HMAC-SHA-256. A relative path is taken from the config file's folder. Default none
     /// (unauthenticated v1).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -394,9 +394,9 @@ impl OutputConfig {
     ///
     /// # Errors
     /// The key file cannot be read or is not a valid key.
-    pub fn key(&self) -> Result<Option<ctr_hw::udp::TipKey>, TrackError> {
+    pub fn key(&self) -> Result<Option<ctr_ctrp::TipKey>, TrackError> {
         match &self.key_file {
-            Some(p) => Ok(Some(ctr_hw::udp::TipKey::from_file(self.key_id, p)?)),
+            Some(p) => Ok(Some(ctr_ctrp::TipKey::from_file(self.key_id, p)?)),
             None => Ok(None),
         }
     }

@@ -117,9 +117,9 @@ pub enum TrackError {
         /// What is wrong and what is expected.
         detail: String,
     },
-    /// The hardware crate's datagram sender failed.
+    /// The CTRP datagram layer (key file, sender) failed.
     #[error(transparent)]
-    Hw(#[from] ctr_hw::HwError),
+    Ctrp(#[from] ctr_ctrp::CtrpError),
     /// A camera failed to deliver frames for too long.
     #[error(
         "{camera} camera delivered no frame {failures} times in a row (limit {limit}); check the cable and the device"

@@ -2,7 +2,7 @@
 //!
 //! As in Khadem et al. (2020), a spherical coloured marker on the robot tip is seen by two calibrated 1080p
 //! webcams (about 0.2 mm per pixel), found by colour thresholding in each image and triangulated; every frame is
-//! sent to the controller as a CTRP v1 tip datagram ([`ctr_hw::udp`]).
+//! sent to the controller as a CTRP v1 tip datagram ([`ctr_ctrp`]).
 //!
 //! * [`capture`]: two cameras (V4L2), two video files or two image directories, timestamped at capture.
 //! * [`calibration`]: stereo calibration from circle-grid (the paper's pattern) or checkerboard views, saved and

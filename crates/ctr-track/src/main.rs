@@ -9,7 +9,7 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
-use ctr_hw::udp::TipSender;
+use ctr_ctrp::TipSender;
 use ctr_track::calibration::{ViewCollector, describe_pattern};
 use ctr_track::capture::CaptureEvent;
 use ctr_track::config::TrackConfig;

@@ -14,7 +14,7 @@ use crate::geometry::Rigid;
 use crate::preview::PreviewWriter;
 use crate::registration::Registration;
 use crate::triangulate::{StereoRig, Triangulation, TriangulationFailure};
-use ctr_hw::udp::TipSender;
+use ctr_ctrp::TipSender;
 use opencv::prelude::*;
 use std::collections::BTreeMap;
 use std::path::Path;

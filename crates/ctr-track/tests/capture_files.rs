@@ -5,7 +5,7 @@
 mod common;
 
 use common::{dist, true_calibration};
-use ctr_hw::udp::TipSender;
+use ctr_ctrp::TipSender;
 use ctr_track::config::TrackConfig;
 use ctr_track::synth::{self, Imaging, Scene, SynthRig, paper_rig};
 use ctr_track::tracker::RECORD_HEADER;

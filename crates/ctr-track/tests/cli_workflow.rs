@@ -7,7 +7,7 @@
 mod common;
 
 use common::dist;
-use ctr_hw::udp::{TipReceiver, TipReceiverConfig};
+use ctr_ctrp::{TipReceiver, TipReceiverConfig};
 use ctr_track::config::TrackConfig;
 use opencv::imgcodecs;
 use opencv::prelude::*;

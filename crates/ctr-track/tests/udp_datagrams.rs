@@ -1,4 +1,4 @@
-//! The datagrams the tracker sends over UDP decode with the hardware crate (`TipDatagram::decode`, the
+//! The datagrams the tracker sends over UDP decode with ctr-ctrp (`TipDatagram::decode`, the
 //! `TipFilter` validation core and the `TipReceiver` socket): one per frame, consecutive sequence numbers, one
 //! session, tracking-lost frames flagged (never dropped), positions in the robot base frame and the residual as
 //! quality.
@@ -6,7 +6,7 @@
 mod common;
 
 use common::{dist, true_calibration};
-use ctr_hw::udp::{
+use ctr_ctrp::{
     FLAG_COVARIANCE, FLAG_TRACKING_VALID, TipDatagram, TipEvent, TipFilter, TipReceiver,
     TipReceiverConfig, TipSender,
 };

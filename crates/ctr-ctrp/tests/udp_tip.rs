@@ -1,6 +1,6 @@
 //! UDP tip datagrams over loopback: validation cases, CSV replay, and a fuzz-style decoder test.
 
-use ctr_hw::udp::{
+use ctr_ctrp::{
     FLAG_TRACKING_VALID, RejectReason, ReplayOptions, TipDatagram, TipFilter, TipReceiver,
     TipReceiverConfig, TipSender, replay_csv,
 };
@@ -132,7 +132,7 @@ fn csv_replay_reaches_the_receiver_thread() {
     assert_eq!(s.marker_id, 4);
     assert!((s.position_m[0] - 0.005).abs() < 1e-12);
     // CSV errors name file and line.
-    let dir = std::env::temp_dir().join(format!("ctr-hw-csv-{}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!("ctr-ctrp-csv-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let bad = dir.join("bad.csv");
     std::fs::write(&bad, "time_s,x_m,y_m,z_m\n0.0,0,0,0.1\n0.01,abc,0,0.1\n").unwrap();

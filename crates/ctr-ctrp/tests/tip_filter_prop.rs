@@ -4,7 +4,7 @@
 //! stream. The filter never panics, never accepts an unauthenticated datagram when keyed, a rejected
 //! datagram leaves its state as it was, and whatever it accepts is finite and inside the workspace.
 
-use ctr_hw::udp::{
+use ctr_ctrp::{
     FLAG_TRACKING_VALID, RejectReason, TipDatagram, TipEvent, TipFilter, TipKey, TipReceiverConfig,
 };
 use proptest::prelude::*;

@@ -10,7 +10,7 @@
 //! 00112233445566778899aabbccddeeff00112233445566778899aabbccddeeff
 //! ```
 
-use crate::error::HwError;
+use crate::error::CtrpError;
 use hmac::{Hmac, Mac};
 use sha2::Sha256;
 use std::fmt;
@@ -39,8 +39,8 @@ impl fmt::Debug for TipKey {
     }
 }
 
-fn key_error(field: &str, value: String, constraint: &'static str) -> HwError {
-    HwError::InvalidConfig {
+fn key_error(field: &str, value: String, constraint: &'static str) -> CtrpError {
+    CtrpError::InvalidConfig {
         field: field.to_owned(),
         value,
         constraint,
@@ -52,7 +52,7 @@ impl TipKey {
     ///
     /// # Errors
     /// A secret shorter than [`KEY_MIN_LEN`] or longer than [`KEY_MAX_LEN`] bytes.
-    pub fn new(id: u32, secret: &[u8]) -> Result<TipKey, HwError> {
+    pub fn new(id: u32, secret: &[u8]) -> Result<TipKey, CtrpError> {
         if !(KEY_MIN_LEN..=KEY_MAX_LEN).contains(&secret.len()) {
             return Err(key_error(
                 "key",
@@ -69,7 +69,7 @@ impl TipKey {
     ///
     /// # Errors
     /// A character that is not a hex digit (the line is named), an odd number of digits, a wrong length.
-    pub fn from_hex(id: u32, text: &str) -> Result<TipKey, HwError> {
+    pub fn from_hex(id: u32, text: &str) -> Result<TipKey, CtrpError> {
         let mut digits = String::new();
         for (i, line) in text.lines().enumerate() {
             let l = line.trim();
@@ -101,7 +101,7 @@ impl TipKey {
     ///
     /// # Errors
     /// The file cannot be read or is not a valid key; the error names the file.
-    pub fn from_file(id: u32, path: &Path) -> Result<TipKey, HwError> {
+    pub fn from_file(id: u32, path: &Path) -> Result<TipKey, CtrpError> {
         let text = std::fs::read_to_string(path).map_err(|e| {
             key_error(
                 "key_file",
@@ -110,7 +110,7 @@ impl TipKey {
             )
         })?;
         TipKey::from_hex(id, &text).map_err(|e| match e {
-            HwError::InvalidConfig {
+            CtrpError::InvalidConfig {
                 value, constraint, ..
             } => key_error(
                 "key_file",

@@ -1,7 +1,7 @@
 //! Tip sender and the CSV replay used by `ctr-control tip-send`.
 
 use super::{CTRP_MAX_LEN, FLAG_COVARIANCE, FLAG_TRACKING_VALID, TipDatagram, TipKey};
-use crate::error::HwError;
+use crate::error::CtrpError;
 use std::net::{SocketAddr, UdpSocket};
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -57,7 +57,7 @@ pub struct TipSender {
 
 impl TipSender {
     /// A sender to `target` from an ephemeral port on the matching unspecified/loopback address.
-    pub fn new(target: SocketAddr, marker_id: u16) -> Result<Self, HwError> {
+    pub fn new(target: SocketAddr, marker_id: u16) -> Result<Self, CtrpError> {
         let local = if target.ip().is_loopback() {
             if target.is_ipv4() {
                 "127.0.0.1:0"
@@ -69,8 +69,8 @@ impl TipSender {
         } else {
             "[::]:0"
         };
-        let socket =
-            UdpSocket::bind(local).map_err(|e| HwError::io("binding the tip sender socket", e))?;
+        let socket = UdpSocket::bind(local)
+            .map_err(|e| CtrpError::io("binding the tip sender socket", e))?;
         Ok(TipSender {
             socket,
             target,
@@ -99,7 +99,7 @@ impl TipSender {
     }
 
     /// Encodes and sends `d`.
-    pub fn send(&self, d: &TipDatagram) -> Result<(), HwError> {
+    pub fn send(&self, d: &TipDatagram) -> Result<(), CtrpError> {
         self.send_bytes(self.encode(d).as_bytes())
     }
 
@@ -121,11 +121,11 @@ impl TipSender {
         position_m: Option<[f64; 3]>,
         quality_m: f32,
         covariance_m2: Option<[f32; 6]>,
-    ) -> Result<TipDatagram, HwError> {
+    ) -> Result<TipDatagram, CtrpError> {
         if let Some(p) = position_m
             && let Some(v) = p.iter().find(|v| !v.is_finite())
         {
-            return Err(HwError::InvalidCommand {
+            return Err(CtrpError::InvalidCommand {
                 axis: 0,
                 value: *v,
                 reason: "tip position is not finite",
@@ -153,15 +153,15 @@ impl TipSender {
     }
 
     /// Sends raw bytes (e.g. a hand-made datagram) to the target.
-    pub fn send_bytes(&self, b: &[u8]) -> Result<(), HwError> {
+    pub fn send_bytes(&self, b: &[u8]) -> Result<(), CtrpError> {
         self.socket
             .send_to(b, self.target)
             .map(|_| ())
-            .map_err(|e| HwError::io("sending a tip datagram", e))
+            .map_err(|e| CtrpError::io("sending a tip datagram", e))
     }
 
     /// Sends one sample captured now (quality unknown, no covariance).
-    pub fn send_now(&mut self, position_m: Option<[f64; 3]>) -> Result<(), HwError> {
+    pub fn send_now(&mut self, position_m: Option<[f64; 3]>) -> Result<(), CtrpError> {
         let t = self.clock_ns();
         let d = self.next_datagram(t, position_m, f32::NAN, None)?;
         self.send(&d)
@@ -211,21 +211,21 @@ struct Row {
     p: Option<[f64; 3]>,
 }
 
-fn read_rows(path: &Path) -> Result<Vec<Row>, HwError> {
+fn read_rows(path: &Path) -> Result<Vec<Row>, CtrpError> {
     let file = path.display().to_string();
     let mut rd = csv::ReaderBuilder::new()
         .has_headers(true)
         .trim(csv::Trim::All)
         .comment(Some(b'#'))
         .from_path(path)
-        .map_err(|e| HwError::Csv {
+        .map_err(|e| CtrpError::Csv {
             file: file.clone(),
             line: 0,
             detail: e.to_string(),
         })?;
     let headers = rd
         .headers()
-        .map_err(|e| HwError::Csv {
+        .map_err(|e| CtrpError::Csv {
             file: file.clone(),
             line: 1,
             detail: e.to_string(),
@@ -237,30 +237,33 @@ fn read_rows(path: &Path) -> Result<Vec<Row>, HwError> {
     let cols: Vec<usize> = want
         .iter()
         .map(|w| {
-            headers.iter().position(|h| same(h, w)).ok_or(HwError::Csv {
-                file: file.clone(),
-                line: 1,
-                detail: format!("missing column {w} (need time_s or t_s, x_m, y_m, z_m)"),
-            })
+            headers
+                .iter()
+                .position(|h| same(h, w))
+                .ok_or(CtrpError::Csv {
+                    file: file.clone(),
+                    line: 1,
+                    detail: format!("missing column {w} (need time_s or t_s, x_m, y_m, z_m)"),
+                })
         })
         .collect::<Result<_, _>>()?;
     let mut rows = Vec::new();
     let mut last_t = f64::NEG_INFINITY;
     for rec in rd.records() {
-        let rec = rec.map_err(|e| HwError::Csv {
+        let rec = rec.map_err(|e| CtrpError::Csv {
             file: file.clone(),
             line: e.position().map_or(0, |p| p.line() as usize),
             detail: e.to_string(),
         })?;
         let line = rec.position().map_or(0, |p| p.line() as usize);
         let field = |i: usize| rec.get(cols[i]).unwrap_or("");
-        let t: f64 = field(0).parse().map_err(|_| HwError::Csv {
+        let t: f64 = field(0).parse().map_err(|_| CtrpError::Csv {
             file: file.clone(),
             line,
             detail: format!("time_s {:?} is not a number", field(0)),
         })?;
         if !t.is_finite() || t < last_t {
-            return Err(HwError::Csv {
+            return Err(CtrpError::Csv {
                 file: file.clone(),
                 line,
                 detail: "time_s must be finite and non-decreasing".to_owned(),
@@ -275,7 +278,7 @@ fn read_rows(path: &Path) -> Result<Vec<Row>, HwError> {
                 valid = false;
                 continue;
             }
-            *slot = s.parse().map_err(|_| HwError::Csv {
+            *slot = s.parse().map_err(|_| CtrpError::Csv {
                 file: file.clone(),
                 line,
                 detail: format!("{} {s:?} is not a number", want[k + 1]),
@@ -300,9 +303,9 @@ pub fn replay_csv(
     path: &Path,
     target: SocketAddr,
     opts: &ReplayOptions,
-) -> Result<ReplayReport, HwError> {
+) -> Result<ReplayReport, CtrpError> {
     if !(opts.time_scale.is_finite() && opts.time_scale >= 0.0) {
-        return Err(HwError::InvalidConfig {
+        return Err(CtrpError::InvalidConfig {
             field: "time_scale".to_owned(),
             value: opts.time_scale.to_string(),
             constraint: "finite and >= 0",
@@ -349,7 +352,7 @@ mod tests {
 
     #[test]
     fn time_column_is_time_s_or_t_s() {
-        let dir = std::env::temp_dir().join(format!("ctr-hw-rows-{}", std::process::id()));
+        let dir = std::env::temp_dir().join(format!("ctr-ctrp-rows-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("tips.csv");
         for head in ["time_s,x_m,y_m,z_m", "t_s,x_m,y_m,z_m"] {

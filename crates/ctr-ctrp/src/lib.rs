@@ -1,5 +1,9 @@
-//! UDP tip positions: the "CTRP" v1 and v2 datagrams, a validating receiver with a newest-sample slot, a
-//! sender and a CSV replay.
+//! CTRP: the UDP tip-position datagram between a tracker and the robot PC. The "CTRP" v1 and v2 datagrams
+//! (codec), their HMAC-SHA-256 key ([`auth`]), a validating receiver with a newest-sample slot ([`receiver`]),
+//! a sender and a CSV replay ([`sender`]).
+//!
+//! The crate is small on purpose: a tracker (`ctr-track`) depends on it to send tips without pulling in the
+//! CANopen stack; `ctr-hw` re-exports it as `ctr_hw::udp`.
 //!
 //! CTRP v1 (little-endian, fixed 80 bytes): magic `CTRP`, version 1, flags (bit0 covariance present, bit1
 //! tracking valid, bit2 UNIX-time domain), marker id u16, session id u32, sequence u32, capture time u64 ns,
@@ -14,12 +18,52 @@
 //! ([`RejectReason::Unauthenticated`]), v2 datagrams with another key id ([`RejectReason::UnknownKey`]) and
 //! wrong tags ([`RejectReason::Auth`], checked in constant time); a receiver without a key rejects v2 as
 //! [`RejectReason::UnknownKey`]. Key file format: see [`auth`].
+//!
+//! Conventions: positions in metres in the tracker frame (the receiver maps them to the robot base frame with
+//! [`TipReceiverConfig::tracker_to_base_rotation`] and [`TipReceiverConfig::tracker_to_base_translation_m`]),
+//! capture times in nanoseconds. Encoding, decoding and filtering never allocate. Errors are [`CtrpError`].
+//!
+//! # Example: encode a datagram and decode it
+//! ```
+//! use ctr_ctrp::{CTRP_V1_LEN, CTRP_V2_LEN, FLAG_TRACKING_VALID, RejectReason, TipDatagram, TipKey};
+//!
+//! let d = TipDatagram {
+//!     flags: FLAG_TRACKING_VALID,
+//!     marker_id: 1,
+//!     session_id: 7,
+//!     sequence: 42,
+//!     capture_time_ns: 1_000_000,
+//!     position_m: [0.01, -0.02, 0.15],
+//!     quality_m: f32::NAN, // unknown
+//!     covariance_m2: [0.0; 6],
+//! };
+//! let wire = d.encode(); // v1: 80 bytes with a CRC
+//! assert_eq!(wire.len(), CTRP_V1_LEN);
+//! // Decoding checks size, magic, version, reserved flags and CRC; a rejection is a `RejectReason`.
+//! let back = TipDatagram::decode(&wire).expect("a well-formed datagram");
+//! assert_eq!(back.sequence, 42);
+//! assert_eq!(back.position_m, [0.01, -0.02, 0.15]);
+//! assert!(back.tracking_valid());
+//!
+//! // v2: authenticated with a key (16 to 64 secret bytes) and its id.
+//! let key = TipKey::from_hex(1, "00112233445566778899aabbccddeeff")?;
+//! let signed = d.encode_v2(&key);
+//! assert_eq!(signed.len(), CTRP_V2_LEN);
+//! let back = TipDatagram::decode_with_key(&signed, Some(&key)).expect("a valid tag");
+//! assert_eq!(back.marker_id, 1);
+//! assert_eq!(TipDatagram::decode(&signed), Err(RejectReason::UnknownKey)); // no key, no v2
+//! # Ok::<(), ctr_ctrp::CtrpError>(())
+//! ```
+
+#![warn(missing_docs)]
 
 pub mod auth;
+pub mod error;
 pub mod receiver;
 pub mod sender;
 
 pub use auth::TipKey;
+pub use error::CtrpError;
 pub use receiver::{
     FilterState, NoteHook, REJECT_NOTE_INTERVAL, ReceiverNote, RejectCounters, TipEvent, TipFilter,
     TipReceiver, TipReceiverConfig, TipSample, TipSlot,

@@ -7,7 +7,7 @@
 //! its reason's counter and (for the speed gate) the re-acquisition candidate change.
 
 use super::{CTRP_MAX_LEN, RejectReason, TipDatagram, TipKey};
-use crate::error::HwError;
+use crate::error::CtrpError;
 use serde::{Deserialize, Serialize};
 use std::net::{IpAddr, SocketAddr, UdpSocket};
 use std::path::PathBuf;
@@ -76,8 +76,8 @@ impl Default for TipReceiverConfig {
 
 impl TipReceiverConfig {
     /// Checks every field.
-    pub fn validate(&self) -> Result<(), HwError> {
-        let bad = |field: &str, value: String, constraint: &'static str| HwError::InvalidConfig {
+    pub fn validate(&self) -> Result<(), CtrpError> {
+        let bad = |field: &str, value: String, constraint: &'static str| CtrpError::InvalidConfig {
             field: format!("tip_receiver.{field}"),
             value,
             constraint,
@@ -264,13 +264,13 @@ impl TipFilter {
     ///
     /// # Errors
     /// An invalid config, an unreadable or invalid key file.
-    pub fn new(cfg: TipReceiverConfig) -> Result<Self, HwError> {
+    pub fn new(cfg: TipReceiverConfig) -> Result<Self, CtrpError> {
         cfg.validate()?;
         let key = match &cfg.key_file {
             Some(p) => Some(TipKey::from_file(cfg.key_id, p).map_err(|e| match e {
-                HwError::InvalidConfig {
+                CtrpError::InvalidConfig {
                     value, constraint, ..
-                } => HwError::InvalidConfig {
+                } => CtrpError::InvalidConfig {
                     field: "tip_receiver.key_file".into(),
                     value,
                     constraint,
@@ -622,13 +622,13 @@ pub struct TipReceiver {
 
 impl TipReceiver {
     /// Binds the configured address (use port 0 for an ephemeral port).
-    pub fn bind(cfg: TipReceiverConfig) -> Result<Self, HwError> {
+    pub fn bind(cfg: TipReceiverConfig) -> Result<Self, CtrpError> {
         let filter = TipFilter::new(cfg)?;
         let socket = UdpSocket::bind(filter.cfg.bind.as_str())
-            .map_err(|e| HwError::io("binding the tip UDP socket", e))?;
+            .map_err(|e| CtrpError::io("binding the tip UDP socket", e))?;
         socket
             .set_read_timeout(Some(Duration::from_millis(5)))
-            .map_err(|e| HwError::io("setting the UDP read timeout", e))?;
+            .map_err(|e| CtrpError::io("setting the UDP read timeout", e))?;
         Ok(TipReceiver {
             socket,
             filter,
@@ -646,10 +646,10 @@ impl TipReceiver {
     }
 
     /// The bound address.
-    pub fn local_addr(&self) -> Result<SocketAddr, HwError> {
+    pub fn local_addr(&self) -> Result<SocketAddr, CtrpError> {
         self.socket
             .local_addr()
-            .map_err(|e| HwError::io("reading the UDP address", e))
+            .map_err(|e| CtrpError::io("reading the UDP address", e))
     }
 
     /// The validation core (counters, liveness).
@@ -675,7 +675,7 @@ impl TipReceiver {
 
     /// Receives datagrams for up to `timeout`, processing every one that arrives; returns how many were
     /// processed. The buffer is larger than a datagram so that oversized datagrams are detected.
-    pub fn poll(&mut self, timeout: Duration) -> Result<usize, HwError> {
+    pub fn poll(&mut self, timeout: Duration) -> Result<usize, CtrpError> {
         let end = Instant::now() + timeout;
         let mut buf = [0u8; 2048];
         let mut n = 0;
@@ -715,7 +715,7 @@ impl TipReceiver {
                         e.kind(),
                         std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
                     ) => {}
-                Err(e) => return Err(HwError::io("receiving a tip datagram", e)),
+                Err(e) => return Err(CtrpError::io("receiving a tip datagram", e)),
             }
             if Instant::now() >= end {
                 return Ok(n);
@@ -1015,7 +1015,7 @@ mod tests {
 
     #[test]
     fn key_files_are_read_and_bad_ones_refused() {
-        let dir = std::env::temp_dir().join(format!("ctr-hw-key-{}", std::process::id()));
+        let dir = std::env::temp_dir().join(format!("ctr-ctrp-key-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let good = dir.join("good.key");
         std::fs::write(&good, "# test\n".to_owned() + &"ab".repeat(32) + "\n").unwrap();
