@@ -1,4 +1,11 @@
 //! The classic CAN frame used everywhere in the crate (11-bit id, up to 8 bytes, `Copy`, no heap).
+//!
+//! [`Frame`] also implements [`embedded_can::Frame`], so it can be handed to code written against the
+//! embedded-hal CAN traits: standard (11-bit) data frames only; the trait's constructors return `None` for an
+//! extended id, more than 8 data bytes or a remote (RTR) frame, which this type does not represent. The
+//! inherent methods keep their names and types and win in method calls (`Frame::new` returns a `Result`,
+//! `f.id()` a `u16`); reach the trait's by path (`embedded_can::Frame::id(&f)`) or through a generic
+//! `F: embedded_can::Frame`.
 
 use crate::error::HwError;
 use std::fmt;
@@ -100,9 +107,49 @@ impl fmt::Display for Frame {
     }
 }
 
+/// Standard (11-bit) data frames only: no extended ids, no remote frames. Never allocates.
+impl embedded_can::Frame for Frame {
+    /// A data frame; `None` for an extended id or more than 8 data bytes.
+    fn new(id: impl Into<embedded_can::Id>, data: &[u8]) -> Option<Self> {
+        match id.into() {
+            embedded_can::Id::Standard(sid) => Frame::new(sid.as_raw(), data).ok(),
+            embedded_can::Id::Extended(_) => None,
+        }
+    }
+
+    /// Always `None`: remote (RTR) frames are not represented (CANopen does not need them).
+    fn new_remote(_id: impl Into<embedded_can::Id>, _dlc: usize) -> Option<Self> {
+        None
+    }
+
+    fn is_extended(&self) -> bool {
+        false
+    }
+
+    fn is_remote_frame(&self) -> bool {
+        false
+    }
+
+    fn id(&self) -> embedded_can::Id {
+        // `self.id` is at most 0x7FF by construction (`new` checks it, `from_array` masks it).
+        embedded_can::StandardId::new(self.id)
+            .unwrap_or(embedded_can::StandardId::MAX)
+            .into()
+    }
+
+    fn dlc(&self) -> usize {
+        self.len as usize
+    }
+
+    fn data(&self) -> &[u8] {
+        Frame::data(self)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use embedded_can::{ExtendedId, Frame as _, Id, StandardId};
 
     #[test]
     fn builds_and_formats() {
@@ -115,5 +162,37 @@ mod tests {
         assert!(Frame::new(0x1, &[0; 9]).is_err());
         assert!(Frame::new(0x80, &[]).unwrap().is_empty());
         assert_eq!(Frame::from_array(0xFFFF, [1; 8], 12).len(), 8);
+    }
+
+    #[test]
+    fn embedded_can_round_trip() {
+        let id = StandardId::new(0x601).unwrap();
+        let f: Frame = embedded_can::Frame::new(id, &[0x40, 0x18, 0x10, 0x01]).unwrap();
+        assert_eq!(f, Frame::new(0x601, &[0x40, 0x18, 0x10, 0x01]).unwrap());
+        assert_eq!(embedded_can::Frame::id(&f), Id::Standard(id));
+        assert_eq!(f.dlc(), 4);
+        assert_eq!(embedded_can::Frame::data(&f), &[0x40, 0x18, 0x10, 0x01]);
+        assert!(f.is_standard() && !f.is_extended());
+        assert!(f.is_data_frame() && !f.is_remote_frame());
+        // Through a generic function, as embedded-hal code would use it.
+        fn rebuild<F: embedded_can::Frame>(f: &F) -> Option<F> {
+            F::new(f.id(), f.data())
+        }
+        assert_eq!(rebuild(&f), Some(f));
+        let max = Frame::from_array(0x7FF, [0xAA; 8], 8);
+        assert_eq!(embedded_can::Frame::id(&max), Id::Standard(StandardId::MAX));
+        assert_eq!(rebuild(&max), Some(max));
+        let empty: Frame = embedded_can::Frame::new(StandardId::ZERO, &[]).unwrap();
+        assert_eq!((empty.id(), empty.dlc()), (0, 0));
+    }
+
+    #[test]
+    fn embedded_can_refuses_what_the_frame_cannot_hold() {
+        let ext = ExtendedId::new(0x601).unwrap();
+        assert_eq!(<Frame as embedded_can::Frame>::new(ext, &[1, 2]), None);
+        let sid = StandardId::new(0x601).unwrap();
+        assert_eq!(<Frame as embedded_can::Frame>::new(sid, &[0; 9]), None);
+        assert!(<Frame as embedded_can::Frame>::new(sid, &[0; 8]).is_some());
+        assert_eq!(Frame::new_remote(sid, 0), None);
     }
 }
