@@ -15,7 +15,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use ctr_hw::sim::SimDriveConfig;
+use ctr_hw::sim_drives::SimDriveConfig;
 use ctr_hw::socketcand::{SocketcandBus, SocketcandHub};
 use ctr_hw::udp::{TipDatagram, TipSender, Wire};
 use ctr_hw::{CanTransport, Frame, HwError, SimNetwork};

@@ -1,7 +1,8 @@
 //! Hardware layer of the concentric tube robot stack.
 //!
 //! * [`transport`]: the tiny [`CanTransport`] trait (send, receive with timeout, clock) and SocketCAN;
-//!   [`socketcand`]: socketcand TCP client and a loopback hub/server; [`sim`]: the simulated EPOS4 network.
+//!   [`socketcand`]: socketcand TCP client and a loopback hub/server; [`sim_drives`]: the simulated EPOS4 network
+//!   ([`SimNetwork`]).
 //! * [`canopen`]: sans-IO CiA 301/402 state machines fed `(now, frame)`.
 //! * [`epos4`]: EPOS4 object indices, the hardware TOML ([`HardwareConfig`]) and SI <-> increments
 //!   ([`AxisScale`]).
@@ -37,7 +38,7 @@ pub mod driver;
 pub mod epos4;
 pub mod error;
 pub mod frame;
-pub mod sim;
+pub mod sim_drives;
 pub mod socketcand;
 pub mod transport;
 pub use ctr_ctrp as udp;
@@ -47,5 +48,5 @@ pub use epos4::config::{AxisConfig, HardwareConfig, InterfaceConfig};
 pub use epos4::scale::{AxisKind, AxisScale};
 pub use error::HwError;
 pub use frame::Frame;
-pub use sim::SimNetwork;
+pub use sim_drives::SimNetwork;
 pub use transport::CanTransport;

@@ -10,7 +10,7 @@
 
 use crate::error::HwError;
 use crate::frame::Frame;
-use crate::sim::SimNetwork;
+use crate::sim_drives::SimNetwork;
 use crate::transport::CanTransport;
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};

@@ -1,6 +1,6 @@
 //! The CAN transport trait and its SocketCAN implementation.
 //!
-//! Implementations: [`SocketCanBus`] (Linux SocketCAN), [`crate::sim::SimNetwork`] (in-process simulated
+//! Implementations: [`SocketCanBus`] (Linux SocketCAN), [`crate::sim_drives::SimNetwork`] (in-process simulated
 //! EPOS4 network with virtual time) and [`crate::socketcand::SocketcandBus`] (socketcand TCP client).
 
 use crate::error::HwError;
@@ -158,7 +158,7 @@ pub fn open_transport(
                 Duration::from_secs(5),
             )?))
         }
-        InterfaceConfig::Sim => Ok(Box::new(crate::sim::SimNetwork::from_config(cfg)?)),
+        InterfaceConfig::Sim => Ok(Box::new(crate::sim_drives::SimNetwork::from_config(cfg)?)),
     }
 }
 

@@ -6,7 +6,7 @@ use ctr_hw::canopen::emcy::Emcy;
 use ctr_hw::canopen::heartbeat::HeartbeatConsumer;
 use ctr_hw::canopen::nmt::{decode_heartbeat, decode_nmt};
 use ctr_hw::canopen::sdo::SdoClient;
-use ctr_hw::sim::{SimDriveConfig, SimNetwork};
+use ctr_hw::sim_drives::{SimDriveConfig, SimNetwork};
 use ctr_hw::socketcand::parse_message;
 use ctr_hw::{CanTransport, Drives, Frame, HardwareConfig, HwError, InterfaceConfig};
 use rand::{Rng, SeedableRng};

@@ -2,7 +2,7 @@
 //! sans-IO SDO client and the simulated drive's SDO server (domain object 0x1F50:01).
 
 use ctr_hw::canopen::sdo::{SdoClient, SdoStep};
-use ctr_hw::sim::{SimDriveConfig, SimNetwork};
+use ctr_hw::sim_drives::{SimDriveConfig, SimNetwork};
 use ctr_hw::{CanTransport, Frame};
 use proptest::prelude::*;
 use std::time::Duration;

@@ -4,7 +4,7 @@
 use ctr_hw::canopen::nmt::NmtCommand;
 use ctr_hw::canopen::sdo;
 use ctr_hw::driver::Master;
-use ctr_hw::sim::{SimDriveConfig, SimNetwork};
+use ctr_hw::sim_drives::{SimDriveConfig, SimNetwork};
 use ctr_hw::{CanTransport, Frame, HwError};
 use std::time::Duration;
 
