@@ -567,7 +567,13 @@ fn config_errors_are_refused_before_anything_moves() {
     let narrow = variant(
         "narrow",
         |s| s,
-        |h| h.replacen("position_min = -0.51", "position_min = -0.40", 1),
+        |h| {
+            h.replacen(
+                "position_min_m_or_rad = -0.51",
+                "position_min_m_or_rad = -0.40",
+                1,
+            )
+        },
     );
     refused(
         &narrow,
@@ -588,7 +594,13 @@ fn config_errors_are_refused_before_anything_moves() {
     let slow = variant(
         "slow",
         |s| s,
-        |h| h.replacen("max_speed = 0.02 ", "max_speed = 0.005 ", 1),
+        |h| {
+            h.replacen(
+                "max_speed_m_or_rad_per_s = 0.02 ",
+                "max_speed_m_or_rad_per_s = 0.005 ",
+                1,
+            )
+        },
     );
     refused(&slow, "below the robot's rate limit");
     let period = variant(

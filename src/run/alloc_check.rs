@@ -44,7 +44,7 @@ fn steady_state_loop_does_not_allocate() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let log = std::env::temp_dir().join(format!("ctr-alloc-{}.csv", std::process::id()));
     let ov = super::config::Overrides {
-        sim: true,
+        sil: true,
         duration_s: Some(3.0),
         log_csv: Some(log),
         ..Default::default()

@@ -16,17 +16,6 @@ use serde::{Deserialize, Serialize};
 
 use super::reference::Reference;
 
-/// EPOS4 operating mode override.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "kebab-case")]
-pub enum DriveModeChoice {
-    /// Profile position: one target per sample through the new-set-point handshake; the drive
-    /// plans the ramp.
-    Ppm,
-    /// Cyclic synchronous position: the host ramps each sample's target over its SYNC periods.
-    Csp,
-}
-
 /// How the SIL loop reaches the simulated drives.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
@@ -46,9 +35,10 @@ pub struct JointConfig {
     pub name: String,
     /// Name of the hardware axis (`axes[].name` of the hardware file).
     pub axis: String,
-    /// Joint value at axis position zero (m or rad). Default 0.
-    #[serde(default)]
-    pub offset: f64,
+    /// Joint value at axis position zero (m for a beta, rad for a theta). Default 0. The older
+    /// name `offset` is accepted.
+    #[serde(default, alias = "offset")]
+    pub offset_m_or_rad: f64,
     /// The axis moves against the joint. Default false.
     #[serde(default)]
     pub invert: bool,
@@ -70,7 +60,8 @@ pub struct SafetyConfig {
     pub max_consecutive_holds: u32,
     /// Tolerance of the pre-send limit check (m or rad): at least the encoder resolution.
     /// Default 1e-6.
-    pub limit_tolerance: f64,
+    #[serde(alias = "limit_tolerance")]
+    pub limit_tolerance_m_or_rad: f64,
     /// Start-up: largest distance between the measured tip and the model's tip at the measured
     /// joints (m): a larger one means a wrong registration or joint map. Default 0.01.
     pub start_tip_mismatch_m: f64,
@@ -89,7 +80,7 @@ impl Default for SafetyConfig {
             tracker_lost_ms: 1000.0,
             tracker_startup_ms: 3000.0,
             max_consecutive_holds: 3,
-            limit_tolerance: 1e-6,
+            limit_tolerance_m_or_rad: 1e-6,
             start_tip_mismatch_m: 0.01,
             quick_stop_hold_ms: 500,
             controller_watchdog_ms: 1000.0,
@@ -273,15 +264,15 @@ fn default_log() -> String {
 #[derive(Debug, Clone, Default)]
 pub struct Overrides {
     /// Run against the simulated drives and tracker whatever the hardware interface says.
-    pub sim: bool,
+    pub sil: bool,
     /// SIL transport.
     pub sil_transport: Option<SilTransport>,
     /// Controller.
     pub controller: Option<ControllerName>,
     /// NMPC mode.
     pub mode: Option<SolveMode>,
-    /// EPOS4 operating mode, replacing the hardware file's.
-    pub drive_mode: Option<DriveModeChoice>,
+    /// EPOS4 operating mode, replacing the hardware file's (`ppm` or `csp`).
+    pub drive_mode: Option<OperationMode>,
     /// Sample period (s).
     pub sample_time_s: Option<f64>,
     /// Run length (s).
@@ -387,7 +378,10 @@ impl SafetyConfig {
             ("safety.tracker_stale_ms", self.tracker_stale_ms),
             ("safety.tracker_lost_ms", self.tracker_lost_ms),
             ("safety.tracker_startup_ms", self.tracker_startup_ms),
-            ("safety.limit_tolerance", self.limit_tolerance),
+            (
+                "safety.limit_tolerance_m_or_rad",
+                self.limit_tolerance_m_or_rad,
+            ),
             ("safety.start_tip_mismatch_m", self.start_tip_mismatch_m),
             ("safety.controller_watchdog_ms", self.controller_watchdog_ms),
         ] {
@@ -406,10 +400,10 @@ impl SafetyConfig {
                 self.max_consecutive_holds
             );
         }
-        if self.limit_tolerance > 1e-3 {
+        if self.limit_tolerance_m_or_rad > 1e-3 {
             bail!(
-                "safety.limit_tolerance = {}: must be <= 1e-3 (m or rad)",
-                self.limit_tolerance
+                "safety.limit_tolerance_m_or_rad = {}: must be <= 1e-3 (m or rad)",
+                self.limit_tolerance_m_or_rad
             );
         }
         if !(10..=10_000).contains(&self.quick_stop_hold_ms) {
@@ -545,8 +539,11 @@ impl RunFile {
         self.safety.validate()?;
         self.sil.validate()?;
         for (j, jc) in self.joints.iter().enumerate() {
-            if !jc.offset.is_finite() {
-                bail!("joints[{j}].offset = {}: must be finite", jc.offset);
+            if !jc.offset_m_or_rad.is_finite() {
+                bail!(
+                    "joints[{j}].offset_m_or_rad = {}: must be finite",
+                    jc.offset_m_or_rad
+                );
             }
         }
         Ok(())
@@ -617,15 +614,12 @@ fn load_hardware(file: &RunFile, dir: &Path, ov: &Overrides) -> Result<(Hardware
     let hw_path = resolve(dir, &file.hardware);
     let mut hardware: HardwareConfig = read_toml(&hw_path, "hardware")?;
     if let Some(m) = ov.drive_mode {
-        hardware.mode = match m {
-            DriveModeChoice::Ppm => OperationMode::Ppm,
-            DriveModeChoice::Csp => OperationMode::Csp,
-        };
+        hardware.mode = m;
     }
     hardware
         .validate()
         .with_context(|| format!("hardware file {}", hw_path.display()))?;
-    let sil = ov.sim || hardware.interface == InterfaceConfig::Sim;
+    let sil = ov.sil || hardware.interface == InterfaceConfig::Sim;
     if sil {
         hardware.interface = InterfaceConfig::Sim;
     }
@@ -891,10 +885,13 @@ fn check_joint_map(joints: &[JointConfig], hw: &HardwareConfig, sc: &Scenario) -
             );
         }
         map.axis[j] = ai;
-        map.offset[j] = jc.offset;
+        map.offset[j] = jc.offset_m_or_rad;
         map.sign[j] = if jc.invert { -1.0 } else { 1.0 };
         // The axis travel, in joint units, must contain every value the robot allows.
-        let (p, q) = (map.joint(j, a.position_min), map.joint(j, a.position_max));
+        let (p, q) = (
+            map.joint(j, a.position_min_m_or_rad),
+            map.joint(j, a.position_max_m_or_rad),
+        );
         let (lo, hi) = (p.min(q), p.max(q));
         let (rlo, rhi) = bx[j];
         let tol = 1e-9;
@@ -916,11 +913,11 @@ fn check_joint_map(joints: &[JointConfig], hw: &HardwareConfig, sc: &Scenario) -
         } else {
             lim.max_rotation_rate
         };
-        if a.max_speed < rate {
+        if a.max_speed_m_or_rad_per_s < rate {
             bail!(
-                "hardware axis {:?}: max_speed = {} is below the robot's rate limit {rate} for {want}: the drive could not follow the controller",
+                "hardware axis {:?}: max_speed_m_or_rad_per_s = {} is below the robot's rate limit {rate} for {want}: the drive could not follow the controller",
                 a.name,
-                a.max_speed
+                a.max_speed_m_or_rad_per_s
             );
         }
     }
@@ -963,11 +960,28 @@ mod tests {
         f.joints.push(JointConfig {
             name: "beta1".into(),
             axis: "a".into(),
-            offset: f64::INFINITY,
+            offset_m_or_rad: f64::INFINITY,
             invert: false,
         });
         let e = f.validate(Path::new("run.toml")).unwrap_err().to_string();
-        assert!(e.contains("joints[0].offset = inf"), "{e}");
+        assert!(e.contains("joints[0].offset_m_or_rad = inf"), "{e}");
+    }
+
+    #[test]
+    fn fields_written_without_units_still_load() {
+        let with = |offset: &str, tol: &str| -> RunFile {
+            toml::from_str(&format!(
+                "scenario = \"s.toml\"\nhardware = \"h.toml\"\n\
+                 [[joints]]\nname = \"beta1\"\naxis = \"a\"\n{offset} = -0.5\n\
+                 [safety]\n{tol} = 2e-6\n"
+            ))
+            .unwrap()
+        };
+        let old = with("offset", "limit_tolerance");
+        let new = with("offset_m_or_rad", "limit_tolerance_m_or_rad");
+        assert_eq!(old, new);
+        assert_eq!(new.joints[0].offset_m_or_rad, -0.5);
+        assert_eq!(new.safety.limit_tolerance_m_or_rad, 2e-6);
     }
 
     #[test]

@@ -40,7 +40,7 @@ use ctr_hw::driver::{CycleStatus, ShutdownReport};
 use ctr_hw::udp::TipReceiver;
 use ctr_mpc::{Controller, ControllerName, SolveMode};
 
-use config::{DriveModeChoice, FaultConfig, FaultKind, Overrides, RunConfig, SilTransport};
+use config::{FaultConfig, FaultKind, Overrides, RunConfig, SilTransport};
 use control::{LoopCtx, LoopEnd, LoopStats};
 use io::{Exchange, Finish, IoParams, Timed, TimedDrives};
 use safety::Safety;
@@ -90,7 +90,7 @@ pub struct RunArgs {
     /// EPOS4 operating mode, replacing the hardware file's: `ppm` (the drive plans each
     /// sample's ramp) or `csp` (the host ramps each sample's target over its SYNC periods).
     #[arg(long, value_enum)]
-    pub drive_mode: Option<DriveModeChoice>,
+    pub drive_mode: Option<ctr_hw::epos4::od::OperationMode>,
     /// Sample period in s (a whole multiple of the SYNC period).
     #[arg(long)]
     pub sample_time: Option<f64>,
@@ -283,7 +283,7 @@ pub fn main(args: &RunArgs) -> ExitCode {
         }
     }
     let ov = Overrides {
-        sim: args.sim,
+        sil: args.sim,
         sil_transport: args.sil_transport,
         controller: args.controller,
         mode: args.mode,
@@ -409,7 +409,7 @@ fn run_with_probe(
         &cfg.scenario.robot,
         &travel,
         cfg.ts,
-        cfg.file.safety.limit_tolerance,
+        cfg.file.safety.limit_tolerance_m_or_rad,
     );
     // Tracker input.
     let mut receiver = TipReceiver::bind(cfg.file.tracker.clone())
@@ -669,7 +669,8 @@ fn run_with_probe(
     let snaps = sil.as_ref().map_or(0, |s| {
         s.truth.lock().unwrap_or_else(|p| p.into_inner()).snaps
     });
-    let mut summary = ctr_mpc::sim::summarise(&cfg.scenario, ctrl.as_ref(), &rep.samples, snaps);
+    let mut summary =
+        ctr_mpc::closed_loop::summarise(&cfg.scenario, ctrl.as_ref(), &rep.samples, snaps);
     summary.estimator = stats.estimator;
     let mut lat: Vec<f64> = rep.latencies.iter().map(|v| v * 1e3).collect();
     lat.sort_by(f64::total_cmp);

@@ -62,7 +62,10 @@ impl Safety {
         (0..map.n_joints)
             .map(|j| {
                 let a = &hw.axes[map.axis[j]];
-                let (p, q) = (map.joint(j, a.position_min), map.joint(j, a.position_max));
+                let (p, q) = (
+                    map.joint(j, a.position_min_m_or_rad),
+                    map.joint(j, a.position_max_m_or_rad),
+                );
                 (p.min(q), p.max(q))
             })
             .collect()

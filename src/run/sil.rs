@@ -150,10 +150,10 @@ fn network(cfg: &RunConfig) -> Result<SimNetwork> {
             .find(|&j| cfg.map.axis[j] == i)
             .context("axis without joint")?;
         let mut d = SimDriveConfig::new(a.node_id, a.encoder_inc_per_rev);
-        let span = a.position_max - a.position_min;
+        let span = a.position_max_m_or_rad - a.position_min_m_or_rad;
         d.hard_stops_inc = (
-            s.to_inc(i, a.position_min - 0.05 * span)?,
-            s.to_inc(i, a.position_max + 0.05 * span)?,
+            s.to_inc(i, a.position_min_m_or_rad - 0.05 * span)?,
+            s.to_inc(i, a.position_max_m_or_rad + 0.05 * span)?,
         );
         d.initial_position_inc =
             s.to_inc(i, cfg.map.axis_pos(j, cfg.scenario.config.start_q[j]))?;

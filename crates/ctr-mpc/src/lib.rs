@@ -43,6 +43,7 @@
 #![warn(missing_docs)]
 
 pub mod baseline;
+pub mod closed_loop;
 pub mod constraints;
 pub mod controller;
 pub mod error;
@@ -52,10 +53,13 @@ pub mod plant;
 mod qp;
 pub mod scenario;
 pub mod settings;
-pub mod sim;
 pub mod trajectory;
 
 pub use baseline::JacobianController;
+pub use closed_loop::{
+    ControllerKind, ControllerName, DEFAULT_STABILITY_MARGIN, Sample, SimResult, StepMetrics,
+    Summary, UnknownController, percentile, simulate,
+};
 pub use constraints::{JointConstraints, RowKind, Violation};
 pub use controller::{ControlStep, Controller, HoldReason, StepStatus};
 pub use error::{MpcError, Result};
@@ -64,8 +68,4 @@ pub use mpc::{Mpc, stability_measure};
 pub use plant::{Measurement, Perturbation, Plant, PlantConfig, Tracker, TrackerConfig};
 pub use scenario::{Origin, RandomSteps, Scenario, ScenarioConfig};
 pub use settings::{JacobianLaw, JacobianSettings, MpcSettings, SolveMode};
-pub use sim::{
-    ControllerKind, ControllerName, DEFAULT_STABILITY_MARGIN, Sample, SimResult, StepMetrics,
-    Summary, UnknownController, percentile, simulate,
-};
 pub use trajectory::Trajectory;

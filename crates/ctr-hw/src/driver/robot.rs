@@ -99,8 +99,8 @@ impl<T: CanTransport> Drives<T> {
             axes.push(AxisRt {
                 node: a.node_id,
                 scale,
-                min_inc: scale.to_inc(i, a.position_min)?,
-                max_inc: scale.to_inc(i, a.position_max)?,
+                min_inc: scale.to_inc(i, a.position_min_m_or_rad)?,
+                max_inc: scale.to_inc(i, a.position_max_m_or_rad)?,
                 seq: Cia402Sequencer::new(ms(2), ms(200)),
                 cmd_inc: 0,
                 ppm: Ppm::Idle,

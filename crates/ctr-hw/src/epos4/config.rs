@@ -37,7 +37,10 @@ impl Default for InterfaceConfig {
     }
 }
 
-/// One motor axis (one EPOS4).
+/// One motor axis (one EPOS4). Positions, speeds and accelerations are at the tube side, in the
+/// axis's SI unit: rad for a rotation axis, m for a translation axis (hence `_m_or_rad` in their
+/// names). Files written before the names carried units (`position_min`, `max_speed`, ...) still
+/// load: the old names are accepted as aliases.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct AxisConfig {
@@ -54,17 +57,23 @@ pub struct AxisConfig {
     /// Travel per lead-screw or pulley revolution in metres (translation only). Default 0.002.
     pub lead_m_per_rev: f64,
     /// Lower software position limit in SI units (rad or m). Default -3.0.
-    pub position_min: f64,
+    #[serde(alias = "position_min")]
+    pub position_min_m_or_rad: f64,
     /// Upper software position limit in SI units (rad or m). Default 3.0.
-    pub position_max: f64,
+    #[serde(alias = "position_max")]
+    pub position_max_m_or_rad: f64,
     /// Profile (and maximum) speed in SI units per second. Default 1.0.
-    pub max_speed: f64,
+    #[serde(alias = "max_speed")]
+    pub max_speed_m_or_rad_per_s: f64,
     /// Profile acceleration and deceleration in SI units per second squared. Default 5.0.
-    pub max_acceleration: f64,
+    #[serde(alias = "max_acceleration")]
+    pub max_acceleration_m_or_rad_per_s2: f64,
     /// Quick-stop deceleration in SI units per second squared. Default 20.0.
-    pub quick_stop_deceleration: f64,
+    #[serde(alias = "quick_stop_deceleration")]
+    pub quick_stop_deceleration_m_or_rad_per_s2: f64,
     /// Following-error window in SI units. Default 0.05.
-    pub following_error_window: f64,
+    #[serde(alias = "following_error_window")]
+    pub following_error_window_m_or_rad: f64,
 }
 
 impl Default for AxisConfig {
@@ -76,12 +85,12 @@ impl Default for AxisConfig {
             encoder_inc_per_rev: 4096,
             gear_ratio: 1.0,
             lead_m_per_rev: 0.002,
-            position_min: -3.0,
-            position_max: 3.0,
-            max_speed: 1.0,
-            max_acceleration: 5.0,
-            quick_stop_deceleration: 20.0,
-            following_error_window: 0.05,
+            position_min_m_or_rad: -3.0,
+            position_max_m_or_rad: 3.0,
+            max_speed_m_or_rad_per_s: 1.0,
+            max_acceleration_m_or_rad_per_s2: 5.0,
+            quick_stop_deceleration_m_or_rad_per_s2: 20.0,
+            following_error_window_m_or_rad: 0.05,
         }
     }
 }
@@ -179,12 +188,12 @@ impl HardwareConfig {
                 kind: AxisKind::Translation,
                 gear_ratio: 1.0,
                 lead_m_per_rev: 0.002,
-                position_min: -0.01,
-                position_max: 0.1,
-                max_speed: 0.01,
-                max_acceleration: 0.05,
-                quick_stop_deceleration: 0.2,
-                following_error_window: 0.002,
+                position_min_m_or_rad: -0.01,
+                position_max_m_or_rad: 0.1,
+                max_speed_m_or_rad_per_s: 0.01,
+                max_acceleration_m_or_rad_per_s2: 0.05,
+                quick_stop_deceleration_m_or_rad_per_s2: 0.2,
+                following_error_window_m_or_rad: 0.002,
                 ..AxisConfig::default()
             });
         }
@@ -199,7 +208,8 @@ impl HardwareConfig {
     pub fn from_toml_str(text: &str, file: &str) -> Result<Self, HwError> {
         let cfg: HardwareConfig = toml::from_str(text).map_err(|e| HwError::ConfigParse {
             file: file.to_owned(),
-            message: e.to_string(),
+            // the toml crate's report (line, column, the line with a caret, the message)
+            message: e.to_string().trim_end().to_owned(),
         })?;
         cfg.validate()?;
         Ok(cfg)
@@ -307,40 +317,53 @@ impl HardwareConfig {
             for (name, v) in [
                 ("gear_ratio", a.gear_ratio),
                 ("lead_m_per_rev", a.lead_m_per_rev),
-                ("max_speed", a.max_speed),
-                ("max_acceleration", a.max_acceleration),
-                ("quick_stop_deceleration", a.quick_stop_deceleration),
-                ("following_error_window", a.following_error_window),
+                ("max_speed_m_or_rad_per_s", a.max_speed_m_or_rad_per_s),
+                (
+                    "max_acceleration_m_or_rad_per_s2",
+                    a.max_acceleration_m_or_rad_per_s2,
+                ),
+                (
+                    "quick_stop_deceleration_m_or_rad_per_s2",
+                    a.quick_stop_deceleration_m_or_rad_per_s2,
+                ),
+                (
+                    "following_error_window_m_or_rad",
+                    a.following_error_window_m_or_rad,
+                ),
             ] {
                 if !(v.is_finite() && v > 0.0) {
                     return Err(bad(f(name), v, "finite and > 0"));
                 }
             }
-            if !(a.position_min.is_finite()
-                && a.position_max.is_finite()
-                && a.position_min < a.position_max)
+            if !(a.position_min_m_or_rad.is_finite()
+                && a.position_max_m_or_rad.is_finite()
+                && a.position_min_m_or_rad < a.position_max_m_or_rad)
             {
                 return Err(bad(
-                    f("position_min"),
-                    format!("{}..{}", a.position_min, a.position_max),
-                    "finite with position_min < position_max",
+                    f("position_min_m_or_rad"),
+                    format!("{}..{}", a.position_min_m_or_rad, a.position_max_m_or_rad),
+                    "finite with position_min_m_or_rad < position_max_m_or_rad",
                 ));
             }
             let s = a.scale()?;
             for (name, v) in [
-                ("position_min", a.position_min),
-                ("position_max", a.position_max),
+                ("position_min_m_or_rad", a.position_min_m_or_rad),
+                ("position_max_m_or_rad", a.position_max_m_or_rad),
             ] {
                 s.to_inc(i, v)
                     .map_err(|_| bad(f(name), v, "within the 32-bit increment range"))?;
             }
-            if s.to_rpm(i, a.max_speed)? == 0 {
-                return Err(bad(f("max_speed"), a.max_speed, "at least 1 motor rpm"));
-            }
-            if s.following_error_inc(a.following_error_window) == 0 {
+            if s.to_rpm(i, a.max_speed_m_or_rad_per_s)? == 0 {
                 return Err(bad(
-                    f("following_error_window"),
-                    a.following_error_window,
+                    f("max_speed_m_or_rad_per_s"),
+                    a.max_speed_m_or_rad_per_s,
+                    "at least 1 motor rpm",
+                ));
+            }
+            if s.following_error_inc(a.following_error_window_m_or_rad) == 0 {
+                return Err(bad(
+                    f("following_error_window_m_or_rad"),
+                    a.following_error_window_m_or_rad,
                     "at least 1 increment",
                 ));
             }

@@ -71,15 +71,20 @@ pub const FOLLOWING_ERROR_ACTUAL: u16 = 0x60F4;
 /// Supported drive modes (u32, ro).
 pub const SUPPORTED_MODES: u16 = 0x6502;
 
-/// Modes of operation values.
+/// Modes of operation values (0x6060). With the `clap` feature, a clap `ValueEnum` of the two
+/// modes a run may choose (`ppm`, `csp`; homing is entered by the driver only).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum OperationMode {
-    /// Profile position mode (1).
+    /// Profile position (1): one target per sample through the new-set-point handshake; the
+    /// drive plans the ramp.
     Ppm,
     /// Homing mode (6).
+    #[cfg_attr(feature = "clap", value(skip))]
     Hmm,
-    /// Cyclic synchronous position mode (8).
+    /// Cyclic synchronous position (8): the host ramps each sample's target over its SYNC
+    /// periods.
     Csp,
 }
 

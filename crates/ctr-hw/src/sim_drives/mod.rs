@@ -69,10 +69,10 @@ impl SimNetwork {
         for (i, a) in cfg.axes.iter().enumerate() {
             let s = a.scale()?;
             let mut d = SimDriveConfig::new(a.node_id, a.encoder_inc_per_rev);
-            let span = a.position_max - a.position_min;
+            let span = a.position_max_m_or_rad - a.position_min_m_or_rad;
             d.hard_stops_inc = (
-                s.to_inc(i, a.position_min - 0.05 * span)?,
-                s.to_inc(i, a.position_max + 0.05 * span)?,
+                s.to_inc(i, a.position_min_m_or_rad - 0.05 * span)?,
+                s.to_inc(i, a.position_max_m_or_rad + 0.05 * span)?,
             );
             v.push(d);
         }

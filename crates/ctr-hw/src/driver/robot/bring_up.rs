@@ -162,15 +162,15 @@ impl<T: CanTransport> Drives<T> {
             0,
             4,
             false,
-            i64::from(s.following_error_inc(a.following_error_window)),
+            i64::from(s.following_error_inc(a.following_error_window_m_or_rad)),
         )?;
-        let v = i64::from(s.to_rpm(i, a.max_speed)?);
+        let v = i64::from(s.to_rpm(i, a.max_speed_m_or_rad_per_s)?);
         m.write_verify(n, od::MAX_PROFILE_VELOCITY, 0, 4, false, v)?;
         m.write_verify(n, od::PROFILE_VELOCITY, 0, 4, false, v)?;
-        let acc = i64::from(s.to_rpm_per_s(i, a.max_acceleration)?);
+        let acc = i64::from(s.to_rpm_per_s(i, a.max_acceleration_m_or_rad_per_s2)?);
         m.write_verify(n, od::PROFILE_ACCELERATION, 0, 4, false, acc)?;
         m.write_verify(n, od::PROFILE_DECELERATION, 0, 4, false, acc)?;
-        let qs = i64::from(s.to_rpm_per_s(i, a.quick_stop_deceleration)?);
+        let qs = i64::from(s.to_rpm_per_s(i, a.quick_stop_deceleration_m_or_rad_per_s2)?);
         m.write_verify(n, od::QUICK_STOP_DECELERATION, 0, 4, false, qs)?;
         m.write_verify(n, od::QUICK_STOP_OPTION, 0, 2, true, 6)?;
         m.write_verify(n, od::ABORT_CONNECTION_OPTION, 0, 2, true, 3)?;

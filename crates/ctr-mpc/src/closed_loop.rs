@@ -192,8 +192,8 @@ pub struct Sample {
     pub q: Vec<f64>,
     /// Tip error |actual - desired| (m).
     pub error_m: f64,
-    /// Controller status (with the reason of a hold; CSV and serde write
-    /// [`StepStatus::as_str`]).
+    /// Controller status, with the reason of a hold. The CSV writes [`StepStatus::as_str`];
+    /// serde writes a unit status by that name and a hold as `{"hold": reason}`.
     pub status: StepStatus,
     /// SQP iterations.
     pub iterations: usize,
