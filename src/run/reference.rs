@@ -91,7 +91,7 @@ impl Reference {
             .clone();
         // `time_s` (the header of `tip-send`'s CSVs) is the same column as `t_s`
         let want = ["t_s", "x_m", "y_m", "z_m"];
-        let same = |a: &str, b: &str| a == b || (b == "t_s" && a == "time_s");
+        let same = |a: &str, b: &str| a == b || (b == "t_s" && ctr_hw::udp::is_time_column(a));
         if header.len() != 4 || header.iter().zip(want).any(|(a, b)| !same(a, b)) {
             bail!(
                 "{}: header must be `t_s,x_m,y_m,z_m` (or `time_s,...`), found `{}`",

@@ -68,7 +68,7 @@ pub use receiver::{
     FilterState, NoteHook, REJECT_NOTE_INTERVAL, ReceiverNote, RejectCounters, TipEvent, TipFilter,
     TipReceiver, TipReceiverConfig, TipSample, TipSlot,
 };
-pub use sender::{ReplayOptions, ReplayReport, TipSender, Wire, replay_csv};
+pub use sender::{ReplayOptions, ReplayReport, TipSender, Wire, is_time_column, replay_csv};
 
 use std::fmt;
 

@@ -203,6 +203,13 @@ pub struct ReplayReport {
     pub session_id: u32,
 }
 
+/// True for a header naming the time column of a timed tip CSV: `time_s` (the header of
+/// [`TipSender`]'s replay files) or `t_s` (the header of `ctr-control run`'s reference CSVs).
+/// One rule for every reader of such files.
+pub fn is_time_column(header: &str) -> bool {
+    matches!(header, "time_s" | "t_s")
+}
+
 /// One row: `time_s,x_m,y_m,z_m` (`t_s` is accepted for `time_s`; times from the start of the file, non-decreasing); an empty x/y/z or `nan`
 /// sends "no measurement".
 #[derive(Debug, Clone, Copy)]
@@ -231,9 +238,8 @@ fn read_rows(path: &Path) -> Result<Vec<Row>, CtrpError> {
             detail: e.to_string(),
         })?
         .clone();
-    // `t_s` (the header of `run`'s reference CSVs) is the same column as `time_s`
     let want = ["time_s", "x_m", "y_m", "z_m"];
-    let same = |h: &str, w: &str| h == w || (w == "time_s" && h == "t_s");
+    let same = |h: &str, w: &str| h == w || (w == "time_s" && is_time_column(h));
     let cols: Vec<usize> = want
         .iter()
         .map(|w| {
@@ -349,6 +355,12 @@ pub fn replay_csv(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn both_time_headers_and_nothing_else_name_the_time_column() {
+        assert!(is_time_column("time_s") && is_time_column("t_s"));
+        assert!(!is_time_column("t") && !is_time_column("time") && !is_time_column("T_S"));
+    }
 
     #[test]
     fn time_column_is_time_s_or_t_s() {
