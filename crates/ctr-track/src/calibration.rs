@@ -136,7 +136,7 @@ impl StereoCalibration {
     pub fn from_toml_str(text: &str, file: &str) -> Result<Self, TrackError> {
         let c: StereoCalibration = toml::from_str(text).map_err(|e| TrackError::Parse {
             file: file.to_owned(),
-            message: e.to_string(),
+            message: e.to_string().trim_end().to_owned(),
         })?;
         c.validate(file)?;
         Ok(c)

@@ -33,7 +33,7 @@ impl TrackConfig {
     pub fn from_toml_str(text: &str, file: &str) -> Result<Self, TrackError> {
         let cfg: TrackConfig = toml::from_str(text).map_err(|e| TrackError::Parse {
             file: file.to_owned(),
-            message: e.to_string(),
+            message: e.to_string().trim_end().to_owned(),
         })?;
         cfg.validate()?;
         Ok(cfg)

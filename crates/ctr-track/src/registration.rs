@@ -69,7 +69,7 @@ impl Registration {
         Ok(())
     }
 
-    /// Writes the registration as TOML, with the equivalent `[tip_receiver]` lines of `ctr_hw` as comments (for
+    /// Writes the registration as TOML, with the equivalent `[tip_receiver]` lines of `ctr_ctrp` as comments (for
     /// a tracker that sends camera-frame positions and lets the receiver transform them).
     pub fn save(&self, path: &Path) -> Result<(), TrackError> {
         let body = toml::to_string(self).map_err(|e| TrackError::Parse {
@@ -80,7 +80,7 @@ impl Registration {
         let t = &self.base_from_camera.translation_m;
         let text = format!(
             "# ctr-track registration: robot base frame from camera (left camera) frame, metres.\n\
-             # Equivalent receiver settings (ctr_hw TipReceiverConfig) if the tracker sends camera-frame positions:\n\
+             # Equivalent receiver settings (ctr_ctrp TipReceiverConfig) if the tracker sends camera-frame positions:\n\
              #   tracker_to_base_rotation = {r:?}\n\
              #   tracker_to_base_translation_m = {t:?}\n{body}"
         );
@@ -95,7 +95,7 @@ impl Registration {
     pub fn from_toml_str(text: &str, file: &str) -> Result<Self, TrackError> {
         let r: Registration = toml::from_str(text).map_err(|e| TrackError::Parse {
             file: file.to_owned(),
-            message: e.to_string(),
+            message: e.to_string().trim_end().to_owned(),
         })?;
         r.validate(file)?;
         Ok(r)
