@@ -104,3 +104,28 @@ def test_mypy_catches_a_wrong_use(tmp_path: Path) -> None:
     assert 'Unexpected keyword argument "psi"' in res.stdout
     assert 'Unexpected keyword argument "controler"' in res.stdout
     assert 'expression has type "int", variable has type "str"' in res.stdout
+
+
+def stub_literal(name: str) -> set[str]:
+    """The strings of the stub's ``name = Literal[...]`` alias."""
+    for node in ast.parse(STUB.read_text()).body:
+        if (isinstance(node, ast.Assign) and isinstance(node.targets[0], ast.Name)
+                and node.targets[0].id == name):
+            sub = node.value
+            assert isinstance(sub, ast.Subscript)
+            elts = sub.slice.elts if isinstance(sub.slice, ast.Tuple) else [sub.slice]
+            return {e.value for e in elts if isinstance(e, ast.Constant)}
+    raise AssertionError(f"no {name} in the stub")
+
+
+def test_status_literals_hold_what_the_module_returns() -> None:
+    """The status words are typed as Literals, and the module returns those words."""
+    assert stub_literal("_SolveStatus") == {"converged", "not_converged", "snapped"}
+    assert stub_literal("_CalibrationStatus") == {"converged", "stalled", "max_iterations"}
+    r = ctr.Robot.khadem2020()
+    assert r.solve([-0.25, -0.2, -0.1, 0.3, -0.5, 1.0]).status in stub_literal("_SolveStatus")
+    members = stub_classes()
+    assert members["Solution"]["status"] is None and members["Calibration"]["status"] is None
+    text = STUB.read_text()
+    assert "def status(self) -> _SolveStatus: ..." in text
+    assert "def status(self) -> _CalibrationStatus: ..." in text

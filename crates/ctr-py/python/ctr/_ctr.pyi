@@ -14,6 +14,10 @@ MAX_TUBES: int
 _StepStatus = Literal[
     "converged", "iterated", "max_iterations", "deadline", "no_progress", "clipped", "ok", "hold"
 ]
+# an equilibrium's status (``Solution.status``, ``SolutionBatch.status`` entries) and a
+# calibration's (``Calibration.status``)
+_SolveStatus = Literal["converged", "not_converged", "snapped"]
+_CalibrationStatus = Literal["converged", "stalled", "max_iterations"]
 _F64 = NDArray[np.float64]
 _Path = Union[str, "os.PathLike[str]"]
 _Settings = Optional[Mapping[str, Any]]
@@ -134,7 +138,7 @@ class Solution:
     @property
     def converged(self) -> bool: ...
     @property
-    def status(self) -> str: ...
+    def status(self) -> _SolveStatus: ...
     @property
     def start(self) -> str: ...
     @property
@@ -247,7 +251,7 @@ class Calibration:
     """The result of ``Robot.calibrate``."""
 
     @property
-    def status(self) -> str: ...
+    def status(self) -> _CalibrationStatus: ...
     @property
     def iterations(self) -> int: ...
     @property
