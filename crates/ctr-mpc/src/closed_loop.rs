@@ -71,6 +71,18 @@ impl ControllerName {
         }
     }
 
+    /// Every name quoted, for messages: `"mpc", "mpc-stable", "jacobian" or "dls"`.
+    pub fn expected() -> String {
+        let quoted: Vec<String> = Self::ALL
+            .iter()
+            .map(|c| format!("{:?}", c.as_str()))
+            .collect();
+        match quoted.split_last() {
+            Some((last, rest)) if !rest.is_empty() => format!("{} or {last}", rest.join(", ")),
+            _ => quoted.concat(),
+        }
+    }
+
     /// The controller to build: the NMPCs with `horizon`, `mpc-stable` with `margin`.
     pub fn kind(self, horizon: usize, margin: f64) -> ControllerKind {
         match self {
@@ -90,7 +102,7 @@ impl std::fmt::Display for ControllerName {
 
 /// A name that is not a controller's: the name, and the ones there are.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown controller {0:?}: expected \"mpc\", \"mpc-stable\", \"jacobian\" or \"dls\"")]
+#[error("unknown controller {name:?}: expected {expected}", name = .0, expected = ControllerName::expected())]
 pub struct UnknownController(pub String);
 
 impl std::str::FromStr for ControllerName {
@@ -707,6 +719,11 @@ mod tests {
         assert!(
             text.contains("\"MPC\"") && text.contains("\"mpc-stable\""),
             "{text}"
+        );
+        // the exact text the CLI and Python have always printed
+        assert_eq!(
+            text,
+            "unknown controller \"MPC\": expected \"mpc\", \"mpc-stable\", \"jacobian\" or \"dls\""
         );
         assert_eq!(
             ControllerName::MpcStable.kind(7, 0.2),

@@ -21,9 +21,6 @@ use crate::control::over;
 use crate::convert::{self, out};
 use crate::errors::Error;
 
-/// The controller names `simulate` accepts.
-const CONTROLLERS: &str = "\"mpc\", \"mpc-stable\", \"jacobian\" or \"dls\"";
-
 /// Reads a scenario (a TOML path, resolved against its folder) or takes a dict (resolved
 /// against `base_dir`), with the seed overridden.
 fn load(
@@ -73,7 +70,8 @@ fn controller_kind(name: &str, horizon: usize, margin: Option<f64>) -> PyResult<
     }
     let which: ControllerName = name.parse().map_err(|_| {
         PyValueError::new_err(format!(
-            "`controller`: expected {CONTROLLERS}, got {name:?}"
+            "`controller`: expected {}, got {name:?}",
+            ControllerName::expected()
         ))
     })?;
     Ok(which.kind(horizon, margin))
