@@ -1,0 +1,294 @@
+//! [`RunConfig`]: the run file with everything it names loaded and checked together.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{Context, Result, anyhow, bail};
+use ctr_hw::epos4::od::OperationMode;
+use ctr_hw::{HardwareConfig, InterfaceConfig};
+use ctr_mpc::{ControllerKind, DEFAULT_STABILITY_MARGIN, MpcSettings, Scenario, SolveMode};
+
+use super::file::{FaultKind, Overrides, RunFile, SilConfig, read_toml, resolve};
+use super::joint_map::{JointMap, check_joint_map};
+use crate::run::reference::Reference;
+
+/// Everything the run needs, loaded and checked.
+pub struct RunConfig {
+    /// The file the run was read from.
+    pub path: PathBuf,
+    /// As written, after overrides.
+    pub file: RunFile,
+    /// Scenario (robot, plant, settings, trajectory).
+    pub scenario: Scenario,
+    /// Hardware.
+    pub hardware: HardwareConfig,
+    /// Controller kind.
+    pub controller: ControllerKind,
+    /// Reference.
+    pub reference: Reference,
+    /// Joint map.
+    pub map: JointMap,
+    /// Sample period (s).
+    pub ts: f64,
+    /// SYNC cycles per sample.
+    pub syncs_per_sample: u32,
+    /// SYNC cycle in which the commands of a sample are due (1 = the first SYNC after the
+    /// sample's measurement).
+    pub command_syncs: u32,
+    /// Samples to run.
+    pub n_samples: usize,
+    /// True for a software-in-the-loop run.
+    pub sil: bool,
+    /// Per-sample CSV log path.
+    pub log_csv: PathBuf,
+    /// The CTRP v2 key of `[tracker] key_file` (path resolved against the run file's folder).
+    pub tip_key: Option<ctr_hw::udp::TipKey>,
+}
+
+/// The scenario of a run file with the run's sample period, NMPC settings, mode and estimator.
+fn load_scenario(file: &RunFile, dir: &Path) -> Result<Scenario> {
+    let sc_path = resolve(dir, &file.scenario);
+    let mut scenario = Scenario::from_file(&sc_path)
+        .with_context(|| format!("loading the scenario {}", sc_path.display()))?;
+    // the sample period the NMPC's step weights were written for
+    let mut ts_weights = scenario.config.sample_time_s;
+    if let Some(ts) = file.sample_time_s {
+        let mut cfg = scenario.config.clone();
+        cfg.sample_time_s = ts;
+        let sdir = sc_path.parent().map(Path::to_path_buf).unwrap_or_default();
+        scenario = Scenario::from_config(cfg, &sdir)
+            .with_context(|| format!("scenario {} with sample_time_s = {ts}", sc_path.display()))?;
+    }
+    let ts = scenario.config.sample_time_s;
+    // the robot PC's loop is real time: the converged NMPC stops at its deadline
+    scenario.config.realtime = true;
+    if let Some(p) = &file.mpc_settings {
+        let p = resolve(dir, p);
+        let mut s = MpcSettings::from_toml_file(&p)
+            .with_context(|| format!("loading the NMPC settings {}", p.display()))?;
+        ts_weights = s.sample_time_s;
+        s.sample_time_s = ts;
+        scenario.mpc = s;
+    }
+    if let Some(m) = file.mode {
+        scenario.mpc.mode = m;
+    }
+    scenario.mpc.sample_time_s = ts;
+    if let Some(e) = &file.estimator {
+        scenario.config.estimator = e.clone();
+    }
+    if !file.compensate_tip_delay {
+        scenario.config.estimator.delay_compensation = false;
+    }
+    // R weighs the joint step of one sample: at another sample period the same weight would
+    // weigh joint speed (ts_weights / ts)^2 times less (225 times from 150 ms to 10 ms) and
+    // leave the fast loop undamped. Keep the penalty on joint speed.
+    if (ts - ts_weights).abs() > 1e-12 * ts_weights {
+        let f = (ts_weights / ts).powi(2);
+        scenario.mpc.translation_step_weight_1_m2 *= f;
+        scenario.mpc.rotation_step_weight_1_rad2 *= f;
+        tracing::info!(
+            from_s = ts_weights,
+            to_s = ts,
+            factor = f,
+            translation_step_weight_1_m2 = scenario.mpc.translation_step_weight_1_m2,
+            rotation_step_weight_1_rad2 = scenario.mpc.rotation_step_weight_1_rad2,
+            "NMPC step weights scaled to the run's sample period (same penalty on joint speed)"
+        );
+    }
+    scenario
+        .mpc
+        .validate()
+        .context("NMPC settings of the run")?;
+    Ok(scenario)
+}
+
+/// The hardware file of a run file with the drive-mode override, validated; the flag is true
+/// for a software-in-the-loop run (then the interface is the simulated network).
+fn load_hardware(file: &RunFile, dir: &Path, ov: &Overrides) -> Result<(HardwareConfig, bool)> {
+    let hw_path = resolve(dir, &file.hardware);
+    let mut hardware: HardwareConfig = read_toml(&hw_path, "hardware")?;
+    if let Some(m) = ov.drive_mode {
+        hardware.mode = m;
+    }
+    hardware
+        .validate()
+        .with_context(|| format!("hardware file {}", hw_path.display()))?;
+    let sil = ov.sil || hardware.interface == InterfaceConfig::Sim;
+    if sil {
+        hardware.interface = InterfaceConfig::Sim;
+    }
+    Ok((hardware, sil))
+}
+
+/// How the control sample sits on the SYNC grid.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Timing {
+    /// SYNC cycles per sample.
+    syncs_per_sample: u32,
+    /// SYNC cycle in which a sample's commands are due.
+    command_syncs: u32,
+}
+
+impl Timing {
+    /// Checks that the sample period `ts` is a whole multiple of the SYNC period and places the
+    /// commands: the converged NMPC's after its deadline, every other controller's on the first
+    /// SYNC.
+    fn new(
+        ts: f64,
+        hardware: &HardwareConfig,
+        hw_file: &Path,
+        controller: ControllerKind,
+        mpc: &MpcSettings,
+    ) -> Result<Timing> {
+        let sync_s = f64::from(hardware.sync_period_ms) * 1e-3;
+        let ratio = ts / sync_s;
+        if (ratio - ratio.round()).abs() > 1e-6 || ratio.round() < 1.0 {
+            bail!(
+                "sample_time_s = {ts} s is not a whole multiple of the hardware's sync_period_ms = {} ms",
+                hardware.sync_period_ms
+            );
+        }
+        let syncs_per_sample = ratio.round() as u32;
+        if hardware.mode == OperationMode::Ppm && syncs_per_sample < 2 {
+            // set point on one SYNC, acknowledge cleared on the next: a target every second SYNC
+            tracing::warn!(
+                sample_time_s = ts,
+                sync_period_ms = hardware.sync_period_ms,
+                "PPM takes a new target every second SYNC (new-set-point handshake): with one \
+                 SYNC per sample every other command is superseded before it goes out; use \
+                 mode = \"csp\" in {} (or --drive-mode csp) below two SYNC periods per sample",
+                hw_file.display()
+            );
+        }
+        let command_syncs = match (controller, mpc.mode) {
+            (
+                ControllerKind::Mpc { .. } | ControllerKind::MpcStable { .. },
+                SolveMode::Converged,
+            ) => (((mpc.deadline_s + 0.005) / sync_s).ceil() as u32 + 1).clamp(1, syncs_per_sample),
+            _ => 1,
+        };
+        Ok(Timing {
+            syncs_per_sample,
+            command_syncs,
+        })
+    }
+}
+
+impl RunConfig {
+    /// The earliest time (after the start of the motion) of an injected SIL fault of `kind`.
+    pub fn fault_at(&self, kind: FaultKind) -> Option<Duration> {
+        self.file
+            .sil
+            .faults
+            .iter()
+            .filter(|f| f.kind == kind)
+            .map(|f| f.at_s)
+            .min_by(f64::total_cmp)
+            .map(Duration::from_secs_f64)
+    }
+
+    /// Loads the run file at `path`, applies `ov`, loads and checks everything it names: the
+    /// run file's own fields first ([`RunFile::validate`]), then the scenario and the NMPC
+    /// settings, the hardware file, the timing, and last what ties them together (fault nodes,
+    /// joint map and limits, the reference).
+    ///
+    /// # Errors
+    /// Missing files, parse errors (file, line, field), invalid values (field and allowed
+    /// range), hardware limits that contradict the robot's, a joint map that does not fit the
+    /// robot or the axes, a sample period that is no multiple of the SYNC period.
+    pub fn load(path: &Path, ov: &Overrides) -> Result<RunConfig> {
+        let mut file = RunFile::read(path)?;
+        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        file.apply(ov, &dir);
+        file.validate(path)?;
+        let log_csv = match &ov.log_csv {
+            Some(p) => p.clone(),
+            None => resolve(&dir, &file.log_csv),
+        };
+        let scenario = load_scenario(&file, &dir)?;
+        let ts = scenario.config.sample_time_s;
+        let margin = if scenario.mpc.stability_margin > 0.0 {
+            scenario.mpc.stability_margin
+        } else {
+            DEFAULT_STABILITY_MARGIN
+        };
+        let controller = file.controller.kind(scenario.mpc.horizon, margin);
+        let (hardware, sil) = load_hardware(&file, &dir, ov)?;
+        let timing = Timing::new(
+            ts,
+            &hardware,
+            &resolve(&dir, &file.hardware),
+            controller,
+            &scenario.mpc,
+        )?;
+        // The CTRP v2 key, read once here so that a bad key file is refused before anything
+        // moves; the SIL's simulated tracker signs with it.
+        let tip_key = match &file.tracker.key_file {
+            Some(k) => Some(
+                ctr_hw::udp::TipKey::from_file(file.tracker.key_id, k)
+                    .map_err(|e| anyhow!("[tracker] key_file of {}: {e}", path.display()))?,
+            ),
+            None => None,
+        };
+        check_faults(&file.sil, &hardware, sil)?;
+        let map = check_joint_map(&file.joints, &hardware, &scenario)?;
+        let reference = match ov
+            .reference_csv
+            .clone()
+            .or_else(|| file.reference_csv.as_ref().map(|p| resolve(&dir, p)))
+        {
+            Some(p) => Reference::from_csv(&p)?,
+            None => Reference::Scenario,
+        };
+        let full = match &reference {
+            Reference::Scenario => scenario.duration(),
+            Reference::Waypoints(w) => w.duration(),
+        };
+        let duration = file.duration_s.map_or(full, |d| d.min(full));
+        let n_samples = ((duration / ts).round() as usize).max(1);
+        Ok(RunConfig {
+            path: path.to_path_buf(),
+            file,
+            scenario,
+            hardware,
+            controller,
+            reference,
+            map,
+            ts,
+            syncs_per_sample: timing.syncs_per_sample,
+            command_syncs: timing.command_syncs,
+            n_samples,
+            sil,
+            log_csv,
+            tip_key,
+        })
+    }
+
+    /// The desired tip (robot base frame) at time `t` of the run.
+    pub fn desired(&self, t: f64) -> nalgebra::Vector3<f64> {
+        match &self.reference {
+            Reference::Scenario => self.scenario.desired(t),
+            Reference::Waypoints(w) => w.position(t),
+        }
+    }
+}
+
+/// The SIL faults against the hardware file: every fault names a node of it, and faults only in
+/// a software-in-the-loop run.
+fn check_faults(sil_cfg: &SilConfig, hardware: &HardwareConfig, sil: bool) -> Result<()> {
+    for (i, f) in sil_cfg.faults.iter().enumerate() {
+        if !hardware.axes.iter().any(|a| a.node_id == f.node) {
+            bail!(
+                "sil.faults[{i}].node = {}: not a node of the hardware file",
+                f.node
+            );
+        }
+    }
+    if !sil_cfg.faults.is_empty() && !sil {
+        bail!(
+            "sil.faults are only allowed in a software-in-the-loop run (--sim or interface kind = \"sim\")"
+        );
+    }
+    Ok(())
+}
