@@ -1,139 +1,12 @@
-//! The tip receiver: ordered validation with per-reason counters, authentication (CTRP v2), session
-//! supervision, speed gate with re-acquisition, staleness and future capture times, workspace bounds, and a
-//! latest-wins single-sample slot for the controller.
-//!
-//! Every check of a datagram is done before any state of the filter changes: a rejected datagram leaves the
-//! session, sequence, clock offset, last accepted tip and liveness as they were ([`TipFilter::state`]); only
-//! its reason's counter and (for the speed gate) the re-acquisition candidate change.
+//! The sans-IO validation filter [`TipFilter`]: the checks in order, clock-offset estimation, statistics,
+//! and the newest-valid-sample slot it publishes to ([`TipSlot`]).
 
-use super::{CTRP_MAX_LEN, RejectReason, TipDatagram, TipKey};
+use super::config::TipReceiverConfig;
 use crate::error::CtrpError;
-use serde::{Deserialize, Serialize};
-use std::net::{IpAddr, SocketAddr, UdpSocket};
-use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
+use crate::{RejectReason, TipDatagram, TipKey};
+use std::net::IpAddr;
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
-
-/// Receiver configuration (part of the hardware/scenario TOML).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct TipReceiverConfig {
-    /// Local address to bind. Default `127.0.0.1:47800`.
-    pub bind: String,
-    /// Allowed source IPs (empty = any). Default empty.
-    pub allowed_sources: Vec<IpAddr>,
-    /// Maximum latency (receive minus capture, after clock-offset estimation) in ms. Default 50.
-    pub max_latency_ms: f64,
-    /// The tracker counts as lost when no valid sample arrived for this long, in ms. Default 100.
-    pub lost_after_ms: f64,
-    /// Workspace box lower corner in the robot base frame, metres. Default [-0.1, -0.1, -0.05].
-    pub workspace_min_m: [f64; 3],
-    /// Workspace box upper corner in the robot base frame, metres. Default [0.1, 0.1, 0.3].
-    pub workspace_max_m: [f64; 3],
-    /// Speed gate: maximum plausible tip speed in m/s. Default 0.5.
-    pub max_speed_m_s: f64,
-    /// Accept a sample anyway after this many consecutive speed-gate rejections (re-acquisition). Default 5.
-    pub reacquire_after: u32,
-    /// Rotation tracker -> base, row-major. Default identity.
-    pub tracker_to_base_rotation: [[f64; 3]; 3],
-    /// Translation tracker -> base in metres. Default zero.
-    pub tracker_to_base_translation_m: [f64; 3],
-    /// Capture times ahead of the receiver's clock (plus the offset estimated from the session's
-    /// earlier samples) by more than the larger of this and `max_latency_ms` are rejected, never
-    /// adopted into the offset estimate, in ms. (A genuine sample can look early by as much as the
-    /// samples the estimate came from were late, and those were at most `max_latency_ms` late.) Only
-    /// `reacquire_after` consecutive ones consistent with each other (no sample accepted in between)
-    /// make the receiver re-estimate the offset (its first samples were very late). Default 20.
-    pub max_future_ms: f64,
-    /// CTRP v2 key file (hex, see [`super::auth`]); when set, unauthenticated (v1) datagrams are rejected.
-    /// A relative path is resolved by the application against its config file's folder. Default none.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub key_file: Option<PathBuf>,
-    /// Key id of `key_file` (the id the senders put in their datagrams). Default 0.
-    pub key_id: u32,
-}
-
-impl Default for TipReceiverConfig {
-    fn default() -> Self {
-        TipReceiverConfig {
-            bind: "127.0.0.1:47800".to_owned(),
-            allowed_sources: Vec::new(),
-            max_latency_ms: 50.0,
-            lost_after_ms: 100.0,
-            workspace_min_m: [-0.1, -0.1, -0.05],
-            workspace_max_m: [0.1, 0.1, 0.3],
-            max_speed_m_s: 0.5,
-            reacquire_after: 5,
-            tracker_to_base_rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
-            tracker_to_base_translation_m: [0.0; 3],
-            max_future_ms: 20.0,
-            key_file: None,
-            key_id: 0,
-        }
-    }
-}
-
-impl TipReceiverConfig {
-    /// Checks every field.
-    pub fn validate(&self) -> Result<(), CtrpError> {
-        let bad = |field: &str, value: String, constraint: &'static str| CtrpError::InvalidConfig {
-            field: format!("tip_receiver.{field}"),
-            value,
-            constraint,
-        };
-        self.bind
-            .parse::<SocketAddr>()
-            .map_err(|_| bad("bind", self.bind.clone(), "an IP:port socket address"))?;
-        for (name, v) in [
-            ("max_latency_ms", self.max_latency_ms),
-            ("lost_after_ms", self.lost_after_ms),
-            ("max_speed_m_s", self.max_speed_m_s),
-            ("max_future_ms", self.max_future_ms),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(bad(name, v.to_string(), "finite and > 0"));
-            }
-        }
-        for i in 0..3 {
-            let (lo, hi) = (self.workspace_min_m[i], self.workspace_max_m[i]);
-            if !(lo.is_finite() && hi.is_finite() && lo < hi) {
-                return Err(bad(
-                    "workspace_min_m",
-                    format!("{lo}..{hi}"),
-                    "finite with min < max per axis",
-                ));
-            }
-        }
-        if self.reacquire_after == 0 {
-            return Err(bad("reacquire_after", "0".into(), ">= 1"));
-        }
-        let r = &self.tracker_to_base_rotation;
-        let t = &self.tracker_to_base_translation_m;
-        if r.iter().flatten().chain(t.iter()).any(|v| !v.is_finite()) {
-            return Err(bad(
-                "tracker_to_base_rotation",
-                format!("{r:?}"),
-                "finite values",
-            ));
-        }
-        // Orthonormality within 1e-6.
-        for i in 0..3 {
-            for j in 0..3 {
-                let d: f64 = (0..3).map(|k| r[i][k] * r[j][k]).sum();
-                let e = if i == j { 1.0 } else { 0.0 };
-                if (d - e).abs() > 1e-6 {
-                    return Err(bad(
-                        "tracker_to_base_rotation",
-                        format!("{r:?}"),
-                        "an orthonormal rotation matrix",
-                    ));
-                }
-            }
-        }
-        Ok(())
-    }
-}
+use std::time::Duration;
 
 /// A validated tip sample, in the robot base frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -246,7 +119,7 @@ struct Clock {
 /// The sans-IO validation core: datagram bytes + source + receive time in, sample or reason out.
 #[derive(Debug, Clone)]
 pub struct TipFilter {
-    cfg: TipReceiverConfig,
+    pub(super) cfg: TipReceiverConfig,
     key: Option<TipKey>,
     counters: RejectCounters,
     st: FilterState,
@@ -494,7 +367,7 @@ impl TipFilter {
             sequence: d.sequence,
             session_id: d.session_id,
             quality_m: d.quality_m,
-            covariance_m2: (d.flags & super::FLAG_COVARIANCE != 0).then_some(d.covariance_m2),
+            covariance_m2: (d.flags & crate::FLAG_COVARIANCE != 0).then_some(d.covariance_m2),
             reacquired,
         };
         self.slot.publish(s);
@@ -533,61 +406,6 @@ impl TipFilter {
     }
 }
 
-/// A report of the receiver thread (see [`TipReceiver::set_note_hook`]).
-#[derive(Debug, Clone, Copy, PartialEq)]
-#[non_exhaustive]
-pub enum ReceiverNote {
-    /// Datagrams rejected for `reason`: reported at most once per [`REJECT_NOTE_INTERVAL`] per reason;
-    /// `suppressed` counts the rejections of that reason not reported since the previous note.
-    Rejected {
-        /// Why.
-        reason: RejectReason,
-        /// Source address of the datagram reported.
-        source: SocketAddr,
-        /// Rejections of this reason since the previous note that were not reported.
-        suppressed: u64,
-    },
-    /// A new sender session was believed (see [`TipEvent::SessionSwitch`]).
-    SessionSwitch {
-        /// The previous session id.
-        from: u32,
-        /// The new session id.
-        to: u32,
-        /// Source address of its first datagram.
-        source: SocketAddr,
-    },
-}
-
-/// Shortest time between two [`ReceiverNote::Rejected`] of the same reason: 1 s.
-pub const REJECT_NOTE_INTERVAL: Duration = Duration::from_secs(1);
-
-/// Rate limiter of rejection notes: per reason, the time of the last note and the count since.
-#[derive(Debug, Default)]
-struct NoteLimiter {
-    last: [Option<Duration>; RejectReason::ALL.len()],
-    suppressed: [u64; RejectReason::ALL.len()],
-}
-
-impl NoteLimiter {
-    /// `Some(suppressed)` when a note of `r` at `now` is due. Never allocates.
-    fn due(&mut self, r: RejectReason, now: Duration) -> Option<u64> {
-        let i = r.index();
-        match self.last[i] {
-            Some(t) if now.saturating_sub(t) < REJECT_NOTE_INTERVAL => {
-                self.suppressed[i] += 1;
-                None
-            }
-            _ => {
-                self.last[i] = Some(now);
-                Some(std::mem::take(&mut self.suppressed[i]))
-            }
-        }
-    }
-}
-
-/// The receiver thread's note hook.
-pub type NoteHook = Box<dyn FnMut(&ReceiverNote) + Send>;
-
 /// A latest-wins single-sample cell shared between the receiver thread and the controller.
 #[derive(Debug, Default)]
 pub struct TipSlot {
@@ -611,137 +429,10 @@ impl TipSlot {
     }
 }
 
-/// A UDP socket plus a [`TipFilter`].
-pub struct TipReceiver {
-    socket: UdpSocket,
-    filter: TipFilter,
-    origin: Instant,
-    notes: Option<NoteHook>,
-    limiter: NoteLimiter,
-}
-
-impl TipReceiver {
-    /// Binds the configured address (use port 0 for an ephemeral port).
-    pub fn bind(cfg: TipReceiverConfig) -> Result<Self, CtrpError> {
-        let filter = TipFilter::new(cfg)?;
-        let socket = UdpSocket::bind(filter.cfg.bind.as_str())
-            .map_err(|e| CtrpError::io("binding the tip UDP socket", e))?;
-        socket
-            .set_read_timeout(Some(Duration::from_millis(5)))
-            .map_err(|e| CtrpError::io("setting the UDP read timeout", e))?;
-        Ok(TipReceiver {
-            socket,
-            filter,
-            origin: Instant::now(),
-            notes: None,
-            limiter: NoteLimiter::default(),
-        })
-    }
-
-    /// Calls `hook` (on the receiver's thread) for every session switch and, rate-limited per reason
-    /// ([`REJECT_NOTE_INTERVAL`]), for rejected datagrams, when they arrive. The hook may allocate (e.g.
-    /// log); it runs on the receiver thread only, never on the control or I/O thread.
-    pub fn set_note_hook(&mut self, hook: NoteHook) {
-        self.notes = Some(hook);
-    }
-
-    /// The bound address.
-    pub fn local_addr(&self) -> Result<SocketAddr, CtrpError> {
-        self.socket
-            .local_addr()
-            .map_err(|e| CtrpError::io("reading the UDP address", e))
-    }
-
-    /// The validation core (counters, liveness).
-    pub fn filter(&self) -> &TipFilter {
-        &self.filter
-    }
-
-    /// The newest-valid-sample slot.
-    pub fn slot(&self) -> Arc<TipSlot> {
-        self.filter.slot()
-    }
-
-    /// The instant the receiver was created: [`TipSample::received`] is measured from it (lets a
-    /// controller on another thread compare sample receive times with its own clock).
-    pub fn origin(&self) -> Instant {
-        self.origin
-    }
-
-    /// Time since the receiver was created (the clock of [`TipSample::received`]).
-    pub fn now(&self) -> Duration {
-        self.origin.elapsed()
-    }
-
-    /// Receives datagrams for up to `timeout`, processing every one that arrives; returns how many were
-    /// processed. The buffer is larger than a datagram so that oversized datagrams are detected.
-    pub fn poll(&mut self, timeout: Duration) -> Result<usize, CtrpError> {
-        let end = Instant::now() + timeout;
-        let mut buf = [0u8; 2048];
-        let mut n = 0;
-        loop {
-            match self.socket.recv_from(&mut buf) {
-                Ok((len, src)) => {
-                    let rx = self.origin.elapsed();
-                    let r = self
-                        .filter
-                        .accept(&buf[..len.min(buf.len())], Some(src.ip()), rx);
-                    n += 1;
-                    if let Some(hook) = self.notes.as_mut() {
-                        let note = match r {
-                            Err(reason) => self.limiter.due(reason, rx).map(|suppressed| {
-                                ReceiverNote::Rejected {
-                                    reason,
-                                    source: src,
-                                    suppressed,
-                                }
-                            }),
-                            Ok(TipEvent::SessionSwitch { from, sample }) => {
-                                Some(ReceiverNote::SessionSwitch {
-                                    from,
-                                    to: sample.session_id,
-                                    source: src,
-                                })
-                            }
-                            Ok(_) => None,
-                        };
-                        if let Some(note) = note {
-                            hook(&note);
-                        }
-                    }
-                }
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                    ) => {}
-                Err(e) => return Err(CtrpError::io("receiving a tip datagram", e)),
-            }
-            if Instant::now() >= end {
-                return Ok(n);
-            }
-        }
-    }
-
-    /// Runs the receiver on a thread until `stop` is set; returns the final counters when joined.
-    pub fn spawn(mut self, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<RejectCounters> {
-        std::thread::spawn(move || {
-            while !stop.load(Ordering::Relaxed) {
-                if self.poll(Duration::from_millis(5)).is_err() {
-                    std::thread::sleep(Duration::from_millis(5));
-                }
-            }
-            self.filter.counters()
-        })
-    }
-}
-
-const _: () = assert!(CTRP_MAX_LEN < 2048);
-
 #[cfg(test)]
 mod tests {
-    use super::super::{FLAG_TRACKING_VALID, TipDatagram, TipKey};
     use super::*;
+    use crate::{FLAG_TRACKING_VALID, TipDatagram, TipKey};
 
     fn dg(seq: u32, t_ms: u64, p: [f64; 3]) -> [u8; 80] {
         TipDatagram {
@@ -1039,17 +730,5 @@ mod tests {
                 "{e}"
             );
         }
-    }
-
-    #[test]
-    fn rejection_notes_are_rate_limited_per_reason() {
-        let mut l = NoteLimiter::default();
-        assert_eq!(l.due(RejectReason::Crc, ms(0)), Some(0));
-        for k in 1..100 {
-            assert_eq!(l.due(RejectReason::Crc, ms(k)), None);
-        }
-        assert_eq!(l.due(RejectReason::Magic, ms(100)), Some(0));
-        assert_eq!(l.due(RejectReason::Crc, ms(1000)), Some(99));
-        assert_eq!(l.due(RejectReason::Crc, ms(1001)), None);
     }
 }
