@@ -356,7 +356,7 @@ impl SafetyConfig {
 
 impl SilConfig {
     /// Checks every field on its own (what the run file's `[sil]` may hold); the fault nodes
-    /// are checked against the hardware file by [`RunConfig::load`].
+    /// are checked against the hardware file by [`RunConfig::load`](super::load::RunConfig::load).
     ///
     /// # Errors
     /// The first field outside its range, named as in the run file.
@@ -458,7 +458,7 @@ impl RunFile {
     }
 
     /// Checks every field on its own, before any other file is read; the checks against the
-    /// scenario, the robot and the hardware are [`RunConfig::load`]'s.
+    /// scenario, the robot and the hardware are [`RunConfig::load`](super::load::RunConfig::load)'s.
     ///
     /// # Errors
     /// The first field outside its range, named as in the run file (`path` names the file).

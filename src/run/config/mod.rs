@@ -2,7 +2,7 @@
 //! joints map onto the drive axes, the tracker, the safety reactions and the software-in-the-loop
 //! simulation. Everything is loaded and checked here, before anything moves.
 //!
-//! - [`file`]: the run file as written (`RunFile` and its sections), the command-line
+//! - [`file`](mod@file): the run file as written (`RunFile` and its sections), the command-line
 //!   [`Overrides`], and the checks of each field on its own.
 //! - [`joint_map`]: the joint <-> axis map, checked against the robot and the hardware.
 //! - [`load`]: [`RunConfig`], everything the run needs: the scenario, the hardware, the timing
