@@ -23,6 +23,10 @@ pub enum HoldReason {
     /// The command broke a limit when checked right before it left (never expected; the
     /// optimiser's output is checked independently).
     LimitCheck(Violation),
+    /// The measured joints break a position limit by more than one sample's rate can undo, so
+    /// no plan inside the limits starts from them (the NMPC's QP is infeasible): the limit and
+    /// by how much.
+    StartOutsideLimits(Violation),
     /// A loop around the controller held: the tip measurement was stale (no step was taken).
     MeasurementStale,
     /// A loop around the controller held: the step returned an error.
@@ -39,6 +43,9 @@ impl std::fmt::Display for HoldReason {
             HoldReason::NoEquilibrium => write!(f, "no equilibrium at the measured joints"),
             HoldReason::SingularJacobian => write!(f, "tip Jacobian singular or not finite"),
             HoldReason::LimitCheck(v) => write!(f, "limit check: {v}"),
+            HoldReason::StartOutsideLimits(v) => {
+                write!(f, "the measured joints are outside a limit: {v}")
+            }
             HoldReason::MeasurementStale => write!(f, "stale tip measurement"),
             HoldReason::StepError => write!(f, "the controller step failed"),
             HoldReason::Refused => write!(f, "command refused by the safety layer"),
@@ -301,6 +308,10 @@ mod tests {
                 amount: 0.5,
             }),
             HoldReason::LimitCheck(Violation::NotFinite { joint: 2 }),
+            HoldReason::StartOutsideLimits(Violation::Position {
+                kind: RowKind::Stroke(2),
+                amount: 0.02,
+            }),
             HoldReason::MeasurementStale,
             HoldReason::StepError,
             HoldReason::Refused,

@@ -626,7 +626,13 @@ impl Mpc {
             iterations += 1;
             if !matches!(qp_status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
                 if it == 0 {
-                    return Ok(self.hold(HoldReason::QpFailed(qp_status), t0, iterations));
+                    // a start outside a position limit that one sample's rate cannot undo makes
+                    // every QP infeasible: name the limit rather than the solver's status
+                    let reason = match self.limits.position_violation(q_meas, 0.0) {
+                        Some(v) => HoldReason::StartOutsideLimits(v),
+                        None => HoldReason::QpFailed(qp_status),
+                    };
+                    return Ok(self.hold(reason, t0, iterations));
                 }
                 status = StepStatus::NoProgress;
                 break;
@@ -840,5 +846,44 @@ mod tests {
             outside >= 3,
             "the lag left the plan inside the box ({outside})"
         );
+    }
+
+    /// A start that breaks a position limit by more than a sample's rate (beta_3 2 cm behind its
+    /// stroke, 0.1 mm per sample): the step holds and names the broken limit, not the QP's
+    /// infeasibility; a start inside the limits nearby steps normally.
+    #[test]
+    fn an_infeasible_start_holds_naming_the_broken_limit() {
+        let robot = Robot::khadem2020();
+        let model = ModelSettings::default();
+        let q = [-0.45, -0.37, -0.30, 0.0, 0.0, 0.0];
+        robot.check_joints(&q).unwrap();
+        let x = solve(&robot, &model, &q, None).unwrap().tip.position;
+        for mode in [SolveMode::Rti, SolveMode::Converged] {
+            let settings = MpcSettings {
+                mode,
+                ..MpcSettings::default()
+            };
+            let mut mpc = Mpc::new(robot.clone(), model, settings).unwrap();
+            let reference = vec![x; mpc.horizon() + 1];
+            let step = mpc.feedback(&q, &x, &reference).unwrap();
+            match step.status {
+                StepStatus::Hold(HoldReason::StartOutsideLimits(
+                    crate::constraints::Violation::Position {
+                        kind: crate::constraints::RowKind::Stroke(2),
+                        amount,
+                    },
+                )) => assert!((amount - 0.02).abs() < 1e-9, "{amount}"),
+                s => panic!("{mode:?}: {s}"),
+            }
+            assert_eq!(step.command(), &q);
+            let text = step.status.to_string();
+            assert!(text.contains("stroke: beta_3 >= min_base_3"), "{text}");
+        }
+        let inside = [-0.27, -0.23, -0.20, 0.0, 0.0, 0.0];
+        let x = solve(&robot, &model, &inside, None).unwrap().tip.position;
+        let mut mpc = Mpc::new(robot, model, MpcSettings::default()).unwrap();
+        let reference = vec![x; mpc.horizon() + 1];
+        let step = mpc.feedback(&inside, &x, &reference).unwrap();
+        assert!(!step.status.is_hold(), "{}", step.status);
     }
 }

@@ -8,6 +8,7 @@
 //! |----------------------------------------------------|-------------------------------|
 //! | `ModelError::{Parse, Io, TubeCount, InvalidTube, InvalidLimit, InvalidSetting, InvalidCalibrationSetting}` | `ctr.ConfigError` |
 //! | `ModelError::InvalidJoint`                         | `ctr.InvalidJointError`       |
+//! | `ModelError::OutsideLimits`                        | `ctr.JointLimitError` (an `InvalidJointError`) |
 //! | `ModelError::NotFinite`, `MpcError::NotFinite`     | `ctr.NotFiniteError`          |
 //! | `ModelError::Dimension`, `MpcError::Dimension`     | `ctr.DimensionError`          |
 //! | `ModelError::InvalidData`                          | `ctr.CalibrationDataError`    |
@@ -88,6 +89,7 @@ macro_rules! exception_class {
 exception_class!(ctr_error, "CtrError");
 exception_class!(config_error, "ConfigError");
 exception_class!(invalid_joint_error, "InvalidJointError");
+exception_class!(joint_limit_error, "JointLimitError");
 exception_class!(not_finite_error, "NotFiniteError");
 exception_class!(dimension_error, "DimensionError");
 exception_class!(convergence_error, "ConvergenceError");
@@ -154,6 +156,25 @@ fn model_error(py: Python<'_>, e: &ModelError, row: Option<usize>) -> PyResult<P
             attrs.set_item("constraint", constraint)?;
             attrs.set_item("violation", violation)?;
             invalid_joint_error(py)?
+        }
+        ModelError::OutsideLimits(v) => {
+            use ctr_model::robot::Limit;
+            let tube = match v.limit {
+                Limit::MinBase { tube }
+                | Limit::CollarGap { tube }
+                | Limit::TipGap { tube }
+                | Limit::RotationMin { tube }
+                | Limit::RotationMax { tube } => Some(tube),
+                // the entry margin, and limits added later
+                _ => None,
+            };
+            attrs.set_item("constraint", v.to_string())?;
+            attrs.set_item("violation", v.amount)?;
+            attrs.set_item("limit", v.limit.field())?;
+            attrs.set_item("tube", tube)?;
+            attrs.set_item("value", v.value)?;
+            attrs.set_item("bound", v.bound)?;
+            joint_limit_error(py)?
         }
         ModelError::NotFinite {
             argument,

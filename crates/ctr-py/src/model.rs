@@ -537,8 +537,49 @@ impl PyRobot {
         Ok(())
     }
 
-    /// `m` joint vectors (m, 2N) drawn uniformly within the joint limits (rotations in
-    /// [-pi, pi)), reproducibly from `seed` (ChaCha8, as the Rust reference data).
+    /// Checks `q` (2N,) against every joint limit, as `ctr-control fk` checks each of its rows
+    /// (one implementation, `ctr_model::Robot::check_limits`): first the kinematic ordering
+    /// (as `check_joints`, raising `InvalidJointError`), then the robot's `[limits]` in this
+    /// order: `min_base_m` per tube, `entry_margin_m`, `collar_gap_m` and `tip_gap_m` per pair,
+    /// `rotation_range_rad` per tube; the first broken one raises `JointLimitError` (a subclass
+    /// of `InvalidJointError`) with the limit, the tube, the value, the bound and the amount.
+    fn check_limits(&self, q: &Bound<'_, PyAny>) -> PyResult<()> {
+        let q = self.q_arg(q, "q")?;
+        self.model.robot.check_limits(&q).map_err(Error::from)?;
+        Ok(())
+    }
+
+    /// Where `check_limits` passes: `q` (2N,) gives a bool, `q` (M, 2N) a bool array (M,)
+    /// (a row with a NaN is outside). Wrong shapes raise `DimensionError`.
+    fn within_limits<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let nj = 2 * self.n();
+        let a = convert::array(
+            q,
+            "q",
+            &[&[Dim::Fixed(nj)], &[Dim::Any("M"), Dim::Fixed(nj)]],
+        )?;
+        let robot = &self.model.robot;
+        let inside: Vec<bool> = a
+            .data
+            .chunks(nj)
+            .map(|row| robot.check_limits(row).is_ok())
+            .collect();
+        if a.shape.len() == 1 {
+            Ok(pyo3::types::PyBool::new(py, inside[0])
+                .to_owned()
+                .into_any())
+        } else {
+            Ok(out(py, &[inside.len()], inside)?.into_any())
+        }
+    }
+
+    /// `m` joint vectors (m, 2N) drawn uniformly within every joint limit (`within_limits`
+    /// holds for each; rotations in the robot's `rotation_range_rad`, or in [-pi, pi) without
+    /// one), reproducibly from `seed` (ChaCha8, as the Rust reference data).
     #[pyo3(signature = (m, seed=0))]
     fn sample_joints<'py>(
         &self,

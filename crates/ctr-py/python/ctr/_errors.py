@@ -40,6 +40,19 @@ class InvalidJointError(CtrError, ValueError):
     violation: Optional[float] = None
 
 
+class JointLimitError(InvalidJointError):
+    """A joint configuration (kinematically valid) breaks a joint limit of the robot's
+    actuation unit. ``limit``: the ``[limits]`` field (``min_base_m``, ``entry_margin_m``,
+    ``collar_gap_m``, ``tip_gap_m``, ``rotation_range_rad``); ``tube``: the 1-based tube (the
+    inner tube of a pair; None for the entry margin); ``value``: the limited quantity (m or
+    rad); ``bound``: its bound; ``violation``: by how much (> 0); ``constraint``: the sentence."""
+
+    limit: Optional[str] = None
+    tube: Optional[int] = None
+    value: Optional[float] = None
+    bound: Optional[float] = None
+
+
 class NotFiniteError(CtrError, ValueError):
     """An input value is NaN or infinite. ``index``: its index in ``argument`` (a tuple for a
     2-D argument such as a controller's ``reference``)."""
@@ -102,6 +115,7 @@ __all__ = [
     "CtrError",
     "ConfigError",
     "InvalidJointError",
+    "JointLimitError",
     "NotFiniteError",
     "DimensionError",
     "ConvergenceError",

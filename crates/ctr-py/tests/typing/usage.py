@@ -32,6 +32,15 @@ def use_robot(path: str) -> None:
     settings: Dict[str, Any] = robot.settings
     robot.check_joints(np.zeros(6))
     q: F64 = robot.sample_joints(10, seed=1)
+    robot.check_limits(q[0])
+    inside_one: bool = robot.within_limits([-0.25, -0.2, -0.1, 0.3, -0.5, 1.0])
+    inside_rows = robot.within_limits(q)
+    try:
+        robot.check_limits([-0.45, -0.37, -0.30, 0.0, 0.0, 0.0])
+    except ctr.JointLimitError as limit_error:
+        broken: Optional[str] = limit_error.limit
+        print(broken, limit_error.tube, limit_error.value, limit_error.bound,
+              limit_error.violation, inside_one, inside_rows)
     print(name, n, limits, tubes, settings, ctr.__version__)
 
     sol: ctr.Solution = robot.solve(q[0], psi0=None, wrench=np.zeros(6))
