@@ -131,10 +131,16 @@ pub fn array(obj: &Bound<'_, PyAny>, name: &str, shapes: &[&[Dim]]) -> PyResult<
             })
     });
     if !fits {
-        return Err(PyValueError::new_err(format!(
-            "`{name}`: expected a float64 array of shape {expected}, got shape {}",
-            actual_text(&shape)
-        )));
+        return Err(crate::errors::shape_error(
+            py,
+            name,
+            &expected,
+            &shape,
+            format!(
+                "`{name}`: expected a float64 array of shape {expected}, got shape {}",
+                actual_text(&shape)
+            ),
+        ));
     }
     let ro = arr.readonly();
     let data = ro.as_array().iter().copied().collect();

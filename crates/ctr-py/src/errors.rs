@@ -11,6 +11,7 @@
 //! | `ModelError::OutsideLimits`                        | `ctr.JointLimitError` (an `InvalidJointError`) |
 //! | `ModelError::NotFinite`, `MpcError::NotFinite`     | `ctr.NotFiniteError`          |
 //! | `ModelError::Dimension`, `MpcError::Dimension`     | `ctr.DimensionError`          |
+//! | an array argument of the wrong shape (`convert`)   | `ctr.DimensionError`          |
 //! | `ModelError::InvalidData`                          | `ctr.CalibrationDataError`    |
 //! | `ModelError::CalibrationModel`                     | `ctr.CalibrationError`        |
 //! | `MpcError::{Parse, Io, InvalidSetting}`            | `ctr.ConfigError`             |
@@ -26,7 +27,7 @@ use ctr_model::ModelError;
 use ctr_mpc::MpcError;
 use pyo3::prelude::*;
 use pyo3::sync::PyOnceLock;
-use pyo3::types::{PyDict, PyType};
+use pyo3::types::{PyDict, PyTuple, PyType};
 
 /// The Python module that defines the exception classes.
 const ERRORS_MODULE: &str = "ctr._errors";
@@ -98,6 +99,26 @@ exception_class!(calibration_error, "CalibrationError");
 exception_class!(invalid_start_error, "InvalidStartError");
 exception_class!(solver_error, "SolverError");
 exception_class!(output_error, "OutputError");
+
+/// The `ctr.DimensionError` of an array argument of the wrong shape: `argument`, the allowed
+/// shapes as text (`expected_shape`, e.g. `(M, 6)`) and the given shape (`actual_shape`, a
+/// tuple); `expected` and `actual` stay None (they are lengths, for vectors).
+pub fn shape_error(
+    py: Python<'_>,
+    argument: &str,
+    expected_shape: &str,
+    actual_shape: &[usize],
+    message: String,
+) -> PyErr {
+    let build = || -> PyResult<PyErr> {
+        let attrs = PyDict::new(py);
+        attrs.set_item("argument", argument)?;
+        attrs.set_item("expected_shape", expected_shape)?;
+        attrs.set_item("actual_shape", PyTuple::new(py, actual_shape)?)?;
+        Ok(instance(dimension_error(py)?, message, &attrs))
+    };
+    build().unwrap_or_else(|failure| failure)
+}
 
 /// Builds `cls(message)` with the given attributes set on the instance.
 fn instance(cls: &Bound<'_, PyType>, message: String, attrs: &Bound<'_, PyDict>) -> PyErr {

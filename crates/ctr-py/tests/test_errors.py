@@ -381,3 +381,23 @@ def test_every_variant_maps_to_its_class(variant: str, cls: type, attrs: dict,
 def test_raise_error_rejects_unknown_variants() -> None:
     with pytest.raises(ValueError, match="unknown error variant"):
         ctr._ctr._raise_error("mpc.Nope")
+
+
+def test_shape_errors_are_dimension_errors_of_the_ctr_hierarchy() -> None:
+    """Issue 21, point 2: a wrong shape is a ctr.DimensionError (still a ValueError) naming the
+    argument, the allowed shape and the given one."""
+    r = ctr.Robot.khadem2020()
+    q = np.array([-0.25, -0.2, -0.1, 0.3, -0.5, 1.0])
+    with pytest.raises(ctr.DimensionError) as e:
+        r.solve(q[:5])
+    assert isinstance(e.value, ctr.CtrError) and isinstance(e.value, ValueError)
+    assert (e.value.argument, e.value.expected_shape, e.value.actual_shape) == ("q", "(6,)", (5,))
+    tip = r.solve(q).tip
+    mpc = ctr.Mpc(r)
+    ref = np.tile(tip, (mpc.horizon + 1, 1))
+    with pytest.raises(ctr.DimensionError) as e:
+        mpc.step(q, tip, ref[:5])
+    assert e.value.argument == "reference" and e.value.actual_shape == (5, 3), str(e.value)
+    with pytest.raises(ctr.DimensionError) as e:
+        r.solve_batch(np.zeros((3, 5)))
+    assert e.value.actual_shape == (3, 5) and "(M, 6)" in str(e.value)

@@ -61,12 +61,11 @@ def test_ordering_errors_stay_invalid_joint_errors_and_shapes_are_checked() -> N
     with pytest.raises(ctr.InvalidJointError) as e:
         PAPER.check_limits([-0.1, -0.2, -0.3, 0, 0, 0])
     assert not isinstance(e.value, ctr.JointLimitError)
-    # shape errors as every other call of the module gives them (issue 21 point 2 is about
-    # making them DimensionErrors)
-    with pytest.raises(ValueError, match=r"`q`: expected .*\(6,\), got shape \(5,\)"):
+    with pytest.raises(ctr.DimensionError, match=r"`q`: expected .*\(6,\), got shape \(5,\)"):
         PAPER.check_limits([0.0] * 5)
-    with pytest.raises(ValueError, match=r"`q`: expected .*got shape \(4, 5\)"):
+    with pytest.raises(ctr.DimensionError, match=r"`q`: expected .*got shape \(4, 5\)") as e:
         PAPER.within_limits(np.zeros((4, 5)))
+    assert e.value.argument == "q" and e.value.actual_shape == (4, 5)
 
 
 def test_within_limits_is_check_limits_row_by_row() -> None:

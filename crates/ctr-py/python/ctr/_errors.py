@@ -63,11 +63,15 @@ class NotFiniteError(CtrError, ValueError):
 
 
 class DimensionError(CtrError, ValueError):
-    """A vector argument has the wrong length for this robot."""
+    """An argument has the wrong length or shape for this robot: ``argument`` names it; for a
+    vector length ``expected`` and ``actual``, for an array's shape ``expected_shape`` (text,
+    e.g. ``"(M, 6)"``) and ``actual_shape`` (a tuple)."""
 
     argument: Optional[str] = None
     expected: Optional[int] = None
     actual: Optional[int] = None
+    expected_shape: Optional[str] = None
+    actual_shape: Optional[Tuple[int, ...]] = None
 
 
 class ConvergenceError(CtrError, RuntimeError):
