@@ -100,6 +100,20 @@ exception_class!(invalid_start_error, "InvalidStartError");
 exception_class!(solver_error, "SolverError");
 exception_class!(output_error, "OutputError");
 
+/// The field a parse error's message names, for `ConfigError.field`: the path of a dict's
+/// error (`field `tubes[0].inner_radius_mm`: ...`, the prefix `convert::from_python` writes), else
+/// the name serde gives an unknown or missing field of a TOML file (`unknown field `horizn``,
+/// `missing field `tubes``); None when the message names none (a syntax error).
+fn parse_field(message: &str) -> Option<String> {
+    let quoted = |rest: &str| rest.split_once('`').map(|(name, _)| name.to_string());
+    if let Some(rest) = message.strip_prefix("field `") {
+        return quoted(rest);
+    }
+    ["unknown field `", "missing field `"]
+        .iter()
+        .find_map(|p| message.split_once(p).and_then(|(_, rest)| quoted(rest)))
+}
+
 /// The `ctr.DimensionError` of an array argument of the wrong shape: `argument`, the allowed
 /// shapes as text (`expected_shape`, e.g. `(M, 6)`) and the given shape (`actual_shape`, a
 /// tuple); `expected` and `actual` stay None (they are lengths, for vectors).
@@ -138,9 +152,13 @@ fn model_error(py: Python<'_>, e: &ModelError, row: Option<usize>) -> PyResult<P
     let attrs = PyDict::new(py);
     attrs.set_item("row", row)?;
     let cls = match e {
-        ModelError::Parse { source_name, .. } => {
+        ModelError::Parse {
+            source_name,
+            message,
+            ..
+        } => {
             attrs.set_item("source", source_name)?;
-            attrs.set_item("field", py.None())?;
+            attrs.set_item("field", parse_field(message))?;
             config_error(py)?
         }
         ModelError::Io { path, .. } => {
@@ -270,9 +288,12 @@ fn mpc_error(py: Python<'_>, e: &MpcError) -> PyResult<PyErr> {
     attrs.set_item("row", py.None())?;
     let cls = match e {
         MpcError::Model(m) => return model_error(py, m, None),
-        MpcError::Parse { source_name, .. } => {
+        MpcError::Parse {
+            source_name,
+            message,
+        } => {
             attrs.set_item("source", source_name)?;
-            attrs.set_item("field", py.None())?;
+            attrs.set_item("field", parse_field(message))?;
             config_error(py)?
         }
         MpcError::Io { path, .. } => {

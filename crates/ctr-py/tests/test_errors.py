@@ -401,3 +401,27 @@ def test_shape_errors_are_dimension_errors_of_the_ctr_hierarchy() -> None:
     with pytest.raises(ctr.DimensionError) as e:
         r.solve_batch(np.zeros((3, 5)))
     assert e.value.actual_shape == (3, 5) and "(M, 6)" in str(e.value)
+
+
+def test_parse_errors_name_the_field_they_are_about(tmp_path: Path) -> None:
+    """Issue 21, point 2: ConfigError.field names an unknown or mistyped field, from a dict (its
+    path) and from a TOML file; a syntax error names none."""
+    r = ctr.Robot.khadem2020()
+    with pytest.raises(ctr.ConfigError) as e:
+        ctr.Mpc(r, {"horizn": 5})
+    assert e.value.field == "horizn" and "unknown field" in str(e.value)
+    with pytest.raises(ctr.ConfigError) as e:
+        ctr.Mpc(r, {"horizon": "x"})
+    assert e.value.field == "horizon"
+    with pytest.raises(ctr.ConfigError) as e:
+        ctr.Robot.from_dict({"name": "x", "tubes": [{"inner_radius_mm": 1.0}]})
+    assert e.value.field == "tubes[0].inner_radius_mm"
+    toml = tmp_path / "mpc.toml"
+    toml.write_text("horizon = 5\nhorizn = 3\n")
+    with pytest.raises(ctr.ConfigError) as e:
+        ctr.Mpc(r, str(toml))
+    assert e.value.field == "horizn" and e.value.source == str(toml)
+    toml.write_text("horizon = \n")
+    with pytest.raises(ctr.ConfigError) as e:
+        ctr.Mpc(r, str(toml))
+    assert e.value.field is None
