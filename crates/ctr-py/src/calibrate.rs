@@ -643,10 +643,13 @@ impl Calibration {
 
     fn __repr__(&self) -> String {
         format!(
-            "Calibration(status={:?}, parameters={}, rms_tip_error_m={:?}, warnings={})",
+            "Calibration(status={:?}, parameters={}, rms_tip_error_m={}, warnings={})",
             self.cal.status.as_str(),
             self.cal.parameters.len(),
-            self.cal.rms_tip_error_m,
+            // Python's spelling of an absent value, not Rust's `Some(..)`/`None`
+            self.cal
+                .rms_tip_error_m
+                .map_or_else(|| "None".to_string(), |v| format!("{v:?}")),
             self.cal.warnings.len()
         )
     }

@@ -278,6 +278,19 @@ fn step_inputs(
     })
 }
 
+/// The `robot` argument of a controller: a `ctr.Robot`, with an error that names the argument
+/// and says how to make one from what was given (a path or a dict).
+fn robot_arg(robot: &Bound<'_, PyAny>) -> PyResult<Arc<Model>> {
+    match robot.cast::<PyRobot>() {
+        Ok(r) => Ok(r.get().model.clone()),
+        Err(_) => Err(PyTypeError::new_err(format!(
+            "`robot`: expected a ctr.Robot (ctr.Robot.from_toml(path) reads a robot file, \
+             ctr.Robot.from_dict(d) takes a dict), got {}",
+            robot.get_type().name()?
+        ))),
+    }
+}
+
 /// The nonlinear MPC of Khadem et al. (T-RO 2020) by SQP (`ctr_mpc::Mpc`) for the nominal
 /// `robot` (with its model settings). `settings`: a dict of `MpcSettings` fields, a TOML
 /// file (`config/controllers/paper.toml`) or None for the defaults. `realtime`: the converged
@@ -295,11 +308,11 @@ impl PyMpc {
     #[new]
     #[pyo3(signature = (robot, settings=None, *, realtime=true))]
     fn new(
-        robot: &Bound<'_, PyRobot>,
+        robot: &Bound<'_, PyAny>,
         settings: Option<&Bound<'_, PyAny>>,
         realtime: bool,
     ) -> PyResult<PyMpc> {
-        let model = robot.get().model.clone();
+        let model = robot_arg(robot)?;
         let settings = mpc_settings(settings)?;
         let mut inner =
             RustMpc::new(model.robot.clone(), model.settings, settings).map_err(Error::from)?;
@@ -425,10 +438,10 @@ macro_rules! baseline_class {
             #[new]
             #[pyo3(signature = (robot, settings=None))]
             fn new(
-                robot: &Bound<'_, PyRobot>,
+                robot: &Bound<'_, PyAny>,
                 settings: Option<&Bound<'_, PyAny>>,
             ) -> PyResult<$rust> {
-                let model = robot.get().model.clone();
+                let model = robot_arg(robot)?;
                 let s = jacobian_settings(settings, &$base)?;
                 if s.law != $law {
                     return Err(Error::Mpc(MpcError::InvalidSetting {

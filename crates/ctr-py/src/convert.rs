@@ -288,11 +288,17 @@ pub fn unsigned(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<u64> {
     }
     match obj.extract::<u64>() {
         Ok(v) => Ok(v),
-        Err(e) if e.is_instance_of::<PyOverflowError>(py) => Err(PyValueError::new_err(format!(
-            "`{name}`: expected an integer in 0..={}, got {}",
-            u64::MAX,
-            obj.repr()?
-        ))),
+        Err(e) if e.is_instance_of::<PyOverflowError>(py) => {
+            let negative = obj.lt(0)?;
+            Err(PyValueError::new_err(if negative {
+                format!("`{name}`: expected an integer >= 0, got {}", obj.repr()?)
+            } else {
+                format!(
+                    "`{name}`: expected an integer below 2**64, got {}",
+                    obj.repr()?
+                )
+            }))
+        }
         Err(e) => Err(e),
     }
 }

@@ -97,6 +97,8 @@ def test_fit_recovers_the_parameters_within_the_confidence(
     np.testing.assert_array_equal(fit.base_position_m, np.zeros(3))
     np.testing.assert_array_equal(fit.base_rotation_rad, np.zeros(3))
     assert "Calibration(" in repr(fit) and fit.rejected_rows == []
+    # Python's spelling of the value (issue 21, point 2: it was `Some(0.000291...)`)
+    assert f"rms_tip_error_m={fit.rms_tip_error_m!r}" in repr(fit) and "Some(" not in repr(fit)
 
 
 def test_calibrated_robot_and_its_toml(fit: ctr.Calibration, tmp_path: Path) -> None:

@@ -259,7 +259,7 @@ def test_other_argument_checks(robot: ctr.Robot, q0: np.ndarray) -> None:
     with pytest.raises(ValueError, match="n_starts"):
         robot.equilibria(q0, n_starts=10**9)
     # integer arguments: named, ValueError for a negative one, TypeError for a non-integer
-    with pytest.raises(ValueError, match=r"`m`: expected an integer in 0\.\.=\d+, got -1"):
+    with pytest.raises(ValueError, match=r"`m`: expected an integer >= 0, got -1"):
         robot.sample_joints(-1)
     with pytest.raises(TypeError, match="`m`: expected an integer >= 0, got float"):
         robot.sample_joints(2.5)  # type: ignore[arg-type]
@@ -425,3 +425,18 @@ def test_parse_errors_name_the_field_they_are_about(tmp_path: Path) -> None:
     with pytest.raises(ctr.ConfigError) as e:
         ctr.Mpc(r, str(toml))
     assert e.value.field is None
+
+
+def test_no_rust_spelling_in_messages_and_reprs() -> None:
+    """Issue 21, point 2: messages name the argument in Python terms, never Rust's."""
+    r = ctr.Robot.khadem2020()
+    with pytest.raises(TypeError, match=r"`robot`: expected a ctr.Robot .*from_toml.*got str"):
+        ctr.Mpc("robot.toml")  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match=r"`robot`: expected a ctr.Robot .*got dict"):
+        ctr.JacobianController({"name": "x"})  # type: ignore[arg-type]
+    with pytest.raises(ValueError) as e:
+        r.sample_joints(-1)
+    assert str(e.value) == "`m`: expected an integer >= 0, got -1"
+    with pytest.raises(ValueError) as e:
+        r.sample_joints(2**70)
+    assert "below 2**64" in str(e.value) and "18446744073709551615" not in str(e.value)
