@@ -357,6 +357,12 @@ fn to_pyerr(py: Python<'_>, e: Error) -> PyResult<PyErr> {
     }
 }
 
+/// The Python exception instance of `e` (for a batch row that keeps its error,
+/// `on_error="nan"`).
+pub fn to_exception(py: Python<'_>, e: Error) -> PyResult<Py<PyAny>> {
+    Ok(to_pyerr(py, e)?.into_value(py).into_any())
+}
+
 impl From<Error> for PyErr {
     fn from(e: Error) -> PyErr {
         Python::attach(|py| to_pyerr(py, e).unwrap_or_else(|failure| failure))

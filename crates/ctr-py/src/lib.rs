@@ -19,14 +19,16 @@
 //! - [`errors`]: Rust errors to the `ctr.CtrError` hierarchy.
 //! - [`convert`]: argument checking (shape, dtype) and output arrays.
 //! - [`model`]: `ctr.Robot` and the model calls of `ctr_model` (single and batch).
-//! - [`solution`]: result objects (`Solution`, `SolutionBatch`, `IvpResult`, `IvpBatch`,
-//!   `Backbone`).
+//! - [`solution`]: result objects (`Solution`, `IvpResult`, `IvpBatch`, `Backbone`).
+//! - [`batch`]: `SolutionBatch`, numpy-like (indexing, masks, pickling, `to_dict`, rows that
+//!   keep their error).
 //! - [`control`]: the controllers of `ctr_mpc` (`Mpc`, `JacobianController`,
 //!   `DlsController`) and their `ControlStep`.
 //! - [`sim`]: `simulate` (the closed-loop simulator) and `SimResult`, `read_scenario`.
 //! - [`calibrate`]: `Robot.calibrate` and `Calibration`, `simulate_calibration_data`.
 #![warn(missing_docs)]
 
+pub mod batch;
 pub mod calibrate;
 pub mod control;
 pub mod convert;
@@ -42,6 +44,8 @@ use pyo3::prelude::*;
 #[pymodule]
 pub mod _ctr {
     #[pymodule_export]
+    use crate::batch::{_batch_from_state, SolutionBatch};
+    #[pymodule_export]
     use crate::calibrate::{Calibration, simulate_calibration_data};
     #[pymodule_export]
     use crate::control::{ControlStep, PyDlsController, PyJacobianController, PyMpc};
@@ -54,7 +58,7 @@ pub mod _ctr {
     #[pymodule_export]
     use crate::solution::_solution_from_state;
     #[pymodule_export]
-    use crate::solution::{Backbone, IvpBatch, IvpResult, Solution, SolutionBatch};
+    use crate::solution::{Backbone, IvpBatch, IvpResult, Solution};
 
     use pyo3::prelude::*;
 

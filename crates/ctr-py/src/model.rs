@@ -18,9 +18,10 @@ use pythonize::pythonize;
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 
+use crate::batch::{Row, SolutionBatch};
 use crate::convert::{self, Dim, broadcast_rows, out, rows, vector};
 use crate::errors::{Error, Result, at_row};
-use crate::solution::{Backbone, IvpBatch, IvpResult, Solution, SolutionBatch};
+use crate::solution::{Backbone, IvpBatch, IvpResult, Solution};
 
 /// A robot and the numerical settings its solves use; shared by every object made from it.
 #[derive(Debug)]
@@ -135,13 +136,29 @@ fn build_pool(n: Option<usize>) -> std::result::Result<rayon::ThreadPool, String
         })
 }
 
-/// The pool of [`Threads::All`], started by the first call that needs it.
+/// The pool of [`Threads::All`], started by the first call that needs it in this process.
+///
+/// A process forked from one whose pool runs (a `ProcessPoolExecutor` with the `fork` start
+/// method, `ctr.sweep`'s default on Linux) inherits the pool's state but none of its threads:
+/// work handed to it would wait forever. So the pool is kept with the id of the process that
+/// started it, and a forked child starts its own (the parent's is left alone: its threads do
+/// not exist in the child, and it is never dropped).
 fn shared_pool() -> PyResult<&'static rayon::ThreadPool> {
-    static POOL: std::sync::OnceLock<std::result::Result<rayon::ThreadPool, String>> =
-        std::sync::OnceLock::new();
-    POOL.get_or_init(|| build_pool(None))
-        .as_ref()
-        .map_err(|e| PyRuntimeError::new_err(e.clone()))
+    type Started = Option<(u32, &'static rayon::ThreadPool)>;
+    static POOL: std::sync::Mutex<Started> = std::sync::Mutex::new(None);
+    let pid = std::process::id();
+    let mut slot = POOL
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    match *slot {
+        Some((owner, pool)) if owner == pid => Ok(pool),
+        _ => {
+            let pool: &'static rayon::ThreadPool =
+                Box::leak(Box::new(build_pool(None).map_err(PyRuntimeError::new_err)?));
+            *slot = Some((pid, pool));
+            Ok(pool)
+        }
+    }
 }
 
 /// `f(0), .., f(m - 1)` without the GIL on `threads` threads, the results in row order and the
@@ -348,6 +365,9 @@ impl PyRobot {
 
     /// Solves every row of `q` (cold, or warm from `psi0`) on `threads` threads; the results
     /// in row order.
+    /// Solves every row of `q`; with [`OnError::Raise`] the first failing row's error is
+    /// raised, with [`OnError::Nan`] each row keeps its own result. Returns the joints read
+    /// and the rows.
     fn solve_rows(
         &self,
         py: Python<'_>,
@@ -355,7 +375,8 @@ impl PyRobot {
         psi0: Option<&Bound<'_, PyAny>>,
         wrench: Option<&Bound<'_, PyAny>>,
         threads: Threads,
-    ) -> PyResult<Vec<Equilibrium>> {
+        on_error: OnError,
+    ) -> PyResult<(Vec<f64>, Vec<Row>)> {
         let n = self.n();
         let (q, m) = rows(q, "q", 2 * n)?;
         let psi0 = broadcast_rows(psi0, "psi0", m, n)?;
@@ -366,11 +387,69 @@ impl PyRobot {
         }
         let w = broadcast_rows(wrench, "wrench", m, 6)?;
         let model = self.model.clone();
-        rows_parallel(py, m, threads, |r| {
+        let qr = &q;
+        let rows = rows_parallel(py, m, threads, |r| {
             let w = w.as_ref().map(|w| wrench_of(&w[r]));
             let g = psi0.as_ref().map(|p| p[r].as_slice());
-            solve_one(&model, &q[r * 2 * n..(r + 1) * 2 * n], g, w.as_ref()).map_err(at_row(r))
-        })
+            let row = solve_one(&model, &qr[r * 2 * n..(r + 1) * 2 * n], g, w.as_ref())
+                .map_err(at_row(r));
+            match on_error {
+                OnError::Raise => row.map(Ok),
+                OnError::Nan => Ok(row),
+            }
+        })?;
+        Ok((q, rows))
+    }
+
+    /// The (3, K) blocks of `f` at every row of `q`, by [`Self::solve_rows`]: with
+    /// [`OnError::Nan`] a row without a solution, or unconverged, is a NaN block.
+    #[allow(clippy::too_many_arguments)]
+    fn derivative_rows<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        wrench: Option<&Bound<'py, PyAny>>,
+        threads: Option<&Bound<'py, PyAny>>,
+        on_error: &str,
+        cols: usize,
+        f: fn(&Model, &Equilibrium, Option<usize>) -> Result<Vec<f64>>,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let threads = threads_arg(threads)?;
+        let on_error = OnError::parse(on_error)?;
+        let (_, rows) = self.solve_rows(py, q, None, wrench, threads, on_error)?;
+        let m = rows.len();
+        let model = self.model.clone();
+        let blocks = rows_parallel(py, m, threads, |r| match (&rows[r], on_error) {
+            (Ok(eq), OnError::Raise) => f(&model, eq, Some(r)),
+            (Ok(eq), OnError::Nan) if eq.status.is_solution() => {
+                Ok(f(&model, eq, Some(r)).unwrap_or_else(|_| vec![f64::NAN; 3 * cols]))
+            }
+            _ => Ok(vec![f64::NAN; 3 * cols]),
+        })?;
+        out(py, &[m, 3, cols], blocks.concat())
+    }
+}
+
+/// What a batch call does with a row that cannot be solved (its `on_error` argument).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum OnError {
+    /// Raise the first failing row's error (the default).
+    Raise,
+    /// Keep the row: NaN numbers, status `invalid`, its exception in `errors`.
+    Nan,
+}
+
+impl OnError {
+    /// Reads `on_error`: `"raise"` or `"nan"`.
+    pub(crate) fn parse(s: &str) -> PyResult<OnError> {
+        match s {
+            "raise" => Ok(OnError::Raise),
+            "nan" => Ok(OnError::Nan),
+            other => Err(PyValueError::new_err(format!(
+                "`on_error`: expected \"raise\" (raise the first failing row's error) or \"nan\" \
+                 (keep every row; a row that cannot be solved holds NaN and its error), got {other:?}"
+            ))),
+        }
     }
 }
 
@@ -814,8 +893,11 @@ impl PyRobot {
     /// parallel on `threads` threads: None (the default) uses one thread per core (a pool
     /// shared by every call; `RAYON_NUM_THREADS` sets its size), an integer from 1 to 1024
     /// that many (1: the calling thread alone). The results are in row order and the same for
-    /// every thread count; an error names the first failing row; Ctrl-C stops the batch.
-    #[pyo3(signature = (q, psi0=None, wrench=None, *, threads=None))]
+    /// every thread count; Ctrl-C stops the batch. `on_error="raise"` (the default) raises the
+    /// first failing row's error (its `row` attribute names it); `on_error="nan"` keeps every
+    /// row: one that cannot be solved (joints that break the tube ordering, NaN) holds NaN,
+    /// status `invalid`, and its exception in `errors`, so a grid keeps its shape.
+    #[pyo3(signature = (q, psi0=None, wrench=None, *, threads=None, on_error="raise"))]
     fn solve_batch(
         &self,
         py: Python<'_>,
@@ -823,10 +905,12 @@ impl PyRobot {
         psi0: Option<&Bound<'_, PyAny>>,
         wrench: Option<&Bound<'_, PyAny>>,
         threads: Option<&Bound<'_, PyAny>>,
+        on_error: &str,
     ) -> PyResult<SolutionBatch> {
         let threads = threads_arg(threads)?;
-        let eqs = self.solve_rows(py, q, psi0, wrench, threads)?;
-        Ok(SolutionBatch::new(self.model.clone(), eqs))
+        let on_error = OnError::parse(on_error)?;
+        let (q, rows) = self.solve_rows(py, q, psi0, wrench, threads, on_error)?;
+        SolutionBatch::from_rows(py, self.model.clone(), &q, rows)
     }
 
     /// `solve_ivp` for every row of `q` (M, 2N) and `psi` (M, N); `threads` as in
@@ -859,39 +943,33 @@ impl PyRobot {
 
     /// `jacobian` for every row of `q` (M, 2N): (M, 3, 2N); `threads` as in `solve_batch`.
     /// Every row is solved before the first Jacobian, so a row that cannot be solved is
-    /// reported before an unconverged one.
-    #[pyo3(signature = (q, wrench=None, *, threads=None))]
+    /// reported before an unconverged one. `on_error="nan"`: such rows (and unconverged ones)
+    /// are NaN blocks instead of an error.
+    #[pyo3(signature = (q, wrench=None, *, threads=None, on_error="raise"))]
     fn jacobian_batch<'py>(
         &self,
         py: Python<'py>,
         q: &Bound<'py, PyAny>,
         wrench: Option<&Bound<'py, PyAny>>,
         threads: Option<&Bound<'py, PyAny>>,
+        on_error: &str,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        let threads = threads_arg(threads)?;
-        let eqs = self.solve_rows(py, q, None, wrench, threads)?;
-        let m = eqs.len();
-        let model = self.model.clone();
-        let blocks = rows_parallel(py, m, threads, |r| jacobian_of(&model, &eqs[r], Some(r)))?;
-        out(py, &[m, 3, 2 * self.n()], blocks.concat())
+        let cols = 2 * self.n();
+        self.derivative_rows(py, q, wrench, threads, on_error, cols, jacobian_of)
     }
 
-    /// `compliance` for every row of `q` (M, 2N): (M, 3, 3) in m/N; `threads` as in
-    /// `solve_batch`. Every row is solved before the first compliance, as in `jacobian_batch`.
-    #[pyo3(signature = (q, wrench=None, *, threads=None))]
+    /// `compliance` for every row of `q` (M, 2N): (M, 3, 3) in m/N; `threads` and `on_error`
+    /// as in `jacobian_batch`.
+    #[pyo3(signature = (q, wrench=None, *, threads=None, on_error="raise"))]
     fn compliance_batch<'py>(
         &self,
         py: Python<'py>,
         q: &Bound<'py, PyAny>,
         wrench: Option<&Bound<'py, PyAny>>,
         threads: Option<&Bound<'py, PyAny>>,
+        on_error: &str,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        let threads = threads_arg(threads)?;
-        let eqs = self.solve_rows(py, q, None, wrench, threads)?;
-        let m = eqs.len();
-        let model = self.model.clone();
-        let blocks = rows_parallel(py, m, threads, |r| compliance_of(&model, &eqs[r], Some(r)))?;
-        out(py, &[m, 3, 3], blocks.concat())
+        self.derivative_rows(py, q, wrench, threads, on_error, 3, compliance_of)
     }
 
     /// Fits tube parameters (per tube E, G, precurvature, straight length; optionally the

@@ -1,5 +1,5 @@
-//! Result objects: `ctr.Solution` (one BVP solution), `ctr.SolutionBatch` (a batch or a followed
-//! path), `ctr.IvpResult`, `ctr.IvpBatch` and `ctr.Backbone`. Each wraps the Rust value and
+//! Result objects: `ctr.Solution` (one BVP solution), `ctr.IvpResult`, `ctr.IvpBatch` and
+//! `ctr.Backbone` (`ctr.SolutionBatch` is in `batch`). Each wraps the Rust value and
 //! turns it into float64 numpy arrays on access.
 
 use std::sync::Arc;
@@ -11,16 +11,16 @@ use ctr_model::{
 };
 use nalgebra::{Matrix3, Vector3};
 use numpy::PyArrayDyn;
-use pyo3::exceptions::{PyIndexError, PyValueError};
+use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
-use pyo3::types::{PyIterator, PyList, PyTuple};
+use pyo3::types::PyTuple;
 
 use crate::convert::{mat3, out, vec3, vector};
 use crate::errors::Error;
 use crate::model::{MAX_BACKBONE_POINTS, Model, PyRobot, compliance_of, jacobian_of, wrench_of};
 
 /// Python name of a cold-start kind.
-fn start_name(s: ColdStart) -> &'static str {
+pub(crate) fn start_name(s: ColdStart) -> &'static str {
     match s {
         ColdStart::Warm => "warm",
         ColdStart::ContinuationFromAligned => "continuation_from_aligned",
@@ -52,20 +52,20 @@ fn status_of(name: &str) -> Option<SolveStatus> {
     .find(|s| s.as_str() == name)
 }
 
-fn wrench_vec(eq: &Equilibrium) -> Vec<f64> {
+pub(crate) fn wrench_vec(eq: &Equilibrium) -> Vec<f64> {
     let (f, m) = (eq.wrench.force, eq.wrench.moment);
     vec![f.x, f.y, f.z, m.x, m.y, m.z]
 }
 
 /// Number of floats in the pickled state of a solution of an N-tube robot.
-fn state_len(n: usize) -> usize {
+pub(crate) fn state_len(n: usize) -> usize {
     4 * n + 26
 }
 
 /// The floats of a solution's pickled state (layout: q, psi, moment0, wrench, residual norm,
 /// iterations, snaps, tip position, tip rotation row-major, distal residuals, energy,
 /// stability det, stability min singular value).
-fn state_of(eq: &Equilibrium) -> Vec<f64> {
+pub(crate) fn state_of(eq: &Equilibrium) -> Vec<f64> {
     let mut v = Vec::with_capacity(state_len(eq.n));
     v.extend_from_slice(eq.q());
     v.extend_from_slice(eq.psi());
@@ -83,7 +83,7 @@ fn state_of(eq: &Equilibrium) -> Vec<f64> {
     v
 }
 
-fn eq_from_state(n: usize, status: &str, start: &str, v: &[f64]) -> Option<Equilibrium> {
+pub(crate) fn eq_from_state(n: usize, status: &str, start: &str, v: &[f64]) -> Option<Equilibrium> {
     if v.len() != state_len(n) || n == 0 || n > MAX_TUBES {
         return None;
     }
@@ -378,167 +378,6 @@ impl Solution {
         )
             .into_pyobject(py)?;
         PyTuple::new(py, [ctor, args.into_any()])
-    }
-}
-
-/// Solutions for the rows of a batch or along a followed path, as stacked arrays (first axis:
-/// row). Index it (`batch[i]`) for one `Solution`.
-#[pyclass(frozen, module = "ctr._ctr", name = "SolutionBatch", sequence)]
-pub struct SolutionBatch {
-    model: Arc<Model>,
-    eqs: Vec<Equilibrium>,
-}
-
-impl SolutionBatch {
-    /// Wraps solutions of `model`'s robot.
-    pub fn new(model: Arc<Model>, eqs: Vec<Equilibrium>) -> SolutionBatch {
-        SolutionBatch { model, eqs }
-    }
-
-    fn n(&self) -> usize {
-        self.model.robot.n_tubes()
-    }
-
-    fn stack<'py>(
-        &self,
-        py: Python<'py>,
-        cols: &[usize],
-        f: impl Fn(&Equilibrium) -> Vec<f64>,
-    ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        let mut shape = vec![self.eqs.len()];
-        shape.extend_from_slice(cols);
-        out(py, &shape, self.eqs.iter().flat_map(f).collect())
-    }
-}
-
-#[pymethods]
-impl SolutionBatch {
-    fn __len__(&self) -> usize {
-        self.eqs.len()
-    }
-
-    /// The robot these solutions belong to.
-    #[getter]
-    fn robot(&self) -> PyRobot {
-        PyRobot {
-            model: self.model.clone(),
-        }
-    }
-
-    fn __iter__<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyIterator>> {
-        let items = self
-            .eqs
-            .iter()
-            .map(|e| Solution::new(self.model.clone(), *e))
-            .collect::<Vec<_>>();
-        PyList::new(py, items)?.try_iter()
-    }
-
-    fn __getitem__(&self, index: isize) -> PyResult<Solution> {
-        let m = self.eqs.len() as isize;
-        let i = if index < 0 { index + m } else { index };
-        if i < 0 || i >= m {
-            return Err(PyIndexError::new_err(format!(
-                "index {index} out of range for a batch of {m}"
-            )));
-        }
-        Ok(Solution::new(self.model.clone(), self.eqs[i as usize]))
-    }
-
-    /// Joints (M, 2N).
-    #[getter]
-    fn q<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        self.stack(py, &[2 * self.n()], |e| e.q().to_vec())
-    }
-
-    /// Base torsions (M, N), 1/m.
-    #[getter]
-    fn psi<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        self.stack(py, &[self.n()], |e| e.psi().to_vec())
-    }
-
-    /// Tip positions (M, 3), m.
-    #[getter]
-    fn tip<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        self.stack(py, &[3], |e| vec3(&e.tip.position).to_vec())
-    }
-
-    /// Tip frames (M, 3, 3).
-    #[getter]
-    fn rotation<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        self.stack(py, &[3, 3], |e| mat3(&e.tip.rotation).to_vec())
-    }
-
-    /// Residual max-norms (M,), 1/m.
-    #[getter]
-    fn residual<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        self.stack(py, &[], |e| vec![e.residual_norm])
-    }
-
-    /// Stability measures (M,).
-    #[getter]
-    fn stability<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        self.stack(py, &[], |e| vec![e.stability.measure()])
-    }
-
-    /// Elastic energies (M,), J.
-    #[getter]
-    fn energy<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        self.stack(py, &[], |e| vec![e.tip.energy])
-    }
-
-    /// Whether each row satisfies the boundary conditions (M,) bool.
-    #[getter]
-    fn converged<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<bool>>> {
-        let v = self.eqs.iter().map(|e| e.status.is_solution()).collect();
-        out(py, &[self.eqs.len()], v)
-    }
-
-    /// Whether the branch ended (a snap) on the way to each row (M,) bool.
-    #[getter]
-    fn snapped<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<bool>>> {
-        let v = self
-            .eqs
-            .iter()
-            .map(|e| e.status == SolveStatus::Snapped)
-            .collect();
-        out(py, &[self.eqs.len()], v)
-    }
-
-    /// Snaps met on the way to each row (M,) int64.
-    #[getter]
-    fn snaps<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<i64>>> {
-        let v = self.eqs.iter().map(|e| e.snaps as i64).collect();
-        out(py, &[self.eqs.len()], v)
-    }
-
-    /// Rows reached by a snap (K,) int64: the snap events of a followed path.
-    #[getter]
-    fn snap_indices<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<i64>>> {
-        let v: Vec<i64> = (0..self.eqs.len())
-            .filter(|&i| self.eqs[i].status == SolveStatus::Snapped)
-            .map(|i| i as i64)
-            .collect();
-        out(py, &[v.len()], v)
-    }
-
-    /// Status of each row (`converged`, `not_converged`, `snapped`).
-    #[getter]
-    fn status(&self) -> Vec<&'static str> {
-        self.eqs.iter().map(|e| e.status.as_str()).collect()
-    }
-
-    fn __repr__(&self) -> String {
-        let ok = self.eqs.iter().filter(|e| e.status.is_solution()).count();
-        let snapped = self
-            .eqs
-            .iter()
-            .filter(|e| e.status == SolveStatus::Snapped)
-            .count();
-        format!(
-            "SolutionBatch(len={}, converged={ok}, snapped={snapped})",
-            self.eqs.len()
-        )
     }
 }
 

@@ -276,3 +276,168 @@ def test_ctrl_c_stops_a_long_batch(robot: ctr.Robot, which: str) -> None:
     elapsed = time.perf_counter() - t0
     timer.join()
     assert elapsed < 0.25 * full, (elapsed, full)
+
+
+# ---- a numpy-like batch (issue 21, point 4) -----------------------------------------------------
+
+def test_slices_masks_and_index_arrays_give_batches_of_those_rows(robot: ctr.Robot) -> None:
+    q = robot.sample_joints(8, seed=41)
+    b = robot.solve_batch(q)
+    for index, rows in [(slice(2, 5), [2, 3, 4]), (slice(None, None, -3), [7, 4, 1]),
+                        (slice(6, 100), [6, 7]), (slice(5, 2), []),
+                        ([0, -1, 3], [0, 7, 3]), (np.array([4, 4]), [4, 4]),
+                        (np.arange(8) % 2 == 0, [0, 2, 4, 6]), ([], [])]:
+        sub = b[index]
+        assert isinstance(sub, ctr.SolutionBatch) and len(sub) == len(rows), index
+        np.testing.assert_array_equal(sub.q, q[rows].reshape(len(rows), 6))
+        np.testing.assert_array_equal(sub.tip, b.tip[rows].reshape(len(rows), 3))
+        assert sub.status == [b.status[r] for r in rows]
+        assert sub.robot == robot
+    masked = b[b.converged]
+    assert len(masked) == int(b.converged.sum())
+    assert isinstance(b[np.int64(3)], ctr.Solution)
+    np.testing.assert_array_equal(b[np.int64(-1)].tip, b.tip[7])
+    with pytest.raises(IndexError, match=r"index 8 is out of range for a batch of 8 rows"):
+        b[8]
+    with pytest.raises(IndexError, match="out of range"):
+        b[[0, 9]]
+    with pytest.raises(IndexError, match="boolean mask of length 3 for a batch of 8 rows"):
+        b[np.array([True, False, True])]
+    with pytest.raises(TypeError, match="batch index: expected an int, a slice"):
+        b["tip"]  # type: ignore[call-overload]
+    with pytest.raises(TypeError, match="batch index"):
+        b[True]  # type: ignore[call-overload]
+    with pytest.raises(TypeError, match="batch index"):
+        b[np.array([0.5, 1.5])]
+    with pytest.raises(IndexError, match="1-D"):
+        b[np.zeros((2, 2), dtype=bool)]
+
+
+def test_arrays_are_built_once_and_read_only(robot: ctr.Robot) -> None:
+    """The repro of the issue: a loop over `b.rotation[k]` copied the whole batch at every
+    access. Now every access returns the same read-only array."""
+    b = robot.solve_batch(robot.sample_joints(50, seed=42))
+    for name in ("q", "psi", "tip", "rotation", "residual", "stability", "energy", "wrench",
+                 "iterations", "converged", "snapped", "snaps", "valid"):
+        a = getattr(b, name)
+        assert a is getattr(b, name), name
+        assert not a.flags.writeable, name
+        with pytest.raises(ValueError, match="read-only"):
+            a[0] = a[0]
+    rows = [b.rotation[k] for k in range(len(b))]
+    assert all(r.base is not None for r in rows)  # views of the one array, not copies
+    mine = b.tip.copy()
+    mine[0] = 0.0
+    assert b.tip[0, 2] != 0.0
+
+
+def test_batches_pickle_with_every_number_and_row_error(robot: ctr.Robot) -> None:
+    import pickle
+
+    q = robot.sample_joints(6, seed=43)
+    q[2, 0] = q[2, 1] + 0.01  # tube 1 behind tube 2: breaks the ordering
+    q[4, 5] = float("nan")
+    b = robot.solve_batch(q, wrench=[0.01, 0.0, 0.0, 0.0, 0.0, 0.0], on_error="nan")
+    back = pickle.loads(pickle.dumps(b))
+    assert isinstance(back, ctr.SolutionBatch) and back.robot == robot and len(back) == 6
+    for name in ("q", "psi", "tip", "rotation", "residual", "stability", "energy", "wrench"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(b, name), name)
+    assert back.status == b.status and list(back.valid) == [True, True, False, True, False, True]
+    assert [type(e) for e in back.errors] == [type(e) for e in b.errors]
+    assert isinstance(back.errors[2], ctr.InvalidJointError) and back.errors[2].row == 2
+    assert isinstance(back.errors[4], ctr.NotFiniteError)
+    assert str(back.errors[2]) == str(b.errors[2])
+    for r in (0, 1, 3, 5):
+        assert back[r].iterations == b[r].iterations and back[r].start == b[r].start
+    # a sweep worker can return a batch: a process pool pickles it
+    from concurrent.futures import ProcessPoolExecutor
+    with ProcessPoolExecutor(max_workers=1) as pool:
+        remote = pool.submit(robot.solve_batch, q[:2]).result(timeout=300)
+    np.testing.assert_array_equal(remote.tip, robot.solve_batch(q[:2]).tip)
+    np.testing.assert_array_equal(pickle.loads(pickle.dumps(b[[0, 1]])).tip, b.tip[:2])
+    with pytest.raises(ValueError, match="not the pickled state"):
+        ctr._ctr._batch_from_state(robot, ["converged"], ["warm"], [1.0, 2.0], [None])
+
+
+def test_on_error_nan_keeps_the_grid_shape_with_each_rows_reason(robot: ctr.Robot) -> None:
+    """A workspace grid with rows that break the tube ordering: `on_error="raise"` stops at the
+    first (as before); `"nan"` keeps every row, NaN and the reason where there is no
+    solution, and the rows that have one equal to a batch of those rows alone."""
+    q = robot.sample_joints(10, seed=44)
+    bad = [1, 6]
+    for r in bad:
+        q[r, 1] = q[r, 0] - 0.01  # tube 2 behind tube 1's base
+    with pytest.raises(ctr.InvalidJointError) as info:
+        robot.solve_batch(q)
+    assert info.value.row == 1
+    with pytest.raises(ValueError, match=r'`on_error`: expected "raise" .* or "nan"'):
+        robot.solve_batch(q, on_error="skip")  # type: ignore[arg-type]
+    b = robot.solve_batch(q, on_error="nan")
+    assert len(b) == 10 and b.tip.shape == (10, 3)
+    good = [r for r in range(10) if r not in bad]
+    assert list(np.flatnonzero(~b.valid)) == bad
+    assert np.isnan(b.tip[bad]).all() and np.isnan(b.psi[bad]).all()
+    np.testing.assert_array_equal(b.q, q)  # the joints as given, invalid rows too
+    assert [b.status[r] for r in bad] == ["invalid", "invalid"]
+    assert not b.converged[bad].any() and not b.snapped[bad].any()
+    ref = robot.solve_batch(q[good])
+    np.testing.assert_array_equal(b.tip[good], ref.tip)
+    np.testing.assert_array_equal(b[b.valid].psi, ref.psi)
+    for r in bad:
+        e = b.errors[r]
+        assert isinstance(e, ctr.InvalidJointError) and e.row == r and e.constraint
+        with pytest.raises(ctr.InvalidJointError, match=f"row {r}"):
+            b[r]
+    assert all(b.errors[r] is None for r in good)
+    assert "invalid=2" in repr(b)
+    # the derivative batches: NaN blocks for the rows without a solution
+    j = robot.jacobian_batch(q, on_error="nan")
+    c = robot.compliance_batch(q, on_error="nan")
+    assert j.shape == (10, 3, 6) and c.shape == (10, 3, 3)
+    assert np.isnan(j[bad]).all() and np.isnan(c[bad]).all()
+    np.testing.assert_array_equal(j[good], robot.jacobian_batch(q[good]))
+    np.testing.assert_array_equal(c[good], robot.compliance_batch(q[good]))
+    with pytest.raises(ctr.InvalidJointError):
+        robot.jacobian_batch(q)
+
+
+def test_to_dict_gives_columns_and_a_flat_table(robot: ctr.Robot) -> None:
+    q = robot.sample_joints(4, seed=45)
+    q[3, 0] = float("nan")
+    b = robot.solve_batch(q, on_error="nan")
+    d = b.to_dict()
+    for name in ("q", "psi", "tip", "rotation", "wrench", "residual", "stability", "energy",
+                 "iterations", "snaps", "converged", "snapped", "valid"):
+        np.testing.assert_array_equal(d[name], getattr(b, name), name)
+    assert d["status"] == b.status and d["start"][3] is None and d["start"][0] == b[0].start
+    assert d["error"][:3] == [None] * 3 and "q[0]" in d["error"][3]
+    flat = b.to_dict(flat=True)
+    assert all(np.asarray(v).shape == (4,) for v in flat.values())
+    assert list(flat)[:9] == ["beta_1", "beta_2", "beta_3", "theta_1", "theta_2", "theta_3",
+                              "psi_1", "psi_2", "psi_3"]
+    np.testing.assert_array_equal(flat["theta_2"], q[:, 4])
+    np.testing.assert_array_equal(flat["tip_y"], b.tip[:, 1])
+    np.testing.assert_array_equal(flat["rotation_23"], b.rotation[:, 1, 2])
+    np.testing.assert_array_equal(flat["force_x"], b.wrench[:, 0])
+    pd = pytest.importorskip("pandas")
+    frame = pd.DataFrame(flat)
+    assert frame.shape[0] == 4 and frame["status"].tolist() == b.status
+    assert frame.loc[~frame["valid"], "error"].str.contains("q").all()
+
+
+def test_a_forked_worker_runs_batches_after_the_parent_did(robot: ctr.Robot) -> None:
+    """The parent's batch started the shared thread pool; a child forked afterwards (the
+    default start method of a process pool on Linux, as in `ctr.sweep`) has the pool's state
+    but not its threads. It used to wait forever on its first batch; it starts its own pool."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    if "fork" not in multiprocessing.get_all_start_methods():
+        pytest.skip("no fork on this platform")
+    q = robot.sample_joints(40, seed=46)
+    here = robot.solve_batch(q)  # threads=None: the shared pool of this process
+    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("fork")) as pool:
+        there = pool.submit(robot.solve_batch, q).result(timeout=300)
+        tips = pool.submit(robot.jacobian_batch, q[:3], threads=2).result(timeout=300)
+    np.testing.assert_array_equal(there.tip, here.tip)
+    np.testing.assert_array_equal(tips, robot.jacobian_batch(q[:3]))

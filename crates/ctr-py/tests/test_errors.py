@@ -5,6 +5,7 @@ escape every `pytest.raises(Exception subclass)` below and fail the test)."""
 
 from __future__ import annotations
 
+import copy
 import math
 from pathlib import Path
 
@@ -440,3 +441,19 @@ def test_no_rust_spelling_in_messages_and_reprs() -> None:
     with pytest.raises(ValueError) as e:
         r.sample_joints(2**70)
     assert "below 2**64" in str(e.value) and "18446744073709551615" not in str(e.value)
+
+
+def test_a_modulus_written_in_gpa_is_refused_with_the_plausible_range() -> None:
+    """Issue 21, point 2: `youngs_modulus_pa = 10.25` (GPa meant) was accepted. The moduli
+    must lie in the documented plausible range 1e7..1e12 Pa, which holds the paper's tubes
+    (E = 10.25 GPa for tube 1 up to 68.6 GPa); the error names the tube, field and range."""
+    base = ctr.Robot.khadem2020().config
+    for field, value in [("youngs_modulus_pa", 10.25), ("shear_modulus_pa", 29.5),
+                         ("youngs_modulus_pa", 5e12)]:
+        d = copy.deepcopy(base)
+        d["tubes"][1][field] = value
+        with pytest.raises(ctr.ConfigError, match=r"\[1e7, 1e12\] Pa") as info:
+            ctr.Robot.from_dict(d)
+        assert info.value.field == field and info.value.tube == 2 and info.value.value == value
+    for tube in base["tubes"]:  # the paper's own values are inside
+        assert 1e7 <= tube["youngs_modulus_pa"] <= 1e12

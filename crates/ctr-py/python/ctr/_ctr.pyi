@@ -1,7 +1,20 @@
 # Hand-written stubs of the native module `ctr._ctr` (crates/ctr-py/src). Keep in step with the
 # Rust signatures; the tests run mypy on code that uses every name here.
 import os
-from typing import Any, Dict, Iterable, Iterator, List, Literal, Mapping, Optional, Sequence, Union, final, overload
+from typing import (
+    Any,
+    Dict,
+    Iterable,
+    Iterator,
+    List,
+    Literal,
+    Mapping,
+    Optional,
+    Sequence,
+    Union,
+    final,
+    overload,
+)
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -18,6 +31,8 @@ _StepStatus = Literal[
 # calibration's (``Calibration.status``)
 _SolveStatus = Literal["converged", "not_converged", "snapped"]
 _CalibrationStatus = Literal["converged", "stalled", "max_iterations"]
+# what a batch call does with a row that cannot be solved
+_OnError = Literal["raise", "nan"]
 _F64 = NDArray[np.float64]
 _Path = Union[str, "os.PathLike[str]"]
 _Settings = Optional[Mapping[str, Any]]
@@ -102,15 +117,26 @@ class Robot:
         wrench: Optional[ArrayLike] = None,
         *,
         threads: Optional[int] = None,
+        on_error: _OnError = "raise",
     ) -> SolutionBatch: ...
     def solve_ivp_batch(
         self, q: ArrayLike, psi: ArrayLike, *, threads: Optional[int] = None
     ) -> IvpBatch: ...
     def jacobian_batch(
-        self, q: ArrayLike, wrench: Optional[ArrayLike] = None, *, threads: Optional[int] = None
+        self,
+        q: ArrayLike,
+        wrench: Optional[ArrayLike] = None,
+        *,
+        threads: Optional[int] = None,
+        on_error: _OnError = "raise",
     ) -> _F64: ...
     def compliance_batch(
-        self, q: ArrayLike, wrench: Optional[ArrayLike] = None, *, threads: Optional[int] = None
+        self,
+        q: ArrayLike,
+        wrench: Optional[ArrayLike] = None,
+        *,
+        threads: Optional[int] = None,
+        on_error: _OnError = "raise",
     ) -> _F64: ...
     def calibrate(
         self,
@@ -175,7 +201,12 @@ class SolutionBatch:
     """Solutions of a batch or along a followed path, stacked along the first axis."""
 
     def __len__(self) -> int: ...
-    def __getitem__(self, index: int) -> Solution: ...
+    @overload
+    def __getitem__(self, index: Union[int, np.integer[Any]]) -> Solution: ...
+    @overload
+    def __getitem__(
+        self, index: Union[slice, Sequence[int], Sequence[bool], NDArray[np.bool_], NDArray[np.integer[Any]]]
+    ) -> SolutionBatch: ...
     def __iter__(self) -> Iterator[Solution]: ...
     @property
     def robot(self) -> Robot: ...
@@ -194,15 +225,24 @@ class SolutionBatch:
     @property
     def energy(self) -> _F64: ...
     @property
+    def wrench(self) -> _F64: ...
+    @property
+    def iterations(self) -> NDArray[np.int64]: ...
+    @property
     def converged(self) -> NDArray[np.bool_]: ...
     @property
     def snapped(self) -> NDArray[np.bool_]: ...
     @property
     def snaps(self) -> NDArray[np.int64]: ...
     @property
+    def valid(self) -> NDArray[np.bool_]: ...
+    @property
     def snap_indices(self) -> NDArray[np.int64]: ...
     @property
     def status(self) -> List[str]: ...
+    @property
+    def errors(self) -> List[Optional[BaseException]]: ...
+    def to_dict(self, *, flat: bool = False) -> Dict[str, Any]: ...
 
 @final
 class IvpResult:
@@ -484,4 +524,11 @@ def _raise_error(variant: str) -> None: ...
 def _solution_from_state(
     robot: Robot, status: str, start: str, state: Sequence[float]
 ) -> Solution: ...
+def _batch_from_state(
+    robot: Robot,
+    status: Sequence[str],
+    start: Sequence[str],
+    state: Sequence[float],
+    errors: Sequence[Optional[BaseException]],
+) -> SolutionBatch: ...
 def _sim_result_from_state(state: Any) -> SimResult: ...

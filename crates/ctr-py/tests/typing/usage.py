@@ -92,6 +92,15 @@ def use_robot(path: str) -> None:
     jb: F64 = robot.jacobian_batch(q)
     cb: F64 = robot.compliance_batch(q)
     par: ctr.SolutionBatch = robot.solve_batch(q, threads=2)
+    grid: ctr.SolutionBatch = robot.solve_batch(q, on_error="nan")
+    part: ctr.SolutionBatch = grid[1:3]
+    good: ctr.SolutionBatch = grid[grid.valid & grid.converged]
+    picked: ctr.SolutionBatch = grid[[0, 2]]
+    one: ctr.Solution = grid[np.int64(0)]
+    reasons: List[Optional[BaseException]] = grid.errors
+    table: Dict[str, Any] = grid.to_dict(flat=True)
+    jn: F64 = robot.jacobian_batch(q, on_error="nan") + robot.compliance_batch(q, on_error="raise").sum()
+    print(part, good, picked, one, reasons, table, jn, grid.wrench, grid.iterations)
     print(par.tip, robot.solve_ivp_batch(q, batch.psi, threads=None).tip,
           robot.jacobian_batch(q, threads=1), robot.compliance_batch(q, None, threads=2))
     print(bb, jac, comp, eqs, first, tips, arrays, more, flags, snaps, statuses, len(batch),
