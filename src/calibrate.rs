@@ -30,7 +30,15 @@ pub struct CalibrateArgs {
     /// Leave out invalid data rows (listed in the report) instead of stopping at the first.
     #[arg(long)]
     pub skip_bad_rows: bool,
+    /// Exit 0 even when the fit is not reliable (not converged, a parameter not identifiable
+    /// or at a bound, residuals far above the stated noise); by default such a fit is still
+    /// written, with its warnings, and the exit status is 2.
+    #[arg(long)]
+    pub accept_unreliable: bool,
 }
+
+/// Exit status of a calibration whose fit was written but is not reliable.
+pub const UNRELIABLE_EXIT: u8 = 2;
 
 fn write(path: &Path, text: &str) -> Result<()> {
     if let Some(dir) = path.parent()
@@ -95,8 +103,9 @@ fn check_outputs(args: &CalibrateArgs, report: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Runs the calibration and writes the calibrated description and the report.
-pub fn run(args: &CalibrateArgs) -> Result<()> {
+/// Runs the calibration and writes the calibrated description and the report. Returns
+/// whether the fit is reliable (or `--accept-unreliable` was given).
+pub fn run(args: &CalibrateArgs) -> Result<bool> {
     let robot = Robot::from_toml_file(&args.robot).context("loading the robot description")?;
     let settings = match &args.settings {
         Some(p) => CalibrationSettings::from_toml_file(p).context("loading the settings")?,
@@ -173,5 +182,15 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
         args.out.display(),
         report.display()
     );
-    Ok(())
+    if !cal.reliable {
+        eprintln!(
+            "calibrate: the fit is NOT RELIABLE (see the warnings above){}",
+            if args.accept_unreliable {
+                "; exit status 0 (--accept-unreliable)".to_string()
+            } else {
+                format!("; exit status {UNRELIABLE_EXIT} (--accept-unreliable exits 0)")
+            }
+        );
+    }
+    Ok(cal.reliable || args.accept_unreliable)
 }

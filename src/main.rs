@@ -33,7 +33,8 @@ enum Command {
     /// Without a scenario: the built-in default study (paper-circle, every controller).
     Sim(sim::SimArgs),
     /// Fit tube parameters (E, G, curvature, lengths, base frame) to measured tips and
-    /// backbone points; writes a calibrated robot description.
+    /// backbone points; writes a calibrated robot description. Exit status: 0 a reliable fit,
+    /// 1 an error, 2 a fit written but not reliable (see its warnings).
     Calibrate(calibrate::CalibrateArgs),
     /// The robot-PC control loop: tip over UDP, joints from the EPOS4 drives, NMPC, drive
     /// commands, with start-up checks, safety reactions and logs. `--sim` runs it against
@@ -49,7 +50,10 @@ fn main() -> std::process::ExitCode {
         Command::Fk(args) => fk::run(&args),
         Command::TipSend(args) => tip_send::run(&args),
         Command::Sim(args) => sim::run(&args),
-        Command::Calibrate(args) => calibrate::run(&args),
+        Command::Calibrate(args) => match calibrate::run(&args) {
+            Ok(false) => return std::process::ExitCode::from(calibrate::UNRELIABLE_EXIT),
+            other => other.map(|_| ()),
+        },
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

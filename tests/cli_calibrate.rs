@@ -59,6 +59,7 @@ fn calibrates_the_sample_data_close_to_the_robot_they_came_from() {
     println!("{err}");
     assert!(o.status.success(), "{err}");
     assert!(err.contains("converged"), "{err}");
+    assert!(!err.contains("NOT RELIABLE"), "{err}");
     // the calibrated description loads and is close to the truth of the generator
     let fitted = ctr_model::Robot::from_toml_file(&out).unwrap();
     let truth = ctr_model::Robot::from_toml_file(format!(
@@ -158,7 +159,9 @@ fn bad_rows_stop_the_run_with_their_line_or_are_left_out() {
     );
     let o = run(&["--skip-bad-rows"]);
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "{err}");
+    // two tips cannot identify the eight default parameters: written, but exit status 2
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("NOT RELIABLE"), "{err}");
     assert!(
         err.contains("left out line 3") && err.contains("left out line 4"),
         "{err}"
@@ -195,7 +198,8 @@ fn absurd_coordinates_are_refused_and_never_reach_the_report() {
     );
     let o = run(&["--skip-bad-rows"]);
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "{err}");
+    // two tips cannot identify the eight default parameters: written, but exit status 2
+    assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("left out line 4"), "{err}");
     let report = std::fs::read_to_string(dir.join("out.report.toml")).unwrap();
     let lower = report.to_lowercase();
@@ -243,4 +247,47 @@ fn outputs_that_would_lose_an_input_are_refused_up_front() {
     let err = run(&out, &["--settings", settings.to_str().unwrap()]);
     assert!(err.contains("tip_sigma_m"), "{err}");
     assert!(!err.contains("configurations ("), "{err}");
+}
+
+/// The issue's repro: only E_2 and the curvature of tube 1 free on the sample data converged
+/// with exit status 0 and no warning at residual scale 5.6 and a 12 mm tip RMS. The fit is
+/// still written, with its warnings, but the exit status is 2 (0 with --accept-unreliable).
+#[test]
+fn a_fit_that_does_not_explain_the_data_exits_2_with_its_warnings() {
+    let dir = tmp("unreliable");
+    let settings = dir.join("few.toml");
+    std::fs::write(
+        &settings,
+        "[[free]]\nparameter = \"youngs_modulus\"\ntube = 2\n\n\
+         [[free]]\nparameter = \"curvature\"\ntube = 1\n",
+    )
+    .unwrap();
+    let data = std::path::PathBuf::from(format!(
+        "{}/config/samples/calibration_khadem2020.csv",
+        root()
+    ));
+    let s = settings.to_str().unwrap();
+    let o = calibrate(&data, &dir, &["--settings", s]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    println!("{err}");
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("the model does not explain the data"), "{err}");
+    assert!(
+        err.contains("NOT RELIABLE") && err.contains("--accept-unreliable"),
+        "{err}"
+    );
+    let written = std::fs::read_to_string(dir.join("out.toml")).unwrap();
+    assert!(
+        written.contains("# WARNING: this fit is NOT RELIABLE"),
+        "{written}"
+    );
+    let report = std::fs::read_to_string(dir.join("out.report.toml")).unwrap();
+    assert!(report.contains("reliable = false"), "{report}");
+    let o = calibrate(&data, &dir, &["--settings", s, "--accept-unreliable"]);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }

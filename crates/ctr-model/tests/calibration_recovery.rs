@@ -75,6 +75,7 @@ fn recovers_moduli_and_curvatures_from_tips_and_backbone_points() {
         cal.rms_backbone_m.unwrap() * 1e3,
         cal.residual_scale
     );
+    assert!(cal.reliable, "{:?}", cal.warnings);
     for c in &cal.residuals {
         println!(
             "{} tip {:.3} -> {:.3} mm, backbone {:.3} -> {:.3} mm, stab {:.3e}",
@@ -295,4 +296,75 @@ fn a_bad_measurement_is_left_out_and_reported() {
         let z = (p.value - truth_value(&truth, p)) / p.standard_error.unwrap();
         assert!(z.abs() < 3.5, "{}: z = {z}", p.name);
     }
+}
+
+/// A fit that cannot explain its data (the repro: only E_2 and the curvature of tube 1
+/// free, from the nominal robot, on data of a robot whose other moduli differ too) converges,
+/// but is not `reliable`, with warnings that say the residuals are far above the noise. The
+/// same data with the right parameters free gives a reliable fit without those warnings.
+#[test]
+fn a_fit_that_does_not_explain_the_data_is_not_reliable() {
+    let nominal = Robot::khadem2020();
+    let truth = scaled_robot(&FACTORS);
+    let mut r = rng(12);
+    let configs: Vec<(Vec<f64>, Option<[f64; 3]>)> = (0..12)
+        .map(|_| (random_q(&nominal, &mut r), None))
+        .collect();
+    let opt = SimulationOptions {
+        tip_noise_m: 2e-4,
+        ..Default::default()
+    };
+    let data = simulate(&truth, &configs, &opt, || normal(&mut r)).unwrap();
+    let few = CalibrationSettings {
+        free: Some(vec![
+            FreeParameter::tube(ParameterKind::YoungsModulus, 2),
+            FreeParameter::tube(ParameterKind::Curvature, 1),
+        ]),
+        tip_sigma_m: 2e-4,
+        ..Default::default()
+    };
+    let poor = calibrate(&nominal, &data, &few).unwrap();
+    println!(
+        "poor fit: {:?}, scale {:.2}, tip RMS {:?}",
+        poor.status, poor.residual_scale, poor.rms_tip_error_m
+    );
+    assert!(poor.identifiability.is_full_rank());
+    assert!(poor.residual_scale > few.max_residual_scale);
+    assert!(!poor.reliable, "{:?}", poor.warnings);
+    let said = |c: &calibrate::Calibration, what: &str| c.warnings.iter().any(|w| w.contains(what));
+    assert!(
+        said(&poor, "the model does not explain the data"),
+        "{:?}",
+        poor.warnings
+    );
+    assert!(said(&poor, "times the"), "{:?}", poor.warnings);
+    assert!(poor.report_toml().contains("reliable = false"));
+    // the right parameters free, from the start that holds the others at the truth
+    let good = calibrate(
+        &start_e2_g1(&truth, &nominal),
+        &data,
+        &CalibrationSettings {
+            free: Some(free_e2_g1()),
+            ..few.clone()
+        },
+    )
+    .unwrap();
+    assert!(good.reliable, "{:?}", good.warnings);
+    assert!(!said(&good, "does not explain"), "{:?}", good.warnings);
+    assert!(good.residual_scale < 1.5, "{}", good.residual_scale);
+    // a generous limit accepts the poor fit's scale (the setting is what decides)
+    let lax = calibrate(
+        &nominal,
+        &data,
+        &CalibrationSettings {
+            max_residual_scale: 1e3,
+            ..few
+        },
+    )
+    .unwrap();
+    assert!(
+        lax.reliable && !said(&lax, "does not explain"),
+        "{:?}",
+        lax.warnings
+    );
 }

@@ -287,6 +287,15 @@ pub fn calibrate(
         .detach(|| ctr_model::calibrate(robot, &data, &s))
         .map_err(Error::from)?;
     let calibrated = Robot::new(cal.config.clone()).map_err(Error::from)?;
+    // each warning of a fit that is not reliable reaches the user as a Python warning
+    if !cal.reliable {
+        let category = py.import("ctr._errors")?.getattr("CalibrationWarning")?;
+        for w in &cal.warnings {
+            let text = std::ffi::CString::new(format!("calibration not reliable: {w}"))
+                .unwrap_or_else(|_| c"calibration not reliable".into());
+            PyErr::warn(py, &category, &text, 1)?;
+        }
+    }
     Ok(Calibration {
         robot: Arc::new(Model {
             robot: calibrated,
@@ -586,7 +595,17 @@ impl Calibration {
         self.cal.identifiability.is_full_rank()
     }
 
-    /// Warnings for a person to read (not identifiable, at bounds, not converged, outliers).
+    /// Whether the fit can be trusted: converged, every free parameter identifiable and inside
+    /// its bounds, and the residuals explained (residual scale, and RMS tip error over
+    /// `sqrt(3) tip_sigma_m`, at most the settings' `max_residual_scale`, default 2). When
+    /// False, `Robot.calibrate` issues each of `warnings` as a `ctr.CalibrationWarning`.
+    #[getter]
+    fn reliable(&self) -> bool {
+        self.cal.reliable
+    }
+
+    /// Warnings for a person to read (not identifiable, at bounds, not converged, outliers,
+    /// residuals far above the stated noise).
     #[getter]
     fn warnings(&self) -> Vec<String> {
         self.cal.warnings.clone()
@@ -643,8 +662,10 @@ impl Calibration {
 
     fn __repr__(&self) -> String {
         format!(
-            "Calibration(status={:?}, parameters={}, rms_tip_error_m={}, warnings={})",
+            "Calibration(status={:?}, reliable={}, parameters={}, rms_tip_error_m={}, \
+             warnings={})",
             self.cal.status.as_str(),
+            if self.cal.reliable { "True" } else { "False" },
             self.cal.parameters.len(),
             // Python's spelling of an absent value, not Rust's `Some(..)`/`None`
             self.cal

@@ -124,8 +124,9 @@ def test_unidentifiable_parameters_are_reported(robot: ctr.Robot,
     and G cannot be identified."""
     few = {k: (v[:6] if k != "labels" else v[:6]) for k, v in data.items() if v is not None}
     free = [f"{p}[{t}]" for t in (1, 2, 3) for p in ("youngs_modulus", "shear_modulus")]
-    fit = robot.calibrate(few, free=free, settings={"max_iterations": 15})
-    assert not fit.is_identifiable
+    with pytest.warns(ctr.CalibrationWarning, match="not identifiable"):
+        fit = robot.calibrate(few, free=free, settings={"max_iterations": 15})
+    assert not fit.is_identifiable and not fit.reliable
     assert not fit.identifiable.all()
     assert np.isnan(fit.standard_errors[~fit.identifiable]).all()
     ident = fit.identifiability
@@ -238,3 +239,33 @@ def test_calibration_argument_errors(robot: ctr.Robot, data: Dict[str, Any],
         robot.calibrate(42)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match=r"`data\['backbone'\]`"):
         robot.calibrate(dict(sub, backbone=[np.zeros((2, 3))]))
+
+
+def test_a_fit_that_does_not_explain_the_data_warns(robot: ctr.Robot) -> None:
+    """Issue 21, point 5: the README's own example (E_2 and the curvature of tube 1 free, on
+    the shipped sample) converged without a word at residual scale 5.6 and a 12 mm tip RMS.
+    It now is not `reliable` and says why, as `ctr.CalibrationWarning`s; the sample's own
+    settings give a reliable fit and no warning at all."""
+    import warnings
+
+    sample = SAMPLES / "calibration_khadem2020.csv"
+    with pytest.warns(ctr.CalibrationWarning) as caught:
+        poor = robot.calibrate(sample, free=["youngs_modulus[2]", "curvature[1]"])
+    assert poor.status == "converged" and not poor.reliable and poor.residual_scale > 2
+    messages = [str(w.message) for w in caught]
+    assert any("the model does not explain the data" in m for m in messages), messages
+    assert any("from the measured ones (RMS)" in m for m in messages), messages
+    assert len(messages) == len(poor.warnings)
+    assert "reliable=False" in repr(poor)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        good = robot.calibrate(sample, settings=SAMPLES / "calibration_settings.toml")
+    assert good.reliable and good.warnings == [] and 0.8 < good.residual_scale < 1.3
+    # the limit is a setting: a generous one accepts the poor fit's scale
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        lax = robot.calibrate(sample, free=["youngs_modulus[2]", "curvature[1]"],
+                              settings={"max_residual_scale": 100.0})
+    assert lax.reliable
+    with pytest.raises(ctr.ConfigError, match="max_residual_scale"):
+        robot.calibrate(sample, settings={"max_residual_scale": 0.5})

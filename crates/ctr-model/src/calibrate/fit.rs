@@ -12,6 +12,12 @@ use super::stats::statistics;
 use crate::error::{ModelError, Result};
 use crate::robot::Robot;
 
+/// What to try when a fit does not explain the data (the end of its warnings).
+const POOR_FIT_ADVICE: &str = ": parameters left fixed are off (free more of them: the \
+     default free set is E of tubes 2..N, G and curvature of every tube), the data are in \
+     another frame or unit (free base_position_*/base_rotation_*, check that coordinates are \
+     in metres), or tip_sigma_m/backbone_sigma_m understate the noise";
+
 fn rms_of(d: &[f64]) -> Option<f64> {
     (!d.is_empty()).then(|| (d.iter().map(|v| v * v).sum::<f64>() / d.len() as f64).sqrt())
 }
@@ -220,6 +226,37 @@ pub fn calibrate(
             c.point_distances.len(),
         )
     };
+    let rms_tip_error_m = rms(tip_sq, &fin);
+    let limit = settings.max_residual_scale;
+    let mut explained = true;
+    if st.residual_scale > limit {
+        explained = false;
+        warnings.push(format!(
+            "the model does not explain the data: the weighted residuals are {:.2} times the \
+             stated measurement noise (residual scale; about 1 when the model fits and the \
+             sigmas match the noise; max_residual_scale = {limit}){}",
+            st.residual_scale, POOR_FIT_ADVICE
+        ));
+    }
+    if let Some(tip) = rms_tip_error_m {
+        let expected = 3f64.sqrt() * settings.tip_sigma_m;
+        if tip > limit * expected {
+            explained = false;
+            warnings.push(format!(
+                "the fitted tips are {} from the measured ones (RMS), {:.1} times the {} \
+                 expected from tip_sigma_m = {} m{}",
+                fmt_mm(Some(tip)),
+                tip / expected,
+                fmt_mm(Some(expected)),
+                settings.tip_sigma_m,
+                POOR_FIT_ADVICE
+            ));
+        }
+    }
+    let reliable = status == CalibrationStatus::Converged
+        && st.identifiability.is_full_rank()
+        && !st.parameters.iter().any(|p| p.at_bound)
+        && explained;
     Ok(Calibration {
         status,
         iterations: out.iterations,
@@ -228,7 +265,7 @@ pub fn calibrate(
         base_position_m: [pos.x, pos.y, pos.z],
         base_rotation_rad: [base_rotation.x, base_rotation.y, base_rotation.z],
         residuals,
-        rms_tip_error_m: rms(tip_sq, &fin),
+        rms_tip_error_m,
         initial_rms_tip_error_m: rms(tip_sq, &initial),
         rms_backbone_m: rms(bb_sq, &fin),
         initial_rms_backbone_m: rms(bb_sq, &initial),
@@ -236,6 +273,7 @@ pub fn calibrate(
         degrees_of_freedom: st.dof,
         identifiability: st.identifiability,
         warnings,
+        reliable,
         rejected_rows: data.rejected.clone(),
         config,
     })

@@ -160,8 +160,13 @@ pub struct Calibration {
     /// Identifiability analysis.
     pub identifiability: Identifiability,
     /// Warnings for a person to read (not identifiable, at bounds, not converged, strong
-    /// correlations).
+    /// correlations, residuals far above the stated noise).
     pub warnings: Vec<String>,
+    /// Whether the fit can be trusted: converged, every free parameter identifiable and
+    /// inside its bounds, and the residuals explained (residual scale, and RMS tip error over
+    /// `sqrt(3) tip_sigma_m`, at most `max_residual_scale`). False comes with warnings that
+    /// say why; `ctr-control calibrate` then exits with status 2.
+    pub reliable: bool,
     /// Rows of the data that were skipped (with their reasons).
     pub rejected_rows: Vec<RejectedRow>,
     /// The calibrated robot description.
@@ -221,6 +226,12 @@ impl Calibration {
             self.base_rotation_rad[1],
             self.base_rotation_rad[2]
         );
+        if !self.reliable {
+            let _ = writeln!(
+                s,
+                "# WARNING: this fit is NOT RELIABLE (see the warnings below): check before use."
+            );
+        }
         for w in &self.warnings {
             let _ = writeln!(s, "# WARNING: {w}");
         }
@@ -235,6 +246,7 @@ impl Calibration {
         #[derive(Serialize)]
         struct Report<'a> {
             status: &'a str,
+            reliable: bool,
             iterations: usize,
             evaluations: usize,
             base_position_m: [f64; 3],
@@ -253,6 +265,7 @@ impl Calibration {
         }
         let r = Report {
             status: self.status.as_str(),
+            reliable: self.reliable,
             iterations: self.iterations,
             evaluations: self.evaluations,
             base_position_m: self.base_position_m,

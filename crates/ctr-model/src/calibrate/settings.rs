@@ -189,6 +189,14 @@ pub struct CalibrationSettings {
     pub rank_tolerance: f64,
     /// Level of the confidence intervals, in (0, 1). Default 0.95.
     pub confidence_level: f64,
+    /// The largest residual scale of a fit that explains the data, >= 1 (finite): above it,
+    /// and when the RMS tip error exceeds it times the expected `sqrt(3) tip_sigma_m`, the
+    /// fit is not [`Calibration::reliable`] and a warning says so. With sigmas that match the
+    /// noise a fit that explains the data has a scale near 1 (the paper robot's sample:
+    /// 1.04). Default 2.
+    ///
+    /// [`Calibration::reliable`]: crate::calibrate::Calibration::reliable
+    pub max_residual_scale: f64,
     /// Model settings of the BVP solves and integration. Default: the model defaults with a
     /// BVP tolerance of 1e-11 1/m (so that the cost is smooth to well below the noise).
     pub model: ModelSettings,
@@ -208,6 +216,7 @@ impl Default for CalibrationSettings {
             gradient_tolerance: 1e-9,
             rank_tolerance: 1e-6,
             confidence_level: 0.95,
+            max_residual_scale: 2.0,
             model: ModelSettings {
                 bvp_tolerance: 1e-11,
                 ..ModelSettings::default()
@@ -318,6 +327,13 @@ impl CalibrationSettings {
             1.0,
             "in (0, 1)",
         )?;
+        if !(self.max_residual_scale.is_finite() && self.max_residual_scale >= 1.0) {
+            return Err(setting_err(
+                "max_residual_scale",
+                self.max_residual_scale,
+                "finite and >= 1 (1: residuals as large as the stated noise)",
+            ));
+        }
         for (k, v) in self.base_frame.position_m.iter().enumerate() {
             if !v.is_finite() {
                 return Err(setting_err(
@@ -578,6 +594,8 @@ mod tests {
         };
         assert!(bad(|s| s.tip_sigma_m = 0.0).contains("tip_sigma_m"));
         assert!(bad(|s| s.confidence_level = 1.0).contains("confidence_level"));
+        assert!(bad(|s| s.max_residual_scale = 0.9).contains("max_residual_scale"));
+        assert!(bad(|s| s.max_residual_scale = f64::NAN).contains(">= 1"));
         assert!(bad(|s| s.backbone_step_m = 0.2).contains("backbone_step_m"));
         assert!(bad(|s| s.max_iterations = 0).contains("max_iterations"));
         assert!(bad(|s| s.base_frame.rotation_rad = [4.0, 0.0, 0.0]).contains("rotation_rad"));

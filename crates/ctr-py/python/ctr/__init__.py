@@ -33,6 +33,7 @@ from types import ModuleType
 from ._errors import (
     CalibrationDataError,
     CalibrationError,
+    CalibrationWarning,
     ConfigError,
     ConvergenceError,
     CtrError,
@@ -71,6 +72,7 @@ __all__ = [
     "Calibration",
     "CalibrationDataError",
     "CalibrationError",
+    "CalibrationWarning",
     "ConfigError",
     "ControlStep",
     "ConvergenceError",

@@ -99,6 +99,12 @@ class CalibrationError(CtrError, RuntimeError):
     line: Optional[int] = None
 
 
+class CalibrationWarning(UserWarning):
+    """A calibration fit is not reliable (``Calibration.reliable`` is False): it did not
+    converge, a free parameter is not identifiable or ended at a bound, or the residuals are far
+    above the stated measurement noise. Issued once for each of the fit's ``warnings``."""
+
+
 class InvalidStartError(CtrError, ValueError):
     """The start of a simulation scenario is not a valid, limit-respecting, stable robot
     state."""
@@ -125,6 +131,7 @@ __all__ = [
     "ConvergenceError",
     "CalibrationDataError",
     "CalibrationError",
+    "CalibrationWarning",
     "InvalidStartError",
     "SolverError",
     "OutputError",
