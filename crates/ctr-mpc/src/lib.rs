@@ -66,6 +66,6 @@ pub use error::{MpcError, Result};
 pub use estimator::{Estimator, EstimatorSettings, EstimatorStats, Update};
 pub use mpc::{Mpc, stability_measure};
 pub use plant::{Measurement, Perturbation, Plant, PlantConfig, Tracker, TrackerConfig};
-pub use scenario::{Origin, RandomSteps, Scenario, ScenarioConfig};
+pub use scenario::{Origin, RandomSteps, Scenario, ScenarioConfig, ScenarioParts};
 pub use settings::{JacobianLaw, JacobianSettings, MpcSettings, SolveMode};
 pub use trajectory::Trajectory;

@@ -221,6 +221,37 @@ pub struct Perturbation {
     pub length_offset_m: Vec<f64>,
 }
 
+impl Perturbation {
+    /// The parameters of `plant` relative to `nominal` (ratios of E, G and the precurvature
+    /// magnitude, straight-length offsets), or None for robots of different tube counts.
+    pub fn between(nominal: &Robot, plant: &Robot) -> Option<Perturbation> {
+        if nominal.n_tubes() != plant.n_tubes() {
+            return None;
+        }
+        let pairs = || nominal.config().tubes.iter().zip(&plant.config().tubes);
+        let ratio = |a: f64, b: f64| if a != 0.0 { b / a } else { f64::NAN };
+        Some(Perturbation {
+            youngs_scale: pairs()
+                .map(|(a, b)| ratio(a.youngs_modulus_pa, b.youngs_modulus_pa))
+                .collect(),
+            shear_scale: pairs()
+                .map(|(a, b)| ratio(a.shear_modulus_pa, b.shear_modulus_pa))
+                .collect(),
+            curvature_scale: pairs()
+                .map(|(a, b)| {
+                    ratio(
+                        a.curvature_x_1_m.hypot(a.curvature_y_1_m),
+                        b.curvature_x_1_m.hypot(b.curvature_y_1_m),
+                    )
+                })
+                .collect(),
+            length_offset_m: pairs()
+                .map(|(a, b)| b.straight_length_m - a.straight_length_m)
+                .collect(),
+        })
+    }
+}
+
 /// The simulated robot: the perturbed robot following its equilibrium branch (snapping where it
 /// ends), moved by drives with a lag through transmissions with play. Does not allocate after
 /// [`Plant::new`].

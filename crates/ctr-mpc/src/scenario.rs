@@ -97,6 +97,17 @@ pub struct ScenarioConfig {
     pub realtime: bool,
 }
 
+impl ScenarioConfig {
+    /// Parses a scenario configuration from TOML text (not validated: see
+    /// [`Scenario::from_config`]); `source_name` names it in errors.
+    ///
+    /// # Errors
+    /// [`MpcError::Parse`] with the line and field.
+    pub fn from_toml_str(text: &str, source_name: &str) -> Result<ScenarioConfig> {
+        parse_toml(text, source_name)
+    }
+}
+
 fn default_ts() -> f64 {
     0.15
 }
@@ -108,6 +119,22 @@ pub const MAX_DURATION_S: f64 = 86_400.0;
 /// a longer run is refused when the scenario is loaded, naming the field, rather than
 /// running out of memory for its time series (about 0.6 kB a sample).
 pub const MAX_SAMPLES: usize = 1_000_000;
+
+/// What a caller gives in place of a scenario configuration's entries (the Python module's
+/// `robot`, `plant` and `trajectory` arguments of `simulate`). Each `None` keeps the
+/// configuration's.
+#[derive(Debug, Clone, Default)]
+pub struct ScenarioParts {
+    /// The controllers' (nominal) robot, instead of the configuration's `robot` file.
+    pub robot: Option<Robot>,
+    /// The plant's robot as it is: it replaces the drawn parameter errors (`plant.moduli_error`,
+    /// `precurvature_error` and `length_error_m` are not applied; [`Scenario::perturbation`]
+    /// holds the plant's ratios to the robot). Drives, transmissions, the tracker and the
+    /// estimator are as configured. Same number of tubes as the robot.
+    pub plant: Option<Robot>,
+    /// The reference, instead of `[trajectory]` or `[random_steps]` (which may then be absent).
+    pub trajectory: Option<Trajectory>,
+}
 
 /// A validated, resolved scenario.
 #[derive(Debug, Clone)]
@@ -161,6 +188,15 @@ impl Scenario {
     /// Invalid fields (named), a start outside the limits or without a stable equilibrium, a
     /// trajectory longer than [`MAX_DURATION_S`], a run of more than [`MAX_SAMPLES`] samples.
     pub fn from_config(cfg: ScenarioConfig, dir: &Path) -> Result<Scenario> {
+        Scenario::from_parts(cfg, dir, ScenarioParts::default())
+    }
+
+    /// Validates and resolves a configuration, with the parts a caller gives in place of the
+    /// configuration's (see [`ScenarioParts`]).
+    ///
+    /// # Errors
+    /// As [`Scenario::from_config`]; a plant with another number of tubes than the robot.
+    pub fn from_parts(cfg: ScenarioConfig, dir: &Path, parts: ScenarioParts) -> Result<Scenario> {
         let resolve = |p: &str| -> PathBuf {
             let p = Path::new(p);
             if p.is_absolute() {
@@ -169,9 +205,10 @@ impl Scenario {
                 dir.join(p)
             }
         };
-        let robot = match &cfg.robot {
-            Some(p) => Robot::from_toml_file(resolve(p))?,
-            None => Robot::khadem2020(),
+        let robot = match (parts.robot, &cfg.robot) {
+            (Some(r), _) => r,
+            (None, Some(p)) => Robot::from_toml_file(resolve(p))?,
+            (None, None) => Robot::khadem2020(),
         };
         let mut mpc = match &cfg.mpc_settings {
             Some(p) => MpcSettings::from_toml_file(resolve(p))?,
@@ -214,7 +251,23 @@ impl Scenario {
                 "the nominal model has no stable equilibrium at start_q".into(),
             ));
         }
-        let (plant, perturbation) = cfg.plant.perturbed(&robot)?;
+        let (plant, perturbation) = match parts.plant {
+            None => cfg.plant.perturbed(&robot)?,
+            Some(plant) => {
+                let perturbation = Perturbation::between(&robot, &plant).ok_or_else(|| {
+                    invalid(
+                        "scenario",
+                        "plant",
+                        format!("a robot of {} tubes", plant.n_tubes()),
+                        format!(
+                            "must have the {} tubes of the controllers' robot",
+                            robot.n_tubes()
+                        ),
+                    )
+                })?;
+                (plant, perturbation)
+            }
+        };
         let (es, gs) = (
             perturbation.youngs_scale.clone(),
             perturbation.shear_scale.clone(),
@@ -223,9 +276,10 @@ impl Scenario {
             Origin::StartTip => start.tip.position,
             Origin::World => Vector3::zeros(),
         };
-        let trajectory = match (&cfg.trajectory, &cfg.random_steps) {
-            (Some(t), None) => t.clone(),
-            (None, Some(rs)) => random_targets(
+        let trajectory = match (parts.trajectory, &cfg.trajectory, &cfg.random_steps) {
+            (Some(t), _, _) => t,
+            (None, Some(t), None) => t.clone(),
+            (None, None, Some(rs)) => random_targets(
                 &robot,
                 &model,
                 &cfg.start_q,

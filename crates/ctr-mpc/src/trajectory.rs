@@ -1,5 +1,5 @@
 //! Tip reference trajectories: linear, circle (in any plane, so also the "3D circle"), helix,
-//! and steps to points. Positions are relative to an origin (the robot's start tip unless a
+//! steps to points, and timed samples (piecewise linear: an array or a sampled function). Positions are relative to an origin (the robot's start tip unless a
 //! scenario says otherwise); before `t = 0` and after the end they hold their end points.
 
 use std::f64::consts::PI;
@@ -70,7 +70,19 @@ pub enum Trajectory {
         /// Hold time of each target (s), > 0.
         hold_s: f64,
     },
+    /// Piecewise linear through timed points (an array of `(t, x, y, z)` rows, or a function
+    /// sampled finely enough): before the first time and after the last it holds the end
+    /// points.
+    Samples {
+        /// Times (s): finite, >= 0, strictly increasing; 2 to [`MAX_TRAJECTORY_SAMPLES`].
+        t_s: Vec<f64>,
+        /// Positions at those times (m), relative to the origin.
+        points_m: Vec<[f64; 3]>,
+    },
 }
+
+/// The most points of a [`Trajectory::Samples`].
+pub const MAX_TRAJECTORY_SAMPLES: usize = 10_000_000;
 
 fn default_normal() -> [f64; 3] {
     [0.0, 0.0, 1.0]
@@ -178,6 +190,50 @@ impl Trajectory {
                 }
                 pos("hold_s", *hold_s)
             }
+            Trajectory::Samples { t_s, points_m } => {
+                if t_s.len() != points_m.len() {
+                    return Err(invalid(
+                        "trajectory",
+                        "points_m",
+                        format!("{} points", points_m.len()),
+                        format!("needs one point per time ({} times)", t_s.len()),
+                    ));
+                }
+                if !(2..=MAX_TRAJECTORY_SAMPLES).contains(&t_s.len()) {
+                    return Err(invalid(
+                        "trajectory",
+                        "t_s",
+                        format!("{} times", t_s.len()),
+                        format!("needs 2 to {MAX_TRAJECTORY_SAMPLES} samples"),
+                    ));
+                }
+                for (i, t) in t_s.iter().enumerate() {
+                    if !(t.is_finite() && *t >= 0.0) {
+                        return Err(invalid(
+                            "trajectory",
+                            format!("t_s[{i}]"),
+                            t,
+                            "must be finite and >= 0 s",
+                        ));
+                    }
+                    if i > 0 && *t <= t_s[i - 1] {
+                        return Err(invalid(
+                            "trajectory",
+                            format!("t_s[{i}]"),
+                            t,
+                            format!(
+                                "times must increase strictly (t_s[{}] = {})",
+                                i - 1,
+                                t_s[i - 1]
+                            ),
+                        ));
+                    }
+                }
+                for (i, p) in points_m.iter().enumerate() {
+                    finite(&format!("points_m[{i}]"), p)?;
+                }
+                Ok(())
+            }
         }
     }
 
@@ -199,6 +255,7 @@ impl Trajectory {
                 }
             }
             Trajectory::Steps { hold_s, .. } => ("hold_s", *hold_s),
+            Trajectory::Samples { t_s, .. } => ("t_s", t_s.last().copied().unwrap_or(0.0)),
         }
     }
 
@@ -213,6 +270,7 @@ impl Trajectory {
                 period_s, turns, ..
             } => period_s * turns,
             Trajectory::Steps { points_m, hold_s } => hold_s * points_m.len() as f64,
+            Trajectory::Samples { t_s, .. } => t_s.last().copied().unwrap_or(0.0),
         }
     }
 
@@ -258,6 +316,19 @@ impl Trajectory {
             Trajectory::Steps { points_m, hold_s } => {
                 let i = ((t / hold_s) as usize).min(points_m.len() - 1);
                 Vector3::from(points_m[i])
+            }
+            Trajectory::Samples { t_s, points_m } => {
+                // the segment [t_s[k - 1], t_s[k]] that holds t (binary search, no allocation)
+                let k = t_s.partition_point(|&ti| ti < t);
+                if k == 0 {
+                    return Vector3::from(points_m[0]);
+                }
+                if k >= t_s.len() {
+                    return Vector3::from(points_m[t_s.len() - 1]);
+                }
+                let (t0, t1) = (t_s[k - 1], t_s[k]);
+                let (a, b) = (Vector3::from(points_m[k - 1]), Vector3::from(points_m[k]));
+                a + (b - a) * ((t - t0) / (t1 - t0))
             }
         }
     }
@@ -322,6 +393,60 @@ mod tests {
         assert_eq!(s.position(2.9).x, 0.001);
         assert_eq!(s.position(3.1).y, 0.002);
         assert_eq!(s.duration(), 6.0);
+    }
+
+    #[test]
+    fn samples_interpolate_linearly_and_hold_their_ends() {
+        let s = Trajectory::Samples {
+            t_s: vec![0.5, 1.0, 3.0],
+            points_m: vec![[0.0; 3], [0.001, 0.0, 0.0], [0.001, 0.004, 0.0]],
+        };
+        s.validate().unwrap();
+        assert_eq!(s.duration(), 3.0);
+        assert_eq!(s.position(0.0), Vector3::zeros());
+        assert_eq!(s.position(0.5), Vector3::zeros());
+        assert!((s.position(0.75).x - 0.0005).abs() < 1e-18);
+        assert_eq!(s.position(1.0), Vector3::new(0.001, 0.0, 0.0));
+        assert!((s.position(2.5).y - 0.003).abs() < 1e-18);
+        assert_eq!(s.position(9.0), Vector3::new(0.001, 0.004, 0.0));
+        // agrees with the line it samples, between and at the samples
+        let l = Trajectory::Linear {
+            from_m: [0.0; 3],
+            to_m: [0.0, 0.0, 0.01],
+            duration_s: 2.0,
+        };
+        let ts: Vec<f64> = (0..=8).map(|i| 0.25 * i as f64).collect();
+        let s = Trajectory::Samples {
+            points_m: ts.iter().map(|&t| l.position(t).into()).collect(),
+            t_s: ts,
+        };
+        for i in 0..=40 {
+            let t = 0.05 * i as f64;
+            assert!((s.position(t) - l.position(t)).norm() < 1e-17, "{t}");
+        }
+        let bad = |t_s: Vec<f64>, n: usize| {
+            Trajectory::Samples {
+                t_s,
+                points_m: vec![[0.0; 3]; n],
+            }
+            .validate()
+            .unwrap_err()
+            .to_string()
+        };
+        assert!(bad(vec![0.0, 1.0, 1.0], 3).contains("t_s[2]"));
+        assert!(bad(vec![0.0, 1.0, 1.0], 3).contains("increase strictly"));
+        assert!(bad(vec![-1.0, 1.0], 2).contains(">= 0"));
+        assert!(bad(vec![0.0, f64::NAN], 2).contains("t_s[1]"));
+        assert!(bad(vec![0.0, 1.0], 3).contains("one point per time"));
+        assert!(bad(vec![0.0], 1).contains("2 to"));
+        let e = Trajectory::Samples {
+            t_s: vec![0.0, 1.0],
+            points_m: vec![[0.0; 3], [0.0, f64::INFINITY, 0.0]],
+        }
+        .validate()
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("points_m[1][1]"), "{e}");
     }
 
     #[test]

@@ -280,7 +280,42 @@ fn step_inputs(
 
 /// The `robot` argument of a controller: a `ctr.Robot`, with an error that names the argument
 /// and says how to make one from what was given (a path or a dict).
-fn robot_arg(robot: &Bound<'_, PyAny>) -> PyResult<Arc<Model>> {
+/// A controller object's configuration, for `simulate` to build its own copy of it.
+pub(crate) enum ControllerSpec {
+    /// A `ctr.Mpc`: its settings.
+    Mpc(ctr_mpc::MpcSettings),
+    /// A `ctr.JacobianController` or `ctr.DlsController`: its settings.
+    Jacobian(JacobianSettings),
+}
+
+/// The robot and configuration of a controller object (`ctr.Mpc`, `ctr.JacobianController`,
+/// `ctr.DlsController`), or None for anything else.
+pub(crate) fn controller_spec(obj: &Bound<'_, PyAny>) -> Option<(Arc<Model>, ControllerSpec)> {
+    if let Ok(m) = obj.cast::<PyMpc>() {
+        let m = m.borrow();
+        return Some((
+            m.model.clone(),
+            ControllerSpec::Mpc(m.inner.settings().clone()),
+        ));
+    }
+    if let Ok(j) = obj.cast::<PyJacobianController>() {
+        let j = j.borrow();
+        return Some((
+            j.model.clone(),
+            ControllerSpec::Jacobian(j.inner.settings().clone()),
+        ));
+    }
+    if let Ok(j) = obj.cast::<PyDlsController>() {
+        let j = j.borrow();
+        return Some((
+            j.model.clone(),
+            ControllerSpec::Jacobian(j.inner.settings().clone()),
+        ));
+    }
+    None
+}
+
+pub(crate) fn robot_arg(robot: &Bound<'_, PyAny>) -> PyResult<Arc<Model>> {
     match robot.cast::<PyRobot>() {
         Ok(r) => Ok(r.get().model.clone()),
         Err(_) => Err(PyTypeError::new_err(format!(

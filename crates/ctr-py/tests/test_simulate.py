@@ -242,3 +242,117 @@ def test_lab_plant_tracker_and_estimator_reach_python() -> None:
     s = r.summary
     assert s["estimator"]["accepted"] >= m - 2 and s["estimator"]["rejected"] == 0
     assert s["chatter_translation_mm"] > 0 and s["iteration_cap_samples"] == 0
+
+
+# ---- robots, plants, trajectories and controllers from Python (issue 21, point 3) --------------
+
+def test_robot_and_plant_as_objects_dicts_text_or_paths(short_scenario: Path,
+                                                        runs: Dict[str, ctr.SimResult]) -> None:
+    """The repro: `simulate({... "robot": robot})` raised "'Robot' object is not an instance of
+    'str'" and TOML text "File name too long". Every form of the same robot gives the same run
+    as the scenario's own robot file."""
+    robot = ctr.Robot.from_toml(REPO / "config" / "robots" / "khadem2020.toml")
+    d = ctr.read_scenario(short_scenario)
+    ref = runs["dls"].summary
+    for value in (robot, robot.config, robot.to_toml(), str(REPO / "config" / "robots" / "khadem2020.toml")):
+        same_summary(ctr.simulate(dict(d, robot=value), controller="dls").summary, ref)
+    same_summary(ctr.simulate(short_scenario, controller="dls", robot=robot).summary, ref)
+    with pytest.raises(ValueError, match="`robot`: given twice"):
+        ctr.simulate(dict(d, robot=robot), controller="dls", robot=robot)
+    with pytest.raises(TypeError, match="`plant`: expected a ctr.Robot, a dict"):
+        ctr.simulate(short_scenario, controller="dls", plant=3)  # type: ignore[arg-type]
+    # the plant as given, instead of the drawn moduli errors: the nominal robot itself is the
+    # scenario without parameter errors
+    exact = ctr.simulate(short_scenario, controller="dls", plant=robot)
+    same_summary(exact.summary,
+                 ctr.simulate(dict(d, plant={"moduli_error": 0.0}), controller="dls").summary)
+    stiff = ctr.simulate(short_scenario, controller="dls",
+                         plant=robot.with_scaled_moduli([1.2, 1.2, 1.2], [1.0, 1.0, 1.0]))
+    assert not np.allclose(stiff.actual, exact.actual, atol=1e-7)
+    two = ctr.Robot.from_dict({"tubes": robot.config["tubes"][:2]})
+    with pytest.raises(ctr.ConfigError, match="must have the 3 tubes"):
+        ctr.simulate(short_scenario, controller="dls", plant=two)
+
+
+def test_trajectories_as_arrays_pairs_dicts_and_callables(short_scenario: Path,
+                                                          runs: Dict[str, ctr.SimResult]) -> None:
+    """The scenario's line (1.5 mm along the diagonal in 1.5 s), given as an array, a pair, a
+    callable and a dict, runs as the scenario does (linear interpolation is exact on a line)."""
+    ref = runs["dls"]
+    t = np.linspace(0.0, 1.5, 7)
+    xyz = np.outer(t, [0.001, 0.001, 0.001])
+    forms = [np.column_stack([t, xyz]), (t, xyz),
+             {"type": "linear", "to_m": [0.0015] * 3, "duration_s": 1.5}]
+    for form in forms:
+        r = ctr.simulate(short_scenario, controller="dls", trajectory=form)
+        np.testing.assert_allclose(r.desired, ref.desired, atol=1e-15)
+        np.testing.assert_allclose(r.actual, ref.actual, atol=1e-12)
+    calls = []
+
+    def line(time: float) -> list[float]:
+        calls.append(time)
+        return [0.001 * time] * 3
+
+    r = ctr.simulate(short_scenario, controller="dls", trajectory=line, duration_s=1.5)
+    np.testing.assert_allclose(r.desired, ref.desired, atol=1e-15)
+    assert len(calls) == 101 and calls[0] == 0.0 and calls[-1] == 1.5  # every Ts / 10
+    # a circle the scenario file does not have
+    circle = ctr.simulate(short_scenario, controller="dls", trajectory={
+        "type": "circle", "centre_m": [0.002, 0.0, 0.0], "radius_m": 0.002, "period_s": 1.5,
+        "phase_rad": math.pi})
+    assert np.linalg.norm(circle.desired[-1] - circle.desired[0]) < 2e-3
+    with pytest.raises(ValueError, match="`duration_s`: needed with a callable"):
+        ctr.simulate(short_scenario, controller="dls", trajectory=line)
+    with pytest.raises(ValueError, match="`duration_s`: only with a callable"):
+        ctr.simulate(short_scenario, controller="dls", trajectory=forms[0], duration_s=1.0)
+    bad = np.column_stack([t, xyz])
+    bad[3, 0] = bad[2, 0]
+    with pytest.raises(ctr.ConfigError, match=r"t_s\[3\].*increase strictly") as e:
+        ctr.simulate(short_scenario, controller="dls", trajectory=bad)
+    assert e.value.field == "t_s[3]"
+    with pytest.raises(ctr.DimensionError, match=r"`trajectory`: expected .* \(T, 4\)"):
+        ctr.simulate(short_scenario, controller="dls", trajectory=xyz)
+    with pytest.raises(ctr.DimensionError, match=r"trajectory\[1\]"):
+        ctr.simulate(short_scenario, controller="dls", trajectory=(t, xyz[:3]))
+    with pytest.raises(ctr.DimensionError, match=r"trajectory\(t=0.0\)"):
+        ctr.simulate(short_scenario, controller="dls", trajectory=lambda s: [s, s],
+                     duration_s=1.0)
+    with pytest.raises(ZeroDivisionError):  # the callable's own error comes through
+        ctr.simulate(short_scenario, controller="dls", trajectory=lambda s: 1 / 0,
+                     duration_s=1.0)
+
+
+def test_controllers_as_objects(short_scenario: Path, runs: Dict[str, ctr.SimResult]) -> None:
+    """A configured controller object runs as its name does with the same settings (a fresh
+    copy: the object itself is not stepped)."""
+    robot = ctr.Robot.from_toml(REPO / "config" / "robots" / "khadem2020.toml")
+    dls = ctr.DlsController(robot, {"sample_time_s": 0.15})
+    same_summary(ctr.simulate(short_scenario, controller=dls).summary, runs["dls"].summary)
+    jac = ctr.JacobianController(robot, {"sample_time_s": 0.15})
+    same_summary(ctr.simulate(short_scenario, controller=jac).summary, runs["jacobian"].summary)
+    mpc = ctr.Mpc(robot, short_scenario.parent / "short-mpc.toml", realtime=False)
+    r = ctr.simulate(short_scenario, controller=mpc)
+    assert r.controller == "mpc-k5"
+    same_summary(r.summary, runs["mpc"].summary)
+    np.testing.assert_array_equal(mpc.disturbance, [0.0, 0.0, 0.0])  # not stepped
+    # a scenario without a robot takes the controller's
+    d = ctr.read_scenario(short_scenario)
+    del d["robot"]
+    same_summary(ctr.simulate(d, controller=dls).summary, runs["dls"].summary)
+    with pytest.raises(ValueError, match="its sample time 0.1 s is not the scenario's"):
+        ctr.simulate(short_scenario, controller=ctr.DlsController(robot, {"sample_time_s": 0.1}))
+    other = robot.with_scaled_moduli([1.1, 1.0, 1.0], [1.0, 1.0, 1.0])
+    with pytest.raises(ValueError, match="its robot .* is not the scenario's"):
+        ctr.simulate(short_scenario, controller=ctr.DlsController(other, {"sample_time_s": 0.15}))
+    with pytest.raises(ValueError, match="`horizon`: not with a controller object"):
+        ctr.simulate(short_scenario, controller=mpc, horizon=3)
+    with pytest.raises(TypeError, match="`controller`: expected \"mpc\".* or a controller object"):
+        ctr.simulate(short_scenario, controller=3)  # type: ignore[arg-type]
+
+
+def test_scenario_as_toml_text(short_scenario: Path, runs: Dict[str, ctr.SimResult]) -> None:
+    text = short_scenario.read_text()
+    r = ctr.simulate(text, controller="dls", base_dir=short_scenario.parent)
+    same_summary(r.summary, runs["dls"].summary)
+    with pytest.raises(ctr.ConfigError, match="scenario <TOML text>"):
+        ctr.simulate(text + "\ncolour = 1\n", controller="dls")
