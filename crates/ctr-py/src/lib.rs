@@ -61,11 +61,22 @@ pub mod _ctr {
     use crate::solution::{Backbone, IvpBatch, IvpResult, Solution};
 
     use pyo3::prelude::*;
+    use pyo3::types::PyTuple;
 
     #[pymodule_init]
     fn init(m: &Bound<'_, PyModule>) -> PyResult<()> {
         m.add("__version__", env!("CARGO_PKG_VERSION"))?;
         m.add("MAX_TUBES", ctr_model::MAX_TUBES)?;
+        // the words of the stubs' Literal types, from the Rust enums (tests/test_typing.py)
+        let py = m.py();
+        let names = ctr_mpc::ControllerName::ALL.map(|c| c.as_str());
+        m.add("CONTROLLER_NAMES", PyTuple::new(py, names)?)?;
+        use ctr_model::SolveStatus as S;
+        let solve = [S::Converged, S::NotConverged, S::Snapped].map(|s| s.as_str());
+        m.add("SOLVE_STATUSES", PyTuple::new(py, solve)?)?;
+        use ctr_model::calibrate::CalibrationStatus as C;
+        let cal = [C::Converged, C::Stalled, C::MaxIterations].map(|s| s.as_str());
+        m.add("CALIBRATION_STATUSES", PyTuple::new(py, cal)?)?;
         Ok(())
     }
 }

@@ -126,6 +126,84 @@ def test_status_literals_hold_what_the_module_returns() -> None:
     assert r.solve([-0.25, -0.2, -0.1, 0.3, -0.5, 1.0]).status in stub_literal("_SolveStatus")
     members = stub_classes()
     assert members["Solution"]["status"] is None and members["Calibration"]["status"] is None
+    returns = {(c.name, f.name): ast.unparse(f.returns) for c in ast.parse(STUB.read_text()).body
+               if isinstance(c, ast.ClassDef) for f in c.body
+               if isinstance(f, ast.FunctionDef) and f.returns is not None}
+    assert returns[("Solution", "status")] == "_SolveStatus"
+    assert returns[("Calibration", "status")] == "_CalibrationStatus"
+
+
+def load_stub_docs_tool():  # type: ignore[no-untyped-def]
+    import importlib.util
+
+    path = HERE.parent / "tools" / "stub_docs.py"
+    spec = importlib.util.spec_from_file_location("stub_docs", path)
+    assert spec and spec.loader
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_stub_docstrings_are_the_runtime_docstrings() -> None:
+    """Issue 21, point 6: the stubs carried no docstrings, so an IDE showed bare signatures.
+    The Rust doc comments are the one source: every public class, method, property and
+    function of the stub has a docstring, and it is the runtime `__doc__` (tools/stub_docs.py
+    writes them; this fails when a doc comment changed and the stub was not regenerated)."""
+    tool = load_stub_docs_tool()
+    tree = ast.parse(STUB.read_text())
+    missing, differ = [], []
+
+    def check(node: ast.AST, cls: str | None, name: str) -> None:
+        runtime = tool.runtime_doc(_ctr, cls, name)
+        stub = ast.get_docstring(node, clean=True)  # type: ignore[arg-type]
+        where = f"{cls}.{name}" if cls and cls != name else name
+        if runtime is None:
+            missing.append(f"{where}: no runtime docstring (document it in the Rust source)")
+        elif stub != runtime:
+            differ.append(where)
+
+    for node in tree.body:
+        if isinstance(node, ast.FunctionDef) and not node.name.startswith("_"):
+            check(node, None, node.name)
+        elif isinstance(node, ast.ClassDef):
+            check(node, node.name, node.name)
+            for item in node.body:
+                if isinstance(item, ast.FunctionDef) and not item.name.startswith("_"):
+                    check(item, node.name, item.name)
+    assert not missing, missing
+    assert not differ, f"stub docstrings differ from the runtime ones (run tools/stub_docs.py): {differ}"
+    assert tool.main(["--check"]) == 0
+
+
+def test_the_docs_tool_puts_a_changed_docstring_back(tmp_path: Path) -> None:
+    """The check can fail: a stub whose docstring was edited by hand is reported and rewritten
+    to the runtime text."""
+    tool = load_stub_docs_tool()
+    source = STUB.read_text()
+    doc = tool.runtime_doc(_ctr, "Robot", "solve")
+    assert doc and doc.split("\n")[0] in source
+    edited = source.replace(doc.split("\n")[0], "An edited first line.", 1)
+    assert edited != source
+    fixed = tool.apply(edited, tool.edits(edited, _ctr))
+    assert fixed == source
+
+
+def test_controller_names_and_statuses_are_literals_from_the_runtime() -> None:
+    """The stub's Literal types hold exactly the words the module defines (one source: the
+    Rust enums, exported as tuples), so mypy refuses `controller="mpcc"`."""
+    assert stub_literal("_ControllerName") == set(_ctr.CONTROLLER_NAMES)
+    assert set(_ctr.CONTROLLER_NAMES) == {"mpc", "mpc-stable", "jacobian", "dls"}
+    assert stub_literal("_SolveStatus") == set(_ctr.SOLVE_STATUSES)
+    assert stub_literal("_CalibrationStatus") == set(_ctr.CALIBRATION_STATUSES)
     text = STUB.read_text()
-    assert "def status(self) -> _SolveStatus: ..." in text
-    assert "def status(self) -> _CalibrationStatus: ..." in text
+    assert "controller: Union[_ControllerName, Mpc, JacobianController, DlsController, None]" in text
+
+
+def test_mypy_refuses_an_unknown_controller_name(tmp_path: Path) -> None:
+    pytest.importorskip("mypy")
+    bad = tmp_path / "bad_name.py"
+    bad.write_text("import ctr\nctr.simulate('s.toml', controller='mpcc')\n")
+    cmd = [sys.executable, "-m", "mypy", "--strict", "--no-incremental",
+           "--cache-dir", os.devnull, str(bad)]
+    res = subprocess.run(cmd, capture_output=True, text=True, env=mypy_env())
+    assert res.returncode == 1 and "Literal['mpcc']" in res.stdout, res.stdout

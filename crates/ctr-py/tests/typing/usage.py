@@ -186,6 +186,14 @@ def use_simulation(path: str) -> None:
                                       stability_margin=None, mpc_settings={"mode": "rti"})
     scenario: Dict[str, Any] = ctr.read_scenario(path)
     run = ctr.simulate(scenario, controller="dls", base_dir=".")
+    robot = ctr.Robot.khadem2020()
+    rows = np.zeros((5, 4))
+    rows[:, 0] = np.arange(5.0)
+    run = ctr.simulate(path, controller=ctr.DlsController(robot), robot=robot,
+                       plant=robot.to_toml(), trajectory=rows)
+    run = ctr.simulate(path, trajectory=(rows[:, 0], rows[:, 1:]), plant=robot.config)
+    run = ctr.simulate(path, controller=ctr.Mpc(robot), trajectory=lambda t: [0.0, 0.0, t],
+                       duration_s=1.0)
     arrays: F64 = (run.t + run.error + run.kkt_residual + run.bc_residual + run.compute_time_s
                    + run.stability)
     xyz: F64 = run.desired + run.actual + run.measured
