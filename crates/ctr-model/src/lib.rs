@@ -12,20 +12,28 @@
 //!   `R(0) = R_z(theta_1(0))` with `theta_i(0) = theta_i - beta_i psi_i` (straight transmission).
 //! - Unknowns of the BVP: base torsions `psi_i = u_iz(0)` (1/m). Distal residuals
 //!   `e_i = u_iz(beta_i + L_i)`.
+//! - Tip frame `R` (columns: material x, y and tangent of tube 1 at its tip). Tip twists and
+//!   wrenches are `[linear (3), angular (3)]`: [`Frame::Spatial`] is the hybrid convention
+//!   (velocity of the tip point and angular velocity, world coordinates; world [`Wrench`]),
+//!   [`Frame::Body`] the same in tip coordinates.
 //!
 //! ## Layout
 //! A [`Robot`] is validated once and immutable. The algorithms are free functions over
 //! `(&Robot, &ModelSettings, inputs)` that keep their scratch data on the stack (fixed-size
 //! arrays sized for 6 tubes): [`ivp()`], [`ivp_derivatives`], [`solve`], [`follow`],
-//! [`equilibria`], [`tip_jacobian`], [`compliance`]. Nothing in them allocates except
-//! [`backbone`] (into a caller's `Vec`) and [`equilibria`] (its result list).
+//! [`equilibria`], [`tip_jacobian`], [`compliance`], [`pose_jacobian`], [`pose_compliance`].
+//! Nothing in them allocates except [`backbone`] (into a caller's `Vec`) and [`equilibria`]
+//! (its result list).
 //!
 //! [`calibrate()`] (module [`calibrate`](mod@calibrate)) fits tube parameters to measured tips and backbone
 //! points, with exact Jacobians, standard errors and an identifiability check.
 //!
 //! ## Example: the paper's robot under a tip force
 //! ```
-//! use ctr_model::{ModelSettings, Robot, Wrench, compliance, follow, solve, tip_jacobian};
+//! use ctr_model::{
+//!     Frame, ModelSettings, Robot, Wrench, compliance, follow, pose_compliance, pose_jacobian,
+//!     solve, tip_jacobian,
+//! };
 //! use nalgebra::Vector3;
 //!
 //! let robot = Robot::khadem2020(); // Table I of Khadem et al. (2020)
@@ -43,6 +51,13 @@
 //! let j = tip_jacobian(&robot, &settings, &loaded)?;
 //! let c = compliance(&robot, &settings, &loaded)?;
 //! assert!(j.column(0).norm() > 0.0 && c[(0, 0)] > 0.0);
+//!
+//! // and of the whole tip pose: 6 x 2N (velocity of the tip point, then angular velocity) and
+//! // 6 x 6 (displacement and rotation per force and moment), world or tip coordinates
+//! let jp = pose_jacobian(&robot, &settings, &loaded, Frame::Spatial)?;
+//! let cp = pose_compliance(&robot, &settings, &loaded, Frame::Body)?;
+//! assert_eq!(jp.fixed_rows::<3>(0), j);
+//! assert!(cp[(3, 3)] > 0.0 && cp[(5, 5)] > 0.0); // bending and torsion about the tip axes
 //!
 //! // a small joint step, warm-started from the last equilibrium (the control loop's call)
 //! let mut q2 = q;
@@ -65,8 +80,9 @@ pub mod sample;
 pub mod settings;
 
 pub use bvp::{
-    ColdStart, Equilibrium, PATH_STEP, PathStep, SolveStatus, Stability, compliance, equilibria,
-    follow, follow_or_solve, solve, solve_from, tip_jacobian,
+    ColdStart, Equilibrium, Frame, PATH_STEP, PathStep, SolveStatus, Stability, compliance,
+    equilibria, follow, follow_or_solve, pose_compliance, pose_jacobian, solve, solve_from,
+    tip_jacobian,
 };
 pub use calibrate::{Calibration, CalibrationData, CalibrationSettings, calibrate};
 pub use config::{LimitsConfig, RobotConfig, TubeConfig};

@@ -1,6 +1,7 @@
 //! The boundary value problem: for joints `q` (and an optional tip wrench), find the base
 //! torsions `psi` that satisfy the distal boundary conditions; follow a solution branch along a
-//! joint path and report snaps; derivatives at a solution (tip Jacobian, compliance).
+//! joint path and report snaps; derivatives at a solution (tip Jacobian, compliance, and their
+//! 6-row versions for the whole tip pose).
 //!
 //! ## Unknowns and residuals
 //! - Load-free: unknowns `psi` (N), residuals `e_i = u_iz(beta_i + L_i)` (N), all in 1/m.
@@ -27,13 +28,17 @@
 //! - `follow`: branch following along a joint path ([`follow`], [`follow_or_solve`],
 //!   [`PathStep`]).
 //! - `equilibria`: several equilibria at one configuration ([`equilibria`]).
-//! - `jacobian`: the tip Jacobian and the compliance ([`tip_jacobian`], [`compliance`]).
+//! - `jacobian`: the tip Jacobian and the compliance ([`tip_jacobian`], [`compliance`]) and the
+//!   total derivative of the tip pose (position and rotation matrix) they and `pose` share.
+//! - `pose`: the pose Jacobian (6 x 2N) and the 6 x 6 compliance of position and orientation, in
+//!   world or tip coordinates ([`pose_jacobian`], [`pose_compliance`], [`Frame`]).
 
 mod continuation;
 mod equilibria;
 mod follow;
 mod jacobian;
 mod newton;
+mod pose;
 mod solve;
 mod status;
 
@@ -42,5 +47,6 @@ pub use follow::{PATH_STEP, PathStep, follow, follow_or_solve};
 pub use jacobian::{compliance, tip_jacobian};
 pub use newton::MAX_UNKNOWNS;
 pub(crate) use newton::loaded_residual;
+pub use pose::{Frame, pose_compliance, pose_jacobian};
 pub use solve::{solve, solve_from};
 pub use status::{ColdStart, Equilibrium, SolveStatus, Stability};
