@@ -96,3 +96,46 @@ fn force_along_tangent_of_straight_robot_changes_nothing_and_lateral_force_defle
         eq.tip.position
     );
 }
+
+#[test]
+fn pose_compliance_of_a_straight_tube_is_the_cantilever_one() {
+    // one straight tube, exposed length l, twisted over its whole length behind the entry too
+    let cfg = RobotConfig {
+        name: None,
+        tubes: vec![tube(0.3, 0.5, 400.0, 0.0, 0.0, 60.0, 23.0)],
+        limits: Default::default(),
+    };
+    let robot = Robot::new(cfg).unwrap();
+    let s = ModelSettings::default();
+    let l: f64 = 0.1;
+    let q = [l - 0.4, 0.0];
+    let (ei, gj) = (
+        robot.tubes()[0].bending_stiffness,
+        robot.tubes()[0].torsional_stiffness,
+    );
+    let length = robot.tubes()[0].length;
+    // rows (dp, dphi), columns (dF, dM): Euler-Bernoulli cantilever, the twist of the whole tube
+    let mut expect = nalgebra::SMatrix::<f64, 6, 6>::zeros();
+    for (row, col, v) in [
+        (0, 0, l.powi(3) / (3.0 * ei)),
+        (1, 1, l.powi(3) / (3.0 * ei)),
+        (4, 0, l * l / (2.0 * ei)),
+        (3, 1, -l * l / (2.0 * ei)),
+        (0, 4, l * l / (2.0 * ei)),
+        (1, 3, -l * l / (2.0 * ei)),
+        (3, 3, l / ei),
+        (4, 4, l / ei),
+        (5, 5, length / gj),
+    ] {
+        expect[(row, col)] = v;
+    }
+    let eq = solve(&robot, &s, &q, None).unwrap();
+    assert!(eq.tip.rotation == nalgebra::Matrix3::identity());
+    for frame in [Frame::Spatial, Frame::Body] {
+        let c = pose_compliance(&robot, &s, &eq, frame).unwrap();
+        assert!(
+            (c - expect).amax() < 1e-9 * expect.amax(),
+            "{frame:?}: {c} vs {expect}"
+        );
+    }
+}

@@ -26,6 +26,15 @@ fn one_to_six_tubes_solve_with_exact_jacobians() {
             );
             let j = tip_jacobian(&robot, &s, &eq).unwrap();
             assert_tip_jacobian_fd(&robot, &s, &eq, &j, &format!("N={n}"));
+            // the pose derivatives for every N: the same passes, the whole pose
+            let jp = pose_jacobian(&robot, &s, &eq, Frame::Body).unwrap();
+            assert!(jp.columns(0, 2 * n).iter().all(|v| v.is_finite()), "N={n}");
+            let js = pose_jacobian(&robot, &s, &eq, Frame::Spatial).unwrap();
+            assert_eq!(js.fixed_rows::<3>(0), j, "N={n}");
+            let c = compliance(&robot, &s, &eq).unwrap();
+            let cp = pose_compliance(&robot, &s, &eq, Frame::Spatial).unwrap();
+            assert!(cp.iter().all(|v| v.is_finite()), "N={n}: {cp}");
+            assert!((cp.fixed_view::<3, 3>(0, 0) - c).amax() <= 1e-12 * c.amax());
         }
     }
 }

@@ -27,10 +27,14 @@ fn ivp_bvp_jacobian_and_following_do_not_allocate() {
             eq = follow(&robot, &s, &eq, &q, None).unwrap();
             let warm = solve_from(&robot, &s, &q, eq.psi(), None).unwrap();
             std::hint::black_box(tip_jacobian(&robot, &s, &warm).unwrap());
+            std::hint::black_box(pose_jacobian(&robot, &s, &warm, Frame::Body).unwrap());
             if k % 20 == 0 {
                 std::hint::black_box(solve(&robot, &s, &q, None).unwrap());
                 std::hint::black_box(compliance(&robot, &s, &warm).unwrap());
-                std::hint::black_box(solve(&robot, &s, &q, Some(&w)).unwrap());
+                std::hint::black_box(pose_compliance(&robot, &s, &warm, Frame::Spatial).unwrap());
+                let loaded = solve(&robot, &s, &q, Some(&w)).unwrap();
+                std::hint::black_box(pose_jacobian(&robot, &s, &loaded, Frame::Spatial).unwrap());
+                std::hint::black_box(pose_compliance(&robot, &s, &loaded, Frame::Body).unwrap());
                 backbone(&robot, &s, &q, eq.psi(), 0.001, &mut pts).unwrap();
             }
         }
