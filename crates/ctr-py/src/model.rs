@@ -6,8 +6,9 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use ctr_model::{
-    Equilibrium, ModelError, ModelSettings, Robot, RobotConfig, Wrench, compliance, equilibria,
-    follow_or_solve, ivp, ivp_derivatives, sample::random_valid_q, solve, solve_from, tip_jacobian,
+    Equilibrium, Frame, ModelError, ModelSettings, Robot, RobotConfig, Wrench, compliance,
+    equilibria, follow_or_solve, ivp, ivp_derivatives, pose_compliance, pose_jacobian,
+    sample::random_valid_q, solve, solve_from, tip_jacobian,
 };
 use nalgebra::Vector3;
 use numpy::PyArrayDyn;
@@ -296,6 +297,44 @@ pub fn jacobian_of(m: &Model, eq: &Equilibrium, row: Option<usize>) -> Result<Ve
     Ok(convert::block(&j, 3, m.robot.n_joints()))
 }
 
+/// Reads a `frame` argument: `"spatial"` (world coordinates, the hybrid convention) or
+/// `"body"` (tip-frame coordinates).
+pub fn frame_arg(frame: &str) -> PyResult<Frame> {
+    match frame {
+        "spatial" => Ok(Frame::Spatial),
+        "body" => Ok(Frame::Body),
+        other => Err(PyValueError::new_err(format!(
+            "`frame`: expected \"spatial\" (world coordinates: the tip point's velocity and the \
+             tip frame's angular velocity) or \"body\" (both in the tip frame), got {other:?}"
+        ))),
+    }
+}
+
+/// The pose Jacobian (6 x 2N, row-major: linear then angular velocity) at a solution.
+pub fn pose_jacobian_of(
+    m: &Model,
+    eq: &Equilibrium,
+    row: Option<usize>,
+    frame: Frame,
+) -> Result<Vec<f64>> {
+    require_solution(eq, row)?;
+    let j = pose_jacobian(&m.robot, &m.settings, eq, frame)?;
+    Ok(convert::block(&j, 6, m.robot.n_joints()))
+}
+
+/// The 6 x 6 compliance (row-major: rows displacement then rotation, columns force then
+/// moment) at a solution.
+pub fn pose_compliance_of(
+    m: &Model,
+    eq: &Equilibrium,
+    row: Option<usize>,
+    frame: Frame,
+) -> Result<Vec<f64>> {
+    require_solution(eq, row)?;
+    let c = pose_compliance(&m.robot, &m.settings, eq, frame)?;
+    Ok(convert::block(&c, 6, 6))
+}
+
 /// The compliance matrix (3 x 3, row-major) at a solution.
 pub fn compliance_of(m: &Model, eq: &Equilibrium, row: Option<usize>) -> Result<Vec<f64>> {
     require_solution(eq, row)?;
@@ -401,7 +440,7 @@ impl PyRobot {
         Ok((q, rows))
     }
 
-    /// The (3, K) blocks of `f` at every row of `q`, by [`Self::solve_rows`]: with
+    /// The (R, K) blocks of `f` at every row of `q`, by [`Self::solve_rows`]: with
     /// [`OnError::Nan`] a row without a solution, or unconverged, is a NaN block.
     #[allow(clippy::too_many_arguments)]
     fn derivative_rows<'py>(
@@ -411,8 +450,8 @@ impl PyRobot {
         wrench: Option<&Bound<'py, PyAny>>,
         threads: Option<&Bound<'py, PyAny>>,
         on_error: &str,
-        cols: usize,
-        f: fn(&Model, &Equilibrium, Option<usize>) -> Result<Vec<f64>>,
+        (nrows, cols): (usize, usize),
+        f: impl Fn(&Model, &Equilibrium, Option<usize>) -> Result<Vec<f64>> + Send + Sync,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
         let threads = threads_arg(threads)?;
         let on_error = OnError::parse(on_error)?;
@@ -422,11 +461,11 @@ impl PyRobot {
         let blocks = rows_parallel(py, m, threads, |r| match (&rows[r], on_error) {
             (Ok(eq), OnError::Raise) => f(&model, eq, Some(r)),
             (Ok(eq), OnError::Nan) if eq.status.is_solution() => {
-                Ok(f(&model, eq, Some(r)).unwrap_or_else(|_| vec![f64::NAN; 3 * cols]))
+                Ok(f(&model, eq, Some(r)).unwrap_or_else(|_| vec![f64::NAN; nrows * cols]))
             }
-            _ => Ok(vec![f64::NAN; 3 * cols]),
+            _ => Ok(vec![f64::NAN; nrows * cols]),
         })?;
-        out(py, &[m, 3, cols], blocks.concat())
+        out(py, &[m, nrows, cols], blocks.concat())
     }
 }
 
@@ -799,6 +838,49 @@ impl PyRobot {
         out(py, &[3, 3], c)
     }
 
+    /// The pose Jacobian (6, 2N) at the solution for `q` (see `solve`): rows 0..3 the tip
+    /// point's linear velocity, rows 3..6 the tip frame's angular velocity, per unit joint
+    /// rate (columns `[beta, theta]`). `frame="spatial"`: world coordinates (the hybrid
+    /// convention of CTR papers; rows 0..3 equal `jacobian`); `"body"`: tip-frame coordinates
+    /// (`blockdiag(R^T, R^T)` times the spatial one, `R` = `rotation`). Exact (implicit function
+    /// theorem); raises `ConvergenceError` when the solve does not converge.
+    #[pyo3(signature = (q, psi0=None, wrench=None, *, frame="spatial"))]
+    fn pose_jacobian<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        psi0: Option<&Bound<'py, PyAny>>,
+        wrench: Option<&Bound<'py, PyAny>>,
+        frame: &str,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let frame = frame_arg(frame)?;
+        let eq = self.solve_arg(py, q, psi0, wrench)?;
+        let model = self.model.clone();
+        let j = py.detach(move || pose_jacobian_of(&model, &eq, None, frame))?;
+        out(py, &[6, 2 * self.n()], j)
+    }
+
+    /// The 6 x 6 compliance at the solution for `q`: the tip's small displacement (m) and
+    /// rotation vector (rad) per change of the tip force (N) and moment (N m), the top-left
+    /// block `compliance`. `frame="spatial"`: world components (a dead load, its moment about
+    /// the tip); `"body"`: displacement, rotation and wrench in the tip frame. Symmetric when
+    /// the tip moment is zero. Raises `ConvergenceError` when the solve does not converge.
+    #[pyo3(signature = (q, psi0=None, wrench=None, *, frame="spatial"))]
+    fn pose_compliance<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        psi0: Option<&Bound<'py, PyAny>>,
+        wrench: Option<&Bound<'py, PyAny>>,
+        frame: &str,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let frame = frame_arg(frame)?;
+        let eq = self.solve_arg(py, q, psi0, wrench)?;
+        let model = self.model.clone();
+        let c = py.detach(move || pose_compliance_of(&model, &eq, None, frame))?;
+        out(py, &[6, 6], c)
+    }
+
     /// Every equilibrium found at `q` from the cold solve and `n_starts` further initial
     /// guesses spread over `[-psi_range, psi_range]^N` (1/m), without duplicates, sorted by
     /// energy; each with its stability.
@@ -955,7 +1037,7 @@ impl PyRobot {
         on_error: &str,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
         let cols = 2 * self.n();
-        self.derivative_rows(py, q, wrench, threads, on_error, cols, jacobian_of)
+        self.derivative_rows(py, q, wrench, threads, on_error, (3, cols), jacobian_of)
     }
 
     /// `compliance` for every row of `q` (M, 2N): (M, 3, 3) in m/N; `threads` and `on_error`
@@ -969,7 +1051,44 @@ impl PyRobot {
         threads: Option<&Bound<'py, PyAny>>,
         on_error: &str,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        self.derivative_rows(py, q, wrench, threads, on_error, 3, compliance_of)
+        self.derivative_rows(py, q, wrench, threads, on_error, (3, 3), compliance_of)
+    }
+
+    /// `pose_jacobian` for every row of `q` (M, 2N): (M, 6, 2N); `frame`, `threads` and
+    /// `on_error` as in `pose_jacobian` and `jacobian_batch`.
+    #[pyo3(signature = (q, wrench=None, *, frame="spatial", threads=None, on_error="raise"))]
+    fn pose_jacobian_batch<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        wrench: Option<&Bound<'py, PyAny>>,
+        frame: &str,
+        threads: Option<&Bound<'py, PyAny>>,
+        on_error: &str,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let frame = frame_arg(frame)?;
+        let cols = 2 * self.n();
+        self.derivative_rows(py, q, wrench, threads, on_error, (6, cols), |m, e, r| {
+            pose_jacobian_of(m, e, r, frame)
+        })
+    }
+
+    /// `pose_compliance` for every row of `q` (M, 2N): (M, 6, 6); `frame`, `threads` and
+    /// `on_error` as in `pose_compliance` and `jacobian_batch`.
+    #[pyo3(signature = (q, wrench=None, *, frame="spatial", threads=None, on_error="raise"))]
+    fn pose_compliance_batch<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        wrench: Option<&Bound<'py, PyAny>>,
+        frame: &str,
+        threads: Option<&Bound<'py, PyAny>>,
+        on_error: &str,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let frame = frame_arg(frame)?;
+        self.derivative_rows(py, q, wrench, threads, on_error, (6, 6), |m, e, r| {
+            pose_compliance_of(m, e, r, frame)
+        })
     }
 
     /// Fits tube parameters (per tube E, G, precurvature, straight length; optionally the

@@ -17,7 +17,10 @@ use pyo3::types::PyTuple;
 
 use crate::convert::{mat3, out, vec3, vector};
 use crate::errors::Error;
-use crate::model::{MAX_BACKBONE_POINTS, Model, PyRobot, compliance_of, jacobian_of, wrench_of};
+use crate::model::{
+    MAX_BACKBONE_POINTS, Model, PyRobot, compliance_of, frame_arg, jacobian_of, pose_compliance_of,
+    pose_jacobian_of, wrench_of,
+};
 
 /// Python name of a cold-start kind.
 pub(crate) fn start_name(s: ColdStart) -> &'static str {
@@ -316,6 +319,34 @@ impl Solution {
         let (model, eq) = (self.model.clone(), self.eq);
         let c = py.detach(move || compliance_of(&model, &eq, None))?;
         out(py, &[3, 3], c)
+    }
+
+    /// The pose Jacobian (6, 2N) at this solution (see `Robot.pose_jacobian`; `frame`:
+    /// `"spatial"` or `"body"`); `ConvergenceError` if unconverged.
+    #[pyo3(signature = (frame="spatial"))]
+    fn pose_jacobian<'py>(
+        &self,
+        py: Python<'py>,
+        frame: &str,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let frame = frame_arg(frame)?;
+        let (model, eq) = (self.model.clone(), self.eq);
+        let j = py.detach(move || pose_jacobian_of(&model, &eq, None, frame))?;
+        out(py, &[6, 2 * self.eq.n], j)
+    }
+
+    /// The 6 x 6 compliance at this solution (see `Robot.pose_compliance`; `frame`:
+    /// `"spatial"` or `"body"`); `ConvergenceError` if unconverged.
+    #[pyo3(signature = (frame="spatial"))]
+    fn pose_compliance<'py>(
+        &self,
+        py: Python<'py>,
+        frame: &str,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let frame = frame_arg(frame)?;
+        let (model, eq) = (self.model.clone(), self.eq);
+        let c = py.detach(move || pose_compliance_of(&model, &eq, None, frame))?;
+        out(py, &[6, 6], c)
     }
 
     /// Follows this solution's branch to joints `q` (2N,) with an optional `wrench` (6,),

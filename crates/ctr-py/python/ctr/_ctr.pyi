@@ -45,6 +45,8 @@ _TrajectoryLike = Union[
 # a controller of `simulate` (``CONTROLLER_NAMES``)
 _ControllerName = Literal["mpc", "mpc-stable", "jacobian", "dls"]
 _CalibrationStatus = Literal["converged", "stalled", "max_iterations"]
+# the coordinates of a pose Jacobian or compliance: world (hybrid convention) or tip frame
+_Frame = Literal["spatial", "body"]
 # what a batch call does with a row that cannot be solved
 _OnError = Literal["raise", "nan"]
 _F64 = NDArray[np.float64]
@@ -190,6 +192,37 @@ class Robot:
         The compliance d(tip)/d(tip force) (3, 3) in m/N at the solution for `q`; raises
         `ConvergenceError` when the solve does not converge.
         """
+    def pose_jacobian(
+        self,
+        q: ArrayLike,
+        psi0: Optional[ArrayLike] = None,
+        wrench: Optional[ArrayLike] = None,
+        *,
+        frame: _Frame = "spatial",
+    ) -> _F64:
+        """
+        The pose Jacobian (6, 2N) at the solution for `q` (see `solve`): rows 0..3 the tip
+        point's linear velocity, rows 3..6 the tip frame's angular velocity, per unit joint
+        rate (columns `[beta, theta]`). `frame="spatial"`: world coordinates (the hybrid
+        convention of CTR papers; rows 0..3 equal `jacobian`); `"body"`: tip-frame coordinates
+        (`blockdiag(R^T, R^T)` times the spatial one, `R` = `rotation`). Exact (implicit function
+        theorem); raises `ConvergenceError` when the solve does not converge.
+        """
+    def pose_compliance(
+        self,
+        q: ArrayLike,
+        psi0: Optional[ArrayLike] = None,
+        wrench: Optional[ArrayLike] = None,
+        *,
+        frame: _Frame = "spatial",
+    ) -> _F64:
+        """
+        The 6 x 6 compliance at the solution for `q`: the tip's small displacement (m) and
+        rotation vector (rad) per change of the tip force (N) and moment (N m), the top-left
+        block `compliance`. `frame="spatial"`: world components (a dead load, its moment about
+        the tip); `"body"`: displacement, rotation and wrench in the tip frame. Symmetric when
+        the tip moment is zero. Raises `ConvergenceError` when the solve does not converge.
+        """
     def equilibria(
         self,
         q: ArrayLike,
@@ -276,6 +309,32 @@ class Robot:
         """
         `compliance` for every row of `q` (M, 2N): (M, 3, 3) in m/N; `threads` and `on_error`
         as in `jacobian_batch`.
+        """
+    def pose_jacobian_batch(
+        self,
+        q: ArrayLike,
+        wrench: Optional[ArrayLike] = None,
+        *,
+        frame: _Frame = "spatial",
+        threads: Optional[int] = None,
+        on_error: _OnError = "raise",
+    ) -> _F64:
+        """
+        `pose_jacobian` for every row of `q` (M, 2N): (M, 6, 2N); `frame`, `threads` and
+        `on_error` as in `pose_jacobian` and `jacobian_batch`.
+        """
+    def pose_compliance_batch(
+        self,
+        q: ArrayLike,
+        wrench: Optional[ArrayLike] = None,
+        *,
+        frame: _Frame = "spatial",
+        threads: Optional[int] = None,
+        on_error: _OnError = "raise",
+    ) -> _F64:
+        """
+        `pose_compliance` for every row of `q` (M, 2N): (M, 6, 6); `frame`, `threads` and
+        `on_error` as in `pose_compliance` and `jacobian_batch`.
         """
     def calibrate(
         self,
@@ -391,6 +450,16 @@ class Solution:
         """
     def compliance(self) -> _F64:
         """The compliance d(tip)/d(tip force) (3, 3), m/N; `ConvergenceError` if unconverged."""
+    def pose_jacobian(self, frame: _Frame = "spatial") -> _F64:
+        """
+        The pose Jacobian (6, 2N) at this solution (see `Robot.pose_jacobian`; `frame`:
+        `"spatial"` or `"body"`); `ConvergenceError` if unconverged.
+        """
+    def pose_compliance(self, frame: _Frame = "spatial") -> _F64:
+        """
+        The 6 x 6 compliance at this solution (see `Robot.pose_compliance`; `frame`:
+        `"spatial"` or `"body"`); `ConvergenceError` if unconverged.
+        """
     def follow(self, q: ArrayLike, wrench: Optional[ArrayLike] = None) -> Solution:
         """
         Follows this solution's branch to joints `q` (2N,) with an optional `wrench` (6,),

@@ -101,6 +101,10 @@ def use_robot(path: str) -> None:
     table: Dict[str, Any] = grid.to_dict(flat=True)
     jn: F64 = robot.jacobian_batch(q, on_error="nan") + robot.compliance_batch(q, on_error="raise").sum()
     print(part, good, picked, one, reasons, table, jn, grid.wrench, grid.iterations)
+    pj: F64 = robot.pose_jacobian(q[0], frame="body") + robot.pose_compliance(q[0]).sum()
+    pb: F64 = robot.pose_jacobian_batch(q, frame="spatial") + robot.pose_compliance_batch(q).sum()
+    ps: F64 = first.pose_jacobian("body") + first.pose_compliance().sum()
+    print(pj, pb, ps)
     print(par.tip, robot.solve_ivp_batch(q, batch.psi, threads=None).tip,
           robot.jacobian_batch(q, threads=1), robot.compliance_batch(q, None, threads=2))
     print(bb, jac, comp, eqs, first, tips, arrays, more, flags, snaps, statuses, len(batch),
