@@ -38,3 +38,38 @@ fn one_to_six_tubes_solve_with_exact_jacobians() {
         }
     }
 }
+
+/// A tiny tip load leaves an equilibrium where it was, so its stability must keep its sign:
+/// the loaded measure (the Schur complement's) used to come out negative for every stable
+/// equilibrium of a robot with an even number of tubes (its rows were a cyclic shift of the
+/// load-free ones). Stable cold solves of 1 to 6 tubes stay stable under 1e-6 N.
+#[test]
+fn a_tiny_load_keeps_the_stability_sign_for_every_n() {
+    let s = ModelSettings::default();
+    let mut r = rng(37);
+    for n in 1..=6 {
+        let robot = random_robot(n, &mut r);
+        let mut checked = 0;
+        for _ in 0..20 {
+            let q = random_q(&robot, &mut r);
+            let free = solve(&robot, &s, &q, None).unwrap();
+            if free.status != SolveStatus::Converged || free.stability.measure() < 1e-3 {
+                continue;
+            }
+            let w = Wrench::force(nalgebra::Vector3::new(1e-6, -1e-6, 1e-6));
+            let loaded = solve_from(&robot, &s, &q, free.psi(), Some(&w)).unwrap();
+            assert!(loaded.loaded() && loaded.status.is_solution(), "N={n}");
+            assert!(
+                loaded.stability.measure() > 0.0 && loaded.stability.is_stable(),
+                "N={n}: free {:?}, loaded {:?}",
+                free.stability,
+                loaded.stability
+            );
+            checked += 1;
+            if checked == 2 {
+                break;
+            }
+        }
+        assert_eq!(checked, 2, "N={n}: too few stable configurations drawn");
+    }
+}

@@ -348,14 +348,17 @@ pub(super) fn stability_of<const D: usize>(
     }
     // Loaded: rows [e_2..e_N, m_x, m_y, m_z], columns [psi_1..psi_N, m0x, m0y]. Eliminate the
     // two moment unknowns with the moment rows x, y: the Schur complement is the N x N torsional
-    // block (rows e_2..e_N, m_z; columns psi).
+    // block, rows in the order of the load-free residuals [m_z, e_2..e_N] (m_z, the tip
+    // torsion balance, stands where e_1 = u_1z(L_1) does), so that its determinant has the
+    // load-free sign as the load goes to zero for every N (rows [e_2..e_N, m_z] are a cyclic
+    // shift, of sign (-1)^(N-1): even N came out unstable).
     let mut out = Stability {
         det: f64::NAN,
         min_singular_value: f64::NAN,
     };
     // Reorder into a fixed MAX_UNKNOWNS matrix [[A, B], [C, Dm]] with A: N x N (rows e_2..e_N,
     // m_z; cols psi), B: N x 2, C: 2 x N (rows m_x, m_y), Dm: 2 x 2.
-    let row_of = |k: usize| if k + 1 < n { k } else { n + 1 }; // k in 0..N: e_{k+2} or m_z
+    let row_of = |k: usize| if k == 0 { n + 1 } else { k - 1 }; // k in 0..N: m_z or e_{k+1}
     let mut a = SMatrix::<f64, MAX_TUBES, MAX_TUBES>::identity();
     let mut b = SMatrix::<f64, MAX_TUBES, 2>::zeros();
     let mut cm = SMatrix::<f64, 2, MAX_TUBES>::zeros();
@@ -387,7 +390,8 @@ pub(super) fn stability_of<const D: usize>(
     out
 }
 
-/// The stability determinant only (cheap: no SVD). Loaded: `det(J) / det(J_mm)`.
+/// The stability determinant only (cheap: no SVD). Loaded: `det(J) / det(J_mm)` with the
+/// sign of the rows' order in [`stability_of`] (`(-1)^(N-1)`).
 pub(super) fn stability_det<const D: usize>(
     jac: &SMatrix<f64, D, D>,
     n: usize,
@@ -398,7 +402,9 @@ pub(super) fn stability_det<const D: usize>(
         return det;
     }
     let dm = jac[(n - 1, n)] * jac[(n, n + 1)] - jac[(n - 1, n + 1)] * jac[(n, n)];
-    det / dm
+    // rows [m_z, e_2..e_N] of the Schur complement: a cyclic shift of J's [e_2..e_N, m_z]
+    let shift = if n % 2 == 0 { -1.0 } else { 1.0 };
+    shift * det / dm
 }
 
 #[cfg(test)]
