@@ -403,7 +403,7 @@ pub(super) fn stability_det<const D: usize>(
     }
     let dm = jac[(n - 1, n)] * jac[(n, n + 1)] - jac[(n - 1, n + 1)] * jac[(n, n)];
     // rows [m_z, e_2..e_N] of the Schur complement: a cyclic shift of J's [e_2..e_N, m_z]
-    let shift = if n % 2 == 0 { -1.0 } else { 1.0 };
+    let shift = if n.is_multiple_of(2) { -1.0 } else { 1.0 };
     shift * det / dm
 }
 
