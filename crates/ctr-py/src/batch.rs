@@ -109,15 +109,15 @@ enum Index {
 
 fn resolve_index(index: &Bound<'_, PyAny>, m: usize) -> PyResult<Index> {
     let py = index.py();
-    let out_of_range = |i: i64| {
+    let out_of_range = |i: i128| {
         PyIndexError::new_err(format!(
             "index {i} is out of range for a batch of {m} rows (allowed: -{m} to {})",
             m as i64 - 1
         ))
     };
-    let wrap = |i: i64| -> PyResult<usize> {
-        let j = if i < 0 { i + m as i64 } else { i };
-        if j < 0 || j >= m as i64 {
+    let wrap = |i: i128| -> PyResult<usize> {
+        let j = if i < 0 { i + m as i128 } else { i };
+        if j < 0 || j >= m as i128 {
             Err(out_of_range(i))
         } else {
             Ok(j as usize)
@@ -159,7 +159,17 @@ fn resolve_index(index: &Bound<'_, PyAny>, m: usize) -> PyResult<Index> {
         if !(index.is_instance_of::<PyInt>() || index.hasattr("__index__")?) {
             return Err(type_error());
         }
-        let i: i64 = index.extract().map_err(|_| type_error())?;
+        // any Python int: one beyond i128 is out of range as well
+        let i: i128 = match index.extract() {
+            Ok(i) => i,
+            Err(_) if index.is_instance_of::<PyInt>() => {
+                return Err(PyIndexError::new_err(format!(
+                    "index {} is out of range for a batch of {m} rows",
+                    index.repr()?
+                )));
+            }
+            Err(_) => return Err(type_error()),
+        };
         return wrap(i).map(Index::One);
     }
     let a = np
@@ -185,7 +195,7 @@ fn resolve_index(index: &Bound<'_, PyAny>, m: usize) -> PyResult<Index> {
             Ok(Index::Rows((0..m).filter(|&i| mask[i]).collect()))
         }
         "i" | "u" => {
-            let idx: Vec<i64> = a.call_method0("tolist")?.extract()?;
+            let idx: Vec<i128> = a.call_method0("tolist")?.extract()?;
             idx.into_iter()
                 .map(wrap)
                 .collect::<PyResult<Vec<_>>>()

@@ -278,8 +278,6 @@ fn step_inputs(
     })
 }
 
-/// The `robot` argument of a controller: a `ctr.Robot`, with an error that names the argument
-/// and says how to make one from what was given (a path or a dict).
 /// A controller object's configuration, for `simulate` to build its own copy of it.
 pub(crate) enum ControllerSpec {
     /// A `ctr.Mpc`: its settings.
@@ -315,6 +313,8 @@ pub(crate) fn controller_spec(obj: &Bound<'_, PyAny>) -> Option<(Arc<Model>, Con
     None
 }
 
+/// The `robot` argument of a controller: a `ctr.Robot`, with an error that names the argument
+/// and says how to make one from what was given (a path or a dict).
 pub(crate) fn robot_arg(robot: &Bound<'_, PyAny>) -> PyResult<Arc<Model>> {
     match robot.cast::<PyRobot>() {
         Ok(r) => Ok(r.get().model.clone()),

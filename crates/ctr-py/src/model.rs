@@ -310,6 +310,18 @@ pub fn frame_arg(frame: &str) -> PyResult<Frame> {
     }
 }
 
+/// A `frame` argument from Python (`from_py_with`): a str naming the frame, else a
+/// `TypeError` that names the argument.
+pub fn frame_from_py(obj: &Bound<'_, PyAny>) -> PyResult<Frame> {
+    match obj.extract::<String>() {
+        Ok(s) => frame_arg(&s),
+        Err(_) => Err(PyTypeError::new_err(format!(
+            "`frame`: expected \"spatial\" or \"body\", got {}",
+            obj.get_type().name()?
+        ))),
+    }
+}
+
 /// The pose Jacobian (6 x 2N, row-major: linear then angular velocity) at a solution.
 pub fn pose_jacobian_of(
     m: &Model,
@@ -419,7 +431,7 @@ impl PyRobot {
         let n = self.n();
         let (q, m) = rows(q, "q", 2 * n)?;
         let psi0 = broadcast_rows(psi0, "psi0", m, n)?;
-        if let Some(p) = &psi0 {
+        if let (Some(p), OnError::Raise) = (&psi0, on_error) {
             for (r, row) in p.iter().enumerate() {
                 check_finite("psi0", row, Some(r))?;
             }
@@ -430,8 +442,12 @@ impl PyRobot {
         let rows = rows_parallel(py, m, threads, |r| {
             let w = w.as_ref().map(|w| wrench_of(&w[r]));
             let g = psi0.as_ref().map(|p| p[r].as_slice());
-            let row = solve_one(&model, &qr[r * 2 * n..(r + 1) * 2 * n], g, w.as_ref())
-                .map_err(at_row(r));
+            // with on_error="nan" a non-finite initial guess is that row's error
+            let row = match g.map(|g| check_finite("psi0", g, Some(r))) {
+                Some(Err(e)) => Err(e),
+                _ => solve_one(&model, &qr[r * 2 * n..(r + 1) * 2 * n], g, w.as_ref())
+                    .map_err(at_row(r)),
+            };
             match on_error {
                 OnError::Raise => row.map(Ok),
                 OnError::Nan => Ok(row),
@@ -449,12 +465,11 @@ impl PyRobot {
         q: &Bound<'py, PyAny>,
         wrench: Option<&Bound<'py, PyAny>>,
         threads: Option<&Bound<'py, PyAny>>,
-        on_error: &str,
+        on_error: OnError,
         (nrows, cols): (usize, usize),
         f: impl Fn(&Model, &Equilibrium, Option<usize>) -> Result<Vec<f64>> + Send + Sync,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
         let threads = threads_arg(threads)?;
-        let on_error = OnError::parse(on_error)?;
         let (_, rows) = self.solve_rows(py, q, None, wrench, threads, on_error)?;
         let m = rows.len();
         let model = self.model.clone();
@@ -476,6 +491,18 @@ pub(crate) enum OnError {
     Raise,
     /// Keep the row: NaN numbers, status `invalid`, its exception in `errors`.
     Nan,
+}
+
+/// An `on_error` argument from Python (`from_py_with`): a str, else a `TypeError` that names
+/// the argument.
+pub(crate) fn on_error_from_py(obj: &Bound<'_, PyAny>) -> PyResult<OnError> {
+    match obj.extract::<String>() {
+        Ok(s) => OnError::parse(&s),
+        Err(_) => Err(PyTypeError::new_err(format!(
+            "`on_error`: expected \"raise\" or \"nan\", got {}",
+            obj.get_type().name()?
+        ))),
+    }
 }
 
 impl OnError {
@@ -844,16 +871,15 @@ impl PyRobot {
     /// convention of CTR papers; rows 0..3 equal `jacobian`); `"body"`: tip-frame coordinates
     /// (`blockdiag(R^T, R^T)` times the spatial one, `R` = `rotation`). Exact (implicit function
     /// theorem); raises `ConvergenceError` when the solve does not converge.
-    #[pyo3(signature = (q, psi0=None, wrench=None, *, frame="spatial"))]
+    #[pyo3(signature = (q, psi0=None, wrench=None, *, frame=Frame::Spatial), text_signature = "($self, q, psi0=None, wrench=None, *, frame='spatial')")]
     fn pose_jacobian<'py>(
         &self,
         py: Python<'py>,
         q: &Bound<'py, PyAny>,
         psi0: Option<&Bound<'py, PyAny>>,
         wrench: Option<&Bound<'py, PyAny>>,
-        frame: &str,
+        #[pyo3(from_py_with = frame_from_py)] frame: Frame,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        let frame = frame_arg(frame)?;
         let eq = self.solve_arg(py, q, psi0, wrench)?;
         let model = self.model.clone();
         let j = py.detach(move || pose_jacobian_of(&model, &eq, None, frame))?;
@@ -865,16 +891,15 @@ impl PyRobot {
     /// block `compliance`. `frame="spatial"`: world components (a dead load, its moment about
     /// the tip); `"body"`: displacement, rotation and wrench in the tip frame. Symmetric when
     /// the tip moment is zero. Raises `ConvergenceError` when the solve does not converge.
-    #[pyo3(signature = (q, psi0=None, wrench=None, *, frame="spatial"))]
+    #[pyo3(signature = (q, psi0=None, wrench=None, *, frame=Frame::Spatial), text_signature = "($self, q, psi0=None, wrench=None, *, frame='spatial')")]
     fn pose_compliance<'py>(
         &self,
         py: Python<'py>,
         q: &Bound<'py, PyAny>,
         psi0: Option<&Bound<'py, PyAny>>,
         wrench: Option<&Bound<'py, PyAny>>,
-        frame: &str,
+        #[pyo3(from_py_with = frame_from_py)] frame: Frame,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        let frame = frame_arg(frame)?;
         let eq = self.solve_arg(py, q, psi0, wrench)?;
         let model = self.model.clone();
         let c = py.detach(move || pose_compliance_of(&model, &eq, None, frame))?;
@@ -979,7 +1004,7 @@ impl PyRobot {
     /// first failing row's error (its `row` attribute names it); `on_error="nan"` keeps every
     /// row: one that cannot be solved (joints that break the tube ordering, NaN) holds NaN,
     /// status `invalid`, and its exception in `errors`, so a grid keeps its shape.
-    #[pyo3(signature = (q, psi0=None, wrench=None, *, threads=None, on_error="raise"))]
+    #[pyo3(signature = (q, psi0=None, wrench=None, *, threads=None, on_error=OnError::Raise), text_signature = "($self, q, psi0=None, wrench=None, *, threads=None, on_error='raise')")]
     fn solve_batch(
         &self,
         py: Python<'_>,
@@ -987,10 +1012,9 @@ impl PyRobot {
         psi0: Option<&Bound<'_, PyAny>>,
         wrench: Option<&Bound<'_, PyAny>>,
         threads: Option<&Bound<'_, PyAny>>,
-        on_error: &str,
+        #[pyo3(from_py_with = on_error_from_py)] on_error: OnError,
     ) -> PyResult<SolutionBatch> {
         let threads = threads_arg(threads)?;
-        let on_error = OnError::parse(on_error)?;
         let (q, rows) = self.solve_rows(py, q, psi0, wrench, threads, on_error)?;
         SolutionBatch::from_rows(py, self.model.clone(), &q, rows)
     }
@@ -1026,15 +1050,16 @@ impl PyRobot {
     /// `jacobian` for every row of `q` (M, 2N): (M, 3, 2N); `threads` as in `solve_batch`.
     /// Every row is solved before the first Jacobian, so a row that cannot be solved is
     /// reported before an unconverged one. `on_error="nan"`: such rows (and unconverged ones)
-    /// are NaN blocks instead of an error.
-    #[pyo3(signature = (q, wrench=None, *, threads=None, on_error="raise"))]
+    /// are NaN blocks instead of an error; `solve_batch(q, on_error="nan")` gives each row's
+    /// reason (`errors`, `status`).
+    #[pyo3(signature = (q, wrench=None, *, threads=None, on_error=OnError::Raise), text_signature = "($self, q, wrench=None, *, threads=None, on_error='raise')")]
     fn jacobian_batch<'py>(
         &self,
         py: Python<'py>,
         q: &Bound<'py, PyAny>,
         wrench: Option<&Bound<'py, PyAny>>,
         threads: Option<&Bound<'py, PyAny>>,
-        on_error: &str,
+        #[pyo3(from_py_with = on_error_from_py)] on_error: OnError,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
         let cols = 2 * self.n();
         self.derivative_rows(py, q, wrench, threads, on_error, (3, cols), jacobian_of)
@@ -1042,31 +1067,30 @@ impl PyRobot {
 
     /// `compliance` for every row of `q` (M, 2N): (M, 3, 3) in m/N; `threads` and `on_error`
     /// as in `jacobian_batch`.
-    #[pyo3(signature = (q, wrench=None, *, threads=None, on_error="raise"))]
+    #[pyo3(signature = (q, wrench=None, *, threads=None, on_error=OnError::Raise), text_signature = "($self, q, wrench=None, *, threads=None, on_error='raise')")]
     fn compliance_batch<'py>(
         &self,
         py: Python<'py>,
         q: &Bound<'py, PyAny>,
         wrench: Option<&Bound<'py, PyAny>>,
         threads: Option<&Bound<'py, PyAny>>,
-        on_error: &str,
+        #[pyo3(from_py_with = on_error_from_py)] on_error: OnError,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
         self.derivative_rows(py, q, wrench, threads, on_error, (3, 3), compliance_of)
     }
 
     /// `pose_jacobian` for every row of `q` (M, 2N): (M, 6, 2N); `frame`, `threads` and
     /// `on_error` as in `pose_jacobian` and `jacobian_batch`.
-    #[pyo3(signature = (q, wrench=None, *, frame="spatial", threads=None, on_error="raise"))]
+    #[pyo3(signature = (q, wrench=None, *, frame=Frame::Spatial, threads=None, on_error=OnError::Raise), text_signature = "($self, q, wrench=None, *, frame='spatial', threads=None, on_error='raise')")]
     fn pose_jacobian_batch<'py>(
         &self,
         py: Python<'py>,
         q: &Bound<'py, PyAny>,
         wrench: Option<&Bound<'py, PyAny>>,
-        frame: &str,
+        #[pyo3(from_py_with = frame_from_py)] frame: Frame,
         threads: Option<&Bound<'py, PyAny>>,
-        on_error: &str,
+        #[pyo3(from_py_with = on_error_from_py)] on_error: OnError,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        let frame = frame_arg(frame)?;
         let cols = 2 * self.n();
         self.derivative_rows(py, q, wrench, threads, on_error, (6, cols), |m, e, r| {
             pose_jacobian_of(m, e, r, frame)
@@ -1075,17 +1099,16 @@ impl PyRobot {
 
     /// `pose_compliance` for every row of `q` (M, 2N): (M, 6, 6); `frame`, `threads` and
     /// `on_error` as in `pose_compliance` and `jacobian_batch`.
-    #[pyo3(signature = (q, wrench=None, *, frame="spatial", threads=None, on_error="raise"))]
+    #[pyo3(signature = (q, wrench=None, *, frame=Frame::Spatial, threads=None, on_error=OnError::Raise), text_signature = "($self, q, wrench=None, *, frame='spatial', threads=None, on_error='raise')")]
     fn pose_compliance_batch<'py>(
         &self,
         py: Python<'py>,
         q: &Bound<'py, PyAny>,
         wrench: Option<&Bound<'py, PyAny>>,
-        frame: &str,
+        #[pyo3(from_py_with = frame_from_py)] frame: Frame,
         threads: Option<&Bound<'py, PyAny>>,
-        on_error: &str,
+        #[pyo3(from_py_with = on_error_from_py)] on_error: OnError,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        let frame = frame_arg(frame)?;
         self.derivative_rows(py, q, wrench, threads, on_error, (6, 6), |m, e, r| {
             pose_compliance_of(m, e, r, frame)
         })

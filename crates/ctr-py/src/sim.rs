@@ -213,7 +213,8 @@ fn controller_kind(name: &str, horizon: usize, margin: Option<f64>) -> PyResult<
 /// `mpc-stable` (with `stability_margin`, default 0.3), `jacobian` or `dls`, or a controller
 /// object (`ctr.Mpc`, `ctr.JacobianController`, `ctr.DlsController`): a fresh copy of it runs,
 /// with its robot (which must be the scenario's, and is the scenario's when it names none)
-/// and settings (its sample time must be the scenario's). `horizon` overrides the NMPC
+/// and settings (its sample time must be the scenario's; whether the NMPC stops at its
+/// wall-clock deadline is the scenario's `realtime`, not the object's). `horizon` overrides the NMPC
 /// horizon, `seed` the plant's seed, `mpc_settings` (a dict) any NMPC settings of the
 /// scenario (neither with a controller object), and `realtime` the scenario's `realtime`
 /// (true: the converged NMPC stops at its wall-clock `deadline_s` as on the robot PC, so

@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use ctr_model::calibrate::equilibrium_backbone;
 use ctr_model::{
-    BackbonePoint, ColdStart, Equilibrium, IvpSolution, MAX_TUBES, SolveStatus, Stability,
+    BackbonePoint, ColdStart, Equilibrium, Frame, IvpSolution, MAX_TUBES, SolveStatus, Stability,
     backbone, follow, solve,
 };
 use nalgebra::{Matrix3, Vector3};
@@ -18,8 +18,8 @@ use pyo3::types::PyTuple;
 use crate::convert::{mat3, out, vec3, vector};
 use crate::errors::Error;
 use crate::model::{
-    MAX_BACKBONE_POINTS, Model, PyRobot, compliance_of, frame_arg, jacobian_of, pose_compliance_of,
-    pose_jacobian_of, wrench_of,
+    MAX_BACKBONE_POINTS, Model, PyRobot, compliance_of, frame_from_py, jacobian_of,
+    pose_compliance_of, pose_jacobian_of, wrench_of,
 };
 
 /// Python name of a cold-start kind.
@@ -323,13 +323,12 @@ impl Solution {
 
     /// The pose Jacobian (6, 2N) at this solution (see `Robot.pose_jacobian`; `frame`:
     /// `"spatial"` or `"body"`); `ConvergenceError` if unconverged.
-    #[pyo3(signature = (frame="spatial"))]
+    #[pyo3(signature = (frame=Frame::Spatial), text_signature = "($self, frame='spatial')")]
     fn pose_jacobian<'py>(
         &self,
         py: Python<'py>,
-        frame: &str,
+        #[pyo3(from_py_with = frame_from_py)] frame: Frame,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        let frame = frame_arg(frame)?;
         let (model, eq) = (self.model.clone(), self.eq);
         let j = py.detach(move || pose_jacobian_of(&model, &eq, None, frame))?;
         out(py, &[6, 2 * self.eq.n], j)
@@ -337,13 +336,12 @@ impl Solution {
 
     /// The 6 x 6 compliance at this solution (see `Robot.pose_compliance`; `frame`:
     /// `"spatial"` or `"body"`); `ConvergenceError` if unconverged.
-    #[pyo3(signature = (frame="spatial"))]
+    #[pyo3(signature = (frame=Frame::Spatial), text_signature = "($self, frame='spatial')")]
     fn pose_compliance<'py>(
         &self,
         py: Python<'py>,
-        frame: &str,
+        #[pyo3(from_py_with = frame_from_py)] frame: Frame,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        let frame = frame_arg(frame)?;
         let (model, eq) = (self.model.clone(), self.eq);
         let c = py.detach(move || pose_compliance_of(&model, &eq, None, frame))?;
         out(py, &[6, 6], c)

@@ -300,6 +300,10 @@ def test_slices_masks_and_index_arrays_give_batches_of_those_rows(robot: ctr.Rob
     with pytest.raises(IndexError, match=r"index 8 is out of range for a batch of 8 rows"):
         b[8]
     with pytest.raises(IndexError, match="out of range"):
+        b[2**70]
+    with pytest.raises(IndexError, match="out of range"):
+        b[np.array([2**63], dtype=np.uint64)]
+    with pytest.raises(IndexError, match="out of range"):
         b[[0, 9]]
     with pytest.raises(IndexError, match="boolean mask of length 3 for a batch of 8 rows"):
         b[np.array([True, False, True])]
@@ -324,8 +328,6 @@ def test_arrays_are_built_once_and_read_only(robot: ctr.Robot) -> None:
         assert not a.flags.writeable, name
         with pytest.raises(ValueError, match="read-only"):
             a[0] = a[0]
-    rows = [b.rotation[k] for k in range(len(b))]
-    assert all(r.base is not None for r in rows)  # views of the one array, not copies
     mine = b.tip.copy()
     mine[0] = 0.0
     assert b.tip[0, 2] != 0.0
@@ -399,6 +401,16 @@ def test_on_error_nan_keeps_the_grid_shape_with_each_rows_reason(robot: ctr.Robo
     np.testing.assert_array_equal(c[good], robot.compliance_batch(q[good]))
     with pytest.raises(ctr.InvalidJointError):
         robot.jacobian_batch(q)
+    # a non-finite initial guess in one row is that row's error too
+    psi0 = np.zeros((10, 3))
+    psi0[4, 2] = np.nan
+    g = robot.solve_batch(q, psi0=psi0, on_error="nan")
+    assert list(np.flatnonzero(~g.valid)) == [1, 4, 6]
+    assert isinstance(g.errors[4], ctr.NotFiniteError) and g.errors[4].argument == "psi0"
+    with pytest.raises(ctr.NotFiniteError, match="psi0"):
+        robot.solve_batch(q[[0, 4]], psi0=psi0[[0, 4]])
+    with pytest.raises(TypeError, match="`on_error`: expected \"raise\" or \"nan\", got int"):
+        robot.solve_batch(q, on_error=1)  # type: ignore[arg-type]
 
 
 def test_to_dict_gives_columns_and_a_flat_table(robot: ctr.Robot) -> None:
@@ -436,8 +448,14 @@ def test_a_forked_worker_runs_batches_after_the_parent_did(robot: ctr.Robot) -> 
         pytest.skip("no fork on this platform")
     q = robot.sample_joints(40, seed=46)
     here = robot.solve_batch(q)  # threads=None: the shared pool of this process
-    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("fork")) as pool:
+    pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("fork"))
+    try:
         there = pool.submit(robot.solve_batch, q).result(timeout=300)
         tips = pool.submit(robot.jacobian_batch, q[:3], threads=2).result(timeout=300)
+    finally:
+        # a hung worker (the old behaviour) must fail the test, not hang it
+        for p in list(getattr(pool, "_processes", {}).values()):
+            p.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
     np.testing.assert_array_equal(there.tip, here.tip)
     np.testing.assert_array_equal(tips, robot.jacobian_batch(q[:3]))

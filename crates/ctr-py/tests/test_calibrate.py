@@ -269,3 +269,17 @@ def test_a_fit_that_does_not_explain_the_data_warns(robot: ctr.Robot) -> None:
     assert lax.reliable
     with pytest.raises(ctr.ConfigError, match="max_residual_scale"):
         robot.calibrate(sample, settings={"max_residual_scale": 0.5})
+
+
+def test_a_fit_without_redundancy_is_not_reliable(robot: ctr.Robot) -> None:
+    """One configuration (3 tip residuals) and 3 free parameters: no degrees of freedom, so
+    the residual scale is NaN and nothing says the data are explained (it used to come out
+    reliable, NaN > limit being false)."""
+    sample = SAMPLES / "calibration_khadem2020.csv"
+    data = robot.calibrate(sample, settings=SAMPLES / "calibration_settings.toml")
+    assert data.reliable
+    q = robot.sample_joints(1, seed=3)
+    one = {"q": q, "tip": np.array([robot.solve(q[0]).tip + 1e-4])}
+    with pytest.warns(ctr.CalibrationWarning, match="no redundancy"):
+        fit = robot.calibrate(one, free=["youngs_modulus[2]", "shear_modulus[2]", "curvature[1]"])
+    assert fit.degrees_of_freedom == 0 and not fit.reliable

@@ -110,3 +110,5 @@ def test_pose_batches_equal_the_loops_and_bad_frames_are_named(robot: ctr.Robot)
         robot.pose_jacobian(q[0], frame="world")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="`frame`"):
         robot.solve(q[0]).pose_compliance(frame="tip")  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match="`frame`: expected \"spatial\" or \"body\", got int"):
+        robot.pose_jacobian(q[0], frame=1)  # type: ignore[arg-type]

@@ -253,7 +253,10 @@ pub fn calibrate(
             ));
         }
     }
+    // without redundancy (dof 0) the residual scale is NaN: nothing says the data are explained
+    let redundant = st.dof > 0 && st.residual_scale.is_finite();
     let reliable = status == CalibrationStatus::Converged
+        && redundant
         && st.identifiability.is_full_rank()
         && !st.parameters.iter().any(|p| p.at_bound)
         && explained;

@@ -162,8 +162,8 @@ pub struct Calibration {
     /// Warnings for a person to read (not identifiable, at bounds, not converged, strong
     /// correlations, residuals far above the stated noise).
     pub warnings: Vec<String>,
-    /// Whether the fit can be trusted: converged, every free parameter identifiable and
-    /// inside its bounds, and the residuals explained (residual scale, and RMS tip error over
+    /// Whether the fit can be trusted: converged, with redundant data (degrees of freedom > 0),
+    /// every free parameter identifiable and inside its bounds, and the residuals explained (residual scale, and RMS tip error over
     /// `sqrt(3) tip_sigma_m`, at most `max_residual_scale`). False comes with warnings that
     /// say why; `ctr-control calibrate` then exits with status 2.
     pub reliable: bool,

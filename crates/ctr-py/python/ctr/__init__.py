@@ -46,7 +46,10 @@ from ._errors import (
     SolverError,
 )
 from ._ctr import (
+    CALIBRATION_STATUSES,
+    CONTROLLER_NAMES,
     MAX_TUBES,
+    SOLVE_STATUSES,
     Backbone,
     Calibration,
     ControlStep,
@@ -67,7 +70,10 @@ from ._ctr import (
 from ._sweep import sweep
 
 __all__ = [
+    "CALIBRATION_STATUSES",
+    "CONTROLLER_NAMES",
     "MAX_TUBES",
+    "SOLVE_STATUSES",
     "Backbone",
     "Calibration",
     "CalibrationDataError",

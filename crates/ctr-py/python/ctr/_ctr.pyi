@@ -33,9 +33,10 @@ CALIBRATION_STATUSES: Tuple[str, ...]
 _StepStatus = Literal[
     "converged", "iterated", "max_iterations", "deadline", "no_progress", "clipped", "ok", "hold"
 ]
-# an equilibrium's status (``Solution.status``, ``SolutionBatch.status`` entries) and a
-# calibration's (``Calibration.status``)
+# an equilibrium's status (``Solution.status``) and a calibration's (``Calibration.status``)
 _SolveStatus = Literal["converged", "not_converged", "snapped"]
+# a batch row's status: an equilibrium's, or "invalid" for a row that could not be solved
+_BatchStatus = Literal["converged", "not_converged", "snapped", "invalid"]
 # a robot for `simulate`: a Robot, a dict of the TOML fields, TOML text or a path
 _RobotLike = Union["Robot", Mapping[str, Any], str, "os.PathLike[str]"]
 # a reference for `simulate`: rows (t, x, y, z), a pair (t, xyz), a [trajectory] dict, f(t) -> xyz
@@ -296,7 +297,8 @@ class Robot:
         `jacobian` for every row of `q` (M, 2N): (M, 3, 2N); `threads` as in `solve_batch`.
         Every row is solved before the first Jacobian, so a row that cannot be solved is
         reported before an unconverged one. `on_error="nan"`: such rows (and unconverged ones)
-        are NaN blocks instead of an error.
+        are NaN blocks instead of an error; `solve_batch(q, on_error="nan")` gives each row's
+        reason (`errors`, `status`).
         """
     def compliance_batch(
         self,
@@ -536,7 +538,7 @@ class SolutionBatch:
     def snap_indices(self) -> NDArray[np.int64]:
         """Rows reached by a snap (K,) int64: the snap events of a followed path."""
     @property
-    def status(self) -> List[str]:
+    def status(self) -> List[_BatchStatus]:
         """
         Status of each row (`converged`, `not_converged`, `snapped`, or `invalid` for a row that
         could not be solved).
@@ -1041,7 +1043,8 @@ def simulate(
     `mpc-stable` (with `stability_margin`, default 0.3), `jacobian` or `dls`, or a controller
     object (`ctr.Mpc`, `ctr.JacobianController`, `ctr.DlsController`): a fresh copy of it runs,
     with its robot (which must be the scenario's, and is the scenario's when it names none)
-    and settings (its sample time must be the scenario's). `horizon` overrides the NMPC
+    and settings (its sample time must be the scenario's; whether the NMPC stops at its
+    wall-clock deadline is the scenario's `realtime`, not the object's). `horizon` overrides the NMPC
     horizon, `seed` the plant's seed, `mpc_settings` (a dict) any NMPC settings of the
     scenario (neither with a controller object), and `realtime` the scenario's `realtime`
     (true: the converged NMPC stops at its wall-clock `deadline_s` as on the robot PC, so

@@ -4,7 +4,7 @@ Each annotation states what the stub promises; a wrong stub makes mypy fail."""
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any, Dict, List, Optional, Tuple, Union
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 from numpy.typing import NDArray
@@ -87,7 +87,7 @@ def use_robot(path: str) -> None:
     more: F64 = batch.stability + batch.energy
     flags: NDArray[np.bool_] = batch.converged | batch.snapped
     snaps: NDArray[np.int64] = batch.snaps + followed.snap_indices.sum()
-    statuses: List[str] = batch.status
+    statuses: Sequence[str] = batch.status
     ivps: ctr.IvpBatch = robot.solve_ivp_batch(q, batch.psi)
     jb: F64 = robot.jacobian_batch(q)
     cb: F64 = robot.compliance_batch(q)
