@@ -341,6 +341,7 @@ macro_rules! by_3n {
         }
     };
 }
+pub(crate) use by_3n;
 
 /// IVP with exact first derivatives of the tip position and the distal residuals with respect to
 /// `[beta, theta, psi]` (forward-mode automatic differentiation through the integrator, which

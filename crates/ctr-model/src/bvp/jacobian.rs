@@ -9,7 +9,7 @@ use super::newton::{MAX_UNKNOWNS, Point, grad, loaded_residual};
 use super::status::Equilibrium;
 use crate::error::{ModelError, Result};
 use crate::integrator::{Dual, Mode, State, integrate_n};
-use crate::ivp::{MAX_JOINTS, Wrench, controls, rotation_of};
+use crate::ivp::{MAX_JOINTS, Wrench, by_3n, controls, rotation_of};
 use crate::robot::{MAX_TUBES, Robot};
 use crate::settings::ModelSettings;
 
@@ -191,19 +191,6 @@ fn jac_loaded<const D: usize, const N: usize>(
         rotation: rotation_of(&y),
         d,
     }
-}
-
-macro_rules! by_3n {
-    ($n:expr, $f:ident, $($arg:expr),*) => {
-        match $n {
-            1 => $f::<3, 1>($($arg),*),
-            2 => $f::<6, 2>($($arg),*),
-            3 => $f::<9, 3>($($arg),*),
-            4 => $f::<12, 4>($($arg),*),
-            5 => $f::<15, 5>($($arg),*),
-            _ => $f::<18, 6>($($arg),*),
-        }
-    };
 }
 
 macro_rules! by_3n_plus2 {
