@@ -25,6 +25,14 @@ use crate::convert::{self, Dim, out};
 use crate::errors::Error;
 use crate::model::PyRobot;
 
+/// Whether a str argument is TOML text rather than a path: it has a newline or starts with a
+/// table header, or it is no existing file and has a `key = value` line.
+fn looks_like_toml(text: &str) -> bool {
+    text.contains('\n')
+        || text.trim_start().starts_with('[')
+        || (!Path::new(text).exists() && text.contains('='))
+}
+
 /// A robot given to `simulate` (`robot`, `plant`, a scenario dict's `robot`): a `ctr.Robot`
 /// (its model settings are not used: the scenario's are), a dict of the TOML file's fields,
 /// TOML text (anything with a newline or starting with `[`), or a path.
@@ -43,7 +51,7 @@ fn robot_value(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<Robot> {
         return Ok(Robot::new(config).map_err(Error::from)?);
     }
     if let Ok(text) = obj.extract::<String>()
-        && (text.contains('\n') || text.trim_start().starts_with('['))
+        && looks_like_toml(&text)
     {
         return Ok(
             Robot::from_toml_str(&text, &format!("`{what}` <TOML text>")).map_err(Error::from)?,
@@ -112,8 +120,14 @@ fn trajectory_value(
         }
         return Ok(samples(t_s, xyz));
     }
+    // a pair (t, xyz); a tuple of two (t, x, y, z) rows is read as rows below
+    let two_rows = |p: &Bound<'_, PyTuple>| -> PyResult<bool> {
+        Ok(p.iter().all(|r| r.len().is_ok_and(|n| n == 4))
+            && p.get_item(0)?.len().is_ok_and(|n| n != 2))
+    };
     if let Ok(pair) = obj.cast::<PyTuple>()
         && pair.len() == 2
+        && !two_rows(pair)?
     {
         let t = convert::array(&pair.get_item(0)?, "trajectory[0] (t)", &[&[Dim::Any("T")]])?;
         let m = t.shape[0];
@@ -144,9 +158,7 @@ fn load(
         d.update(scenario.cast::<PyMapping>()?)?;
         if let Some(r) = d.get_item("robot")?
             && !r.is_none()
-            && !(r
-                .extract::<String>()
-                .is_ok_and(|t| !t.contains('\n') && !t.trim_start().starts_with('[')))
+            && !(r.extract::<String>().is_ok_and(|t| !looks_like_toml(&t)))
         {
             robot = Some(robot_value(&r, "scenario[\"robot\"]")?);
             d.del_item("robot")?;
@@ -159,7 +171,7 @@ fn load(
         })?;
         (cfg, base_dir.unwrap_or_else(|| PathBuf::from(".")))
     } else if let Ok(text) = scenario.extract::<String>()
-        && text.contains('\n')
+        && looks_like_toml(&text)
     {
         let cfg =
             ScenarioConfig::from_toml_str(&text, "scenario <TOML text>").map_err(Error::from)?;
@@ -336,12 +348,26 @@ pub fn simulate_py(
             stability_margin,
         )?),
         (None, Some((model, spec))) => {
-            if model.robot.config() != sc.robot.config() {
+            let (theirs, ours) = (model.robot.config(), sc.robot.config());
+            if theirs != ours {
+                let what = if theirs.tubes.len() != ours.tubes.len() {
+                    format!("{} tubes, not {}", theirs.tubes.len(), ours.tubes.len())
+                } else if let Some(k) =
+                    (0..ours.tubes.len()).find(|&k| theirs.tubes[k] != ours.tubes[k])
+                {
+                    format!("tube {} differs", k + 1)
+                } else if theirs.limits != ours.limits {
+                    "the [limits] differ".to_string()
+                } else {
+                    format!(
+                        "the name {:?}, not {:?}",
+                        model.robot.name(),
+                        sc.robot.name()
+                    )
+                };
                 return Err(PyValueError::new_err(format!(
-                    "`controller`: its robot ({:?}) is not the scenario's ({:?}); build the \
-                     controller with the scenario's robot, or pass robot=controller.robot",
-                    model.robot.name(),
-                    sc.robot.name()
+                    "`controller`: its robot is not the scenario's ({what}); build the \
+                     controller with the scenario's robot, or pass robot=controller.robot"
                 )));
             }
             let ts = sc.config.sample_time_s;

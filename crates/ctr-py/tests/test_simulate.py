@@ -342,7 +342,7 @@ def test_controllers_as_objects(short_scenario: Path, runs: Dict[str, ctr.SimRes
     with pytest.raises(ValueError, match="its sample time 0.1 s is not the scenario's"):
         ctr.simulate(short_scenario, controller=ctr.DlsController(robot, {"sample_time_s": 0.1}))
     other = robot.with_scaled_moduli([1.1, 1.0, 1.0], [1.0, 1.0, 1.0])
-    with pytest.raises(ValueError, match="its robot .* is not the scenario's"):
+    with pytest.raises(ValueError, match=r"its robot is not the scenario's \(tube 1 differs\)"):
         ctr.simulate(short_scenario, controller=ctr.DlsController(other, {"sample_time_s": 0.15}))
     with pytest.raises(ValueError, match="`horizon`: not with a controller object"):
         ctr.simulate(short_scenario, controller=mpc, horizon=3)
@@ -356,3 +356,12 @@ def test_scenario_as_toml_text(short_scenario: Path, runs: Dict[str, ctr.SimResu
     same_summary(r.summary, runs["dls"].summary)
     with pytest.raises(ctr.ConfigError, match="scenario <TOML text>"):
         ctr.simulate(text + "\ncolour = 1\n", controller="dls")
+    # one-line TOML is text, not a path; a missing path is still a missing file
+    with pytest.raises(ctr.ConfigError, match="scenario <TOML text>"):
+        ctr.simulate('name = "x"', controller="dls")
+    with pytest.raises(ctr.ConfigError, match="cannot read"):
+        ctr.simulate("no/such/scenario.toml", controller="dls")
+    # a tuple of two (t, x, y, z) rows is rows, not a (t, xyz) pair
+    r = ctr.simulate(short_scenario, controller="dls",
+                     trajectory=((0.0, 0.0, 0.0, 0.0), (1.5, 0.0015, 0.0015, 0.0015)))
+    np.testing.assert_allclose(r.desired, runs["dls"].desired, atol=1e-15)
