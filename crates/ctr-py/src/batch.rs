@@ -147,7 +147,7 @@ fn resolve_index(index: &Bound<'_, PyAny>, m: usize) -> PyResult<Index> {
         }
         return Ok(Index::Rows(rows));
     }
-    let np = py.import("numpy")?;
+    let np = crate::convert::numpy(py)?;
     let is_array = index.is_instance(&np.getattr("ndarray")?)?
         && index.getattr("ndim")?.extract::<usize>()? > 0;
     let is_sequence = is_array
@@ -360,9 +360,7 @@ pub fn _batch_from_state(
     for r in 0..m {
         let v = &state[r * len..(r + 1) * len];
         let eq = if errors[r].is_some() {
-            let mut q = [0.0; 2 * MAX_TUBES];
-            q[..2 * n].copy_from_slice(&v[..2 * n]);
-            invalid_row(n, &q[..2 * n])
+            invalid_row(n, &v[..2 * n])
         } else {
             eq_from_state(n, &status[r], &start[r], v).ok_or_else(bad)?
         };
