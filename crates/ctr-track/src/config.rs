@@ -19,6 +19,8 @@ pub struct TrackConfig {
     pub detection: DetectionConfig,
     /// Triangulation and its plausibility gate.
     pub triangulation: TriangulationConfig,
+    /// Stereo matching of candidates and the motion track (marker size, gates, re-acquisition).
+    pub tracking: TrackingConfig,
     /// UDP output.
     pub output: OutputConfig,
     /// The calibration pattern and calibration options.
@@ -70,6 +72,7 @@ impl TrackConfig {
         self.capture.validate()?;
         self.detection.validate()?;
         self.triangulation.validate()?;
+        self.tracking.validate()?;
         self.output.validate()?;
         self.calibration.validate()?;
         self.preview.validate()
@@ -321,9 +324,13 @@ impl DetectionConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TriangulationConfig {
-    /// A frame whose RMS reprojection residual exceeds this is flagged lost (the two cameras disagree), pixels.
-    /// Default 2.
+    /// A pair of centroids whose RMS reprojection residual over the four pixel coordinates exceeds this is not
+    /// the marker, pixels. Default 2.
     pub max_reprojection_px: f64,
+    /// A pair of centroids farther than this from each other's epipolar line (the mean of the two distances) is
+    /// not the marker, pixels: a right centroid 3 px above where the left one's ray is seen fails a 2 px gate.
+    /// Default 2.
+    pub max_epipolar_px: f64,
     /// Assumed 1-sigma noise of each centroid coordinate, propagated to the position covariance sent in the
     /// datagrams (pixels, 0..=10); 0 = send no covariance. Default 0.1.
     pub centroid_sigma_px: f64,
@@ -333,6 +340,7 @@ impl Default for TriangulationConfig {
     fn default() -> Self {
         TriangulationConfig {
             max_reprojection_px: 2.0,
+            max_epipolar_px: 2.0,
             centroid_sigma_px: 0.1,
         }
     }
@@ -345,11 +353,110 @@ impl TriangulationConfig {
             "triangulation.max_reprojection_px",
             self.max_reprojection_px,
         )?;
+        positive("triangulation.max_epipolar_px", self.max_epipolar_px)?;
         if !(0.0..=10.0).contains(&self.centroid_sigma_px) {
             return Err(TrackError::config(
                 "triangulation.centroid_sigma_px",
                 self.centroid_sigma_px,
                 "0..=10 pixels",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Stereo matching and the motion track.
+///
+/// Every plausible blob of each image is a candidate; every left-right pair is triangulated and kept only when it
+/// passes the epipolar and residual gates ([`TriangulationConfig`]), when both images' radii match the radius the
+/// marker's known diameter has at the triangulated distance, and, while a track is held, when it lies within the
+/// motion gate around the constant-velocity prediction. One surviving position (pairs closer than
+/// `min_separation_m` count as one) is the marker; none, or several, make the frame lost (`not_detected`,
+/// `inconsistent` or `ambiguous`): an ambiguous frame is never guessed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrackingConfig {
+    /// The marker's diameter, metres (0..=0.05); 0 = do not check the marker's image size against its distance
+    /// (not recommended: the size check is what rejects a same-coloured disc at the wrong depth, and a calibration
+    /// of the wrong scale). Default 0.004.
+    pub marker_diameter_m: f64,
+    /// Allowed relative difference between a candidate's radius and the radius expected at its triangulated
+    /// distance, 0..=1 (at least 1.5 px is always allowed). Default 0.25.
+    pub size_tolerance: f64,
+    /// Fastest tip motion the gate follows, m/s (0..=10). Default 0.1.
+    pub max_speed_m_s: f64,
+    /// Radius of the motion gate at zero elapsed time, metres (noise and the constant-velocity model's error;
+    /// 0..=0.1); the gate grows by `max_speed_m_s` per second since the last valid frame. Default 0.002.
+    pub gate_floor_m: f64,
+    /// After this many consecutive frames without a valid position the track is dropped and the marker is
+    /// re-acquired from whole images (an unambiguous pair only), 1..=100000. Default 15 (0.5 s at 30 Hz).
+    pub reacquire_after_frames: u32,
+    /// Candidate positions closer than this are the same marker, metres (0..=0.05). Default 0.001.
+    pub min_separation_m: f64,
+    /// A candidate whose centroid uncertainty ([`crate::detect::MarkerDetection::centroid_sigma_px`] with
+    /// `triangulation.centroid_sigma_px`) exceeds this is too poorly seen to report (mostly hidden, or a partial
+    /// view whose arc was too short to fit), pixels (0.1..=100). Default 2.
+    pub max_centroid_sigma_px: f64,
+}
+
+impl Default for TrackingConfig {
+    fn default() -> Self {
+        TrackingConfig {
+            marker_diameter_m: 0.004,
+            size_tolerance: 0.25,
+            max_speed_m_s: 0.1,
+            gate_floor_m: 0.002,
+            reacquire_after_frames: 15,
+            min_separation_m: 0.001,
+            max_centroid_sigma_px: 2.0,
+        }
+    }
+}
+
+impl TrackingConfig {
+    /// Checks every field.
+    pub fn validate(&self) -> Result<(), TrackError> {
+        for (name, v, lo, hi, allowed) in [
+            (
+                "marker_diameter_m",
+                self.marker_diameter_m,
+                0.0,
+                0.05,
+                "0..=0.05 metres",
+            ),
+            ("size_tolerance", self.size_tolerance, 0.0, 1.0, "0..=1"),
+            ("max_speed_m_s", self.max_speed_m_s, 0.0, 10.0, "0..=10 m/s"),
+            (
+                "gate_floor_m",
+                self.gate_floor_m,
+                0.0,
+                0.1,
+                "0..=0.1 metres",
+            ),
+            (
+                "min_separation_m",
+                self.min_separation_m,
+                0.0,
+                0.05,
+                "0..=0.05 metres",
+            ),
+            (
+                "max_centroid_sigma_px",
+                self.max_centroid_sigma_px,
+                0.1,
+                100.0,
+                "0.1..=100 pixels",
+            ),
+        ] {
+            if !(lo..=hi).contains(&v) {
+                return Err(TrackError::config(format!("tracking.{name}"), v, allowed));
+            }
+        }
+        if !(1..=100_000).contains(&self.reacquire_after_frames) {
+            return Err(TrackError::config(
+                "tracking.reacquire_after_frames",
+                self.reacquire_after_frames,
+                "1..=100000",
             ));
         }
         Ok(())

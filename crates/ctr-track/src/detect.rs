@@ -54,15 +54,63 @@ pub struct MarkerDetection {
     pub radius_px: f64,
     /// The method actually used.
     pub method: CentroidMethod,
-    /// Index of the chosen blob in [`Detection::blobs`].
+    /// Index of the blob in [`Detection::blobs`].
     pub blob: usize,
+    /// Visible fraction of the marker's disc: blob area over `pi radius_px^2` (1 = fully visible, about 0.5 for
+    /// a half-occluded marker), 0..=1.
+    pub visible_fraction: f64,
+    /// RMS distance of the fitted boundary points from the fitted circle, pixels (circle fit only; 0 for moments).
+    pub fit_rms_px: f64,
+    /// True for a partial view: the blob's fill ratio is below [`DetectionConfig::full_fill_ratio`] (moments then
+    /// only when the arc was too short for the circle fit).
+    pub partial: bool,
 }
+
+impl MarkerDetection {
+    /// The 1-sigma uncertainty of each centroid coordinate, pixels, for a marker whose fully visible centroid has
+    /// `base_sigma_px`: `sqrt(base^2 + fit^2 + (OCCLUSION_SIGMA_PER_RADIUS h r)^2)` with `fit` the circle
+    /// fit's RMS residual over the square root of the number of independent boundary samples (a tenth of the
+    /// residual, conservatively), `h = 1 - v / FULLY_VISIBLE_FRACTION` (clamped to 0..=1) the hidden fraction of a
+    /// visible fraction `v`, and `r` the radius. The occlusion term is the bias a
+    /// partial view leaves (the circle fit's arc is shorter and its ends are blurred by the occluder's edge; the
+    /// moments of a partial view, when the arc was too short to fit, are off by up to `0.42 r` for a half disc):
+    /// [`OCCLUSION_SIGMA_PER_RADIUS`] for the circle fit, [`PARTIAL_MOMENTS_SIGMA_PER_RADIUS`] for the moments of a
+    /// partial view, none for a full view. The constants are calibrated on rendered occlusions
+    /// (`tests/robust_tracking.rs`) so that 2 sigma covers the true error of at least 90 % of the frames at 50 %
+    /// occlusion.
+    pub fn centroid_sigma_px(&self, base_sigma_px: f64) -> f64 {
+        let hidden = (1.0 - self.visible_fraction / FULLY_VISIBLE_FRACTION).clamp(0.0, 1.0);
+        let per_radius = match (self.method, self.partial) {
+            (CentroidMethod::CircleFit, _) => OCCLUSION_SIGMA_PER_RADIUS,
+            (_, true) => PARTIAL_MOMENTS_SIGMA_PER_RADIUS,
+            (_, false) => 0.0,
+        };
+        let occlusion = per_radius * hidden * self.radius_px;
+        let fit = 0.1 * self.fit_rms_px;
+        (base_sigma_px * base_sigma_px + fit * fit + occlusion * occlusion).sqrt()
+    }
+}
+
+/// Centroid bias per pixel of radius per unit of hidden fraction (see [`MarkerDetection::centroid_sigma_px`]).
+pub const OCCLUSION_SIGMA_PER_RADIUS: f64 = 0.25;
+
+/// As [`OCCLUSION_SIGMA_PER_RADIUS`] for the moments of a partial view (the centroid of the visible part).
+pub const PARTIAL_MOMENTS_SIGMA_PER_RADIUS: f64 = 1.0;
+
+/// Visible fraction from which a marker counts as fully visible in [`MarkerDetection::centroid_sigma_px`]'s
+/// occlusion term: anti-aliased edges and the shading of a sphere leave a clean marker's blob slightly under
+/// `pi r^2`.
+pub const FULLY_VISIBLE_FRACTION: f64 = 0.92;
 
 /// The result of [`Detector::detect`] on one image.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Detection {
-    /// The marker, if a plausible blob was found.
+    /// The marker: the best candidate by [`DetectionConfig::selection`] from the detector; in a
+    /// [`crate::FrameResult`] the candidate the stereo matching chose (`None` when it chose none).
     pub marker: Option<MarkerDetection>,
+    /// Every plausible blob measured as a marker candidate, best first by [`DetectionConfig::selection`]; a
+    /// candidate whose blob touches the edge of a search window inside the image is not one.
+    pub candidates: Vec<MarkerDetection>,
     /// Every blob with its measures and rejection reason (for quality reports and previews).
     pub blobs: Vec<Blob>,
     /// Pixels that passed the colour threshold, after clean-up.
@@ -72,7 +120,7 @@ pub struct Detection {
 }
 
 impl Detection {
-    /// Number of plausible blobs (1 in a clean scene; more means the choice was ambiguous).
+    /// Number of plausible blobs (1 in a clean scene; more means the choice needs the other camera).
     pub fn plausible(&self) -> usize {
         self.blobs.iter().filter(|b| b.rejection.is_none()).count()
     }
@@ -219,8 +267,9 @@ impl Detector {
         let mask = self.mask(&view)?;
         let mut d = self.analyse(&mask, Point::new(rect.x, rect.y))?;
         d.window = Some([rect.x, rect.y, rect.width, rect.height]);
-        if let Some(m) = &d.marker {
-            let b = &d.blobs[m.blob];
+        let blobs = &d.blobs;
+        let cut = |m: &MarkerDetection| {
+            let b = &blobs[m.blob];
             let (mut bx0, mut by0, mut bx1, mut by1) = (i32::MAX, i32::MAX, i32::MIN, i32::MIN);
             for p in &b.contour {
                 bx0 = bx0.min(p[0]);
@@ -228,13 +277,14 @@ impl Detector {
                 bx1 = bx1.max(p[0]);
                 by1 = by1.max(p[1]);
             }
-            let cut = (bx0 <= x0 && x0 > 0)
+            (bx0 <= x0 && x0 > 0)
                 || (by0 <= y0 && y0 > 0)
                 || (bx1 >= x1 - 1 && x1 < bgr.cols())
-                || (by1 >= y1 - 1 && y1 < bgr.rows());
-            if cut {
-                d.marker = None;
-            }
+                || (by1 >= y1 - 1 && y1 < bgr.rows())
+        };
+        d.candidates.retain(|m| !cut(m));
+        if d.marker.as_ref().is_some_and(cut) {
+            d.marker = d.candidates.first().cloned();
         }
         Ok(d)
     }
@@ -249,6 +299,7 @@ impl Detector {
         let mask_pixels = core::count_non_zero(mask).cv("counting mask pixels")? as u32;
         let mut detection = Detection {
             marker: None,
+            candidates: Vec::new(),
             blobs: Vec::new(),
             mask_pixels,
             window: None,
@@ -309,49 +360,74 @@ impl Detector {
             BlobSelection::Largest => b.area_px,
             BlobSelection::BestCircle => b.circularity * b.fill_ratio,
         };
-        let best = detection
-            .blobs
-            .iter()
-            .enumerate()
-            .filter(|(_, b)| b.rejection.is_none())
-            .max_by(|(_, a), (_, b)| score(a).total_cmp(&score(b)))
-            .map(|(i, _)| i);
-        if let Some(i) = best {
-            let blob = &detection.blobs[i];
-            let method = match c.centroid {
-                CentroidMethod::Auto if blob.fill_ratio >= c.full_fill_ratio => {
-                    CentroidMethod::Moments
-                }
-                CentroidMethod::Auto => CentroidMethod::CircleFit,
-                m => m,
-            };
-            let marker = match method {
-                CentroidMethod::CircleFit => {
-                    circle_fit(blob)?.map(|(centre, radius)| MarkerDetection {
-                        centroid_px: centre,
-                        radius_px: radius,
-                        method,
-                        blob: i,
-                    })
-                }
-                _ => None,
-            };
-            detection.marker = match marker {
-                Some(m) => Some(m),
-                // Moments (also the fallback when the outer arc is too short for a circle fit).
-                None => Some(MarkerDetection {
-                    centroid_px: region_centroid(
-                        mask,
-                        offset,
-                        &contours.get(i).cv("reading a contour")?,
-                    )?,
-                    radius_px: blob.enclosing_circle.1,
-                    method: CentroidMethod::Moments,
-                    blob: i,
-                }),
-            };
+        let mut order: Vec<usize> = (0..detection.blobs.len())
+            .filter(|&i| detection.blobs[i].rejection.is_none())
+            .collect();
+        order.sort_by(|&a, &b| score(&detection.blobs[b]).total_cmp(&score(&detection.blobs[a])));
+        for i in order {
+            let m = self.measure(&detection.blobs[i], i, mask, offset, &contours)?;
+            detection.candidates.push(m);
         }
+        detection.marker = detection.candidates.first().cloned();
         Ok(detection)
+    }
+
+    /// Centroid, radius and visibility of plausible blob `i` (moments for a full disc, else the circle fit).
+    fn measure(
+        &self,
+        blob: &Blob,
+        i: usize,
+        mask: &Mat,
+        offset: Point,
+        contours: &Vector<Vector<Point>>,
+    ) -> Result<MarkerDetection, TrackError> {
+        let c = &self.cfg;
+        let method = match c.centroid {
+            CentroidMethod::Auto if blob.fill_ratio >= c.full_fill_ratio => CentroidMethod::Moments,
+            CentroidMethod::Auto => CentroidMethod::CircleFit,
+            m => m,
+        };
+        let visible = |r: f64| {
+            if r > 0.0 {
+                (blob.area_px / (std::f64::consts::PI * r * r)).clamp(0.0, 1.0)
+            } else {
+                0.0
+            }
+        };
+        if method == CentroidMethod::CircleFit
+            && let Some((centre, radius, rms)) = circle_fit(blob)?
+        {
+            return Ok(MarkerDetection {
+                centroid_px: centre,
+                radius_px: radius,
+                method,
+                blob: i,
+                visible_fraction: visible(radius),
+                fit_rms_px: rms,
+                partial: blob.fill_ratio < c.full_fill_ratio,
+            });
+        }
+        // Moments (also the fallback when the outer arc is too short for a circle fit). The radius is the
+        // smaller of the enclosing circle's and half the blob's narrowest width (a motion-blurred disc is a
+        // stadium whose width is still the marker's diameter).
+        let contour = contours.get(i).cv("reading a contour")?;
+        let r = if blob.fill_ratio >= c.full_fill_ratio || method != CentroidMethod::CircleFit {
+            let rect = imgproc::min_area_rect(&contour).cv("measuring a blob's width")?;
+            let half_width = 0.5 * f64::from(rect.size.width.min(rect.size.height)) + 0.5;
+            blob.enclosing_circle.1.min(half_width)
+        } else {
+            // A partial view whose arc was too short to fit: the enclosing circle is the best radius.
+            blob.enclosing_circle.1
+        };
+        Ok(MarkerDetection {
+            centroid_px: region_centroid(mask, offset, &contour)?,
+            radius_px: r,
+            method: CentroidMethod::Moments,
+            blob: i,
+            visible_fraction: visible(r),
+            fit_rms_px: 0.0,
+            partial: blob.fill_ratio < c.full_fill_ratio,
+        })
     }
 }
 
@@ -436,17 +512,64 @@ fn rect_centre(r: Rect) -> [f64; 2] {
     ]
 }
 
+/// Boundary pixels dropped at each end of an arc cut by an occluder before the circle fit.
+const ARC_END_TRIM_PX: usize = 2;
+
 /// Least-squares circle `x^2 + y^2 = 2 a x + 2 b y + c` (solved by `cv::solve` with SVD) through the boundary points
 /// that lie on the outer arc (within a band of the enclosing circle), which excludes the straight edge of an
-/// occluder. Returns centre and radius, or `None` when fewer than 8 points or too short an arc remain.
-fn circle_fit(blob: &Blob) -> Result<Option<([f64; 2], f64)>, TrackError> {
+/// occluder. Returns centre, radius and the RMS geometric residual of the fitted points, or `None` when fewer than
+/// 8 points or too short an arc remain.
+fn circle_fit(blob: &Blob) -> Result<Option<([f64; 2], f64, f64)>, TrackError> {
     let ([ex, ey], er) = blob.enclosing_circle;
     let band = (0.12 * er).max(1.0);
-    let arc: Vec<[f64; 2]> = blob
+    let pts: Vec<[f64; 2]> = blob
         .contour
         .iter()
         .map(|p| [f64::from(p[0]) - ex, f64::from(p[1]) - ey])
-        .filter(|p| (p[0].hypot(p[1]) - er).abs() <= band + 0.5)
+        .collect();
+    let on: Vec<bool> = pts
+        .iter()
+        .map(|p| (p[0].hypot(p[1]) - er).abs() <= band + 0.5)
+        .collect();
+    // Where the arc meets an occluder the boundary is blurred by the occluder's edge as well: drop
+    // ARC_END_TRIM_PX of boundary at each end of every run of arc points (contours are closed, runs wrap).
+    // Only gaps of at least ARC_END_TRIM_PX points are cuts; single pixels off the band are noise.
+    let n = pts.len();
+    let mut cut = vec![false; n];
+    if on.iter().any(|&b| b) {
+        let start = on.iter().position(|&b| b).unwrap_or(0);
+        let mut i = 0;
+        while i < n {
+            let j0 = (start + i) % n;
+            if on[j0] {
+                i += 1;
+                continue;
+            }
+            let mut len = 0;
+            while i + len < n && !on[(start + i + len) % n] {
+                len += 1;
+            }
+            if len >= ARC_END_TRIM_PX {
+                for k in 0..len {
+                    cut[(start + i + k) % n] = true;
+                }
+            }
+            i += len;
+        }
+    }
+    let mut keep = on.clone();
+    if cut.iter().any(|&c| c) {
+        for i in 0..n {
+            if on[i] && (1..=ARC_END_TRIM_PX).any(|k| cut[(i + k) % n] || cut[(i + n - k) % n]) {
+                keep[i] = false;
+            }
+        }
+    }
+    let arc: Vec<[f64; 2]> = pts
+        .iter()
+        .zip(&keep)
+        .filter(|(_, k)| **k)
+        .map(|(p, _)| *p)
         .collect();
     if arc.len() < 8 {
         return Ok(None);
@@ -477,8 +600,15 @@ fn circle_fit(blob: &Blob) -> Result<Option<([f64; 2], f64)>, TrackError> {
     if !(r2.is_finite() && r2 > 0.0) || ca.hypot(cb) > er {
         return Ok(None);
     }
+    let r = r2.sqrt();
+    let rms = (arc
+        .iter()
+        .map(|p| ((p[0] - ca).hypot(p[1] - cb) - r).powi(2))
+        .sum::<f64>()
+        / arc.len() as f64)
+        .sqrt();
     // Boundary pixel centres lie half a pixel inside the edge.
-    Ok(Some(([ex + ca, ey + cb], r2.sqrt() + 0.5)))
+    Ok(Some(([ex + ca, ey + cb], r + 0.5, rms)))
 }
 
 #[cfg(test)]

@@ -8,12 +8,16 @@
 //! * [`calibration`]: stereo calibration from circle-grid (the paper's pattern) or checkerboard views, saved and
 //!   loaded as TOML ([`StereoCalibration`]).
 //! * [`registration`]: the camera frame to the robot base frame from known point pairs ([`Registration`]).
-//! * [`detect`]: HSV threshold, morphological clean-up, plausibility checks (area, circularity, fill ratio), blob
-//!   selection and a sub-pixel centroid (moments, or a circle fit under partial occlusion) with a per-image
-//!   quality.
-//! * [`triangulate`]: undistortion, triangulation and the reprojection residual ([`StereoRig`]).
-//! * [`tracker`]: the per-frame pipeline and the capture -> UDP loop ([`Tracker`], [`TrackLoop`]); lost frames
-//!   are sent flagged, never dropped.
+//! * [`detect`]: HSV threshold, morphological clean-up, plausibility checks (area, circularity, fill ratio) and
+//!   every plausible blob measured as a candidate: a sub-pixel centroid (moments, or a circle fit under partial
+//!   occlusion), its radius, visible fraction and centroid uncertainty.
+//! * [`triangulate`]: undistortion, triangulation, the reprojection residual and the epipolar distance
+//!   ([`StereoRig`]).
+//! * [`tracker`]: the per-frame pipeline and the capture -> UDP loop ([`Tracker`], [`TrackLoop`]). Candidates of
+//!   both images are paired through gates (epipolar distance in pixels, the marker's known size at the
+//!   triangulated distance, the centroid uncertainty, and a motion gate around a constant-velocity prediction);
+//!   exactly one surviving position is the marker, none or several make the frame lost (`ambiguous` frames are
+//!   never guessed). Lost frames are sent flagged, never dropped.
 //! * [`preview`]: annotated PNG frames. [`synth`]: synthetic stereo scenes from known cameras (tests and demo).
 //! * [`config`]: the TOML configuration ([`TrackConfig`]); [`error`]: [`TrackError`].
 //!
@@ -25,18 +29,19 @@
 //! * Output frame: the robot base frame when a [`Registration`] is given (the receiver's `tracker_to_base` is then
 //!   the identity), else the camera frame (put the registration into the receiver's `tracker_to_base_*` instead).
 //! * Datagram quality = RMS reprojection residual of the triangulated point, converted to metres at its depth.
-//! * Datagram covariance (flag bit 0) = the triangulation's first-order response to independent centroid noise of
-//!   `triangulation.centroid_sigma_px` per pixel coordinate, in the output frame; absent on lost frames.
+//! * Datagram covariance (flag bit 0) = the triangulation's first-order response to independent centroid noise per
+//!   pixel coordinate: `triangulation.centroid_sigma_px` for a fully visible marker, grown for a partial view
+//!   ([`detect::MarkerDetection::centroid_sigma_px`]) and by the pair's epipolar disagreement; in the output frame;
+//!   absent on lost frames.
 //! * Capture times are on the tracker's monotonic clock (datagram flag bit 2 = 0); the receiver estimates the
 //!   offset.
 //!
 //! # Real time
-//! After a valid frame each camera is searched only in a window around the last marker (the whole image, in the
-//! same frame, when no blob of the marker's last size is found there), and the two images are processed on two
-//! threads.
-//! `benches/track.rs` measures [`Tracker::process`] on a 1080p pair: about 7 ms with the window and 140 ms for
-//! whole images on the shared 2-core development machine under load, so 30 fps cameras are followed frame by frame.
-//!
+//! While a track is held each camera is searched only in a window around the predicted marker, as large as the
+//! motion gate seen at the marker's depth (it grows while frames are lost); after
+//! `tracking.reacquire_after_frames` lost frames the track is dropped and whole images are searched. The two
+//! images are processed on two threads. `benches/track.rs` measures [`Tracker::process`] on a 1080p pair.
+
 //! # Building
 //! Needs OpenCV 4 with its headers and clang for the binding generator; on Debian 12:
 //! `apt-get install --no-install-recommends libopencv-dev clang libclang-dev` (OpenCV 4.6). Only the OpenCV

@@ -337,7 +337,8 @@ fn synth_cmd(a: &SynthArgs) -> Result<()> {
             )?;
         }
     }
-    let path = synth::tip_path(a.frames, a.seed);
+    // Consecutive camera frames of a tip moving at 60 mm/s (what `run` replays at capture.fps).
+    let path = synth::tip_path_timed(a.frames, a.seed, cfg.capture.fps, 0.06);
     let truth_path = a.output.join("truth.csv");
     let mut truth = std::fs::File::create(&truth_path)
         .with_context(|| format!("creating {}", truth_path.display()))?;

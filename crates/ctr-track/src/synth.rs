@@ -142,6 +142,13 @@ pub struct Imaging {
     pub noise_sigma: f64,
     /// Seed of OpenCV's noise generator.
     pub seed: u64,
+    /// Lighting: per-channel gain (B, G, R) applied to the whole scene before blur and noise, e.g.
+    /// `[0.8, 1.0, 1.25]` for a warm (tungsten) cast; `[1, 1, 1]` = none.
+    pub colour_gain_bgr: [f64; 3],
+    /// Linear motion blur: the length of the smear, pixels (0 = none).
+    pub motion_blur_px: f64,
+    /// Direction of the motion blur, degrees from the image x axis.
+    pub motion_blur_angle_deg: f64,
 }
 
 impl Default for Imaging {
@@ -150,6 +157,9 @@ impl Default for Imaging {
             blur_sigma_px: 1.0,
             noise_sigma: 3.0,
             seed: 1,
+            colour_gain_bgr: [1.0; 3],
+            motion_blur_px: 0.0,
+            motion_blur_angle_deg: 0.0,
         }
     }
 }
@@ -466,8 +476,45 @@ fn background(width: u32, height: u32, seed: u64) -> Result<Mat, TrackError> {
     Ok(full)
 }
 
-/// Blur and seeded noise (in place).
+/// Lighting gain, motion blur, optical blur and seeded noise (in place).
 fn degrade(img: &mut Mat, imaging: &Imaging) -> Result<(), TrackError> {
+    if imaging.colour_gain_bgr != [1.0; 3] {
+        let g = imaging.colour_gain_bgr;
+        let src = img.clone();
+        core::multiply(
+            &src,
+            &Scalar::new(g[0], g[1], g[2], 0.0),
+            img,
+            1.0,
+            core::CV_8UC3,
+        )
+        .cv("applying the colour cast")?;
+    }
+    if imaging.motion_blur_px >= 1.0 {
+        // A normalised line kernel of the smear's length and direction.
+        let len = imaging.motion_blur_px;
+        let n = (len.ceil() as i32) | 1;
+        let mut k = Mat::new_rows_cols_with_default(n, n, core::CV_32FC1, Scalar::all(0.0))
+            .cv("allocating the motion kernel")?;
+        let (c, s) = (
+            imaging.motion_blur_angle_deg.to_radians().cos(),
+            imaging.motion_blur_angle_deg.to_radians().sin(),
+        );
+        let mid = f64::from(n / 2);
+        let samples = (4.0 * len).ceil() as i32;
+        for i in 0..=samples {
+            let t = (f64::from(i) / f64::from(samples) - 0.5) * (len - 1.0);
+            let (x, y) = ((mid + t * c).round() as i32, (mid + t * s).round() as i32);
+            *k.at_2d_mut::<f32>(y.clamp(0, n - 1), x.clamp(0, n - 1))
+                .cv("filling the motion kernel")? += 1.0;
+        }
+        let total = core::sum_elems(&k).cv("normalising the motion kernel")?[0];
+        let src = k.clone();
+        src.convert_to(&mut k, core::CV_32FC1, 1.0 / total, 0.0)
+            .cv("normalising the motion kernel")?;
+        let src = img.clone();
+        imgproc::filter_2d_def(&src, img, -1, &k).cv("motion blur")?;
+    }
     if imaging.blur_sigma_px > 0.0 {
         let src = img.clone();
         imgproc::gaussian_blur_def(&src, img, Size::new(0, 0), imaging.blur_sigma_px)
@@ -765,9 +812,124 @@ pub fn tip_path(n: usize, seed: u64) -> Vec<[f64; 3]> {
         .collect()
 }
 
+/// A tip path sampled at a camera rate: `n` points `1 / fps` apart in time, the tip circling 12 mm around the
+/// insertion axis while it inserts from 150 mm, at a constant speed `speed_m_s` (a robot tracked frame by frame).
+/// Robot base frame, metres.
+pub fn tip_path_timed(n: usize, seed: u64, fps: f64, speed_m_s: f64) -> Vec<[f64; 3]> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let phase: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+    let r = 0.012;
+    let vz = 0.3 * speed_m_s;
+    let omega = (speed_m_s * speed_m_s - vz * vz).max(0.0).sqrt() / r;
+    (0..n)
+        .map(|i| {
+            let t = i as f64 / fps;
+            let a = phase + omega * t;
+            [r * a.cos(), r * a.sin(), (0.15 + vz * t).min(0.25)]
+        })
+        .collect()
+}
+
+/// Seeded clutter for one image: `n` filled shapes (bench objects, cables, labels) of random greys and colours,
+/// a fifth of them in the marker's red but never round (long ellipses); all at least `keep_clear_px` from
+/// `clear_px` (e.g. the marker), pixels.
+pub fn clutter(
+    seed: u64,
+    n: usize,
+    width: u32,
+    height: u32,
+    clear_px: [f64; 2],
+    keep_clear_px: f64,
+) -> Vec<ImageShape> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xc1_077e);
+    let mut out = Vec::with_capacity(n);
+    while out.len() < n {
+        let c = [
+            rng.random_range(0.0..f64::from(width)),
+            rng.random_range(0.0..f64::from(height)),
+        ];
+        let red = rng.random_range(0..5) == 0;
+        let axes = if red {
+            [rng.random_range(30.0..90.0), rng.random_range(2.0..6.0)]
+        } else {
+            [rng.random_range(8.0..60.0), rng.random_range(5.0..40.0)]
+        };
+        if (c[0] - clear_px[0]).hypot(c[1] - clear_px[1]) < keep_clear_px + axes[0] {
+            continue;
+        }
+        let bgr = if red {
+            MARKER_BGR
+        } else {
+            let k = rng.random_range(0..4);
+            let g = rng.random_range(40.0..220.0);
+            match k {
+                0 => [g, g, g],
+                1 => [g, 0.6 * g, 0.3 * g],
+                2 => [0.4 * g, g, 0.5 * g],
+                _ => [0.5 * g, 0.8 * g, g],
+            }
+        };
+        out.push(ImageShape::Ellipse {
+            centre_px: c,
+            axes_px: axes,
+            angle_deg: rng.random_range(0.0..180.0),
+            bgr,
+        });
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn timed_path_moves_at_the_given_speed() {
+        let p = tip_path_timed(90, 4, 30.0, 0.02);
+        for w in p.windows(2) {
+            let d = ((w[1][0] - w[0][0]).powi(2)
+                + (w[1][1] - w[0][1]).powi(2)
+                + (w[1][2] - w[0][2]).powi(2))
+            .sqrt();
+            assert!((d - 0.02 / 30.0).abs() < 0.02 / 30.0 * 0.01, "step {d}");
+        }
+    }
+
+    #[test]
+    fn motion_blur_and_colour_cast_change_the_image_as_asked() {
+        let rig = paper_rig(0.08);
+        let plain = Scene::marker_at([0.0, 0.0, 0.17], Imaging::default());
+        let mut warm = plain.clone();
+        warm.imaging.colour_gain_bgr = [0.8, 1.0, 1.25];
+        let a = render_scene(&rig, 0, &plain).unwrap();
+        let b = render_scene(&rig, 0, &warm).unwrap();
+        let (ma, mb) = (core::mean_def(&a).unwrap(), core::mean_def(&b).unwrap());
+        assert!(
+            mb[0] < 0.85 * ma[0] && mb[2] > 1.15 * ma[2],
+            "{ma:?} {mb:?}"
+        );
+        assert!((mb[1] - ma[1]).abs() < 1.0);
+        let mut smear = plain.clone();
+        smear.imaging.motion_blur_px = 21.0;
+        let c = render_scene(&rig, 0, &smear).unwrap();
+        // The marker's red spreads along x: a row through it has more reddish pixels.
+        let centre = marker_centre_px(&rig, 0, &plain).unwrap();
+        let red_run = |img: &Mat| {
+            let y = centre[1].round() as i32;
+            (0..img.cols())
+                .filter(|&x| {
+                    let p = img.at_2d::<core::Vec3b>(y, x).unwrap();
+                    f64::from(p[2]) > f64::from(p[1]) + 40.0
+                })
+                .count()
+        };
+        assert!(
+            red_run(&c) > red_run(&a) + 5,
+            "{} vs {}",
+            red_run(&c),
+            red_run(&a)
+        );
+    }
 
     #[test]
     fn paper_rig_has_the_papers_scale() {

@@ -7,8 +7,8 @@
 
 use crate::calibration::StereoCalibration;
 use crate::capture::{CaptureEvent, StereoFrame, StereoSource};
-use crate::config::TrackConfig;
-use crate::detect::{Detection, Detector, describe_mat};
+use crate::config::{TrackConfig, TrackingConfig};
+use crate::detect::{Detection, Detector, MarkerDetection, describe_mat};
 use crate::error::TrackError;
 use crate::geometry::Rigid;
 use crate::preview::PreviewWriter;
@@ -31,10 +31,36 @@ pub enum LostReason {
         /// True when the right image had no marker.
         right: bool,
     },
-    /// The two centroids are inconsistent: RMS reprojection residual above the limit.
+    /// No left-right pair of candidates is consistent: every pair fails the epipolar or the residual gate
+    /// (the figures are the best pair's).
     Residual {
-        /// The residual, pixels.
+        /// The RMS reprojection residual, pixels.
         residual_px: f64,
+        /// The epipolar distance, pixels.
+        epipolar_px: f64,
+    },
+    /// Consistent pairs exist, but none has the image size the marker has at its distance (a same-coloured object
+    /// at the wrong depth, or a calibration of the wrong scale).
+    SizeMismatch {
+        /// Measured over expected radius of the best pair, the camera farther from 1.
+        ratio: f64,
+    },
+    /// Consistent pairs exist, but none lies within the motion gate around the predicted position.
+    OutsideGate {
+        /// Distance of the nearest one from the prediction, metres.
+        distance_m: f64,
+        /// The gate's radius, metres.
+        gate_m: f64,
+    },
+    /// Consistent pairs exist, but the marker is too poorly seen (mostly hidden) for its centroid uncertainty.
+    Uncertain {
+        /// The larger centroid sigma of the best pair, pixels.
+        sigma_px: f64,
+    },
+    /// Several distinct positions pass every gate: the frame is not guessed.
+    Ambiguous {
+        /// How many distinct positions.
+        positions: u32,
     },
     /// The triangulated point is behind a camera.
     BehindCamera,
@@ -63,6 +89,10 @@ impl LostReason {
             LostReason::NotDetected { left: true, .. } => "not_detected_left",
             LostReason::NotDetected { .. } => "not_detected_right",
             LostReason::Residual { .. } => "residual",
+            LostReason::SizeMismatch { .. } => "size_mismatch",
+            LostReason::OutsideGate { .. } => "outside_gate",
+            LostReason::Ambiguous { .. } => "ambiguous",
+            LostReason::Uncertain { .. } => "uncertain",
             LostReason::BehindCamera => "behind_camera",
             LostReason::AtInfinity => "at_infinity",
             LostReason::CaptureMissed { .. } => "capture_missed",
@@ -113,18 +143,73 @@ impl FrameResult {
     }
 }
 
-/// The tracker: one detector per camera, the calibrated rig, the optional registration and the gates.
+/// Most candidates per image that are paired (the best by the detector's selection, or the nearest to the
+/// prediction while tracking); more plausible blobs than this are clutter the gates must sort out.
+pub const MAX_CANDIDATES: usize = 8;
+
+/// The motion track: the last valid position (left-camera frame) and a constant-velocity estimate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Track {
+    position: nalgebra::Vector3<f64>,
+    velocity: nalgebra::Vector3<f64>,
+    /// False until two consecutive valid frames measured it.
+    velocity_known: bool,
+    time_ns: u64,
+    index: u64,
+    /// Consecutive frames without a valid position since.
+    lost_frames: u32,
+}
+
+/// How far one left-right pair of candidates got through the gates (higher is further).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum PairOutcome {
+    Geometry(TriangulationFailure),
+    Inconsistent { residual_px: f64, epipolar_px: f64 },
+    Uncertain { sigma_px: f64 },
+    Size { ratio: f64 },
+    Gate { distance_m: f64 },
+    Passed,
+}
+
+impl PairOutcome {
+    fn stage(&self) -> u8 {
+        match self {
+            PairOutcome::Geometry(_) => 0,
+            PairOutcome::Inconsistent { .. } => 1,
+            PairOutcome::Uncertain { .. } => 2,
+            PairOutcome::Size { .. } => 3,
+            PairOutcome::Gate { .. } => 4,
+            PairOutcome::Passed => 5,
+        }
+    }
+
+    /// Within a stage, how close the pair came to passing (lower is better).
+    fn badness(&self) -> f64 {
+        match *self {
+            PairOutcome::Geometry(_) | PairOutcome::Passed => 0.0,
+            PairOutcome::Inconsistent { epipolar_px, .. } => epipolar_px,
+            PairOutcome::Uncertain { sigma_px } => sigma_px,
+            PairOutcome::Size { ratio } => (ratio.ln()).abs(),
+            PairOutcome::Gate { distance_m } => distance_m,
+        }
+    }
+}
+
+/// The tracker: one detector per camera, the calibrated rig, the optional registration, the gates and the motion
+/// track.
 #[derive(Debug)]
 pub struct Tracker {
     detectors: [Detector; 2],
-    /// Per camera: the search window `[x, y, w, h]` and the marker radius (px) of the last valid frame.
-    windows: [Option<([i32; 4], f64)>; 2],
+    track: Option<Track>,
     search_half_width_px: u32,
     rig: StereoRig,
     base_from_camera: Option<Rigid>,
     max_residual_px: f64,
+    max_epipolar_px: f64,
     max_skew_ns: u64,
     centroid_sigma_px: f64,
+    tracking: TrackingConfig,
+    period_ns: f64,
 }
 
 impl Tracker {
@@ -139,7 +224,7 @@ impl Tracker {
             r.validate("<registration>")?;
         }
         Ok(Tracker {
-            windows: [None, None],
+            track: None,
             search_half_width_px: cfg.detection.search_half_width_px,
             detectors: [
                 Detector::new(cfg.detection.clone())?,
@@ -148,8 +233,11 @@ impl Tracker {
             rig: StereoRig::new(calibration)?,
             base_from_camera: registration.map(|r| r.base_from_camera),
             max_residual_px: cfg.triangulation.max_reprojection_px,
+            max_epipolar_px: cfg.triangulation.max_epipolar_px,
             max_skew_ns: (cfg.capture.max_pair_skew_ms * 1e6) as u64,
             centroid_sigma_px: cfg.triangulation.centroid_sigma_px,
+            tracking: cfg.tracking.clone(),
+            period_ns: 1e9 / cfg.capture.fps,
         })
     }
 
@@ -163,7 +251,123 @@ impl Tracker {
         self.base_from_camera.is_some()
     }
 
-    /// Processes one pair: checks the frames, detects in both images (in parallel), triangulates and gates.
+    /// True while a motion track is held (the next frame is gated around its prediction and searched in windows).
+    pub fn is_tracking(&self) -> bool {
+        self.track.is_some()
+    }
+
+    /// Drops the motion track: the next frame is acquired from whole images.
+    pub fn reset(&mut self) {
+        self.track = None;
+    }
+
+    /// Seconds from the track's last valid frame to `frame`: for live sources the capture times (when they
+    /// increase); for recorded ones (or equal times) the frame indices at the configured camera rate, since a
+    /// recording replayed faster or slower than it was taken still moved at the camera rate.
+    fn elapsed_s(&self, t: &Track, frame: &StereoFrame, live: bool) -> f64 {
+        if live && frame.capture_time_ns > t.time_ns {
+            (frame.capture_time_ns - t.time_ns) as f64 * 1e-9
+        } else {
+            frame.index.saturating_sub(t.index).max(1) as f64 * self.period_ns * 1e-9
+        }
+    }
+
+    /// The marker radius (pixels) expected in camera `cam` at left-camera-frame point `p`; `None` without a
+    /// configured marker size.
+    fn expected_radius_px(&self, cam: usize, p: [f64; 3]) -> Option<f64> {
+        let r = 0.5 * self.tracking.marker_diameter_m;
+        if r <= 0.0 {
+            return None;
+        }
+        let (q, model) = if cam == 0 {
+            (p, self.rig.left())
+        } else {
+            (self.rig.right_from_left().apply(p), self.rig.right())
+        };
+        let d = nalgebra::Vector3::from(q).norm();
+        Some(0.5 * (model.fx() + model.fy()) * r / (d * d - r * r).max(r * r).sqrt())
+    }
+
+    /// Runs one left-right pair through the gates.
+    fn judge(
+        &self,
+        l: &MarkerDetection,
+        r: &MarkerDetection,
+        prediction: Option<(nalgebra::Vector3<f64>, f64)>,
+    ) -> Result<(PairOutcome, Option<Triangulation>), TrackError> {
+        let t = match self.rig.triangulate(l.centroid_px, r.centroid_px)? {
+            Err(f) => return Ok((PairOutcome::Geometry(f), None)),
+            Ok(t) => t,
+        };
+        if t.residual_px > self.max_residual_px || t.epipolar_px > self.max_epipolar_px {
+            return Ok((
+                PairOutcome::Inconsistent {
+                    residual_px: t.residual_px,
+                    epipolar_px: t.epipolar_px,
+                },
+                Some(t),
+            ));
+        }
+        let base = self.centroid_sigma_px.max(0.05);
+        let sigma_px = l.centroid_sigma_px(base).max(r.centroid_sigma_px(base));
+        if sigma_px > self.tracking.max_centroid_sigma_px {
+            return Ok((PairOutcome::Uncertain { sigma_px }, Some(t)));
+        }
+        let mut worst: Option<f64> = None;
+        for (cam, m) in [(0, l), (1, r)] {
+            if let Some(expected) = self.expected_radius_px(cam, t.position_m) {
+                let ratio = m.radius_px / expected;
+                let allowed = (self.tracking.size_tolerance * expected).max(1.5);
+                if (m.radius_px - expected).abs() > allowed
+                    && worst.is_none_or(|w| ratio.ln().abs() > w.ln().abs())
+                {
+                    worst = Some(ratio);
+                }
+            }
+        }
+        if let Some(ratio) = worst {
+            return Ok((PairOutcome::Size { ratio }, Some(t)));
+        }
+        if let Some((p, gate)) = prediction {
+            let distance_m = (nalgebra::Vector3::from(t.position_m) - p).norm();
+            if distance_m > gate {
+                return Ok((PairOutcome::Gate { distance_m }, Some(t)));
+            }
+        }
+        Ok((PairOutcome::Passed, Some(t)))
+    }
+
+    /// The search window of camera `cam` around left-camera-frame point `p` for a gate of `gate_m`.
+    fn window(&self, cam: usize, p: [f64; 3], gate_m: f64) -> Result<Option<[i32; 4]>, TrackError> {
+        let c = self.rig.project(cam, &[p])?[0];
+        let q = if cam == 0 {
+            p
+        } else {
+            self.rig.right_from_left().apply(p)
+        };
+        let model = if cam == 0 {
+            self.rig.left()
+        } else {
+            self.rig.right()
+        };
+        if !(c[0].is_finite() && c[1].is_finite() && q[2] > 0.0) {
+            return Ok(None);
+        }
+        let gate_px = gate_m * model.fx().max(model.fy()) / q[2];
+        let radius = self.expected_radius_px(cam, p).unwrap_or(0.0);
+        let half = f64::from(self.search_half_width_px)
+            .max(gate_px + 2.0 * radius + 16.0)
+            .min(8192.0);
+        let h = half.round() as i32;
+        let (x, y) = (c[0].round(), c[1].round());
+        if x.abs() > 1e6 || y.abs() > 1e6 {
+            return Ok(None);
+        }
+        Ok(Some([x as i32 - h, y as i32 - h, 2 * h + 1, 2 * h + 1]))
+    }
+
+    /// Processes one pair: checks the frames, detects candidates in both images (in parallel; in windows around
+    /// the prediction while tracking), pairs them through the gates ([`TrackingConfig`]) and updates the track.
     /// `check_skew` applies the pair-skew gate (cameras only). Errors: frames of the wrong size or type (camera,
     /// frame and expected size named), OpenCV failures.
     pub fn process(
@@ -188,128 +392,250 @@ impl Tracker {
                 });
             }
         }
-        let [dl, dr] = &mut self.detectors;
-        let [wl, wr] = self.windows;
+        // The prediction and its gate while tracking.
+        let prediction = match &self.track {
+            Some(t) => {
+                let dt = self.elapsed_s(t, frame, check_skew);
+                let p = t.position + t.velocity * dt;
+                Some((
+                    p,
+                    self.tracking.gate_floor_m + self.tracking.max_speed_m_s * dt,
+                ))
+            }
+            None => None,
+        };
+        let mut windows = [None, None];
+        if let Some((p, gate)) = prediction
+            && self.search_half_width_px > 0
+        {
+            for (cam, w) in windows.iter_mut().enumerate() {
+                *w = self.window(cam, p.into(), gate)?;
+            }
+        }
+        let [dl, dr] = &self.detectors;
+        let [wl, wr] = windows;
         let (left, right) = std::thread::scope(|s| {
-            let hl = s.spawn(|| detect_near(dl, &frame.left, wl));
-            let r = detect_near(dr, &frame.right, wr);
+            let hl = s.spawn(|| detect_in(dl, &frame.left, wl));
+            let r = detect_in(dr, &frame.right, wr);
             // A panic in OpenCV-wrapping code is a bug, not bad input: propagate it.
             let l = hl.join().unwrap_or_else(|p| std::panic::resume_unwind(p));
             (l, r)
         });
-        let (left, right) = (left?, right?);
+        let (mut left, mut right) = (left?, right?);
         let mut res = FrameResult {
             index: frame.index,
             capture_time_ns: frame.capture_time_ns,
-            left: Some(left),
-            right: Some(right),
+            left: None,
+            right: None,
             triangulation: None,
             position_m: None,
             lost: None,
             covariance_m2: None,
         };
-        let (Some(ml), Some(mr)) = (
-            res.left.as_ref().and_then(|d| d.marker.as_ref()),
-            res.right.as_ref().and_then(|d| d.marker.as_ref()),
-        ) else {
+        if left.candidates.is_empty() || right.candidates.is_empty() {
             res.lost = Some(LostReason::NotDetected {
-                left: res.left.as_ref().is_none_or(|d| d.marker.is_none()),
-                right: res.right.as_ref().is_none_or(|d| d.marker.is_none()),
+                left: left.candidates.is_empty(),
+                right: right.candidates.is_empty(),
             });
+            res.left = Some(left);
+            res.right = Some(right);
+            self.lost_frame();
             return Ok(res);
-        };
-        match self.rig.triangulate(ml.centroid_px, mr.centroid_px)? {
-            Err(TriangulationFailure::AtInfinity) => res.lost = Some(LostReason::AtInfinity),
-            Err(TriangulationFailure::BehindCamera { .. }) => {
-                res.lost = Some(LostReason::BehindCamera)
+        }
+        let pick = |d: &Detection, cam: usize| -> Result<Vec<usize>, TrackError> {
+            let mut idx: Vec<usize> = (0..d.candidates.len()).collect();
+            if let Some((p, _)) = prediction {
+                let c = self.rig.project(cam, &[p.into()])?[0];
+                let dist =
+                    |m: &MarkerDetection| (m.centroid_px[0] - c[0]).hypot(m.centroid_px[1] - c[1]);
+                idx.sort_by(|&a, &b| dist(&d.candidates[a]).total_cmp(&dist(&d.candidates[b])));
             }
-            Ok(t) => {
-                res.triangulation = Some(t);
-                if t.residual_px > self.max_residual_px {
-                    res.lost = Some(LostReason::Residual {
-                        residual_px: t.residual_px,
-                    });
-                } else {
-                    res.position_m = Some(match &self.base_from_camera {
-                        Some(b) => b.apply(t.position_m),
-                        None => t.position_m,
-                    });
+            idx.truncate(MAX_CANDIDATES);
+            Ok(idx)
+        };
+        let (li, ri) = (pick(&left, 0)?, pick(&right, 1)?);
+        // (outcome, triangulation, left index, right index) of every pair.
+        let mut passed: Vec<(Triangulation, usize, usize)> = Vec::new();
+        let mut best_fail: Option<(PairOutcome, Option<Triangulation>)> = None;
+        for &a in &li {
+            for &b in &ri {
+                let (o, t) = self.judge(&left.candidates[a], &right.candidates[b], prediction)?;
+                match (o, t) {
+                    (PairOutcome::Passed, Some(t)) => passed.push((t, a, b)),
+                    _ => {
+                        let better = best_fail.as_ref().is_none_or(|(f, _)| {
+                            o.stage() > f.stage()
+                                || (o.stage() == f.stage() && o.badness() < f.badness())
+                        });
+                        if better {
+                            best_fail = Some((o, t));
+                        }
+                    }
                 }
             }
         }
-        if check_skew && frame.skew_ns > self.max_skew_ns && res.lost.is_none() {
+        // Distinct positions among the pairs that passed (closer than min_separation_m = one marker).
+        let mut distinct: Vec<[f64; 3]> = Vec::new();
+        for (t, _, _) in &passed {
+            let p = nalgebra::Vector3::from(t.position_m);
+            if !distinct
+                .iter()
+                .any(|q| (nalgebra::Vector3::from(*q) - p).norm() <= self.tracking.min_separation_m)
+            {
+                distinct.push(t.position_m);
+            }
+        }
+        let chosen = match (distinct.len(), prediction) {
+            (0, _) => None,
+            (1, _) => passed
+                .iter()
+                .min_by(|x, y| x.0.epipolar_px.total_cmp(&y.0.epipolar_px))
+                .copied(),
+            (_, _) => {
+                res.lost = Some(LostReason::Ambiguous {
+                    positions: distinct.len() as u32,
+                });
+                None
+            }
+        };
+        let Some((t, a, b)) = chosen else {
+            if res.lost.is_none() {
+                res.lost = Some(match best_fail {
+                    Some((PairOutcome::Geometry(TriangulationFailure::AtInfinity), _)) | None => {
+                        LostReason::AtInfinity
+                    }
+                    Some((PairOutcome::Geometry(TriangulationFailure::BehindCamera { .. }), _)) => {
+                        LostReason::BehindCamera
+                    }
+                    Some((
+                        PairOutcome::Inconsistent {
+                            residual_px,
+                            epipolar_px,
+                        },
+                        _,
+                    )) => LostReason::Residual {
+                        residual_px,
+                        epipolar_px,
+                    },
+                    Some((PairOutcome::Size { ratio }, _)) => LostReason::SizeMismatch { ratio },
+                    Some((PairOutcome::Uncertain { sigma_px }, _)) => {
+                        LostReason::Uncertain { sigma_px }
+                    }
+                    Some((PairOutcome::Gate { distance_m }, _)) => LostReason::OutsideGate {
+                        distance_m,
+                        gate_m: prediction.map_or(0.0, |(_, g)| g),
+                    },
+                    Some((PairOutcome::Passed, _)) => LostReason::AtInfinity,
+                });
+                res.triangulation = best_fail.and_then(|(_, t)| t);
+            }
+            res.left = Some(left);
+            res.right = Some(right);
+            self.lost_frame();
+            return Ok(res);
+        };
+        let (ml, mr) = (left.candidates[a].clone(), right.candidates[b].clone());
+        left.marker = Some(ml.clone());
+        right.marker = Some(mr.clone());
+        res.left = Some(left);
+        res.right = Some(right);
+        res.triangulation = Some(t);
+        if check_skew && frame.skew_ns > self.max_skew_ns {
             res.lost = Some(LostReason::Unsynchronised {
                 skew_ms: frame.skew_ns as f64 * 1e-6,
             });
-            res.position_m = None;
+            self.lost_frame();
+            return Ok(res);
         }
-        if res.lost.is_none()
-            && self.centroid_sigma_px > 0.0
-            && let (Some(ml), Some(mr)) = (
-                res.left.as_ref().and_then(|d| d.marker.as_ref()),
-                res.right.as_ref().and_then(|d| d.marker.as_ref()),
-            )
-            && let Some(c) =
+        res.position_m = Some(match &self.base_from_camera {
+            Some(b) => b.apply(t.position_m),
+            None => t.position_m,
+        });
+        if self.centroid_sigma_px > 0.0 {
+            // Each camera's centroid sigma (occlusion, fit), grown by the pair's own disagreement.
+            let extra = 0.5 * t.epipolar_px;
+            let sigma =
+                [&ml, &mr].map(|m| m.centroid_sigma_px(self.centroid_sigma_px).hypot(extra));
+            if let Some(c) =
                 self.rig
-                    .covariance(ml.centroid_px, mr.centroid_px, self.centroid_sigma_px)?
-        {
-            let c = nalgebra::Matrix3::from_fn(|i, j| c[i][j]);
-            let c = match &self.base_from_camera {
-                Some(b) => b.r() * c * b.r().transpose(),
-                None => c,
-            };
-            res.covariance_m2 = Some(
-                [
-                    c[(0, 0)],
-                    c[(0, 1)],
-                    c[(0, 2)],
-                    c[(1, 1)],
-                    c[(1, 2)],
-                    c[(2, 2)],
-                ]
-                .map(|v| v as f32),
-            );
-        }
-        self.windows = [None, None];
-        if res.lost.is_none() && self.search_half_width_px > 0 {
-            for (w, d) in self.windows.iter_mut().zip([&res.left, &res.right]) {
-                if let Some(m) = d.as_ref().and_then(|d| d.marker.as_ref()) {
-                    let half = f64::from(self.search_half_width_px).max(4.0 * m.radius_px + 16.0);
-                    let h = half.round() as i32;
-                    *w = Some((
-                        [
-                            m.centroid_px[0].round() as i32 - h,
-                            m.centroid_px[1].round() as i32 - h,
-                            2 * h + 1,
-                            2 * h + 1,
-                        ],
-                        m.radius_px,
-                    ));
-                }
+                    .covariance_per_camera(ml.centroid_px, mr.centroid_px, sigma)?
+            {
+                let c = nalgebra::Matrix3::from_fn(|i, j| c[i][j]);
+                let c = match &self.base_from_camera {
+                    Some(b) => b.r() * c * b.r().transpose(),
+                    None => c,
+                };
+                res.covariance_m2 = Some(
+                    [
+                        c[(0, 0)],
+                        c[(0, 1)],
+                        c[(0, 2)],
+                        c[(1, 1)],
+                        c[(1, 2)],
+                        c[(2, 2)],
+                    ]
+                    .map(|v| v as f32),
+                );
             }
         }
+        self.valid_frame(frame, t.position_m, check_skew);
         Ok(res)
+    }
+
+    /// Updates the track with a valid position (left-camera frame).
+    fn valid_frame(&mut self, frame: &StereoFrame, p: [f64; 3], live: bool) {
+        let p = nalgebra::Vector3::from(p);
+        let velocity = match &self.track {
+            Some(t) if t.lost_frames == 0 => {
+                let dt = self.elapsed_s(t, frame, live);
+                let v = (p - t.position) / dt;
+                // A light smoothing once a velocity is known (centroid noise differentiates badly).
+                let v = if t.velocity_known {
+                    0.7 * v + 0.3 * t.velocity
+                } else {
+                    v
+                };
+                let vmax = self.tracking.max_speed_m_s;
+                if v.norm() > vmax && v.norm() > 0.0 {
+                    Some(v * (vmax / v.norm()))
+                } else {
+                    Some(v)
+                }
+            }
+            // After a gap (or on acquisition) the velocity is not known.
+            _ => None,
+        };
+        self.track = Some(Track {
+            position: p,
+            velocity: velocity.unwrap_or_else(nalgebra::Vector3::zeros),
+            velocity_known: velocity.is_some(),
+            time_ns: frame.capture_time_ns,
+            index: frame.index,
+            lost_frames: 0,
+        });
+    }
+
+    /// Counts a frame without a position; drops the track after `reacquire_after_frames` of them.
+    fn lost_frame(&mut self) {
+        if let Some(t) = &mut self.track {
+            t.lost_frames += 1;
+            if t.lost_frames >= self.tracking.reacquire_after_frames {
+                self.track = None;
+            }
+        }
     }
 }
 
-/// Detects in the search window when there is one, else (or when no marker of about the last radius is found
-/// there) in the whole image.
-fn detect_near(
+/// Detects in the window when there is one, else in the whole image.
+fn detect_in(
     det: &Detector,
     img: &opencv::core::Mat,
-    window: Option<([i32; 4], f64)>,
+    window: Option<[i32; 4]>,
 ) -> Result<Detection, TrackError> {
-    if let Some((w, last_radius)) = window {
-        let d = det.detect_in_window(img, w)?;
-        // The marker's image size changes slowly: a blob of another size in the window (a second bead, a
-        // reflection) is not taken for it; the whole image decides then.
-        if let Some(m) = &d.marker
-            && (m.radius_px - last_radius).abs() <= 0.3 * last_radius + 1.0
-        {
-            return Ok(d);
-        }
+    match window {
+        Some(w) => det.detect_in_window(img, w),
+        None => det.detect(img),
     }
-    det.detect(img)
 }
 
 /// Totals of a run.
@@ -580,7 +906,17 @@ mod tests {
                 left: false,
                 right: true,
             },
-            LostReason::Residual { residual_px: 3.0 },
+            LostReason::Residual {
+                residual_px: 3.0,
+                epipolar_px: 4.0,
+            },
+            LostReason::SizeMismatch { ratio: 1.5 },
+            LostReason::OutsideGate {
+                distance_m: 0.01,
+                gate_m: 0.005,
+            },
+            LostReason::Ambiguous { positions: 2 },
+            LostReason::Uncertain { sigma_px: 3.0 },
             LostReason::BehindCamera,
             LostReason::AtInfinity,
             LostReason::CaptureMissed { camera: "left" },
@@ -703,8 +1039,15 @@ mod tests {
     }
 
     #[test]
-    fn the_next_frame_is_searched_near_the_last_marker_and_a_jump_falls_back_to_the_whole_image() {
-        let mut t = Tracker::new(&TrackConfig::default(), &calibration(), None).unwrap();
+    fn the_next_frame_is_searched_near_the_prediction_and_a_jump_is_lost_until_reacquired() {
+        let cfg = TrackConfig {
+            tracking: TrackingConfig {
+                reacquire_after_frames: 3,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let mut t = Tracker::new(&cfg, &calibration(), None).unwrap();
         let d = 1380.0 * 0.08 / 0.28;
         let at = |index, x: f64, y: f64| StereoFrame {
             index,
@@ -718,6 +1061,7 @@ mod tests {
             r0.left.as_ref().unwrap().window.is_none(),
             "the first frame searches everything"
         );
+        assert!(r0.position_m.is_some() && t.is_tracking());
         let r1 = t.process(&at(1, 975.3, 531.6), false).unwrap();
         let l1 = r1.left.as_ref().unwrap();
         let w = l1.window.expect("searched in a window");
@@ -728,11 +1072,25 @@ mod tests {
             "{c:?}"
         );
         assert!(r1.position_m.is_some());
-        // A jump far outside the window: found in the whole image in the same frame, not lost.
-        let r2 = t.process(&at(2, 1500.0, 200.0), false).unwrap();
-        assert!(r2.position_m.is_some(), "{:?}", r2.lost);
-        assert!(r2.left.as_ref().unwrap().window.is_none());
-        // With the window off every frame searches the whole image.
+        // A jump of 100 mm in one frame (3 ms at 30 Hz) is outside the window and the gate: lost, not followed,
+        // until the track is dropped after 3 frames; then the whole image re-acquires it.
+        for i in 2..5 {
+            let r = t.process(&at(i, 1500.0, 200.0), false).unwrap();
+            assert_eq!(
+                r.lost,
+                Some(LostReason::NotDetected {
+                    left: true,
+                    right: true
+                }),
+                "frame {i}"
+            );
+            assert!(r.left.as_ref().unwrap().window.is_some(), "frame {i}");
+        }
+        assert!(!t.is_tracking());
+        let r = t.process(&at(5, 1500.0, 200.0), false).unwrap();
+        assert!(r.position_m.is_some(), "{:?}", r.lost);
+        assert!(r.left.as_ref().unwrap().window.is_none());
+        // With the window off every frame searches the whole image, and the gate still applies.
         let cfg = TrackConfig {
             detection: crate::config::DetectionConfig {
                 search_half_width_px: 0,
@@ -743,7 +1101,14 @@ mod tests {
         let mut full = Tracker::new(&cfg, &calibration(), None).unwrap();
         full.process(&at(0, 960.0, 540.0), false).unwrap();
         let r = full.process(&at(1, 961.0, 540.0), false).unwrap();
-        assert!(r.left.unwrap().window.is_none());
+        assert!(r.left.as_ref().unwrap().window.is_none() && r.position_m.is_some());
+        let r = full.process(&at(2, 1500.0, 200.0), false).unwrap();
+        assert!(
+            matches!(r.lost, Some(LostReason::OutsideGate { distance_m, gate_m })
+                if distance_m > 0.05 && gate_m < 0.01),
+            "{:?}",
+            r.lost
+        );
     }
 
     #[test]

@@ -4,7 +4,11 @@
 //! `triangulatePoints` (projection matrices `[I | 0]` and `[R | t]` of the left-camera frame), and the 3D point is
 //! reprojected into both images with `projectPoints` (distortion applied). The residual is the RMS over the four
 //! pixel coordinates; it is also expressed in metres at the point's depth (`residual_px * Z / f`, averaged over
-//! both cameras), which is the datagram's quality field.
+//! both cameras), which is the datagram's quality field. The epipolar distance is the distance of each undistorted
+//! centroid from the epipolar line of the other (`E = [t]x R` in normalised coordinates, scaled by the camera's
+//! focal length to pixels), the mean of the two: a pair of centroids `d` pixels apart across the epipolar lines
+//! has an epipolar distance of about `d` pixels, while its RMS residual over the four coordinates is only about
+//! `d / (2 sqrt 2)`.
 
 use crate::calibration::StereoCalibration;
 use crate::error::{CvContext, TrackError};
@@ -21,6 +25,8 @@ pub struct Triangulation {
     pub residual_px: f64,
     /// The residual expressed at the point's depth, metres.
     pub residual_m: f64,
+    /// Mean distance of the two undistorted centroids from each other's epipolar line, pixels.
+    pub epipolar_px: f64,
     /// Reprojection of the point into the left and right images, pixels.
     pub reprojected_px: [[f64; 2]; 2],
 }
@@ -127,9 +133,11 @@ impl StereoRig {
         left_px: [f64; 2],
         right_px: [f64; 2],
     ) -> Result<Result<Triangulation, TriangulationFailure>, TrackError> {
-        let Some(x) = self.point(left_px, right_px)? else {
+        let norm = [self.normalise(0, left_px)?, self.normalise(1, right_px)?];
+        let Some(x) = self.point_normalised(norm)? else {
             return Ok(Err(TriangulationFailure::AtInfinity));
         };
+        let epipolar_px = self.epipolar_px(norm);
         let xr = self.right_from_left.apply(x);
         if x[2] <= 0.0 || xr[2] <= 0.0 {
             return Ok(Err(TriangulationFailure::BehindCamera {
@@ -149,21 +157,45 @@ impl StereoRig {
             position_m: x,
             residual_px,
             residual_m: residual_px * m_per_px,
+            epipolar_px,
             reprojected_px: [rl, rr],
         }))
     }
 
+    /// Undistorted normalised coordinates of a distorted pixel of camera `cam`.
+    fn normalise(&self, cam: usize, px: [f64; 2]) -> Result<[f64; 2], TrackError> {
+        let src: Vector<Point2d> = Vector::from_iter([Point2d::new(px[0], px[1])]);
+        let mut dst: Vector<Point2d> = Vector::new();
+        calib3d::undistort_points_def(&src, &mut dst, &self.k[cam], &self.d[cam])
+            .cv("undistorting a centroid")?;
+        let q = dst.get(0).cv("reading an undistorted centroid")?;
+        Ok([q.x, q.y])
+    }
+
+    /// The epipolar distance of a pair of normalised points, pixels (see the module documentation).
+    fn epipolar_px(&self, norm: [[f64; 2]; 2]) -> f64 {
+        let r = nalgebra::Matrix3::from_fn(|i, j| self.right_from_left.rotation[i][j]);
+        let t = nalgebra::Vector3::from(self.right_from_left.translation_m);
+        let e = t.cross_matrix() * r;
+        let l = nalgebra::Vector3::new(norm[0][0], norm[0][1], 1.0);
+        let q = nalgebra::Vector3::new(norm[1][0], norm[1][1], 1.0);
+        let line_r = e * l;
+        let line_l = e.transpose() * q;
+        let algebraic = q.dot(&line_r).abs();
+        let f = |m: &CameraModel| 0.5 * (m.fx() + m.fy());
+        let dr = algebraic / line_r[0].hypot(line_r[1]) * f(&self.right);
+        let dl = algebraic / line_l[0].hypot(line_l[1]) * f(&self.left);
+        let d = 0.5 * (dl + dr);
+        if d.is_finite() { d } else { f64::INFINITY }
+    }
+
     /// Undistorts and triangulates (no checks, no residual); `None` at infinity.
     fn point(&self, left_px: [f64; 2], right_px: [f64; 2]) -> Result<Option<[f64; 3]>, TrackError> {
-        let mut norm = [[0.0; 2]; 2];
-        for (cam, px) in [left_px, right_px].into_iter().enumerate() {
-            let src: Vector<Point2d> = Vector::from_iter([Point2d::new(px[0], px[1])]);
-            let mut dst: Vector<Point2d> = Vector::new();
-            calib3d::undistort_points_def(&src, &mut dst, &self.k[cam], &self.d[cam])
-                .cv("undistorting a centroid")?;
-            let q = dst.get(0).cv("reading an undistorted centroid")?;
-            norm[cam] = [q.x, q.y];
-        }
+        self.point_normalised([self.normalise(0, left_px)?, self.normalise(1, right_px)?])
+    }
+
+    /// Triangulates normalised coordinates; `None` at infinity.
+    fn point_normalised(&self, norm: [[f64; 2]; 2]) -> Result<Option<[f64; 3]>, TrackError> {
         let a =
             Mat::from_slice_2d(&[[norm[0][0]], [norm[0][1]]]).cv("building triangulation input")?;
         let b =
@@ -186,6 +218,17 @@ impl StereoRig {
         right_px: [f64; 2],
         sigma_px: f64,
     ) -> Result<Option<[[f64; 3]; 3]>, TrackError> {
+        self.covariance_per_camera(left_px, right_px, [sigma_px, sigma_px])
+    }
+
+    /// As [`StereoRig::covariance`] with a separate centroid sigma per camera (`[left, right]`, pixels), e.g.
+    /// from [`crate::detect::MarkerDetection::centroid_sigma_px`].
+    pub fn covariance_per_camera(
+        &self,
+        left_px: [f64; 2],
+        right_px: [f64; 2],
+        sigma_px: [f64; 2],
+    ) -> Result<Option<[[f64; 3]; 3]>, TrackError> {
         const H: f64 = 0.25;
         let mut c = [[0.0; 3]; 3];
         for k in 0..4 {
@@ -206,7 +249,8 @@ impl StereoRig {
             let j = [0, 1, 2].map(|i| (p[i] - m[i]) / (2.0 * H));
             for a in 0..3 {
                 for b in 0..3 {
-                    c[a][b] += sigma_px * sigma_px * j[a] * j[b];
+                    let s = sigma_px[k / 2];
+                    c[a][b] += s * s * j[a] * j[b];
                 }
             }
         }
@@ -286,6 +330,16 @@ mod tests {
             "{}",
             t.residual_px
         );
+        assert!(
+            (t.epipolar_px - 12.0).abs() < 1.5,
+            "the epipolar distance is the misalignment in pixels: {}",
+            t.epipolar_px
+        );
+        let exact = rig
+            .triangulate(l, rig.project(1, &[p]).unwrap()[0])
+            .unwrap()
+            .unwrap();
+        assert!(exact.epipolar_px < 1e-6, "{}", exact.epipolar_px);
         let mpp = rig.metres_per_pixel(t.position_m);
         assert!((t.residual_m - t.residual_px * mpp).abs() < 1e-12);
         assert!((mpp - 0.28 / 1380.0).abs() < 2e-5, "{mpp}");

@@ -145,6 +145,8 @@ fn track_with(rig: &SynthRig, cal: &StereoCalibration, n: usize) -> Vec<f64> {
                 left: synth::render_scene(rig, 0, &s).unwrap(),
                 right: synth::render_scene(rig, 1, &s).unwrap(),
             };
+            // The path's samples are centimetres apart, not camera frames: each is acquired afresh.
+            t.reset();
             let r = t.process(&f, false).unwrap();
             dist(r.position_m.expect("tracked"), cam_from_base.apply(p))
         })

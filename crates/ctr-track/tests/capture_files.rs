@@ -23,11 +23,8 @@ fn scratch(name: &str) -> PathBuf {
 }
 
 fn scenes(rig: &SynthRig, n: usize) -> (Vec<[Mat; 2]>, Vec<[f64; 3]>) {
-    let path: Vec<[f64; 3]> = synth::tip_path(30, 4)
-        .into_iter()
-        .step_by(5)
-        .take(n)
-        .collect();
+    // Consecutive 30 Hz frames of a tip moving at 30 mm/s.
+    let path = synth::tip_path_timed(n, 4, 30.0, 0.03);
     let frames = path
         .iter()
         .enumerate()

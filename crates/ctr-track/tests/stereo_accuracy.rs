@@ -32,6 +32,9 @@ fn track(rig: &SynthRig, t: &mut Tracker, scene: &Scene, index: u64) -> FrameRes
         left: render_scene(rig, 0, scene).unwrap(),
         right: render_scene(rig, 1, scene).unwrap(),
     };
+    // The scenes are centimetres apart, not consecutive camera frames: each is acquired afresh (the motion gate
+    // is tested in tests/robust_tracking.rs).
+    t.reset();
     t.process(&frame, false).unwrap()
 }
 
@@ -102,6 +105,7 @@ fn heavy_noise_and_blur_stay_sub_millimetre() {
         blur_sigma_px: 2.5,
         noise_sigma: 10.0,
         seed: 100,
+        ..Imaging::default()
     };
     let e = errors(&rig, &path_scenes(8, imaging), "blur 2.5 px, noise 10");
     let (_, _, max) = stats(&e);
@@ -261,7 +265,7 @@ fn a_wrong_blob_in_one_camera_fails_the_residual_gate() {
     });
     let r = track(&rig, &mut t, &s, 0);
     match r.lost {
-        Some(LostReason::Residual { residual_px }) => {
+        Some(LostReason::Residual { residual_px, .. }) => {
             assert!(residual_px > 5.0, "{residual_px}");
             eprintln!("wrong blob: residual {residual_px:.1} px, flagged lost");
         }

@@ -38,10 +38,10 @@ fn frames(rig: &SynthRig) -> Frames {
     (clone_all(&g.0), clone_all(&g.1), g.2.clone())
 }
 
-/// Twelve stereo frames along a tip path (about 4 mm apart); the marker is hidden from the right camera in
+/// Twelve consecutive 30 Hz stereo frames of a tip moving at 30 mm/s; the marker is hidden from the right camera in
 /// frames 3 and 7, and replaced by a wrong blob in frame 9.
 fn render(rig: &SynthRig) -> Frames {
-    let path: Vec<[f64; 3]> = synth::tip_path(40, 8).into_iter().take(12).collect();
+    let path = synth::tip_path_timed(12, 8, 30.0, 0.03);
     let (mut l, mut r) = (Vec::new(), Vec::new());
     for (i, p) in path.iter().enumerate() {
         let mut s = Scene::marker_at(
