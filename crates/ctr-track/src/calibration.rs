@@ -9,8 +9,18 @@
 //! and loaded as TOML.
 //!
 //! The tracker's camera frame is the **left camera's** frame (OpenCV axes: x right, y down, z forward).
+//!
+//! # A wrong pattern is found out early
+//! The time spent on an image without the configured pattern is bounded: the checkerboard finder runs with
+//! `CALIB_CB_FAST_CHECK` (a quick test for corners that ends the search in images without a board) on the image
+//! reduced to at most 960 pixels across first, and at full size only where it found the board (the full-size
+//! search takes minutes on a circle grid or a board of another size, the reduced one milliseconds to about 2 s);
+//! the circle-grid finder only runs when the blob detector found at least as many blobs as the grid has circles (the
+//! blobs are detected once per image and handed to both grid finders). A [`ViewCollector`] gives up with an error
+//! naming the configured pattern when none of the first [`DEFAULT_GIVE_UP_AFTER`] image pairs shows it in either
+//! image (a wrong kind, columns or rows), instead of searching a whole recording.
 
-use crate::config::{CalibrationConfig, PatternKind};
+use crate::config::{CalibrationConfig, PatternKind, RigConfig};
 use crate::error::{CvContext, TrackError};
 use crate::geometry::{CameraModel, Rigid, mat_to_vec_f64};
 use opencv::calib3d;
@@ -156,6 +166,56 @@ impl StereoCalibration {
     pub fn baseline_m(&self) -> f64 {
         self.right_from_left.t().norm()
     }
+
+    /// Checks that this calibration belongs to the configured rig before tracking with it: its baseline against
+    /// `rig.expected_baseline_m` (within the relative `rig.baseline_tolerance`; not checked when unset) and, when
+    /// `camera_size_px` is given (cameras, which deliver the configured `capture.width_px` x `capture.height_px`),
+    /// its image size against that size. `file` names the calibration in errors.
+    ///
+    /// The stereo RMS cannot see a calibration of another rig (it fits its own views well), but its baseline and
+    /// image size can. Errors: [`TrackError::Calibration`] naming the file, both values and the config field.
+    /// Does not allocate unless it fails.
+    pub fn check_rig(
+        &self,
+        rig: &RigConfig,
+        camera_size_px: Option<(u32, u32)>,
+        file: &str,
+    ) -> Result<(), TrackError> {
+        if let Some(expected) = rig.expected_baseline_m {
+            let b = self.baseline_m();
+            let rel = (b - expected).abs() / expected;
+            if !(rel <= rig.baseline_tolerance) {
+                return Err(TrackError::Calibration {
+                    detail: format!(
+                        "{file}: the calibrated baseline |right_from_left.translation_m| is {:.2} mm but \
+                         rig.expected_baseline_m is {:.2} mm ({:.1} % off, rig.baseline_tolerance allows {:.1} %); \
+                         this calibration is from another rig or camera placement (or the pattern spacing is \
+                         wrong): recalibrate, or correct rig.expected_baseline_m",
+                        b * 1e3,
+                        expected * 1e3,
+                        rel * 100.0,
+                        rig.baseline_tolerance * 100.0
+                    ),
+                });
+            }
+        }
+        if let Some((w, h)) = camera_size_px
+            && (w, h) != (self.image_width_px, self.image_height_px)
+        {
+            return Err(TrackError::Calibration {
+                detail: format!(
+                    "{file}: the calibration is for {}x{} images but capture.width_px x capture.height_px is \
+                     {w}x{h}; calibrate at the size the cameras deliver, or set capture.width_px and \
+                     capture.height_px to {} and {}",
+                    self.image_width_px,
+                    self.image_height_px,
+                    self.image_width_px,
+                    self.image_height_px
+                ),
+            });
+        }
+        Ok(())
+    }
 }
 
 /// The pattern's model points (metres, pattern plane z = 0) in the order OpenCV's detectors return them.
@@ -192,11 +252,24 @@ pub fn describe_pattern(cfg: &CalibrationConfig) -> String {
 }
 
 /// Finds the pattern in an image (8-bit, 1 or 3 channels). Returns the image points in model order, or `None` when
-/// the full pattern is not visible. Errors: OpenCV failures. Allocates.
+/// the full pattern is not visible. The time spent on an image without the pattern is bounded (see the module
+/// docs). Errors: OpenCV failures. Allocates.
 pub fn find_pattern(
     img: &Mat,
     cfg: &CalibrationConfig,
 ) -> Result<Option<Vec<[f32; 2]>>, TrackError> {
+    Ok(search_pattern(img, cfg)?.points)
+}
+
+/// What one search for the pattern in an image saw.
+struct Search {
+    /// The pattern's image points in model order, when found.
+    points: Option<Vec<[f32; 2]>>,
+    /// Circle grids: how many blobs the blob detector found.
+    blobs: Option<usize>,
+}
+
+fn search_pattern(img: &Mat, cfg: &CalibrationConfig) -> Result<Search, TrackError> {
     if img.empty() || img.depth() != core::CV_8U || !(img.channels() == 1 || img.channels() == 3) {
         return Err(TrackError::InvalidImage {
             found: crate::detect::describe_mat(img),
@@ -210,8 +283,10 @@ pub fn find_pattern(
     } else {
         img.clone()
     };
+    let n = (cfg.columns * cfg.rows) as usize;
     let size = Size::new(cfg.columns as i32, cfg.rows as i32);
     let mut pts: Vector<Point2f> = Vector::new();
+    let mut blobs = None;
     let found = match cfg.pattern {
         PatternKind::AsymmetricCircles | PatternKind::SymmetricCircles => {
             let flags = if cfg.pattern == PatternKind::AsymmetricCircles {
@@ -224,29 +299,78 @@ pub fn find_pattern(
             // 1080p images of a grid that fills part of the view: allow blobs from 4 to ~400 px across.
             params.min_area = 12.0;
             params.max_area = 120_000.0;
-            let detector: core::Ptr<features2d::Feature2D> =
-                features2d::SimpleBlobDetector::create(params)
-                    .cv("creating the blob detector")?
-                    .into();
+            let mut detector =
+                features2d::SimpleBlobDetector::create(params).cv("creating the blob detector")?;
+            // The blobs once, for the count check and both grid finders (which take candidate points instead of
+            // an image when no detector is given).
+            let mut keypoints: Vector<core::KeyPoint> = Vector::new();
+            detector
+                .detect_def(&gray, &mut keypoints)
+                .cv("detecting the circles")?;
+            blobs = Some(keypoints.len());
+            let candidates: Vector<Point2f> = keypoints.iter().map(|k| k.pt()).collect();
+            // Fewer blobs than circles: the grid cannot be there, and the grid finders would search long for it.
             // The default grid finder first. For the asymmetric grid, whose point order is unambiguous, the
             // clustering finder next: it copes better with strong perspective. (A symmetric grid looks the same
             // turned by 180 degrees, and the two finders may order it differently.)
-            calib3d::find_circles_grid(&gray, size, &mut pts, flags, Some(&detector))
-                .cv("finding the circle grid")?
-                || (cfg.pattern == PatternKind::AsymmetricCircles
-                    && calib3d::find_circles_grid(
-                        &gray,
-                        size,
-                        &mut pts,
-                        flags | calib3d::CALIB_CB_CLUSTERING,
-                        Some(&detector),
-                    )
-                    .cv("finding the circle grid")?)
+            candidates.len() >= n
+                && (calib3d::find_circles_grid(&candidates, size, &mut pts, flags, None)
+                    .cv("finding the circle grid")?
+                    || (cfg.pattern == PatternKind::AsymmetricCircles
+                        && calib3d::find_circles_grid(
+                            &candidates,
+                            size,
+                            &mut pts,
+                            flags | calib3d::CALIB_CB_CLUSTERING,
+                            None,
+                        )
+                        .cv("finding the circle grid")?))
         }
         PatternKind::Checkerboard => {
-            let flags = calib3d::CALIB_CB_ADAPTIVE_THRESH | calib3d::CALIB_CB_NORMALIZE_IMAGE;
-            let found = calib3d::find_chessboard_corners(&gray, size, &mut pts, flags)
-                .cv("finding the checkerboard")?;
+            let flags = calib3d::CALIB_CB_ADAPTIVE_THRESH
+                | calib3d::CALIB_CB_NORMALIZE_IMAGE
+                | calib3d::CALIB_CB_FAST_CHECK;
+            // Whether the board is there at all, on an image of at most CHECK_MAX_SIDE_PX: the full-size search
+            // takes minutes on an image without this board (a circle grid, or a board of another size), the
+            // reduced one milliseconds to about 2 s. FAST_CHECK ends the search early when no corners are seen.
+            let side = gray.cols().max(gray.rows());
+            let scale = if side > CHECK_MAX_SIDE_PX {
+                f64::from(CHECK_MAX_SIDE_PX) / f64::from(side)
+            } else {
+                1.0
+            };
+            let found = if scale < 1.0 {
+                let mut small = Mat::default();
+                imgproc::resize(
+                    &gray,
+                    &mut small,
+                    Size::new(0, 0),
+                    scale,
+                    scale,
+                    imgproc::INTER_AREA,
+                )
+                .cv("reducing the image")?;
+                let mut coarse: Vector<Point2f> = Vector::new();
+                calib3d::find_chessboard_corners(&small, size, &mut coarse, flags)
+                    .cv("finding the checkerboard")?
+                    && {
+                        // The full-size corners; should that search fail, the reduced ones scaled up (pixel
+                        // centres: full = (reduced + 0.5) / scale - 0.5), refined below.
+                        if !calib3d::find_chessboard_corners(&gray, size, &mut pts, flags)
+                            .cv("finding the checkerboard")?
+                        {
+                            let s = scale as f32;
+                            pts = coarse
+                                .iter()
+                                .map(|p| Point2f::new((p.x + 0.5) / s - 0.5, (p.y + 0.5) / s - 0.5))
+                                .collect();
+                        }
+                        true
+                    }
+            } else {
+                calib3d::find_chessboard_corners(&gray, size, &mut pts, flags)
+                    .cv("finding the checkerboard")?
+            };
             if found {
                 let criteria =
                     TermCriteria::new(core::TermCriteria_COUNT + core::TermCriteria_EPS, 50, 1e-3)
@@ -263,11 +387,12 @@ pub fn find_pattern(
             found
         }
     };
-    if !found || pts.len() != (cfg.columns * cfg.rows) as usize {
-        return Ok(None);
-    }
-    Ok(Some(pts.iter().map(|p| [p.x, p.y]).collect()))
+    let points = (found && pts.len() == n).then(|| pts.iter().map(|p| [p.x, p.y]).collect());
+    Ok(Search { points, blobs })
 }
+
+/// Longest side, pixels, of the reduced image on which [`find_pattern`] first checks that a checkerboard is there.
+const CHECK_MAX_SIDE_PX: i32 = 960;
 
 /// Pattern points of one stereo view (found in both images, model order).
 #[derive(Debug, Clone, PartialEq)]
@@ -303,12 +428,19 @@ impl ViewOutcome {
     }
 }
 
+/// How many image pairs without the pattern in either image a [`ViewCollector`] accepts at the start before it
+/// concludes that the pattern is misconfigured (see [`ViewCollector::with_give_up_after`]).
+pub const DEFAULT_GIVE_UP_AFTER: u32 = 5;
+
 /// Collects stereo views from image pairs and counts what was found where.
 #[derive(Debug, Clone)]
 pub struct ViewCollector {
     cfg: CalibrationConfig,
     size: Option<(u32, u32)>,
     views: Vec<StereoView>,
+    give_up_after: u32,
+    first_index: Option<u64>,
+    most_blobs: Option<usize>,
     /// Pairs offered.
     pub offered: u32,
     /// Pairs where only the left image showed the full pattern.
@@ -325,14 +457,27 @@ impl ViewCollector {
             cfg,
             size: None,
             views: Vec::new(),
+            give_up_after: DEFAULT_GIVE_UP_AFTER,
+            first_index: None,
+            most_blobs: None,
             offered: 0,
             left_only: 0,
             right_only: 0,
         })
     }
 
+    /// Sets after how many image pairs [`ViewCollector::offer`] gives up when none of them showed the pattern in
+    /// either image; 0 = never (e.g. live cameras, where the pattern is brought into view by hand). Default
+    /// [`DEFAULT_GIVE_UP_AFTER`].
+    pub fn with_give_up_after(mut self, pairs: u32) -> Self {
+        self.give_up_after = pairs;
+        self
+    }
+
     /// Offers one image pair; the view is kept when the pattern was found in both images. Errors: images of
-    /// different sizes (named by `index`), OpenCV failures.
+    /// different sizes (named by `index`), OpenCV failures, and [`TrackError::Calibration`] when this is the
+    /// `give_up_after`-th pair (or a later one) and no pair so far showed the pattern in either image: the message
+    /// names the configured pattern, the pairs tried and what to check.
     pub fn offer(
         &mut self,
         index: u64,
@@ -355,22 +500,75 @@ impl ViewCollector {
                 });
             }
         }
-        let l = find_pattern(left, &self.cfg).map_err(|e| frame_err("left", index, e))?;
-        let r = find_pattern(right, &self.cfg).map_err(|e| frame_err("right", index, e))?;
-        match (l, r) {
+        let first = *self.first_index.get_or_insert(index);
+        let l = search_pattern(left, &self.cfg).map_err(|e| frame_err("left", index, e))?;
+        let r = search_pattern(right, &self.cfg).map_err(|e| frame_err("right", index, e))?;
+        for b in [l.blobs, r.blobs].into_iter().flatten() {
+            self.most_blobs = Some(self.most_blobs.map_or(b, |m| m.max(b)));
+        }
+        let outcome = match (l.points, r.points) {
             (Some(left), Some(right)) => {
                 self.views.push(StereoView { left, right });
-                Ok(ViewOutcome::Both)
+                ViewOutcome::Both
             }
             (Some(_), None) => {
                 self.left_only += 1;
-                Ok(ViewOutcome::LeftOnly)
+                ViewOutcome::LeftOnly
             }
             (None, Some(_)) => {
                 self.right_only += 1;
-                Ok(ViewOutcome::RightOnly)
+                ViewOutcome::RightOnly
             }
-            (None, None) => Ok(ViewOutcome::Neither),
+            (None, None) => ViewOutcome::Neither,
+        };
+        let never_seen = self.views.is_empty() && self.left_only == 0 && self.right_only == 0;
+        if self.give_up_after > 0 && self.offered >= self.give_up_after && never_seen {
+            return Err(self.not_found_error(first, index));
+        }
+        Ok(outcome)
+    }
+
+    fn not_found_error(&self, first: u64, last: u64) -> TrackError {
+        let n = self.cfg.columns * self.cfg.rows;
+        let hint = match self.cfg.pattern {
+            PatternKind::Checkerboard => {
+                "a checkerboard counts its inner corners, one less than its squares per row and per column"
+                    .to_owned()
+            }
+            PatternKind::AsymmetricCircles | PatternKind::SymmetricCircles => {
+                let seen = self.most_blobs.map_or(String::new(), |b| {
+                    format!(
+                        "; the blob detector found at most {b} circle candidates in one image, the grid has {n}{}",
+                        if b < n as usize {
+                            " (a checkerboard, or fewer circles than configured?)"
+                        } else {
+                            ""
+                        }
+                    )
+                });
+                format!(
+                    "columns counts the circles of one row{}, rows the rows{seen}",
+                    if self.cfg.pattern == PatternKind::AsymmetricCircles {
+                        " (every other row shifted by half a spacing)"
+                    } else {
+                        ""
+                    }
+                )
+            }
+        };
+        TrackError::Calibration {
+            detail: format!(
+                "the configured pattern ({}, {} points) was not found in either image of the first {} image pairs \
+                 (frames {first}..={last}), so the calibration stops here; check calibration.pattern \
+                 (asymmetric_circles, symmetric_circles or checkerboard), calibration.columns = {} and \
+                 calibration.rows = {} against the printed pattern ({hint}), and that the whole pattern is in \
+                 view of both cameras",
+                describe_pattern(&self.cfg),
+                n,
+                self.offered,
+                self.cfg.columns,
+                self.cfg.rows
+            ),
         }
     }
 
@@ -628,6 +826,80 @@ mod tests {
                 .unwrap_err()
                 .to_string()
                 .contains("32x24 CV_32FC1")
+        );
+    }
+
+    #[test]
+    fn check_rig_refuses_another_rigs_baseline_and_image_size() {
+        let mut cal = sample(); // 80 mm baseline, 1920x1080
+        let rig = RigConfig {
+            expected_baseline_m: Some(0.08),
+            ..RigConfig::default()
+        };
+        cal.check_rig(&rig, Some((1920, 1080)), "c.toml").unwrap();
+        cal.check_rig(&RigConfig::default(), None, "c.toml")
+            .unwrap();
+        cal.right_from_left.translation_m = [-0.082, 0.0, 0.0]; // 2.5 % off: within the default 5 %
+        cal.check_rig(&rig, None, "c.toml").unwrap();
+        cal.right_from_left.translation_m = [-0.12, 0.0, 0.0];
+        let e = cal.check_rig(&rig, None, "c.toml").unwrap_err().to_string();
+        assert!(
+            e.contains("c.toml")
+                && e.contains("120.00 mm")
+                && e.contains("rig.expected_baseline_m is 80.00 mm")
+                && e.contains("50.0 % off"),
+            "{e}"
+        );
+        // Without an expected baseline nothing is checked.
+        cal.check_rig(&RigConfig::default(), None, "c.toml")
+            .unwrap();
+        let e = sample()
+            .check_rig(&RigConfig::default(), Some((1280, 720)), "c.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("c.toml") && e.contains("1920x1080") && e.contains("1280x720"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn rig_config_ranges_are_checked() {
+        use crate::config::TrackConfig;
+        for (text, field) in [
+            (
+                "[rig]\nexpected_baseline_m = 80.0",
+                "rig.expected_baseline_m",
+            ),
+            ("[rig]\nbaseline_tolerance = 0.0", "rig.baseline_tolerance"),
+            (
+                "[rig]\nregistration_max_rms_m = -1.0",
+                "rig.registration_max_rms_m",
+            ),
+            (
+                "[rig]\nregistration_outlier_k = 1.0",
+                "rig.registration_outlier_k",
+            ),
+            (
+                "[rig]\nregistration_outlier_m = 0.0",
+                "rig.registration_outlier_m",
+            ),
+            (
+                "[rig]\nregistration_max_reject_fraction = 0.9",
+                "rig.registration_max_reject_fraction",
+            ),
+        ] {
+            let e = TrackConfig::from_toml_str(text, "t.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(field), "{text:?} gave {e}");
+        }
+        let cfg =
+            TrackConfig::from_toml_str("[rig]\nexpected_baseline_m = 0.08\n", "t.toml").unwrap();
+        assert_eq!(cfg.rig.expected_baseline_m, Some(0.08));
+        assert_eq!(
+            TrackConfig::from_toml_str(&toml::to_string(&cfg).unwrap(), "t").unwrap(),
+            cfg
         );
     }
 }

@@ -27,6 +27,8 @@ pub struct TrackConfig {
     pub calibration: CalibrationConfig,
     /// Annotated preview frames.
     pub preview: PreviewConfig,
+    /// What the rig is known to be: the baseline `run` expects, the registration fit `register` accepts.
+    pub rig: RigConfig,
 }
 
 impl TrackConfig {
@@ -75,7 +77,8 @@ impl TrackConfig {
         self.tracking.validate()?;
         self.output.validate()?;
         self.calibration.validate()?;
-        self.preview.validate()
+        self.preview.validate()?;
+        self.rig.validate()
     }
 }
 
@@ -628,6 +631,82 @@ impl PreviewConfig {
         }
         if self.every == 0 {
             return Err(TrackError::config("preview.every", 0, ">= 1"));
+        }
+        Ok(())
+    }
+}
+
+/// What is known about the rig, checked against calibrations (`run`) and registrations (`register`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RigConfig {
+    /// The measured distance between the two camera centres, metres (0.005..=2); `run` refuses a calibration
+    /// whose baseline `|right_from_left.t|` differs from it by more than `baseline_tolerance`. Default none (not
+    /// checked).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub expected_baseline_m: Option<f64>,
+    /// Allowed relative difference between the calibration's baseline and `expected_baseline_m`, 0.001..=0.5.
+    /// Default 0.05.
+    pub baseline_tolerance: f64,
+    /// `register` refuses a fit whose RMS residual exceeds this, metres (> 0). Default 0.002.
+    pub registration_max_rms_m: f64,
+    /// A point pair is an outlier when its residual exceeds this many robust standard deviations of the residual
+    /// components (1.4826 x their median absolute deviation, at least 0.05 mm), >= 2. Default 5.
+    pub registration_outlier_k: f64,
+    /// A point pair is also an outlier when its residual exceeds this distance, metres (> 0). Default 0.005.
+    pub registration_outlier_m: f64,
+    /// `register --reject-outliers` drops at most this fraction of the pairs (one at a time, refitting after
+    /// each), 0..=0.5; more outliers than that fail the registration. Default 0.2.
+    pub registration_max_reject_fraction: f64,
+}
+
+impl Default for RigConfig {
+    fn default() -> Self {
+        RigConfig {
+            expected_baseline_m: None,
+            baseline_tolerance: 0.05,
+            registration_max_rms_m: 0.002,
+            registration_outlier_k: 5.0,
+            registration_outlier_m: 0.005,
+            registration_max_reject_fraction: 0.2,
+        }
+    }
+}
+
+impl RigConfig {
+    /// Checks every field.
+    pub fn validate(&self) -> Result<(), TrackError> {
+        if let Some(b) = self.expected_baseline_m
+            && !(b.is_finite() && (0.005..=2.0).contains(&b))
+        {
+            return Err(TrackError::config(
+                "rig.expected_baseline_m",
+                b,
+                "finite, 0.005..=2 m",
+            ));
+        }
+        if !(0.001..=0.5).contains(&self.baseline_tolerance) {
+            return Err(TrackError::config(
+                "rig.baseline_tolerance",
+                self.baseline_tolerance,
+                "0.001..=0.5 (relative)",
+            ));
+        }
+        positive("rig.registration_max_rms_m", self.registration_max_rms_m)?;
+        positive("rig.registration_outlier_m", self.registration_outlier_m)?;
+        if !(self.registration_outlier_k.is_finite() && self.registration_outlier_k >= 2.0) {
+            return Err(TrackError::config(
+                "rig.registration_outlier_k",
+                self.registration_outlier_k,
+                "finite and >= 2",
+            ));
+        }
+        if !(0.0..=0.5).contains(&self.registration_max_reject_fraction) {
+            return Err(TrackError::config(
+                "rig.registration_max_reject_fraction",
+                self.registration_max_reject_fraction,
+                "0..=0.5",
+            ));
         }
         Ok(())
     }

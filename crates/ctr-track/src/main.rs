@@ -10,11 +10,11 @@
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use ctr_ctrp::TipSender;
-use ctr_track::calibration::{ViewCollector, describe_pattern};
+use ctr_track::calibration::{DEFAULT_GIVE_UP_AFTER, ViewCollector, describe_pattern};
 use ctr_track::capture::CaptureEvent;
 use ctr_track::config::TrackConfig;
 use ctr_track::preview::PreviewWriter;
-use ctr_track::registration::{read_pairs_csv, register};
+use ctr_track::registration::{read_pairs_csv, register_checked};
 use ctr_track::synth;
 use ctr_track::{Registration, SourceSpec, StereoCalibration, StereoSource, TrackLoop, Tracker};
 use opencv::core::Vector;
@@ -74,6 +74,10 @@ struct CalibrateArgs {
     /// Stop after this many frames (needed for cameras).
     #[arg(long)]
     max_frames: Option<u64>,
+    /// Give up when none of the first N image pairs shows the pattern in either image (a misconfigured pattern);
+    /// 0 = never. Default 5 for video files and image directories, 0 when a source is a camera.
+    #[arg(long, value_name = "N")]
+    give_up_after: Option<u32>,
 }
 
 #[derive(Args, Debug)]
@@ -81,9 +85,16 @@ struct RegisterArgs {
     /// CSV with camera_x_m,camera_y_m,camera_z_m,base_x_m,base_y_m,base_z_m.
     #[arg(long)]
     pairs: PathBuf,
-    /// Where to write the registration TOML.
+    /// Where to write the registration TOML (only when every check passes).
     #[arg(long)]
     output: PathBuf,
+    /// Configuration TOML: its `[rig]` section sets the outlier and RMS limits (defaults when omitted).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Drop outliers (one at a time, refitting after each; at most rig.registration_max_reject_fraction of the
+    /// pairs) and report them, instead of failing.
+    #[arg(long)]
+    reject_outliers: bool,
 }
 
 #[derive(Args, Debug)]
@@ -148,13 +159,24 @@ fn open_sources(a: &SourceArgs, cfg: &TrackConfig) -> Result<StereoSource> {
     Ok(StereoSource::open(&l, &r, &cfg.capture)?)
 }
 
+/// Whether either source is a live camera (`camera:N`).
+fn has_camera(a: &SourceArgs) -> bool {
+    [&a.left, &a.right]
+        .into_iter()
+        .any(|s| matches!(SourceSpec::parse(s, "left"), Ok(SourceSpec::Camera(_))))
+}
+
 fn calibrate(a: &CalibrateArgs) -> Result<()> {
     if a.every == 0 {
         bail!("--every must be >= 1");
     }
     let cfg = load_config(a.sources.config.as_deref())?;
     let mut src = open_sources(&a.sources, &cfg)?;
-    let mut col = ViewCollector::new(cfg.calibration.clone())?;
+    let camera = has_camera(&a.sources);
+    let give_up = a
+        .give_up_after
+        .unwrap_or(if camera { 0 } else { DEFAULT_GIVE_UP_AFTER });
+    let mut col = ViewCollector::new(cfg.calibration.clone())?.with_give_up_after(give_up);
     eprintln!("looking for a {}", describe_pattern(&cfg.calibration));
     let mut seen = 0u64;
     while col.views().len() < a.max_views && a.max_frames.is_none_or(|m| seen < m) {
@@ -206,14 +228,38 @@ fn calibrate(a: &CalibrateArgs) -> Result<()> {
 }
 
 fn register_cmd(a: &RegisterArgs) -> Result<()> {
+    let cfg = load_config(a.config.as_deref())?;
     let pairs = read_pairs_csv(&a.pairs)?;
-    let reg = register(&pairs)?;
+    let checked = register_checked(&pairs, &cfg.rig, a.reject_outliers)
+        .with_context(|| format!("{}", a.pairs.display()))?;
+    for o in &checked.dropped {
+        eprintln!(
+            "dropped {} line {}: residual {:.3} mm (outlier limit {:.3} mm)",
+            a.pairs.display(),
+            o.line,
+            o.residual_m * 1e3,
+            checked.outlier_limit_m * 1e3
+        );
+    }
+    let reg = &checked.registration;
     reg.save(&a.output)?;
     println!(
-        "registered from {} pairs: RMS residual {:.3} mm, max {:.3} mm",
+        "registered from {} pairs{}: RMS residual {:.3} mm, max {:.3} mm (robust sigma {:.3} mm, outlier limit \
+         {:.3} mm)",
         reg.pairs,
+        if checked.dropped.is_empty() {
+            String::new()
+        } else {
+            format!(
+                " ({} of {} dropped as outliers)",
+                checked.dropped.len(),
+                pairs.len()
+            )
+        },
         reg.rms_residual_m * 1e3,
-        reg.max_residual_m * 1e3
+        reg.max_residual_m * 1e3,
+        checked.robust_sigma_m * 1e3,
+        checked.outlier_limit_m * 1e3
     );
     println!("wrote {}", a.output.display());
     Ok(())
@@ -226,6 +272,12 @@ fn run_cmd(a: &RunArgs) -> Result<()> {
         cfg.validate()?;
     }
     let cal = StereoCalibration::load(&a.calibration)?;
+    let camera = has_camera(&a.sources);
+    cal.check_rig(
+        &cfg.rig,
+        camera.then_some((cfg.capture.width_px, cfg.capture.height_px)),
+        &a.calibration.display().to_string(),
+    )?;
     let reg = a
         .registration
         .as_deref()

@@ -5,7 +5,7 @@
 mod common;
 
 use common::{dist, stats};
-use ctr_track::calibration::{ViewCollector, ViewOutcome};
+use ctr_track::calibration::{DEFAULT_GIVE_UP_AFTER, ViewCollector, ViewOutcome};
 use ctr_track::capture::StereoFrame;
 use ctr_track::config::{CalibrationConfig, PatternKind, TrackConfig};
 use ctr_track::synth::{self, Imaging, Scene, SynthRig, paper_rig};
@@ -235,4 +235,83 @@ fn a_misconfigured_pattern_is_reported_with_counts() {
             && e.contains("3 pairs offered"),
         "{e}"
     );
+}
+
+/// Offers `views` rendered views of `drawn` to a collector configured for `configured`; returns the outcomes of the
+/// accepted offers, the first error and the number of pairs offered.
+fn offer_views(
+    drawn: &CalibrationConfig,
+    configured: &CalibrationConfig,
+    views: usize,
+) -> (Vec<ViewOutcome>, Option<String>, u32) {
+    let rig = paper_rig(0.08);
+    let poses = synth::calibration_poses(&rig, drawn, views, 5).unwrap();
+    let mut col = ViewCollector::new(configured.clone()).unwrap();
+    let mut outcomes = Vec::new();
+    for (i, pose) in poses.iter().enumerate() {
+        let l = synth::render_pattern(&rig, 0, drawn, pose, &Imaging::default()).unwrap();
+        let r = synth::render_pattern(&rig, 1, drawn, pose, &Imaging::default()).unwrap();
+        match col.offer(i as u64, &l, &r) {
+            Ok(o) => outcomes.push(o),
+            Err(e) => return (outcomes, Some(e.to_string()), col.offered),
+        }
+    }
+    (outcomes, None, col.offered)
+}
+
+#[test]
+fn a_wrong_pattern_kind_or_size_stops_after_the_first_pairs() {
+    assert_eq!(DEFAULT_GIVE_UP_AFTER, 5);
+    let circles = CalibrationConfig::default();
+    let board = CalibrationConfig {
+        pattern: PatternKind::Checkerboard,
+        columns: 9,
+        rows: 6,
+        spacing_m: 0.012,
+        ..CalibrationConfig::default()
+    };
+    // Checkerboard views, circle grid configured: the blob count already rules the grid out.
+    let (outcomes, e, offered) = offer_views(&board, &circles, 8);
+    let e = e.expect("gives up");
+    assert_eq!(offered, 5, "5 pairs tried, not all 8");
+    assert_eq!(outcomes, [ViewOutcome::Neither; 4]);
+    assert!(
+        e.contains("asymmetric circle grid 4 x 11")
+            && e.contains("first 5 image pairs (frames 0..=4)")
+            && e.contains("circle candidates in one image, the grid has 44"),
+        "{e}"
+    );
+    // Circle-grid views, checkerboard configured (the case that took minutes per view without FAST_CHECK).
+    let (_, e, offered) = offer_views(&circles, &board, 8);
+    let e = e.expect("gives up");
+    assert_eq!(offered, 5);
+    assert!(
+        e.contains("checkerboard (inner corners) 9 x 6") && e.contains("one less than its squares"),
+        "{e}"
+    );
+    // The right kind with a wrong size.
+    let board8 = CalibrationConfig {
+        columns: 8,
+        ..board.clone()
+    };
+    let (_, e, offered) = offer_views(&board, &board8, 8);
+    assert_eq!(offered, 5);
+    assert!(e.expect("gives up").contains("calibration.columns = 8"));
+    // Views of the configured pattern never give up, and disabling the check never gives up either.
+    let (outcomes, e, offered) = offer_views(&board, &board, 6);
+    assert_eq!((e, offered), (None, 6));
+    assert!(
+        outcomes.iter().all(|o| *o == ViewOutcome::Both),
+        "{outcomes:?}"
+    );
+    let rig = paper_rig(0.08);
+    let poses = synth::calibration_poses(&rig, &circles, 6, 5).unwrap();
+    let mut col = ViewCollector::new(board.clone())
+        .unwrap()
+        .with_give_up_after(0);
+    for (i, pose) in poses.iter().enumerate() {
+        let l = synth::render_pattern(&rig, 0, &circles, pose, &Imaging::default()).unwrap();
+        let r = synth::render_pattern(&rig, 1, &circles, pose, &Imaging::default()).unwrap();
+        assert_eq!(col.offer(i as u64, &l, &r).unwrap(), ViewOutcome::Neither);
+    }
 }

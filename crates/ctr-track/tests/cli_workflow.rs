@@ -2,7 +2,9 @@
 //! stereo calibration from its circle-grid views, `run` tracks in the camera frame with a record, `register`
 //! computes the camera-to-base registration from the recorded positions and the known base positions, and `run
 //! --registration --preview` sends base-frame datagrams to the hardware crate's `TipReceiver` and writes annotated
-//! PNG frames. Bad inputs end with exit code 1 and a message naming what was wrong.
+//! PNG frames. Bad inputs end with exit code 1 and a message naming what was wrong: registration pairs in
+//! millimetres or with an outlier (dropped with `--reject-outliers`), views of another pattern (`calibrate` gives up
+//! after the first 5 pairs), a calibration of another rig (`run` checks `[rig] expected_baseline_m`).
 
 mod common;
 
@@ -135,9 +137,13 @@ fn synth_calibrate_run_register_run_with_preview() {
         p(&track_r),
         "--fast",
     ];
+    // The calibration's baseline agrees with the rig's: `run` accepts it.
+    let rig_cfg = dir.join("rig.toml");
+    std::fs::write(&rig_cfg, "[rig]\nexpected_baseline_m = 0.08\n").unwrap();
     let out = ok(
         bin()
             .args(track_args)
+            .args(["--config", p(&rig_cfg)])
             .args(["--target", &target, "--record", p(&cam_csv)])
             .output()
             .unwrap(),
@@ -399,6 +405,205 @@ fn bad_inputs_exit_1_naming_what_is_wrong() {
     );
     assert!(
         err.contains("1 point pairs") && err.contains("at least 3"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Writes a pairs CSV (metres unless scaled) from the synthetic rig's camera-from-base transform: `n` base points in
+/// a 6 cm workspace, 0.05 mm of deterministic noise; `edit` changes a row (camera xyz, base xyz) before it is
+/// written.
+fn write_pairs(path: &Path, n: usize, camera_scale: f64, edit: impl Fn(usize, &mut [f64; 6])) {
+    let rig = ctr_track::synth::paper_rig(0.08);
+    let cam_from_base = rig.left.camera_from_world;
+    let mut f = std::fs::File::create(path).unwrap();
+    writeln!(
+        f,
+        "# tip at known joint configurations\ncamera_x_m,camera_y_m,camera_z_m,base_x_m,base_y_m,base_z_m"
+    )
+    .unwrap();
+    for i in 0..n {
+        let k = i as f64;
+        let b = [
+            0.03 * (k * 1.3).sin(),
+            0.03 * (k * 0.7).cos(),
+            0.12 + 0.005 * k,
+        ];
+        let c = cam_from_base.apply(b);
+        let noise = 5e-5 * ((k * 2.1).sin());
+        let mut row = [
+            c[0] * camera_scale,
+            c[1] * camera_scale,
+            c[2] * camera_scale,
+            b[0] + noise,
+            b[1] - noise,
+            b[2],
+        ];
+        edit(i, &mut row);
+        let cells: Vec<String> = row.iter().map(|v| format!("{v:.9}")).collect();
+        writeln!(f, "{}", cells.join(",")).unwrap();
+    }
+}
+
+#[test]
+fn register_refuses_millimetres_and_outliers_and_writes_nothing() {
+    let dir = std::env::temp_dir().join(format!("ctr-track-cli-reg-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let pairs = dir.join("pairs.csv");
+    let reg = dir.join("registration.toml");
+    let register = |extra: &[&str]| {
+        bin()
+            .args(["register", "--pairs", p(&pairs), "--output", p(&reg)])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+
+    // Camera columns in millimetres: refused with the likely cause and the ratio.
+    write_pairs(&pairs, 12, 1e3, |_, _| {});
+    let err = fails(register(&[]));
+    assert!(
+        err.contains("pairs.csv")
+            && err.contains("camera columns look like millimetres")
+            && err.contains("a ratio of 1000."),
+        "{err}"
+    );
+    assert!(!reg.exists(), "nothing is written");
+
+    // One 20 mm outlier (the 8th data row, CSV line 10 after a comment and the header): named, not written.
+    write_pairs(&pairs, 12, 1.0, |i, row| {
+        if i == 7 {
+            row[4] += 0.02;
+        }
+    });
+    let err = fails(register(&[]));
+    assert!(
+        err.contains("pairs.csv")
+            && err.contains("1 of 12 pairs are outliers")
+            && err.contains("line 10 (residual 19.")
+            && err.contains("--reject-outliers"),
+        "{err}"
+    );
+    assert!(!reg.exists(), "nothing is written");
+
+    // Dropped and reported on request; the rest fits to the noise.
+    let out = register(&["--reject-outliers"]);
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    let stdout = ok(out, "register --reject-outliers");
+    assert!(
+        stdout.contains("registered from 11 pairs (1 of 12 dropped as outliers)"),
+        "{stdout}"
+    );
+    assert!(
+        stderr.contains("pairs.csv line 10: residual 19."),
+        "{stderr}"
+    );
+    let r = ctr_track::Registration::load(&reg).unwrap();
+    assert_eq!(r.pairs, 11);
+    assert!(r.rms_residual_m < 0.1e-3, "{}", r.rms_residual_m);
+    let truth = ctr_track::synth::paper_rig(0.08).base_from_camera();
+    assert!(r.base_from_camera.rotation_angle_to(&truth) < 1e-3);
+    assert!((r.base_from_camera.t() - truth.t()).norm() < 0.2e-3);
+
+    // A tighter RMS limit from the config refuses the same fit, and leaves the old file alone.
+    let before = std::fs::read_to_string(&reg).unwrap();
+    let cfg = dir.join("track.toml");
+    std::fs::write(&cfg, "[rig]\nregistration_max_rms_m = 1e-6\n").unwrap();
+    let err = fails(register(&["--reject-outliers", "--config", p(&cfg)]));
+    assert!(
+        err.contains("exceeds rig.registration_max_rms_m 0.001 mm"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read_to_string(&reg).unwrap(), before);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn calibrate_with_the_wrong_pattern_gives_up_after_5_pairs() {
+    let dir = std::env::temp_dir().join(format!("ctr-track-cli-pat-{}", std::process::id()));
+    // Circle-grid views (the default pattern) ...
+    ok(
+        bin()
+            .args([
+                "synth",
+                "--output",
+                p(&dir),
+                "--views",
+                "8",
+                "--frames",
+                "1",
+            ])
+            .output()
+            .unwrap(),
+        "synth",
+    );
+    // ... calibrated as a checkerboard.
+    let cfg = dir.join("checkerboard.toml");
+    std::fs::write(
+        &cfg,
+        "[calibration]\npattern = \"checkerboard\"\ncolumns = 9\nrows = 6\nspacing_m = 0.012\n",
+    )
+    .unwrap();
+    let cal = dir.join("stereo.toml");
+    let err = fails(
+        bin()
+            .args([
+                "calibrate",
+                "--left",
+                p(&dir.join("calib/left")),
+                "--right",
+                p(&dir.join("calib/right")),
+                "--config",
+                p(&cfg),
+                "--output",
+                p(&cal),
+            ])
+            .output()
+            .unwrap(),
+    );
+    assert!(
+        err.contains("checkerboard (inner corners) 9 x 6")
+            && err.contains("not found in either image of the first 5 image pairs (frames 0..=4)")
+            && err.contains("calibration.pattern")
+            && err.contains("one less than its squares"),
+        "{err}"
+    );
+    // Frames 0..=3 were reported, the 5th ended the search: frames 5..=7 were never searched.
+    let frames = err.lines().filter(|l| l.starts_with("frame ")).count();
+    assert_eq!(frames, 4, "{err}");
+    assert!(!cal.exists());
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn run_refuses_a_calibration_of_another_rig() {
+    let dir = std::env::temp_dir().join(format!("ctr-track-cli-rig-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let cal = dir.join("other-rig.toml");
+    common::true_calibration(&ctr_track::synth::paper_rig(0.12))
+        .save(&cal)
+        .unwrap();
+    let cfg = dir.join("track.toml");
+    std::fs::write(&cfg, "[rig]\nexpected_baseline_m = 0.08\n").unwrap();
+    let run = |cfg: &Path| {
+        bin()
+            .args(["run", "--config", p(cfg), "--calibration", p(&cal)])
+            .args(["--left", "camera:0", "--right", "camera:1"])
+            .output()
+            .unwrap()
+    };
+    let err = fails(run(&cfg));
+    assert!(
+        err.contains("other-rig.toml")
+            && err.contains("baseline |right_from_left.translation_m| is 120.00 mm")
+            && err.contains("rig.expected_baseline_m is 80.00 mm"),
+        "{err}"
+    );
+    // Cameras that deliver another size than the calibration's.
+    std::fs::write(&cfg, "[capture]\nwidth_px = 1280\nheight_px = 720\n").unwrap();
+    let err = fails(run(&cfg));
+    assert!(
+        err.contains("other-rig.toml") && err.contains("1920x1080") && err.contains("1280x720"),
         "{err}"
     );
     std::fs::remove_dir_all(&dir).ok();
