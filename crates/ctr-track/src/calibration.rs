@@ -184,7 +184,7 @@ impl StereoCalibration {
         if let Some(expected) = rig.expected_baseline_m {
             let b = self.baseline_m();
             let rel = (b - expected).abs() / expected;
-            if !(rel <= rig.baseline_tolerance) {
+            if rel.is_nan() || rel > rig.baseline_tolerance {
                 return Err(TrackError::Calibration {
                     detail: format!(
                         "{file}: the calibrated baseline |right_from_left.translation_m| is {:.2} mm but \

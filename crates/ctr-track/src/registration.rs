@@ -340,7 +340,8 @@ fn check_units(pairs: &[PointPair]) -> Result<f64, TrackError> {
     let cam = median_pair_distance(|i| pairs[i].camera_m, n);
     let base = median_pair_distance(|i| pairs[i].base_m, n);
     let ratio = cam / base;
-    if cam > 0.0 && base > 0.0 && !(1.0 / MAX_SCALE_RATIO..=MAX_SCALE_RATIO).contains(&ratio) {
+    // Both zero (all points equal on both sides) is left to the fit's spread check.
+    if (cam > 0.0 || base > 0.0) && !(1.0 / MAX_SCALE_RATIO..=MAX_SCALE_RATIO).contains(&ratio) {
         let cause = if (300.0..3000.0).contains(&ratio) {
             "the camera columns look like millimetres (camera_x_m, camera_y_m, camera_z_m must be metres)"
                 .to_owned()
@@ -506,7 +507,7 @@ pub fn register_checked(
             ),
         });
     }
-    if !(reg.rms_residual_m <= rig.registration_max_rms_m) {
+    if reg.rms_residual_m.is_nan() || reg.rms_residual_m > rig.registration_max_rms_m {
         return Err(TrackError::Registration {
             detail: format!(
                 "the RMS residual {:.3} mm (max {:.3} mm, {} pairs) exceeds rig.registration_max_rms_m {:.3} mm; \
@@ -520,11 +521,7 @@ pub fn register_checked(
     }
     Ok(CheckedRegistration {
         registration: reg,
-        dropped: if reject_outliers {
-            outliers
-        } else {
-            Vec::new()
-        },
+        dropped: outliers,
         scale_ratio,
         robust_sigma_m: sigma,
         outlier_limit_m: limit,
