@@ -478,11 +478,16 @@ pub fn register_checked(
         })
         .collect();
     let rule = format!(
-        "limit {:.3} mm = the smaller of rig.registration_outlier_k {} x the robust residual sigma {:.3} mm and \
+        "limit {:.3} mm = the smaller of rig.registration_outlier_k {} x the robust residual sigma {:.3} mm{} and \
          rig.registration_outlier_m {:.3} mm",
         limit * 1e3,
         rig.registration_outlier_k,
         sigma.max(OUTLIER_SIGMA_FLOOR_M) * 1e3,
+        if sigma < OUTLIER_SIGMA_FLOOR_M {
+            " (its floor)"
+        } else {
+            ""
+        },
         rig.registration_outlier_m * 1e3
     );
     if !reject_outliers && !outliers.is_empty() {
