@@ -1,10 +1,12 @@
 //! Tip sender and the CSV replay used by `ctr-control tip-send`.
 
-use super::{CTRP_MAX_LEN, FLAG_COVARIANCE, FLAG_TRACKING_VALID, TipDatagram, TipKey};
+use super::{
+    CTRP_MAX_LEN, FLAG_COVARIANCE, FLAG_TRACKING_VALID, FLAG_UNIX_TIME, TipDatagram, TipKey,
+};
 use crate::error::CtrpError;
 use std::net::{SocketAddr, UdpSocket};
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime};
 
 /// One encoded datagram (v1 or v2) in a fixed buffer: no allocation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -53,6 +55,7 @@ pub struct TipSender {
     sequence: u32,
     origin: Instant,
     key: Option<TipKey>,
+    unix_time: bool,
 }
 
 impl TipSender {
@@ -79,6 +82,7 @@ impl TipSender {
             sequence: 0,
             origin: Instant::now(),
             key: None,
+            unix_time: false,
         })
     }
 
@@ -86,6 +90,20 @@ impl TipSender {
     pub fn with_key(mut self, key: Option<TipKey>) -> Self {
         self.key = key;
         self
+    }
+
+    /// Declares the capture times given to [`TipSender::next_datagram`] as UNIX time (ns since 1970-01-01 UTC,
+    /// `CLOCK_REALTIME`): every datagram then carries [`FLAG_UNIX_TIME`], and [`TipSender::clock_ns`] (so
+    /// [`TipSender::send_now`]) reads UNIX time. `false` (the default) keeps the sender-monotonic time domain
+    /// (flag clear), as before this option existed.
+    pub fn with_unix_time(mut self, unix_time: bool) -> Self {
+        self.unix_time = unix_time;
+        self
+    }
+
+    /// True when capture times are declared as UNIX time (see [`TipSender::with_unix_time`]).
+    pub fn unix_time(&self) -> bool {
+        self.unix_time
     }
 
     /// The key in use, if any.
@@ -108,12 +126,21 @@ impl TipSender {
         self.session_id
     }
 
-    /// Nanoseconds on the sender's monotonic clock (the capture-time domain used by [`TipSender::send_now`]).
+    /// Nanoseconds in the sender's capture-time domain (the one [`TipSender::send_now`] stamps with): the sender's
+    /// monotonic clock (since the sender was created), or UNIX time with [`TipSender::with_unix_time`] (0 if the
+    /// system clock is before 1970).
     pub fn clock_ns(&self) -> u64 {
-        self.origin.elapsed().as_nanos() as u64
+        if self.unix_time {
+            SystemTime::now()
+                .duration_since(SystemTime::UNIX_EPOCH)
+                .map_or(0, |d| d.as_nanos() as u64)
+        } else {
+            self.origin.elapsed().as_nanos() as u64
+        }
     }
 
     /// Builds the next datagram (increments the sequence). `position_m = None` sends "no measurement".
+    /// [`FLAG_UNIX_TIME`] is set when the sender was built [`TipSender::with_unix_time`].
     /// Errors for non-finite positions (never sent).
     pub fn next_datagram(
         &mut self,
@@ -137,6 +164,9 @@ impl TipSender {
         }
         if covariance_m2.is_some() {
             flags |= FLAG_COVARIANCE;
+        }
+        if self.unix_time {
+            flags |= FLAG_UNIX_TIME;
         }
         let d = TipDatagram {
             flags,
@@ -355,6 +385,31 @@ pub fn replay_csv(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn unix_time_sets_the_flag_and_the_clock_and_is_off_by_default() {
+        let target: SocketAddr = "127.0.0.1:9".parse().unwrap();
+        let mut mono = TipSender::new(target, 3).unwrap();
+        assert!(!mono.unix_time());
+        let d = mono.next_datagram(5, Some([0.0; 3]), 0.0, None).unwrap();
+        assert_eq!(d.flags & FLAG_UNIX_TIME, 0, "monotonic by default");
+        assert!(
+            mono.clock_ns() < 3_600_000_000_000,
+            "monotonic: since the sender was made"
+        );
+        let mut unix = TipSender::new(target, 3).unwrap().with_unix_time(true);
+        assert!(unix.unix_time());
+        for p in [Some([0.0; 3]), None] {
+            let d = unix.next_datagram(5, p, 0.0, None).unwrap();
+            assert_ne!(d.flags & FLAG_UNIX_TIME, 0, "{p:?}");
+            assert_eq!(d.capture_time_ns, 5, "the given time is sent unchanged");
+        }
+        let now = SystemTime::now()
+            .duration_since(SystemTime::UNIX_EPOCH)
+            .unwrap()
+            .as_nanos() as u64;
+        assert!(unix.clock_ns().abs_diff(now) < 60_000_000_000, "UNIX time");
+    }
 
     #[test]
     fn both_time_headers_and_nothing_else_name_the_time_column() {
