@@ -2,22 +2,60 @@
 //! memory, with capture timestamps.
 //!
 //! A source is written `camera:N` (device index N, V4L2), a video file path, or a directory of images (`.png`,
-//! `.jpg`, `.jpeg`, `.bmp`, `.tif`, `.tiff`, read in file-name order). Cameras are triggered together: both are
-//! `grab()`bed first, then both frames `retrieve()`d, and each grab is timestamped on one monotonic clock (ns since
-//! the [`StereoSource`] was opened); the pair's capture time is the mean of the two, and their difference is the
-//! pair's skew. A live camera that fails to deliver a frame produces [`CaptureEvent::Missed`] (the tracker sends a
-//! "lost" datagram for it); file sources end the stream instead.
+//! `.jpg`, `.jpeg`, `.bmp`, `.tif`, `.tiff`).
+//!
+//! # Pairing
+//! * Cameras and videos: the n-th frame of one with the n-th frame of the other. Two videos (or a video and an
+//!   image directory) whose frame counts differ (OpenCV's `CAP_PROP_FRAME_COUNT`, the container's figure) are
+//!   refused at open, both counts named.
+//! * Two image directories: by frame key ([`frame_key`], [`PAIRING_RULE`]): the file name without extension,
+//!   lower-cased, with a camera token (`left`, `right`, `l`, `r`, `cam0`, `cam1`) removed, so `left_0001.png`
+//!   pairs with `right_0001.jpg` and `frame_000001.jpg` with `frame_000001.jpg` (what `ctr-track synth` writes).
+//!   Pairs are processed in natural key order (digit runs compared as numbers: `frame_9` before `frame_10`).
+//!   Before any frame is processed, an image file without a partner (a missing file, a stray `Thumbs.JPG`, ten
+//!   files fewer on one side) refuses the pair of directories, naming the files and the rule; so do two files of
+//!   one directory with the same key. Hidden files (`.name`), subdirectories and files without an image extension
+//!   (`Thumbs.db`, `notes.txt`) are ignored and listed in [`StereoSource::notes`].
+//!
+//! # Capture, in parallel
+//! The two cameras are served by two threads per frame: each grabs, stamps and retrieves (decodes) its own frame,
+//! so the grabs are as close together as the threads start and the two decodes (about 10 ms each for a 1080p JPEG
+//! or MJPEG frame) overlap. The pair's capture time is the mean of the two stamps, their difference the pair's
+//! skew.
+//!
+//! # Clocks ([`CaptureClock`])
+//! * Cameras (either side live): **UNIX time** (`CLOCK_REALTIME`, ns since 1970-01-01 UTC) read when `grab()`
+//!   returns, a clock the robot PC shares through NTP/PTP; send with a [`stamp_sender`]-configured sender so the
+//!   datagrams carry `FLAG_UNIX_TIME` and the receiver can measure latency.
+//! * Video files, image directories, memory: the tracker's **monotonic** clock (ns since the first capture-clock
+//!   reading of the process), read when the frame is taken from the source (before the file is read and
+//!   decoded); the datagram flag stays clear and the receiver estimates the offset.
+//! * [`StereoSource::set_clock`] (`ctr-track run --clock`) overrides either choice.
+//!
+//! # Lost frames
+//! A frame that cannot be had is one lost frame, not the end of the run: a live camera that delivers nothing or an
+//! empty frame, a video frame that does not decode, an image file that is empty, truncated (a JPEG without its
+//! end-of-image marker) or not an image, all produce [`CaptureEvent::Missed`] (the tracker sends a "lost" datagram
+//! for it) and a [`MissedFrame`] with the reason to the [`StereoSource::set_miss_log`] hook. More than
+//! `capture.max_missed_frames` in a row end the run with [`TrackError::CaptureLost`]. A frame that decodes but is
+//! not 8-bit BGR (memory frames, odd camera drivers) is an error.
+
+mod pairing;
+
+pub use pairing::{PAIRING_RULE, SIDE_TOKENS, frame_key, natural_cmp};
 
 use crate::config::CaptureConfig;
 use crate::detect::describe_mat;
 use crate::error::{CvContext, TrackError};
+use ctr_ctrp::{FLAG_UNIX_TIME, TipSender};
 use opencv::core::Mat;
 use opencv::imgcodecs;
 use opencv::prelude::*;
 use opencv::videoio::{self, VideoCapture};
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant, SystemTime};
 
 /// Where one camera's frames come from.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -26,11 +64,11 @@ pub enum SourceSpec {
     Camera(i32),
     /// A video file.
     Video(PathBuf),
-    /// A directory of image files, read in name order.
+    /// A directory of image files, paired with the other directory by frame key (module docs).
     Images(PathBuf),
 }
 
-/// Image file extensions read from an image directory (lower case).
+/// Image file extensions read from an image directory (lower case; matched case-insensitively).
 pub const IMAGE_EXTENSIONS: [&str; 6] = ["png", "jpg", "jpeg", "bmp", "tif", "tiff"];
 
 impl SourceSpec {
@@ -67,18 +105,92 @@ impl SourceSpec {
     }
 }
 
+/// The clock capture times are read on (module docs: which source uses which).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CaptureClock {
+    /// UNIX time, `CLOCK_REALTIME`, ns since 1970-01-01 UTC: shared with the robot PC (NTP/PTP); datagrams carry
+    /// `FLAG_UNIX_TIME`. Can step when the system clock is set.
+    Unix,
+    /// The tracker's monotonic clock, ns since the first capture-clock reading in this process; never steps.
+    Monotonic,
+}
+
+static MONOTONIC_ORIGIN: OnceLock<Instant> = OnceLock::new();
+
+impl CaptureClock {
+    /// The default for a pair of sources: [`CaptureClock::Unix`] when either is a camera, else
+    /// [`CaptureClock::Monotonic`].
+    pub fn for_sources(left: &SourceSpec, right: &SourceSpec) -> Self {
+        if left.is_live() || right.is_live() {
+            CaptureClock::Unix
+        } else {
+            CaptureClock::Monotonic
+        }
+    }
+
+    /// Now, ns on this clock (UNIX time before 1970 reads 0). Does not allocate.
+    pub fn now_ns(self) -> u64 {
+        match self {
+            CaptureClock::Unix => SystemTime::now()
+                .duration_since(SystemTime::UNIX_EPOCH)
+                .map_or(0, |d| d.as_nanos() as u64),
+            CaptureClock::Monotonic => MONOTONIC_ORIGIN
+                .get_or_init(Instant::now)
+                .elapsed()
+                .as_nanos() as u64,
+        }
+    }
+
+    /// True for [`CaptureClock::Unix`].
+    pub fn is_unix(self) -> bool {
+        self == CaptureClock::Unix
+    }
+
+    /// The CTRP flag bits this clock implies: `FLAG_UNIX_TIME` for UNIX time, 0 for monotonic.
+    pub fn datagram_flags(self) -> u8 {
+        if self.is_unix() { FLAG_UNIX_TIME } else { 0 }
+    }
+
+    /// Parses `unix` or `monotonic` (the `--clock` values). Errors name the value and what is allowed.
+    pub fn parse(s: &str) -> Result<Self, TrackError> {
+        match s {
+            "unix" => Ok(CaptureClock::Unix),
+            "monotonic" => Ok(CaptureClock::Monotonic),
+            _ => Err(TrackError::config("--clock", s, "unix or monotonic")),
+        }
+    }
+
+    /// `unix` or `monotonic`.
+    pub fn label(self) -> &'static str {
+        match self {
+            CaptureClock::Unix => "unix",
+            CaptureClock::Monotonic => "monotonic",
+        }
+    }
+}
+
+/// Configures `sender` for capture times read on `clock`: with [`CaptureClock::Unix`] every datagram carries
+/// `FLAG_UNIX_TIME` (and the sender's own clock reads UNIX time); with [`CaptureClock::Monotonic`] the flag is
+/// clear. Use it on the sender of every [`StereoSource`]'s frames, with [`StereoSource::clock`].
+pub fn stamp_sender(sender: TipSender, clock: CaptureClock) -> TipSender {
+    sender.with_unix_time(clock.is_unix())
+}
+
 enum Backend {
     Capture(Box<VideoCapture>),
     Images { files: Vec<PathBuf>, next: usize },
     Frames(VecDeque<Mat>),
 }
 
-/// What one grab produced.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Grab {
-    Ok,
-    Failed,
+/// What one camera produced for one frame.
+#[derive(Debug)]
+enum Shot {
+    /// A recorded source has no more frames.
     End,
+    /// No usable frame: stamp and reason.
+    Missed { t_ns: u64, reason: String },
+    /// A BGR frame and its stamp.
+    Frame { t_ns: u64, mat: Mat },
 }
 
 /// One camera's frame source.
@@ -87,8 +199,7 @@ pub struct FrameSource {
     spec: String,
     backend: Backend,
     live: bool,
-    pending_file: Option<PathBuf>,
-    pending_frame: Option<Mat>,
+    notes: Vec<String>,
 }
 
 impl std::fmt::Debug for FrameSource {
@@ -103,8 +214,9 @@ impl std::fmt::Debug for FrameSource {
 
 impl FrameSource {
     /// Opens a source; cameras get the configured size and rate requested (the frames' real size is checked
-    /// against the calibration later). Errors: a source that cannot be opened (named, with what is accepted),
-    /// an empty image directory.
+    /// against the calibration later); an image directory alone is read in natural frame-key order. Errors: a
+    /// source that cannot be opened (named, with what is accepted), an image directory without image files or
+    /// with two files of one frame key.
     pub fn open(
         spec: &SourceSpec,
         camera: &'static str,
@@ -150,28 +262,17 @@ impl FrameSource {
                 Backend::Capture(Box::new(cap))
             }
             SourceSpec::Images(dir) => {
-                let rd = std::fs::read_dir(dir).map_err(|source| TrackError::Io {
-                    action: "listing",
-                    path: dir.clone(),
-                    source,
-                })?;
-                let mut files: Vec<PathBuf> = rd
-                    .filter_map(|e| e.ok().map(|e| e.path()))
-                    .filter(|p| {
-                        p.is_file()
-                            && p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
-                                IMAGE_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str())
-                            })
-                    })
+                let listing = pairing::list_dir(dir, camera)?;
+                let files = listing
+                    .in_order()
+                    .into_iter()
+                    .map(|(_, p)| p.to_owned())
                     .collect();
-                files.sort();
-                if files.is_empty() {
-                    return Err(open_err(format!(
-                        "the directory has no image files (extensions {})",
-                        IMAGE_EXTENSIONS.join(", ")
-                    )));
-                }
-                Backend::Images { files, next: 0 }
+                let notes = ignored_notes(camera, &listing);
+                return Ok(FrameSource {
+                    notes,
+                    ..Self::from_files(camera, dir, files)
+                });
             }
         };
         Ok(FrameSource {
@@ -179,9 +280,19 @@ impl FrameSource {
             spec: label,
             backend,
             live: spec.is_live(),
-            pending_file: None,
-            pending_frame: None,
+            notes: Vec::new(),
         })
+    }
+
+    /// A source that reads these image files in this order (the pairing is the caller's).
+    fn from_files(camera: &'static str, dir: &Path, files: Vec<PathBuf>) -> Self {
+        FrameSource {
+            camera,
+            spec: dir.display().to_string(),
+            backend: Backend::Images { files, next: 0 },
+            live: false,
+            notes: Vec::new(),
+        }
     }
 
     /// A source that replays frames held in memory (tests, library users).
@@ -191,8 +302,7 @@ impl FrameSource {
             spec: "<memory>".to_owned(),
             backend: Backend::Frames(frames.into()),
             live: false,
-            pending_file: None,
-            pending_frame: None,
+            notes: Vec::new(),
         }
     }
 
@@ -206,84 +316,124 @@ impl FrameSource {
         self.live
     }
 
-    /// Number of frames when known in advance (image directories and memory), else `None`.
+    /// What opening the source left out, one line each (`left: ignored DIR/Thumbs.db (not an image file ...)`).
+    pub fn notes(&self) -> &[String] {
+        &self.notes
+    }
+
+    /// Number of frames left when known in advance: image directories and memory exactly, video files as OpenCV
+    /// reports them (`CAP_PROP_FRAME_COUNT`, the container's figure, counted from the start); `None` for cameras
+    /// and videos without a count.
     pub fn len_hint(&self) -> Option<usize> {
         match &self.backend {
             Backend::Images { files, next } => Some(files.len() - next),
             Backend::Frames(f) => Some(f.len()),
-            Backend::Capture(_) => None,
+            Backend::Capture(_) if self.live => None,
+            Backend::Capture(cap) => cap
+                .get(videoio::CAP_PROP_FRAME_COUNT)
+                .ok()
+                .filter(|n| n.is_finite() && *n >= 1.0)
+                .map(|n| n.round() as usize),
         }
     }
 
-    fn grab(&mut self) -> Result<Grab, TrackError> {
-        match &mut self.backend {
+    /// Takes this camera's next frame: grab, stamp on `clock`, retrieve or decode. Errors: OpenCV failures and
+    /// decoded frames that are not 8-bit BGR (camera and frame named); everything else unusable is a
+    /// [`Shot::Missed`] with the reason.
+    fn shoot(&mut self, index: u64, clock: CaptureClock) -> Result<Shot, TrackError> {
+        let mat = match &mut self.backend {
             Backend::Capture(cap) => {
                 let ok = cap.grab().cv("grabbing a frame")?;
-                Ok(match (ok, self.live) {
-                    (true, _) => Grab::Ok,
-                    (false, true) => Grab::Failed,
-                    (false, false) => Grab::End,
-                })
-            }
-            Backend::Images { files, next } => match files.get(*next) {
-                Some(p) => {
-                    self.pending_file = Some(p.clone());
-                    *next += 1;
-                    Ok(Grab::Ok)
+                let t_ns = clock.now_ns();
+                if !ok {
+                    if !self.live {
+                        return Ok(Shot::End);
+                    }
+                    let reason = format!("{} delivered no frame (grab failed)", self.spec);
+                    return Ok(Shot::Missed { t_ns, reason });
                 }
-                None => Ok(Grab::End),
-            },
-            Backend::Frames(q) => match q.pop_front() {
-                Some(m) => {
-                    self.pending_frame = Some(m);
-                    Ok(Grab::Ok)
-                }
-                None => Ok(Grab::End),
-            },
-        }
-    }
-
-    fn retrieve(&mut self, index: u64) -> Result<Mat, TrackError> {
-        let frame = match &mut self.backend {
-            Backend::Capture(cap) => {
                 let mut m = Mat::default();
                 let ok = cap.retrieve(&mut m, 0).cv("retrieving a frame")?;
                 if !ok || m.empty() {
-                    return Err(TrackError::BadFrame {
-                        camera: self.camera,
-                        frame: index,
-                        detail: format!("{} delivered an empty frame", self.spec),
-                    });
+                    let reason = format!("{} delivered an empty or undecodable frame", self.spec);
+                    return Ok(Shot::Missed { t_ns, reason });
                 }
-                m
+                (t_ns, m)
             }
-            Backend::Images { .. } => {
-                let p = self.pending_file.take().unwrap_or_default();
-                let m =
-                    imgcodecs::imread(&p, imgcodecs::IMREAD_COLOR).cv("reading an image file")?;
-                if m.empty() {
-                    return Err(TrackError::BadFrame {
-                        camera: self.camera,
-                        frame: index,
-                        detail: format!("{} is not a readable image", p.display()),
-                    });
+            Backend::Images { files, next } => {
+                let Some(p) = files.get(*next) else {
+                    return Ok(Shot::End);
+                };
+                *next += 1;
+                let t_ns = clock.now_ns();
+                match read_image(p) {
+                    Ok(m) => return Ok(Shot::Frame { t_ns, mat: m }),
+                    Err(why) => {
+                        let reason = format!("{} {why}", p.display());
+                        return Ok(Shot::Missed { t_ns, reason });
+                    }
                 }
-                m
             }
-            Backend::Frames(_) => self.pending_frame.take().unwrap_or_default(),
+            Backend::Frames(q) => match q.pop_front() {
+                Some(m) => (clock.now_ns(), m),
+                None => return Ok(Shot::End),
+            },
         };
-        if frame.empty() || frame.typ() != opencv::core::CV_8UC3 {
+        let (t_ns, mat) = mat;
+        if mat.empty() || mat.typ() != opencv::core::CV_8UC3 {
             return Err(TrackError::BadFrame {
                 camera: self.camera,
                 frame: index,
                 detail: format!(
                     "frame is {}; expected a non-empty 8-bit 3-channel BGR image (CV_8UC3)",
-                    describe_mat(&frame)
+                    describe_mat(&mat)
                 ),
             });
         }
-        Ok(frame)
+        Ok(Shot::Frame { t_ns, mat })
     }
+}
+
+fn ignored_notes(camera: &str, listing: &pairing::Listing) -> Vec<String> {
+    listing
+        .ignored
+        .iter()
+        .map(|(p, why)| format!("{camera}: ignored {} ({why})", p.display()))
+        .collect()
+}
+
+/// True when a JPEG's last start-of-scan marker (`FF DA`) is followed by its end-of-image marker (`FF D9`):
+/// neither byte pair can occur inside entropy-coded data, so a file cut short fails this. Non-JPEG data passes.
+fn jpeg_is_complete(b: &[u8]) -> bool {
+    if !b.starts_with(&[0xFF, 0xD8]) {
+        return true;
+    }
+    let Some(sos) = b.windows(2).rposition(|w| w == [0xFF, 0xDA]) else {
+        return false;
+    };
+    b[sos..].windows(2).any(|w| w == [0xFF, 0xD9])
+}
+
+/// Reads and decodes one image file to 8-bit BGR, or says why it cannot be a frame.
+fn read_image(p: &Path) -> Result<Mat, String> {
+    let bytes = std::fs::read(p).map_err(|e| format!("cannot be read ({e})"))?;
+    if bytes.is_empty() {
+        return Err("is an empty (0-byte) file".to_owned());
+    }
+    if !jpeg_is_complete(&bytes) {
+        return Err("is a truncated JPEG (no end-of-image marker after the image data)".to_owned());
+    }
+    let buf = Mat::from_slice(&bytes).map_err(|e| format!("cannot be decoded ({e})"))?;
+    let m = imgcodecs::imdecode(&buf, imgcodecs::IMREAD_COLOR)
+        .map_err(|e| format!("cannot be decoded ({e})"))?;
+    if m.empty() || m.typ() != opencv::core::CV_8UC3 {
+        return Err(format!(
+            "is not a readable image (OpenCV cannot decode its {} bytes; expected a {} file)",
+            bytes.len(),
+            IMAGE_EXTENSIONS.join("/")
+        ));
+    }
+    Ok(m)
 }
 
 /// One synchronised stereo pair.
@@ -291,9 +441,9 @@ impl FrameSource {
 pub struct StereoFrame {
     /// Frame index (0-based, counts missed frames too).
     pub index: u64,
-    /// Capture time (mean of the two grabs), ns on the source's monotonic clock.
+    /// Capture time (mean of the two stamps), ns on the source's [`CaptureClock`].
     pub capture_time_ns: u64,
-    /// Time between the two grabs, ns.
+    /// Time between the two stamps, ns.
     pub skew_ns: u64,
     /// Left image (BGR, `CV_8UC3`).
     pub left: Mat,
@@ -306,56 +456,155 @@ pub struct StereoFrame {
 pub enum CaptureEvent {
     /// A pair of frames.
     Frame(StereoFrame),
-    /// A live camera failed to deliver this frame.
+    /// A camera delivered no usable frame for this index (live camera failure, undecodable video frame,
+    /// unreadable image file); the reason goes to [`StereoSource::set_miss_log`].
     Missed {
         /// Frame index.
         index: u64,
-        /// Time of the failed grab, ns.
+        /// Stamp of the failed frame, ns on the source's [`CaptureClock`].
         capture_time_ns: u64,
-        /// Which camera failed (`left`/`right`).
+        /// Which camera failed (`left`/`right`; `left` when both did).
         camera: &'static str,
     },
 }
 
+/// A lost frame with its reason, as given to the [`StereoSource::set_miss_log`] hook.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MissedFrame {
+    /// Frame index.
+    pub index: u64,
+    /// Stamp of the failed frame, ns on the source's [`CaptureClock`].
+    pub capture_time_ns: u64,
+    /// Which camera failed (`left`/`right`; `left` when both did).
+    pub camera: &'static str,
+    /// What was wrong, with the file or device (`DIR/0007.png is an empty (0-byte) file`); both cameras' reasons
+    /// when both failed.
+    pub reason: String,
+}
+
+/// When a pair was captured and when both its frames were ready (decoded), as given to the
+/// [`StereoSource::set_timing_log`] hook.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FrameTiming {
+    /// Frame index.
+    pub index: u64,
+    /// The pair's capture time, ns on the source's [`CaptureClock`].
+    pub capture_time_ns: u64,
+    /// When both frames were retrieved/decoded, ns on the same clock.
+    pub ready_ns: u64,
+}
+
+/// A hook that receives every lost frame with its reason.
+pub type MissLog = Box<dyn FnMut(&MissedFrame) + Send>;
+/// A hook that receives every pair's capture and ready times.
+pub type TimingLog = Box<dyn FnMut(&FrameTiming) + Send>;
+
 /// Two frame sources triggered together.
-#[derive(Debug)]
 pub struct StereoSource {
     left: FrameSource,
     right: FrameSource,
-    origin: Instant,
+    clock: CaptureClock,
     index: u64,
     missed_in_a_row: u32,
     max_missed: u32,
+    missed_total: u64,
     period: Option<Duration>,
     next_due: Option<Instant>,
+    notes: Vec<String>,
+    miss_log: Option<MissLog>,
+    timing_log: Option<TimingLog>,
+}
+
+impl std::fmt::Debug for StereoSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("StereoSource")
+            .field("left", &self.left)
+            .field("right", &self.right)
+            .field("clock", &self.clock)
+            .field("index", &self.index)
+            .field("missed_total", &self.missed_total)
+            .finish()
+    }
 }
 
 impl StereoSource {
-    /// Opens both sources from their specs (see the module docs).
+    /// Opens both sources from their specs and pairs them (module docs: pairing, clocks). Errors: invalid
+    /// `cfg`, a source that cannot be opened, image directories whose files do not pair up by frame key (every
+    /// file without a partner named, up to five per side), two recorded sources with different frame counts.
+    /// Nothing is read from the frames yet.
     pub fn open(
         left: &SourceSpec,
         right: &SourceSpec,
         cfg: &CaptureConfig,
     ) -> Result<Self, TrackError> {
         cfg.validate()?;
-        Ok(Self::from_sources(
-            FrameSource::open(left, "left", cfg)?,
-            FrameSource::open(right, "right", cfg)?,
-            cfg,
-        ))
+        let (l, r) = match (left, right) {
+            (SourceSpec::Images(ld), SourceSpec::Images(rd)) => {
+                let ll = pairing::list_dir(ld, "left")?;
+                let rl = pairing::list_dir(rd, "right")?;
+                let (lf, rf) = pairing::pair(&ll, &rl, ld, rd)?.into_iter().unzip();
+                let l = FrameSource {
+                    notes: ignored_notes("left", &ll),
+                    ..FrameSource::from_files("left", ld, lf)
+                };
+                let r = FrameSource {
+                    notes: ignored_notes("right", &rl),
+                    ..FrameSource::from_files("right", rd, rf)
+                };
+                (l, r)
+            }
+            _ => {
+                let l = FrameSource::open(left, "left", cfg)?;
+                let r = FrameSource::open(right, "right", cfg)?;
+                if let (Some(nl), Some(nr)) = (l.len_hint(), r.len_hint())
+                    && nl != nr
+                {
+                    return Err(TrackError::SourceOpen {
+                        camera: if nl < nr { "left" } else { "right" },
+                        source_spec: if nl < nr {
+                            l.spec.clone()
+                        } else {
+                            r.spec.clone()
+                        },
+                        detail: format!(
+                            "the two sources have different frame counts (left {} has {nl}, right {} has {nr}; \
+                             video counts are OpenCV's CAP_PROP_FRAME_COUNT); frames are paired by index, so \
+                             trim the longer one to the same frames",
+                            l.spec, r.spec
+                        ),
+                    });
+                }
+                (l, r)
+            }
+        };
+        let mut s = Self::from_sources(l, r, cfg);
+        s.clock = CaptureClock::for_sources(left, right);
+        Ok(s)
     }
 
-    /// Pairs two opened sources.
+    /// Pairs two opened sources by index as they are (no count check; a recorded pair ends with the shorter
+    /// source), with the default clock for their kinds ([`CaptureClock::for_sources`]).
     pub fn from_sources(left: FrameSource, right: FrameSource, cfg: &CaptureConfig) -> Self {
+        let clock = if left.is_live() || right.is_live() {
+            CaptureClock::Unix
+        } else {
+            CaptureClock::Monotonic
+        };
+        clock.now_ns();
+        let notes = left.notes.iter().chain(&right.notes).cloned().collect();
         StereoSource {
             left,
             right,
-            origin: Instant::now(),
+            clock,
             index: 0,
             missed_in_a_row: 0,
             max_missed: cfg.max_missed_frames,
+            missed_total: 0,
             period: None,
             next_due: None,
+            notes,
+            miss_log: None,
+            timing_log: None,
         }
     }
 
@@ -365,6 +614,28 @@ impl StereoSource {
         self.period = rate_hz
             .filter(|r| r.is_finite() && *r > 0.0)
             .map(|r| Duration::from_secs_f64(1.0 / r));
+    }
+
+    /// Stamps captures on `clock` from now on (module docs: the defaults). Pair the sender with
+    /// [`stamp_sender`].
+    pub fn set_clock(&mut self, clock: CaptureClock) {
+        clock.now_ns();
+        self.clock = clock;
+    }
+
+    /// The clock capture times are read on.
+    pub fn clock(&self) -> CaptureClock {
+        self.clock
+    }
+
+    /// Calls `log` with every lost frame and its reason (the event itself carries no reason).
+    pub fn set_miss_log(&mut self, log: MissLog) {
+        self.miss_log = Some(log);
+    }
+
+    /// Calls `log` with every pair's capture and ready times.
+    pub fn set_timing_log(&mut self, log: TimingLog) {
+        self.timing_log = Some(log);
     }
 
     /// True when both sources are cameras.
@@ -377,14 +648,24 @@ impl StereoSource {
         (&self.left, &self.right)
     }
 
-    /// Nanoseconds since the source was opened (the capture-time clock).
-    pub fn clock_ns(&self) -> u64 {
-        self.origin.elapsed().as_nanos() as u64
+    /// What opening left out (ignored files of image directories), one line each.
+    pub fn notes(&self) -> &[String] {
+        &self.notes
     }
 
-    /// The next pair, a missed frame of a live camera, or `None` at the end of a recorded source. Errors: a
-    /// camera that missed more than `capture.max_missed_frames` frames in a row, unreadable or non-BGR frames
-    /// (camera and frame named), OpenCV failures.
+    /// Frames lost at capture so far.
+    pub fn missed_total(&self) -> u64 {
+        self.missed_total
+    }
+
+    /// Now, ns on the capture clock ([`StereoSource::clock`]).
+    pub fn clock_ns(&self) -> u64 {
+        self.clock.now_ns()
+    }
+
+    /// The next pair, a lost frame, or `None` at the end of a recorded source. The two cameras are served on two
+    /// threads. Errors: more than `capture.max_missed_frames` lost frames in a row, decoded frames that are not
+    /// 8-bit BGR (camera and frame named), OpenCV failures.
     pub fn next_event(&mut self) -> Result<Option<CaptureEvent>, TrackError> {
         if let Some(p) = self.period.filter(|_| !self.is_live()) {
             let now = Instant::now();
@@ -395,40 +676,73 @@ impl StereoSource {
             self.next_due = Some(due.max(now) + p);
         }
         let index = self.index;
-        let gl = self.left.grab()?;
-        let tl = self.clock_ns();
-        let gr = self.right.grab()?;
-        let tr = self.clock_ns();
-        if gl == Grab::End || gr == Grab::End {
-            return Ok(None);
-        }
-        self.index += 1;
-        let failed = match (gl, gr) {
-            (Grab::Failed, _) => Some((self.left.camera, tl)),
-            (_, Grab::Failed) => Some((self.right.camera, tr)),
-            _ => None,
-        };
-        if let Some((camera, t)) = failed {
-            self.missed_in_a_row += 1;
-            if self.missed_in_a_row > self.max_missed {
-                return Err(TrackError::CaptureLost {
-                    camera,
-                    failures: self.missed_in_a_row,
-                    limit: self.max_missed,
-                });
+        let clock = self.clock;
+        let (left, right) = (&mut self.left, &mut self.right);
+        let (sl, sr) = std::thread::scope(|s| {
+            let h = s.spawn(move || left.shoot(index, clock));
+            let r = right.shoot(index, clock);
+            // A panic in OpenCV-wrapping code is a bug, not bad input: propagate it.
+            let l = h.join().unwrap_or_else(|p| std::panic::resume_unwind(p));
+            (l, r)
+        });
+        let (sl, sr) = (sl?, sr?);
+        let (tl, tr, miss) = match (sl, sr) {
+            (Shot::End, _) | (_, Shot::End) => return Ok(None),
+            (Shot::Frame { t_ns: tl, mat: l }, Shot::Frame { t_ns: tr, mat: r }) => {
+                (tl, tr, Ok((l, r)))
             }
-            return Ok(Some(CaptureEvent::Missed {
-                index,
-                capture_time_ns: t,
-                camera,
-            }));
-        }
+            (Shot::Missed { t_ns, reason }, Shot::Missed { reason: rr, .. }) => (
+                t_ns,
+                t_ns,
+                Err(("left", format!("left: {reason}; right: {rr}"))),
+            ),
+            (Shot::Missed { t_ns, reason }, Shot::Frame { .. }) => {
+                (t_ns, t_ns, Err(("left", reason)))
+            }
+            (Shot::Frame { .. }, Shot::Missed { t_ns, reason }) => {
+                (t_ns, t_ns, Err(("right", reason)))
+            }
+        };
+        self.index += 1;
+        let (left, right) = match miss {
+            Ok(pair) => pair,
+            Err((camera, reason)) => {
+                self.missed_in_a_row += 1;
+                self.missed_total += 1;
+                if let Some(log) = &mut self.miss_log {
+                    log(&MissedFrame {
+                        index,
+                        capture_time_ns: tl,
+                        camera,
+                        reason,
+                    });
+                }
+                if self.missed_in_a_row > self.max_missed {
+                    return Err(TrackError::CaptureLost {
+                        camera,
+                        failures: self.missed_in_a_row,
+                        limit: self.max_missed,
+                    });
+                }
+                return Ok(Some(CaptureEvent::Missed {
+                    index,
+                    capture_time_ns: tl,
+                    camera,
+                }));
+            }
+        };
         self.missed_in_a_row = 0;
-        let left = self.left.retrieve(index)?;
-        let right = self.right.retrieve(index)?;
+        let capture_time_ns = tl / 2 + tr / 2;
+        if let Some(log) = &mut self.timing_log {
+            log(&FrameTiming {
+                index,
+                capture_time_ns,
+                ready_ns: clock.now_ns(),
+            });
+        }
         Ok(Some(CaptureEvent::Frame(StereoFrame {
             index,
-            capture_time_ns: tl / 2 + tr / 2,
+            capture_time_ns,
             skew_ns: tr.abs_diff(tl),
             left,
             right,
@@ -531,7 +845,7 @@ mod tests {
     }
 
     #[test]
-    fn empty_image_directory_and_bad_image_files_are_errors() {
+    fn empty_image_directory_is_an_error_and_a_bad_image_file_one_lost_frame() {
         let dir = std::env::temp_dir().join(format!("ctr-track-cap-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let cfg = CaptureConfig::default();
@@ -540,18 +854,162 @@ mod tests {
             .to_string();
         assert!(e.contains("no image files"), "{e}");
         std::fs::write(dir.join("000.png"), b"not a png").unwrap();
+        assert!(imgcodecs::imwrite_def(dir.join("001.png"), &img(9.0)).unwrap());
         let mut s = StereoSource::from_sources(
             FrameSource::open(&SourceSpec::Images(dir.clone()), "left", &cfg).unwrap(),
+            FrameSource::from_frames("right", vec![img(0.0), img(0.0)]),
+            &cfg,
+        );
+        let log = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let sink = log.clone();
+        s.set_miss_log(Box::new(move |m| sink.lock().unwrap().push(m.clone())));
+        match s.next_event().unwrap() {
+            Some(CaptureEvent::Missed {
+                index: 0,
+                camera: "left",
+                ..
+            }) => {}
+            other => panic!("{other:?}"),
+        }
+        match s.next_event().unwrap() {
+            Some(CaptureEvent::Frame(f)) => assert_eq!(f.index, 1),
+            other => panic!("the run goes on: {other:?}"),
+        }
+        assert!(s.next_event().unwrap().is_none());
+        let log = log.lock().unwrap();
+        assert_eq!(log.len(), 1);
+        assert!(
+            log[0].reason.contains("000.png") && log[0].reason.contains("not a readable image"),
+            "{:?}",
+            log[0]
+        );
+        assert_eq!(s.missed_total(), 1);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn too_many_lost_frames_in_a_row_end_the_run() {
+        let dir = std::env::temp_dir().join(format!("ctr-track-cap-lost-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for i in 0..3 {
+            std::fs::write(dir.join(format!("{i}.png")), b"").unwrap();
+        }
+        let cfg = CaptureConfig {
+            max_missed_frames: 2,
+            ..CaptureConfig::default()
+        };
+        let mut s = StereoSource::from_sources(
+            FrameSource::open(&SourceSpec::Images(dir.clone()), "left", &cfg).unwrap(),
+            FrameSource::from_frames("right", vec![img(0.0); 3]),
+            &cfg,
+        );
+        for _ in 0..2 {
+            assert!(matches!(
+                s.next_event().unwrap(),
+                Some(CaptureEvent::Missed { .. })
+            ));
+        }
+        let e = s.next_event().unwrap_err().to_string();
+        assert!(e.contains("left") && e.contains("limit 2"), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn truncated_jpegs_are_recognised() {
+        let mut buf = opencv::core::Vector::<u8>::new();
+        let big =
+            Mat::new_rows_cols_with_default(64, 64, CV_8UC3, Scalar::new(10.0, 200.0, 30.0, 0.0))
+                .unwrap();
+        assert!(imgcodecs::imencode_def(".jpg", &big, &mut buf).unwrap());
+        let jpg = buf.to_vec();
+        assert!(jpeg_is_complete(&jpg));
+        assert!(!jpeg_is_complete(&jpg[..jpg.len() - 2]), "EOI cut off");
+        assert!(
+            !jpeg_is_complete(&jpg[..jpg.len() / 2]),
+            "cut in the header or the scan"
+        );
+        assert!(
+            jpeg_is_complete(b"\x89PNG...."),
+            "not a JPEG: left to the decoder"
+        );
+    }
+
+    #[test]
+    fn cameras_stamp_unix_time_and_their_datagrams_say_so() {
+        let cam = SourceSpec::Camera(0);
+        let dir = SourceSpec::Images(std::env::temp_dir());
+        let video = SourceSpec::Video("a.avi".into());
+        assert_eq!(CaptureClock::for_sources(&cam, &cam), CaptureClock::Unix);
+        assert_eq!(CaptureClock::for_sources(&cam, &video), CaptureClock::Unix);
+        assert_eq!(
+            CaptureClock::for_sources(&dir, &dir),
+            CaptureClock::Monotonic
+        );
+        assert_eq!(
+            CaptureClock::for_sources(&video, &video),
+            CaptureClock::Monotonic
+        );
+        let target = "127.0.0.1:9".parse().unwrap();
+        for (clock, flag) in [
+            (CaptureClock::Unix, ctr_ctrp::FLAG_UNIX_TIME),
+            (CaptureClock::Monotonic, 0),
+        ] {
+            assert_eq!(clock.datagram_flags(), flag);
+            let mut tx = stamp_sender(TipSender::new(target, 0).unwrap(), clock);
+            for p in [Some([0.0, 0.0, 0.1]), None] {
+                let d = tx.next_datagram(1, p, 0.0, None).unwrap();
+                assert_eq!(d.flags & ctr_ctrp::FLAG_UNIX_TIME, flag, "{clock:?} {p:?}");
+            }
+        }
+        // A live pair stamps UNIX time; memory frames stand in for the cameras here.
+        let cfg = CaptureConfig::default();
+        let mut s = StereoSource::from_sources(
+            FrameSource::from_frames("left", vec![img(0.0)]),
             FrameSource::from_frames("right", vec![img(0.0)]),
             &cfg,
         );
-        let e = s.next_event().unwrap_err().to_string();
+        assert_eq!(s.clock(), CaptureClock::Monotonic);
+        s.set_clock(CaptureClock::Unix);
+        let now = SystemTime::now()
+            .duration_since(SystemTime::UNIX_EPOCH)
+            .unwrap()
+            .as_nanos() as u64;
+        let Some(CaptureEvent::Frame(f)) = s.next_event().unwrap() else {
+            panic!("a frame")
+        };
         assert!(
-            e.contains("left frame 0")
-                && e.contains("000.png")
-                && e.contains("not a readable image"),
-            "{e}"
+            f.capture_time_ns.abs_diff(now) < 60_000_000_000,
+            "{}",
+            f.capture_time_ns
         );
-        std::fs::remove_dir_all(&dir).ok();
+        assert!(
+            CaptureClock::parse("utc")
+                .unwrap_err()
+                .to_string()
+                .contains("unix or monotonic")
+        );
+        assert_eq!(CaptureClock::parse("unix").unwrap(), CaptureClock::Unix);
+    }
+
+    #[test]
+    fn parallel_capture_keeps_each_camera_its_own_frames() {
+        let cfg = CaptureConfig::default();
+        let n: u8 = 20;
+        let mut s = StereoSource::from_sources(
+            FrameSource::from_frames("left", (0..n).map(|i| img(f64::from(i))).collect()),
+            FrameSource::from_frames("right", (0..n).map(|i| img(f64::from(100 + i))).collect()),
+            &cfg,
+        );
+        let px = |m: &Mat| m.at_2d::<opencv::core::Vec3b>(0, 0).unwrap()[0];
+        for i in 0..n {
+            let Some(CaptureEvent::Frame(f)) = s.next_event().unwrap() else {
+                panic!("frame {i}")
+            };
+            assert_eq!(
+                (f.index, px(&f.left), px(&f.right)),
+                (u64::from(i), i, 100 + i)
+            );
+        }
+        assert!(s.next_event().unwrap().is_none());
     }
 }
