@@ -9,8 +9,9 @@
 //!   image directory) whose frame counts differ (OpenCV's `CAP_PROP_FRAME_COUNT`, the container's figure) are
 //!   refused at open, both counts named.
 //! * Two image directories: by frame key ([`frame_key`], [`PAIRING_RULE`]): the file name without extension,
-//!   lower-cased, with a camera token (`left`, `right`, `l`, `r`, `cam0`, `cam1`) removed, so `left_0001.png`
-//!   pairs with `right_0001.jpg` and `frame_000001.jpg` with `frame_000001.jpg` (what `ctr-track synth` writes).
+//!   lower-cased, with a camera token (`left`, `right`, `l`, `r`, `cam0`, `cam1`) removed and numbers without
+//!   leading zeros, so `left_0001.png` pairs with `right_0001.jpg` and with `1_R.png`, and `frame_000001.jpg` with
+//!   `frame_000001.jpg` (what `ctr-track synth` writes).
 //!   Pairs are processed in natural key order (digit runs compared as numbers: `frame_9` before `frame_10`).
 //!   Before any frame is processed, an image file without a partner (a missing file, a stray `Thumbs.JPG`, ten
 //!   files fewer on one side) refuses the pair of directories, naming the files and the rule; so do two files of

@@ -3,7 +3,8 @@
 //! * `calibrate`: stereo calibration from pattern views (two cameras, videos or image directories) to a TOML file.
 //! * `register`: camera-to-robot-base registration from a CSV of point pairs to a TOML file.
 //! * `run`: capture, detect, triangulate and send CTRP v1 datagrams over UDP; `--preview DIR` writes annotated
-//!   PNG frames, `--record CSV` one row per frame.
+//!   PNG frames, `--record CSV` one row per frame; `--self-test` runs the source as fast as possible and checks
+//!   throughput against `[capture] fps` and the capture-to-send latency against `--max-latency-ms`.
 //! * `synth`: renders a synthetic stereo data set (calibration views, a tip path, ground truth) to try the others.
 //! * `print-config`: the default configuration as TOML.
 
@@ -11,7 +12,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use ctr_ctrp::TipSender;
 use ctr_track::calibration::{DEFAULT_GIVE_UP_AFTER, ViewCollector, describe_pattern};
-use ctr_track::capture::CaptureEvent;
+use ctr_track::capture::{CaptureClock, CaptureEvent, FrameTiming, stamp_sender};
 use ctr_track::config::TrackConfig;
 use ctr_track::preview::PreviewWriter;
 use ctr_track::registration::{read_pairs_csv, register_checked};
@@ -122,6 +123,17 @@ struct RunArgs {
     /// Process recorded sources as fast as possible instead of at capture.fps.
     #[arg(long)]
     fast: bool,
+    /// Capture clock: `unix` (CLOCK_REALTIME, datagrams flagged UNIX time; the default for cameras) or
+    /// `monotonic` (the default for files).
+    #[arg(long)]
+    clock: Option<String>,
+    /// Process the source as fast as possible and report throughput and capture-to-send latency; fails (exit
+    /// status 1) when throughput is below `[capture] fps` or the p99 latency above --max-latency-ms.
+    #[arg(long)]
+    self_test: bool,
+    /// The self-test's bound on the p99 latency from capture stamp to datagram sent, ms.
+    #[arg(long, default_value_t = 15.0, requires = "self_test")]
+    max_latency_ms: f64,
 }
 
 #[derive(Args, Debug)]
@@ -283,15 +295,41 @@ fn run_cmd(a: &RunArgs) -> Result<()> {
         .as_deref()
         .map(Registration::load)
         .transpose()?;
+    if a.self_test && !(a.max_latency_ms.is_finite() && a.max_latency_ms > 0.0) {
+        bail!(
+            "--max-latency-ms {} must be a positive number of milliseconds",
+            a.max_latency_ms
+        );
+    }
     let tracker = Tracker::new(&cfg, &cal, reg.as_ref())?;
     let mut src = open_sources(&a.sources, &cfg)?;
-    if !a.fast {
+    for note in src.notes() {
+        eprintln!("{note}");
+    }
+    if let Some(c) = &a.clock {
+        src.set_clock(CaptureClock::parse(c)?);
+    }
+    let clock = src.clock();
+    if !a.fast && !a.self_test {
         src.pace(Some(cfg.capture.fps));
+    }
+    src.set_miss_log(Box::new(|m| {
+        eprintln!("frame {}: lost at capture ({})", m.index, m.reason)
+    }));
+    let timings = std::sync::Arc::new(std::sync::Mutex::new(Vec::<FrameTiming>::new()));
+    if a.self_test {
+        let sink = timings.clone();
+        src.set_timing_log(Box::new(move |t| {
+            if let Ok(mut v) = sink.lock() {
+                v.push(*t);
+            }
+        }));
     }
     let target = cfg.output.target_addr()?;
     let sender = TipSender::new(target, cfg.output.marker_id)
         .context("opening the UDP sender")?
         .with_key(cfg.output.key()?);
+    let sender = stamp_sender(sender, clock);
     let mut lp = TrackLoop::new(src, tracker, sender);
     if let Some(dir) = &a.preview {
         lp = lp.with_preview(PreviewWriter::new(dir, cfg.preview.clone())?);
@@ -300,16 +338,29 @@ fn run_cmd(a: &RunArgs) -> Result<()> {
         lp = lp.with_record(p)?;
     }
     eprintln!(
-        "tracking: sending to {target} (marker {}), positions in the {} frame",
+        "tracking: sending to {target} (marker {}), positions in the {} frame, capture times on the {} clock{}",
         cfg.output.marker_id,
         if reg.is_some() {
             "robot base"
         } else {
             "camera"
+        },
+        clock.label(),
+        if clock.is_unix() {
+            " (datagrams flagged UNIX time)"
+        } else {
+            ""
         }
     );
     let mut last = Instant::now();
+    // Capture stamp -> datagram sent (the callback runs right after the send), ns, one per frame.
+    let mut latencies_ns: Vec<(u64, u64)> = Vec::new();
     let report = lp.run(a.max_frames, |res| {
+        if a.self_test {
+            let sent = clock.now_ns();
+            latencies_ns.push((res.index, sent.saturating_sub(res.capture_time_ns)));
+            return;
+        }
         if last.elapsed().as_secs_f64() >= 5.0 {
             last = Instant::now();
             match (res.position_m, res.lost) {
@@ -351,7 +402,97 @@ fn run_cmd(a: &RunArgs) -> Result<()> {
             report.last_send_error.as_deref().unwrap_or("?")
         );
     }
+    if a.self_test {
+        let timings = timings.lock().map(|v| v.clone()).unwrap_or_default();
+        self_test_verdict(
+            report.rate_hz(),
+            cfg.capture.fps,
+            &latencies_ns,
+            &timings,
+            a.max_latency_ms,
+        )?;
+    }
     Ok(())
+}
+
+/// Nearest-rank percentile of sorted values (`p` in 0..=1); 0 for none.
+fn percentile(sorted: &[u64], p: f64) -> u64 {
+    if sorted.is_empty() {
+        return 0;
+    }
+    let rank = (p * sorted.len() as f64).ceil() as usize;
+    sorted[rank.clamp(1, sorted.len()) - 1]
+}
+
+/// `p50 a ms, p99 b ms, max c ms` of ns values.
+fn spread_ms(values: &mut [u64]) -> (f64, String) {
+    values.sort_unstable();
+    let ms = |ns: u64| ns as f64 * 1e-6;
+    let p99 = ms(percentile(values, 0.99));
+    (
+        p99,
+        format!(
+            "p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
+            ms(percentile(values, 0.5)),
+            p99,
+            ms(values.last().copied().unwrap_or(0))
+        ),
+    )
+}
+
+/// Prints the self-test figures and fails when throughput or latency miss their bounds.
+fn self_test_verdict(
+    rate_hz: f64,
+    fps: f64,
+    latencies_ns: &[(u64, u64)],
+    timings: &[FrameTiming],
+    max_latency_ms: f64,
+) -> Result<()> {
+    if latencies_ns.is_empty() {
+        bail!("self-test: the source delivered no frame, nothing was measured");
+    }
+    let mut total: Vec<u64> = latencies_ns.iter().map(|l| l.1).collect();
+    let (p99, total_s) = spread_ms(&mut total);
+    let mut capture: Vec<u64> = timings
+        .iter()
+        .map(|t| t.ready_ns.saturating_sub(t.capture_time_ns))
+        .collect();
+    let ready: std::collections::HashMap<u64, u64> = timings
+        .iter()
+        .map(|t| (t.index, t.ready_ns.saturating_sub(t.capture_time_ns)))
+        .collect();
+    let mut track: Vec<u64> = latencies_ns
+        .iter()
+        .filter_map(|(i, l)| ready.get(i).map(|r| l.saturating_sub(*r)))
+        .collect();
+    println!(
+        "self-test: {} frames at {rate_hz:.1} frames/s (camera rate [capture] fps = {fps}); latency capture -> \
+         datagram sent: {total_s}",
+        total.len()
+    );
+    println!(
+        "  where it goes: capture (read + decode both images) {}; tracking (detect, triangulate, send) {}",
+        spread_ms(&mut capture).1,
+        spread_ms(&mut track).1
+    );
+    let mut failures = Vec::new();
+    if rate_hz < fps {
+        failures.push(format!(
+            "throughput {rate_hz:.1} frames/s is below the camera rate of {fps} frames/s ([capture] fps): \
+             frames would queue up or be dropped"
+        ));
+    }
+    if p99 > max_latency_ms {
+        failures.push(format!(
+            "p99 latency {p99:.2} ms is above the bound of {max_latency_ms} ms (--max-latency-ms)"
+        ));
+    }
+    if failures.is_empty() {
+        println!("self-test passed");
+        Ok(())
+    } else {
+        bail!("self-test failed: {}", failures.join("; "))
+    }
 }
 
 fn write_image(path: &Path, img: &opencv::core::Mat) -> Result<()> {

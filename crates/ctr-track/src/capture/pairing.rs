@@ -11,14 +11,14 @@ pub const SIDE_TOKENS: [&str; 6] = ["left", "right", "l", "r", "cam0", "cam1"];
 
 /// The pairing rule in words, for error messages and docs.
 pub const PAIRING_RULE: &str = "files are paired by frame key: the file name without its extension, lower-cased, \
-     with a camera token (left, right, l, r, cam0, cam1) between separators (_ - . space) removed, and left/right \
-     glued to digits (left0001, 0001right) reduced to the digits";
+     with a camera token (left, right, l, r, cam0, cam1) between separators (_ - . space) removed, left/right glued \
+     to digits (left0001, 0001right) reduced to the digits, and leading zeros of numbers dropped (0007 = 7)";
 
 /// The frame key of a file stem: lower-cased, split at `_`, `-`, `.` and spaces, tokens that name a camera
 /// ([`SIDE_TOKENS`]) dropped, `left`/`right` glued to digits (`left0001`, `0001right`) reduced to the digits, the
-/// rest joined with `_`. `left_0001`, `0001_R`, `frame-0001-cam1` and `Left0001` give `0001`, `0001`,
-/// `frame_0001` and `0001`; `frame_000001` (what `ctr-track synth` writes in both directories) stays
-/// `frame_000001`. Allocates the key.
+/// rest joined with `_`, and leading zeros of every run of digits dropped (so `7` pairs with `0007`).
+/// `left_0001`, `0001_R`, `frame-0001-cam1` and `Left0001` give `1`, `1`, `frame_1` and `1`; `frame_000001`
+/// (what `ctr-track synth` writes in both directories) gives `frame_1`. Allocates the key.
 pub fn frame_key(stem: &str) -> String {
     let lower = stem.to_lowercase();
     let mut kept: Vec<&str> = Vec::new();
@@ -33,7 +33,26 @@ pub fn frame_key(stem: &str) -> String {
         kept.push(glued.unwrap_or(tok));
     }
     kept.retain(|t| !t.is_empty());
-    kept.join("_")
+    let joined = kept.join("_");
+    let mut key = String::with_capacity(joined.len());
+    let mut digits = String::new();
+    let flush = |digits: &mut String, key: &mut String| {
+        if !digits.is_empty() {
+            let n = digits.trim_start_matches('0');
+            key.push_str(if n.is_empty() { "0" } else { n });
+            digits.clear();
+        }
+    };
+    for c in joined.chars() {
+        if c.is_ascii_digit() {
+            digits.push(c);
+        } else {
+            flush(&mut digits, &mut key);
+            key.push(c);
+        }
+    }
+    flush(&mut digits, &mut key);
+    key
 }
 
 /// Natural order of keys: runs of digits compare as numbers (`frame_9` < `frame_10`), the rest byte-wise; ties
@@ -248,13 +267,15 @@ mod tests {
     #[test]
     fn keys_drop_camera_tokens_only() {
         for (stem, key) in [
-            ("left_0001", "0001"),
-            ("0001_R", "0001"),
-            ("frame-0001-cam1", "frame_0001"),
+            ("left_0001", "1"),
+            ("0001_R", "1"),
+            ("frame-0001-cam1", "frame_1"),
             ("cam0.frame.7", "frame_7"),
-            ("Left0001", "0001"),
-            ("0001right", "0001"),
-            ("frame_000001", "frame_000001"),
+            ("Left0001", "1"),
+            ("0001right", "1"),
+            ("frame_000001", "frame_1"),
+            ("frame_000000", "frame_0"),
+            ("a0b00c10", "a0b0c10"),
             ("leftover_3", "leftover_3"),
             ("Thumbs", "thumbs"),
             ("left", ""),
