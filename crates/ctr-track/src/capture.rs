@@ -403,16 +403,31 @@ fn ignored_notes(camera: &str, listing: &pairing::Listing) -> Vec<String> {
         .collect()
 }
 
-/// True when a JPEG's last start-of-scan marker (`FF DA`) is followed by its end-of-image marker (`FF D9`):
-/// neither byte pair can occur inside entropy-coded data, so a file cut short fails this. Non-JPEG data passes.
+/// True unless `b` is a JPEG cut short: its header segments are walked to the first start-of-scan marker
+/// (`FF DA`), and an end-of-image marker (`FF D9`) must follow it (neither byte pair can occur inside
+/// entropy-coded data, so only a complete file has one there; the search runs from the end, so a complete file
+/// costs a few comparisons). Non-JPEG data and headers too odd to walk pass: the decoder judges those.
 fn jpeg_is_complete(b: &[u8]) -> bool {
     if !b.starts_with(&[0xFF, 0xD8]) {
         return true;
     }
-    let Some(sos) = b.windows(2).rposition(|w| w == [0xFF, 0xDA]) else {
-        return false;
+    let mut pos = 2;
+    let sos = loop {
+        while b.get(pos) == Some(&0xFF) && b.get(pos + 1) == Some(&0xFF) {
+            pos += 1; // fill bytes
+        }
+        match (b.get(pos), b.get(pos + 1)) {
+            (Some(0xFF), Some(0xDA)) => break pos,
+            (Some(0xFF), Some(0x01 | 0xD0..=0xD7)) => pos += 2,
+            (Some(0xFF), Some(_)) => match (b.get(pos + 2), b.get(pos + 3)) {
+                (Some(&hi), Some(&lo)) => pos += 2 + usize::from(u16::from_be_bytes([hi, lo])),
+                _ => return false,
+            },
+            (Some(0xFF), None) | (None, _) => return false,
+            (Some(_), _) => return true,
+        }
     };
-    b[sos..].windows(2).any(|w| w == [0xFF, 0xD9])
+    b[sos..].windows(2).rev().any(|w| w == [0xFF, 0xD9])
 }
 
 /// Reads and decodes one image file to 8-bit BGR, or says why it cannot be a frame.
@@ -917,18 +932,29 @@ mod tests {
 
     #[test]
     fn truncated_jpegs_are_recognised() {
-        let mut buf = opencv::core::Vector::<u8>::new();
-        let big =
-            Mat::new_rows_cols_with_default(64, 64, CV_8UC3, Scalar::new(10.0, 200.0, 30.0, 0.0))
-                .unwrap();
-        assert!(imgcodecs::imencode_def(".jpg", &big, &mut buf).unwrap());
-        let jpg = buf.to_vec();
-        assert!(jpeg_is_complete(&jpg));
-        assert!(!jpeg_is_complete(&jpg[..jpg.len() - 2]), "EOI cut off");
-        assert!(
-            !jpeg_is_complete(&jpg[..jpg.len() / 2]),
-            "cut in the header or the scan"
-        );
+        let mut noisy = Mat::new_rows_cols_with_default(48, 64, CV_8UC3, Scalar::all(0.0)).unwrap();
+        opencv::core::randu(&mut noisy, &Scalar::all(0.0), &Scalar::all(255.0)).unwrap();
+        for progressive in [0, 1] {
+            let mut buf = opencv::core::Vector::<u8>::new();
+            let params =
+                opencv::core::Vector::from_iter([imgcodecs::IMWRITE_JPEG_PROGRESSIVE, progressive]);
+            assert!(imgcodecs::imencode(".jpg", &noisy, &mut buf, &params).unwrap());
+            let jpg = buf.to_vec();
+            assert!(jpeg_is_complete(&jpg), "progressive {progressive}");
+            for cut in 2..jpg.len() {
+                assert!(
+                    !jpeg_is_complete(&jpg[..cut]),
+                    "progressive {progressive}: cut at {cut} of {}",
+                    jpg.len()
+                );
+            }
+            let mut padded = jpg.clone();
+            padded.extend_from_slice(&[0; 16]);
+            assert!(
+                jpeg_is_complete(&padded),
+                "bytes after the end marker are allowed"
+            );
+        }
         assert!(
             jpeg_is_complete(b"\x89PNG...."),
             "not a JPEG: left to the decoder"

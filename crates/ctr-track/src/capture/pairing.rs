@@ -126,7 +126,7 @@ fn ignore_reason(path: &Path, name: &str) -> Option<&'static str> {
         .map(str::to_ascii_lowercase);
     match ext {
         Some(e) if IMAGE_EXTENSIONS.contains(&e.as_str()) => None,
-        _ => Some("not an image file (by extension)"),
+        _ => Some("not an image file by its extension"),
     }
 }
 
@@ -155,7 +155,8 @@ pub(crate) fn list_dir(dir: &Path, camera: &'static str) -> Result<Listing, Trac
         let name = entry.file_name();
         let Some(name) = name.to_str() else {
             if ignore_reason(&path, "x").is_some() {
-                out.ignored.push((path, "not an image file (by extension)"));
+                out.ignored
+                    .push((path, "not an image file by its extension"));
                 continue;
             }
             return Err(open_err(format!(
