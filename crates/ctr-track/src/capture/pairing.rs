@@ -19,6 +19,15 @@ pub const PAIRING_RULE: &str = "files are paired by frame key: the file name wit
 /// rest joined with `_`, and leading zeros of every run of digits dropped (so `7` pairs with `0007`).
 /// `left_0001`, `0001_R`, `frame-0001-cam1` and `Left0001` give `1`, `1`, `frame_1` and `1`; `frame_000001`
 /// (what `ctr-track synth` writes in both directories) gives `frame_1`. Allocates the key.
+///
+/// ```
+/// use ctr_track::capture::frame_key;
+///
+/// assert_eq!(frame_key("left_0007"), "7");
+/// assert_eq!(frame_key("7_R"), frame_key("left_0007"));
+/// assert_eq!(frame_key("cam1-frame-0012"), "frame_12");
+/// assert_ne!(frame_key("Thumbs"), frame_key("frame_000001"));
+/// ```
 pub fn frame_key(stem: &str) -> String {
     let lower = stem.to_lowercase();
     let mut kept: Vec<&str> = Vec::new();
