@@ -127,8 +127,9 @@ struct RunArgs {
     /// `monotonic` (the default for files).
     #[arg(long)]
     clock: Option<String>,
-    /// Process the source as fast as possible and report throughput and capture-to-send latency; fails (exit
-    /// status 1) when throughput is below `[capture] fps` or the p99 latency above --max-latency-ms.
+    /// Process the source as fast as possible and report throughput and capture-to-send latency (the first frame,
+    /// a whole-image search, reported apart); fails (exit status 1) when throughput is below `[capture] fps` or
+    /// the p99 latency above --max-latency-ms.
     #[arg(long)]
     self_test: bool,
     /// The self-test's bound on the p99 latency from capture stamp to datagram sent, ms.
@@ -448,27 +449,43 @@ fn self_test_verdict(
     timings: &[FrameTiming],
     max_latency_ms: f64,
 ) -> Result<()> {
-    if latencies_ns.is_empty() {
+    let Some(&(first_index, first_ns)) = latencies_ns.first() else {
         bail!("self-test: the source delivered no frame, nothing was measured");
-    }
-    let mut total: Vec<u64> = latencies_ns.iter().map(|l| l.1).collect();
+    };
+    // The first pair is searched in whole images and allocates the buffers: a start-up cost, reported apart
+    // (unless it is the only one).
+    let steady = if latencies_ns.len() > 1 {
+        &latencies_ns[1..]
+    } else {
+        latencies_ns
+    };
+    let mut total: Vec<u64> = steady.iter().map(|l| l.1).collect();
     let (p99, total_s) = spread_ms(&mut total);
-    let mut capture: Vec<u64> = timings
-        .iter()
-        .map(|t| t.ready_ns.saturating_sub(t.capture_time_ns))
-        .collect();
     let ready: std::collections::HashMap<u64, u64> = timings
         .iter()
         .map(|t| (t.index, t.ready_ns.saturating_sub(t.capture_time_ns)))
         .collect();
-    let mut track: Vec<u64> = latencies_ns
+    let mut capture: Vec<u64> = steady
+        .iter()
+        .filter_map(|(i, _)| ready.get(i).copied())
+        .collect();
+    let mut track: Vec<u64> = steady
         .iter()
         .filter_map(|(i, l)| ready.get(i).map(|r| l.saturating_sub(*r)))
         .collect();
+    let first = if latencies_ns.len() > 1 {
+        format!(
+            "first frame {first_index}: {:.2} ms, not counted",
+            first_ns as f64 * 1e-6
+        )
+    } else {
+        "a single frame: start-up included".to_owned()
+    };
     println!(
         "self-test: {} frames at {rate_hz:.1} frames/s (camera rate [capture] fps = {fps}); latency capture -> \
-         datagram sent: {total_s}",
-        total.len()
+         datagram sent over {} frames: {total_s} ({first})",
+        latencies_ns.len(),
+        total.len(),
     );
     println!(
         "  where it goes: capture (read + decode both images) {}; tracking (detect, triangulate, send) {}",
