@@ -28,9 +28,9 @@
 //! * Cameras (either side live): **UNIX time** (`CLOCK_REALTIME`, ns since 1970-01-01 UTC) read when `grab()`
 //!   returns, a clock the robot PC shares through NTP/PTP; send with a [`stamp_sender`]-configured sender so the
 //!   datagrams carry `FLAG_UNIX_TIME` and the receiver can measure latency.
-//! * Video files, image directories, memory: the tracker's **monotonic** clock (ns since the first capture-clock
-//!   reading of the process), read when the frame is taken from the source (before the file is read and
-//!   decoded); the datagram flag stays clear and the receiver estimates the offset.
+//! * Video files, image directories, memory: the tracker's **monotonic** clock (ns since the source was opened),
+//!   read when the frame is taken from the source (before the file is read and decoded); the datagram flag stays
+//!   clear and the receiver estimates the offset.
 //! * [`StereoSource::set_clock`] (`ctr-track run --clock`) overrides either choice.
 //!
 //! # Lost frames
@@ -41,22 +41,22 @@
 //! `capture.max_missed_frames` in a row end the run with [`TrackError::CaptureLost`]. A frame that decodes but is
 //! not 8-bit BGR (memory frames, odd camera drivers) is an error.
 
+mod clock;
 mod pairing;
 
+pub use clock::{CaptureClock, stamp_sender};
 pub use pairing::{PAIRING_RULE, SIDE_TOKENS, frame_key, natural_cmp};
 
 use crate::config::CaptureConfig;
 use crate::detect::describe_mat;
 use crate::error::{CvContext, TrackError};
-use ctr_ctrp::{FLAG_UNIX_TIME, TipSender};
 use opencv::core::Mat;
 use opencv::imgcodecs;
 use opencv::prelude::*;
 use opencv::videoio::{self, VideoCapture};
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
-use std::time::{Duration, Instant, SystemTime};
+use std::time::{Duration, Instant};
 
 /// Where one camera's frames come from.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -104,77 +104,6 @@ impl SourceSpec {
     pub fn is_live(&self) -> bool {
         matches!(self, SourceSpec::Camera(_))
     }
-}
-
-/// The clock capture times are read on (module docs: which source uses which).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum CaptureClock {
-    /// UNIX time, `CLOCK_REALTIME`, ns since 1970-01-01 UTC: shared with the robot PC (NTP/PTP); datagrams carry
-    /// `FLAG_UNIX_TIME`. Can step when the system clock is set.
-    Unix,
-    /// The tracker's monotonic clock, ns since the first capture-clock reading in this process; never steps.
-    Monotonic,
-}
-
-static MONOTONIC_ORIGIN: OnceLock<Instant> = OnceLock::new();
-
-impl CaptureClock {
-    /// The default for a pair of sources: [`CaptureClock::Unix`] when either is a camera, else
-    /// [`CaptureClock::Monotonic`].
-    pub fn for_sources(left: &SourceSpec, right: &SourceSpec) -> Self {
-        if left.is_live() || right.is_live() {
-            CaptureClock::Unix
-        } else {
-            CaptureClock::Monotonic
-        }
-    }
-
-    /// Now, ns on this clock (UNIX time before 1970 reads 0). Does not allocate.
-    pub fn now_ns(self) -> u64 {
-        match self {
-            CaptureClock::Unix => SystemTime::now()
-                .duration_since(SystemTime::UNIX_EPOCH)
-                .map_or(0, |d| d.as_nanos() as u64),
-            CaptureClock::Monotonic => MONOTONIC_ORIGIN
-                .get_or_init(Instant::now)
-                .elapsed()
-                .as_nanos() as u64,
-        }
-    }
-
-    /// True for [`CaptureClock::Unix`].
-    pub fn is_unix(self) -> bool {
-        self == CaptureClock::Unix
-    }
-
-    /// The CTRP flag bits this clock implies: `FLAG_UNIX_TIME` for UNIX time, 0 for monotonic.
-    pub fn datagram_flags(self) -> u8 {
-        if self.is_unix() { FLAG_UNIX_TIME } else { 0 }
-    }
-
-    /// Parses `unix` or `monotonic` (the `--clock` values). Errors name the value and what is allowed.
-    pub fn parse(s: &str) -> Result<Self, TrackError> {
-        match s {
-            "unix" => Ok(CaptureClock::Unix),
-            "monotonic" => Ok(CaptureClock::Monotonic),
-            _ => Err(TrackError::config("--clock", s, "unix or monotonic")),
-        }
-    }
-
-    /// `unix` or `monotonic`.
-    pub fn label(self) -> &'static str {
-        match self {
-            CaptureClock::Unix => "unix",
-            CaptureClock::Monotonic => "monotonic",
-        }
-    }
-}
-
-/// Configures `sender` for capture times read on `clock`: with [`CaptureClock::Unix`] every datagram carries
-/// `FLAG_UNIX_TIME` (and the sender's own clock reads UNIX time); with [`CaptureClock::Monotonic`] the flag is
-/// clear. Use it on the sender of every [`StereoSource`]'s frames, with [`StereoSource::clock`].
-pub fn stamp_sender(sender: TipSender, clock: CaptureClock) -> TipSender {
-    sender.with_unix_time(clock.is_unix())
 }
 
 enum Backend {
@@ -593,20 +522,13 @@ impl StereoSource {
                 (l, r)
             }
         };
-        let mut s = Self::from_sources(l, r, cfg);
-        s.clock = CaptureClock::for_sources(left, right);
-        Ok(s)
+        Ok(Self::from_sources(l, r, cfg))
     }
 
     /// Pairs two opened sources by index as they are (no count check; a recorded pair ends with the shorter
     /// source), with the default clock for their kinds ([`CaptureClock::for_sources`]).
     pub fn from_sources(left: FrameSource, right: FrameSource, cfg: &CaptureConfig) -> Self {
-        let clock = if left.is_live() || right.is_live() {
-            CaptureClock::Unix
-        } else {
-            CaptureClock::Monotonic
-        };
-        clock.now_ns();
+        let clock = CaptureClock::for_liveness(left.is_live() || right.is_live());
         let notes = left.notes.iter().chain(&right.notes).cloned().collect();
         StereoSource {
             left,
@@ -635,7 +557,6 @@ impl StereoSource {
     /// Stamps captures on `clock` from now on (module docs: the defaults). Pair the sender with
     /// [`stamp_sender`].
     pub fn set_clock(&mut self, clock: CaptureClock) {
-        clock.now_ns();
         self.clock = clock;
     }
 
@@ -769,7 +690,9 @@ impl StereoSource {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ctr_ctrp::TipSender;
     use opencv::core::{CV_8UC1, CV_8UC3, Scalar};
+    use std::time::SystemTime;
 
     fn img(v: f64) -> Mat {
         Mat::new_rows_cols_with_default(4, 6, CV_8UC3, Scalar::all(v)).unwrap()
@@ -968,18 +891,18 @@ mod tests {
         let video = SourceSpec::Video("a.avi".into());
         assert_eq!(CaptureClock::for_sources(&cam, &cam), CaptureClock::Unix);
         assert_eq!(CaptureClock::for_sources(&cam, &video), CaptureClock::Unix);
-        assert_eq!(
+        assert!(matches!(
             CaptureClock::for_sources(&dir, &dir),
-            CaptureClock::Monotonic
-        );
-        assert_eq!(
+            CaptureClock::Monotonic { .. }
+        ));
+        assert!(matches!(
             CaptureClock::for_sources(&video, &video),
-            CaptureClock::Monotonic
-        );
+            CaptureClock::Monotonic { .. }
+        ));
         let target = "127.0.0.1:9".parse().unwrap();
         for (clock, flag) in [
             (CaptureClock::Unix, ctr_ctrp::FLAG_UNIX_TIME),
-            (CaptureClock::Monotonic, 0),
+            (CaptureClock::monotonic(), 0),
         ] {
             assert_eq!(clock.datagram_flags(), flag);
             let mut tx = stamp_sender(TipSender::new(target, 0).unwrap(), clock);
@@ -995,7 +918,7 @@ mod tests {
             FrameSource::from_frames("right", vec![img(0.0)]),
             &cfg,
         );
-        assert_eq!(s.clock(), CaptureClock::Monotonic);
+        assert!(matches!(s.clock(), CaptureClock::Monotonic { .. }));
         s.set_clock(CaptureClock::Unix);
         let now = SystemTime::now()
             .duration_since(SystemTime::UNIX_EPOCH)
