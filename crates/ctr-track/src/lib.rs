@@ -4,7 +4,8 @@
 //! webcams (about 0.2 mm per pixel), found by colour thresholding in each image and triangulated; every frame is
 //! sent to the controller as a CTRP v1 tip datagram ([`ctr_ctrp`]).
 //!
-//! * [`capture`]: two cameras (V4L2), two video files or two image directories, timestamped at capture.
+//! * [`capture`]: two cameras (V4L2), two video files or two image directories (paired by frame key; unpaired
+//!   files refused by name, unreadable frames lost one by one), captured on two threads, timestamped at capture.
 //! * [`calibration`]: stereo calibration from circle-grid (the paper's pattern) or checkerboard views, saved and
 //!   loaded as TOML ([`StereoCalibration`]).
 //! * [`registration`]: the camera frame to the robot base frame from known point pairs ([`Registration`]).
@@ -33,8 +34,9 @@
 //!   pixel coordinate: `triangulation.centroid_sigma_px` for a fully visible marker, grown for a partial view
 //!   ([`detect::MarkerDetection::centroid_sigma_px`]) and by the pair's epipolar disagreement; in the output frame;
 //!   absent on lost frames.
-//! * Capture times are on the tracker's monotonic clock (datagram flag bit 2 = 0); the receiver estimates the
-//!   offset.
+//! * Capture times: UNIX time for cameras (datagram flag bit 2 = 1, a clock the robot PC shares, so the loop can
+//!   measure the tracker's latency); the monotonic clock since the source opened for recorded sources (bit 2 = 0;
+//!   the receiver estimates the offset); `run --clock` overrides either. See [`capture`].
 //!
 //! # Real time
 //! While a track is held each camera is searched only in a window around the predicted marker, as large as the

@@ -396,6 +396,28 @@ fn run_cmd(a: &RunArgs) -> Result<()> {
         report.sent,
         report.session_id
     );
+    let share = |label: &str| {
+        report.lost.get(label).copied().unwrap_or(0) as f64 / report.frames.max(1) as f64
+    };
+    if share("size_mismatch") > 0.5 {
+        eprintln!(
+            "warning: in most frames the marker's image size does not match its triangulated distance: the \
+             calibration's scale (baseline) or [tracking] marker_diameter_m = {} m is wrong for this rig",
+            cfg.tracking.marker_diameter_m
+        );
+    }
+    if share("ambiguous") > 0.5 {
+        eprintln!(
+            "warning: in most frames several marker-like objects passed every gate: remove same-coloured objects \
+             from the view, or narrow [detection] hsv_ranges"
+        );
+    }
+    if share("residual") > 0.5 {
+        eprintln!(
+            "warning: in most frames the two cameras' candidates lie off each other's epipolar lines: a camera \
+             has moved since calibration, or the calibration is of another rig"
+        );
+    }
     if report.send_errors > 0 {
         eprintln!(
             "warning: {} datagrams could not be sent (last error: {})",

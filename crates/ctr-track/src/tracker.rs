@@ -783,6 +783,7 @@ impl TrackLoop {
                 index,
                 capture_time_ns,
                 camera,
+                ..
             } => (
                 FrameResult::lost(index, capture_time_ns, LostReason::CaptureMissed { camera }),
                 None,
