@@ -61,6 +61,9 @@ pub struct MarkerDetection {
     pub visible_fraction: f64,
     /// RMS distance of the fitted boundary points from the fitted circle, pixels (circle fit only; 0 for moments).
     pub fit_rms_px: f64,
+    /// How much longer the blob is than wide, pixels: the enclosing circle's radius minus [`Self::radius_px`]
+    /// (a motion-blurred marker is smeared into a stadium; 0 for the circle fit).
+    pub smear_px: f64,
     /// True for a partial view: the blob's fill ratio is below [`DetectionConfig::full_fill_ratio`] (moments then
     /// only when the arc was too short for the circle fit).
     pub partial: bool,
@@ -77,7 +80,8 @@ impl MarkerDetection {
     /// [`OCCLUSION_SIGMA_PER_RADIUS`] for the circle fit, [`PARTIAL_MOMENTS_SIGMA_PER_RADIUS`] for the moments of a
     /// partial view, none for a full view. The constants are calibrated on rendered occlusions
     /// (`tests/robust_tracking.rs`) so that 2 sigma covers the true error of at least 90 % of the frames at 50 %
-    /// occlusion.
+    /// occlusion. A smeared (motion-blurred) blob adds [`SMEAR_SIGMA_PER_PX`] per pixel of smear: its centroid is
+    /// the mean position over the exposure, not the position at the capture stamp.
     pub fn centroid_sigma_px(&self, base_sigma_px: f64) -> f64 {
         let hidden = (1.0 - self.visible_fraction / FULLY_VISIBLE_FRACTION).clamp(0.0, 1.0);
         let per_radius = match (self.method, self.partial) {
@@ -87,12 +91,16 @@ impl MarkerDetection {
         };
         let occlusion = per_radius * hidden * self.radius_px;
         let fit = 0.1 * self.fit_rms_px;
-        (base_sigma_px * base_sigma_px + fit * fit + occlusion * occlusion).sqrt()
+        let smear = SMEAR_SIGMA_PER_PX * self.smear_px;
+        (base_sigma_px * base_sigma_px + fit * fit + occlusion * occlusion + smear * smear).sqrt()
     }
 }
 
 /// Centroid bias per pixel of radius per unit of hidden fraction (see [`MarkerDetection::centroid_sigma_px`]).
 pub const OCCLUSION_SIGMA_PER_RADIUS: f64 = 0.25;
+
+/// Centroid sigma per pixel of smear (see [`MarkerDetection::centroid_sigma_px`]).
+pub const SMEAR_SIGMA_PER_PX: f64 = 0.1;
 
 /// As [`OCCLUSION_SIGMA_PER_RADIUS`] for the moments of a partial view (the centroid of the visible part).
 pub const PARTIAL_MOMENTS_SIGMA_PER_RADIUS: f64 = 1.0;
@@ -404,6 +412,7 @@ impl Detector {
                 blob: i,
                 visible_fraction: visible(radius),
                 fit_rms_px: rms,
+                smear_px: 0.0,
                 partial: blob.fill_ratio < c.full_fill_ratio,
             });
         }
@@ -426,6 +435,7 @@ impl Detector {
             blob: i,
             visible_fraction: visible(r),
             fit_rms_px: 0.0,
+            smear_px: (blob.enclosing_circle.1 - r).max(0.0),
             partial: blob.fill_ratio < c.full_fill_ratio,
         })
     }

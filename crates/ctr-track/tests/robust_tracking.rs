@@ -279,6 +279,23 @@ fn clutter_motion_blur_and_a_warm_cast_are_lost_or_right() {
     }
     let r = run(&rig, &mut tracker_with(&rig, &cal), &blurred);
     r.check("motion blur 25 px");
+    // A smeared marker reports a larger covariance than a sharp one.
+    let trace = |x: &Run| {
+        let t: Vec<f64> = x
+            .results
+            .iter()
+            .filter_map(|r| r.covariance_m2)
+            .map(|c| f64::from(c[0] + c[3] + c[5]))
+            .collect();
+        t.iter().sum::<f64>() / t.len().max(1) as f64
+    };
+    let sharp = run(&rig, &mut tracker_with(&rig, &cal), &sequence(10, 10));
+    assert!(
+        trace(&r) > 4.0 * trace(&sharp),
+        "blurred {:.3e} vs sharp {:.3e} m^2",
+        trace(&r),
+        trace(&sharp)
+    );
 }
 
 #[test]
