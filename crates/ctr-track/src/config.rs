@@ -75,6 +75,14 @@ impl TrackConfig {
         self.detection.validate()?;
         self.triangulation.validate()?;
         self.tracking.validate()?;
+        if self.tracking.max_centroid_sigma_px <= self.triangulation.centroid_sigma_px {
+            return Err(TrackError::config(
+                "tracking.max_centroid_sigma_px",
+                self.tracking.max_centroid_sigma_px,
+                "> triangulation.centroid_sigma_px (a limit at or below a clean marker's centroid sigma loses \
+                 every frame)",
+            ));
+        }
         self.output.validate()?;
         self.calibration.validate()?;
         self.preview.validate()?;
@@ -212,10 +220,9 @@ pub struct DetectionConfig {
     pub centroid: CentroidMethod,
     /// Blob selection. Default `largest`.
     pub selection: BlobSelection,
-    /// After a valid frame, the next frame is searched only in a window around the last marker, of half-width
-    /// `max(this, 4 r + 16)` pixels for a marker of radius r (the whole image when no blob of about that radius,
-    /// within 30 %, is found there);
-    /// 0 = always search the whole image, 0..=4096. Default 96.
+    /// While a track is held each camera is searched only in a window around the predicted marker, of
+    /// half-width at least this and at least the motion gate seen at the marker's depth plus twice its radius
+    /// and 16 px (so it grows while frames are lost); 0 = always search the whole image, 0..=4096. Default 96.
     pub search_half_width_px: u32,
 }
 
@@ -373,9 +380,13 @@ impl TriangulationConfig {
 /// Every plausible blob of each image is a candidate; every left-right pair is triangulated and kept only when it
 /// passes the epipolar and residual gates ([`TriangulationConfig`]), when both images' radii match the radius the
 /// marker's known diameter has at the triangulated distance, and, while a track is held, when it lies within the
-/// motion gate around the constant-velocity prediction. One surviving position (pairs closer than
-/// `min_separation_m` count as one) is the marker; none, or several, make the frame lost (`not_detected`,
-/// `inconsistent` or `ambiguous`): an ambiguous frame is never guessed.
+/// motion gate around the constant-velocity prediction (radius `gate_floor_m + (max_speed_m_s + |v|) dt`, `v` the
+/// tracked velocity and `dt` the time since the last valid frame), and when both centroids are seen well enough
+/// (`max_centroid_sigma_px`). One surviving position (pairs closer than `min_separation_m` count as one; pairs
+/// consistent but too poorly seen still compete) is the marker; none makes the frame lost (`not_detected`,
+/// `residual`, `size_mismatch`, `outside_gate`, `uncertain`), several too (`ambiguous`), as do more than
+/// [`crate::tracker::MAX_CANDIDATES`] plausible blobs in an image without a track (`cluttered`): an ambiguous
+/// frame is never guessed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrackingConfig {
@@ -386,10 +397,10 @@ pub struct TrackingConfig {
     /// Allowed relative difference between a candidate's radius and the radius expected at its triangulated
     /// distance, 0..=1 (at least 1.5 px is always allowed). Default 0.25.
     pub size_tolerance: f64,
-    /// Fastest tip motion the gate follows, m/s (0..=10). Default 0.1.
+    /// Fastest tip motion (and change of motion) the gate follows, m/s (0..=10). Default 0.1.
     pub max_speed_m_s: f64,
     /// Radius of the motion gate at zero elapsed time, metres (noise and the constant-velocity model's error;
-    /// 0..=0.1); the gate grows by `max_speed_m_s` per second since the last valid frame. Default 0.002.
+    /// 0.0001..=0.1); the gate grows with the time since the last valid frame. Default 0.002.
     pub gate_floor_m: f64,
     /// After this many consecutive frames without a valid position the track is dropped and the marker is
     /// re-acquired from whole images (an unambiguous pair only), 1..=100000. Default 15 (0.5 s at 30 Hz).
@@ -432,9 +443,9 @@ impl TrackingConfig {
             (
                 "gate_floor_m",
                 self.gate_floor_m,
-                0.0,
+                1e-4,
                 0.1,
-                "0..=0.1 metres",
+                "0.0001..=0.1 metres",
             ),
             (
                 "min_separation_m",
@@ -765,6 +776,31 @@ mod tests {
     fn each_range_check_names_field_and_range() {
         let cases: &[(&str, &str, &str)] = &[
             ("[capture]\nfps = 0.0", "capture.fps", "> 0"),
+            (
+                "[tracking]\ngate_floor_m = 0.0\nmax_speed_m_s = 0.0",
+                "tracking.gate_floor_m",
+                "0.0001..=0.1",
+            ),
+            (
+                "[tracking]\nmarker_diameter_m = 4.0",
+                "tracking.marker_diameter_m",
+                "0..=0.05 metres",
+            ),
+            (
+                "[tracking]\nreacquire_after_frames = 0",
+                "tracking.reacquire_after_frames",
+                "1..=100000",
+            ),
+            (
+                "[triangulation]\ncentroid_sigma_px = 3.0",
+                "tracking.max_centroid_sigma_px",
+                "loses every frame",
+            ),
+            (
+                "[triangulation]\nmax_epipolar_px = 0.0",
+                "triangulation.max_epipolar_px",
+                "> 0",
+            ),
             ("[capture]\nwidth_px = 8", "capture.width_px", "16..=16384"),
             (
                 "[capture]\nmax_missed_frames = 0",

@@ -56,43 +56,56 @@ pub struct MarkerDetection {
     pub method: CentroidMethod,
     /// Index of the blob in [`Detection::blobs`].
     pub blob: usize,
-    /// Visible fraction of the marker's disc: blob area over `pi radius_px^2` (1 = fully visible, about 0.5 for
-    /// a half-occluded marker), 0..=1.
+    /// Visible fraction of the marker's disc, 0..=1: for the circle fit, the blob's area over `pi radius_px^2`
+    /// (about 0.5 for a half-occluded marker); for moments, the blob's fill ratio (area over its enclosing
+    /// circle's), which a clean disc keeps near 0.9-0.92 and an occluded or smeared one loses.
     pub visible_fraction: f64,
     /// RMS distance of the fitted boundary points from the fitted circle, pixels (circle fit only; 0 for moments).
     pub fit_rms_px: f64,
     /// How much longer the blob is than wide, pixels: the enclosing circle's radius minus [`Self::radius_px`]
-    /// (a motion-blurred marker is smeared into a stadium; 0 for the circle fit).
+    /// (a motion-blurred or partly hidden blob is narrower than long; 0 for the circle fit).
     pub smear_px: f64,
-    /// True for a partial view: the blob's fill ratio is below [`DetectionConfig::full_fill_ratio`] (moments then
-    /// only when the arc was too short for the circle fit).
+    /// True for a partial view: the blob's fill ratio is below [`DetectionConfig::full_fill_ratio`] (with the
+    /// `auto` centroid, moments then only when the arc was too short for the circle fit).
     pub partial: bool,
 }
 
 impl MarkerDetection {
     /// The 1-sigma uncertainty of each centroid coordinate, pixels, for a marker whose fully visible centroid has
-    /// `base_sigma_px`: `sqrt(base^2 + fit^2 + (OCCLUSION_SIGMA_PER_RADIUS h r)^2)` with `fit` the circle
-    /// fit's RMS residual over the square root of the number of independent boundary samples (a tenth of the
-    /// residual, conservatively), `h = 1 - v / FULLY_VISIBLE_FRACTION` (clamped to 0..=1) the hidden fraction of a
-    /// visible fraction `v`, and `r` the radius. The occlusion term is the bias a
-    /// partial view leaves (the circle fit's arc is shorter and its ends are blurred by the occluder's edge; the
-    /// moments of a partial view, when the arc was too short to fit, are off by up to `0.42 r` for a half disc):
-    /// [`OCCLUSION_SIGMA_PER_RADIUS`] for the circle fit, [`PARTIAL_MOMENTS_SIGMA_PER_RADIUS`] for the moments of a
-    /// partial view, none for a full view. The constants are calibrated on rendered occlusions
-    /// (`tests/robust_tracking.rs`) so that 2 sigma covers the true error of at least 90 % of the frames at 50 %
-    /// occlusion. A smeared (motion-blurred) blob adds [`SMEAR_SIGMA_PER_PX`] per pixel of smear: its centroid is
-    /// the mean position over the exposure, not the position at the capture stamp.
+    /// `base_sigma_px`: `sqrt(base^2 + fit^2 + occlusion^2 + smear^2)` with
+    /// * `fit` the circle fit's RMS residual over the square root of the number of independent boundary samples
+    ///   (a tenth of the residual, conservatively);
+    /// * `occlusion = k h R`, the bias a partial view leaves, with `h = 1 - v / v_full` (clamped to 0..=1) the
+    ///   hidden fraction of the visible fraction `v`: for the circle fit `k` = [`OCCLUSION_SIGMA_PER_RADIUS`],
+    ///   `v_full` = [`FULLY_VISIBLE_FRACTION`], `R` the fitted radius (its arc is shorter and its ends are blurred
+    ///   by the occluder's edge); for moments `k` = [`MOMENTS_SIGMA_PER_RADIUS`], `v_full` =
+    ///   [`MOMENTS_FULL_FILL`], `R` the enclosing radius (the centroid of the visible part moves away from the
+    ///   hidden part: about `0.12 R` at 15 % of the diameter hidden, `0.42 R` for a half disc);
+    /// * `smear` = [`SMEAR_SIGMA_PER_PX`] per pixel of [`Self::smear_px`] (a smeared centroid is the mean over
+    ///   the exposure, not the position at the capture stamp).
+    ///
+    /// The constants are calibrated on rendered occlusions (`tests/robust_tracking.rs`) so that 2 sigma covers the
+    /// true error of at least 90 % of the frames at 50 % occlusion, and of light occlusions on the moments path.
     pub fn centroid_sigma_px(&self, base_sigma_px: f64) -> f64 {
-        let hidden = (1.0 - self.visible_fraction / FULLY_VISIBLE_FRACTION).clamp(0.0, 1.0);
-        let per_radius = match (self.method, self.partial) {
-            (CentroidMethod::CircleFit, _) => OCCLUSION_SIGMA_PER_RADIUS,
-            (_, true) => PARTIAL_MOMENTS_SIGMA_PER_RADIUS,
-            (_, false) => 0.0,
+        let (k, v_full, r) = match self.method {
+            CentroidMethod::CircleFit => (
+                OCCLUSION_SIGMA_PER_RADIUS,
+                FULLY_VISIBLE_FRACTION,
+                self.radius_px,
+            ),
+            _ => (
+                MOMENTS_SIGMA_PER_RADIUS,
+                MOMENTS_FULL_FILL,
+                self.radius_px + self.smear_px,
+            ),
         };
-        let occlusion = per_radius * hidden * self.radius_px;
+        let hidden = (1.0 - self.visible_fraction / v_full).clamp(0.0, 1.0);
+        let occlusion = k * hidden * r;
         let fit = 0.1 * self.fit_rms_px;
         let smear = SMEAR_SIGMA_PER_PX * self.smear_px;
-        (base_sigma_px * base_sigma_px + fit * fit + occlusion * occlusion + smear * smear).sqrt()
+        let s = (base_sigma_px * base_sigma_px + fit * fit + occlusion * occlusion + smear * smear)
+            .sqrt();
+        if s.is_finite() { s } else { f64::INFINITY }
     }
 }
 
@@ -102,8 +115,11 @@ pub const OCCLUSION_SIGMA_PER_RADIUS: f64 = 0.25;
 /// Centroid sigma per pixel of smear (see [`MarkerDetection::centroid_sigma_px`]).
 pub const SMEAR_SIGMA_PER_PX: f64 = 0.1;
 
-/// As [`OCCLUSION_SIGMA_PER_RADIUS`] for the moments of a partial view (the centroid of the visible part).
-pub const PARTIAL_MOMENTS_SIGMA_PER_RADIUS: f64 = 1.0;
+/// As [`OCCLUSION_SIGMA_PER_RADIUS`] for moments (the centroid of the visible part).
+pub const MOMENTS_SIGMA_PER_RADIUS: f64 = 1.0;
+
+/// The fill ratio from which a moments blob counts as fully visible (a clean rendered or real disc: 0.90-0.92).
+pub const MOMENTS_FULL_FILL: f64 = 0.9;
 
 /// Visible fraction from which a marker counts as fully visible in [`MarkerDetection::centroid_sigma_px`]'s
 /// occlusion term: anti-aliased edges and the shading of a sphere leave a clean marker's blob slightly under
@@ -256,8 +272,8 @@ impl Detector {
     }
 
     /// Detects the marker inside the window `[x, y, width, height]` (clipped to the image) only; coordinates
-    /// stay full-image pixels. A marker whose blob touches the window's edge inside the image is not trusted
-    /// (`marker` is `None`): search the whole image then. Errors as [`Detector::detect`].
+    /// stay full-image pixels. A candidate whose blob touches the window's edge inside the image is not one (it
+    /// may be cut). Errors as [`Detector::detect`].
     pub fn detect_in_window(&self, bgr: &Mat, window: [i32; 4]) -> Result<Detection, TrackError> {
         check_bgr(bgr)?;
         let x0 = window[0].clamp(0, bgr.cols());
@@ -433,7 +449,7 @@ impl Detector {
             radius_px: r,
             method: CentroidMethod::Moments,
             blob: i,
-            visible_fraction: visible(r),
+            visible_fraction: blob.fill_ratio.clamp(0.0, 1.0),
             fit_rms_px: 0.0,
             smear_px: (blob.enclosing_circle.1 - r).max(0.0),
             partial: blob.fill_ratio < c.full_fill_ratio,

@@ -57,6 +57,12 @@ pub enum LostReason {
         /// The larger centroid sigma of the best pair, pixels.
         sigma_px: f64,
     },
+    /// More plausible blobs than [`MAX_CANDIDATES`] in an image while no track is held: the marker might be
+    /// among those not paired, so the frame is not guessed.
+    Cluttered {
+        /// Plausible blobs in the busier image.
+        candidates: u32,
+    },
     /// Several distinct positions pass every gate: the frame is not guessed.
     Ambiguous {
         /// How many distinct positions.
@@ -93,6 +99,7 @@ impl LostReason {
             LostReason::OutsideGate { .. } => "outside_gate",
             LostReason::Ambiguous { .. } => "ambiguous",
             LostReason::Uncertain { .. } => "uncertain",
+            LostReason::Cluttered { .. } => "cluttered",
             LostReason::BehindCamera => "behind_camera",
             LostReason::AtInfinity => "at_infinity",
             LostReason::CaptureMissed { .. } => "capture_missed",
@@ -112,7 +119,8 @@ pub struct FrameResult {
     pub left: Option<Detection>,
     /// Right detection.
     pub right: Option<Detection>,
-    /// The triangulation, when both markers were found (also kept for frames lost on the residual gate).
+    /// The triangulation of the chosen pair; on a lost frame, of the pair that came closest to passing (none
+    /// when no pair triangulated).
     pub triangulation: Option<Triangulation>,
     /// Position in the output frame (robot base if registered, else left camera), metres; None when lost.
     pub position_m: Option<[f64; 3]>,
@@ -176,9 +184,9 @@ impl PairOutcome {
         match self {
             PairOutcome::Geometry(_) => 0,
             PairOutcome::Inconsistent { .. } => 1,
-            PairOutcome::Uncertain { .. } => 2,
-            PairOutcome::Size { .. } => 3,
-            PairOutcome::Gate { .. } => 4,
+            PairOutcome::Size { .. } => 2,
+            PairOutcome::Gate { .. } => 3,
+            PairOutcome::Uncertain { .. } => 4,
             PairOutcome::Passed => 5,
         }
     }
@@ -272,9 +280,11 @@ impl Tracker {
         }
     }
 
-    /// The marker radius (pixels) expected in camera `cam` at left-camera-frame point `p`; `None` without a
+    /// The range of marker image radii (pixels) expected in camera `cam` at left-camera-frame point `p`: an
+    /// off-axis sphere images as an ellipse with semi-axes about `f r / Z` (across) and `f r / (Z cos theta)`
+    /// (along the direction from the principal point), `theta` the angle off the optical axis; `None` without a
     /// configured marker size.
-    fn expected_radius_px(&self, cam: usize, p: [f64; 3]) -> Option<f64> {
+    fn expected_radius_px(&self, cam: usize, p: [f64; 3]) -> Option<(f64, f64)> {
         let r = 0.5 * self.tracking.marker_diameter_m;
         if r <= 0.0 {
             return None;
@@ -285,10 +295,18 @@ impl Tracker {
             (self.rig.right_from_left().apply(p), self.rig.right())
         };
         let d = nalgebra::Vector3::from(q).norm();
-        Some(0.5 * (model.fx() + model.fy()) * r / (d * d - r * r).max(r * r).sqrt())
+        let z = q[2];
+        if !(z > r && d.is_finite()) {
+            return None;
+        }
+        let f = 0.5 * (model.fx() + model.fy());
+        let across = f * r / z;
+        let along = across * d / z;
+        Some((across, along))
     }
 
-    /// Runs one left-right pair through the gates.
+    /// Runs one left-right pair through the gates: geometry, epipolar and residual, size, motion gate, then the
+    /// centroid uncertainty (an uncertain but otherwise consistent pair still competes for ambiguity).
     fn judge(
         &self,
         l: &MarkerDetection,
@@ -299,7 +317,8 @@ impl Tracker {
             Err(f) => return Ok((PairOutcome::Geometry(f), None)),
             Ok(t) => t,
         };
-        if t.residual_px > self.max_residual_px || t.epipolar_px > self.max_epipolar_px {
+        // Written so that a NaN fails every gate.
+        if !(t.residual_px <= self.max_residual_px && t.epipolar_px <= self.max_epipolar_px) {
             return Ok((
                 PairOutcome::Inconsistent {
                     residual_px: t.residual_px,
@@ -308,19 +327,14 @@ impl Tracker {
                 Some(t),
             ));
         }
-        let base = self.centroid_sigma_px.max(0.05);
-        let sigma_px = l.centroid_sigma_px(base).max(r.centroid_sigma_px(base));
-        if sigma_px > self.tracking.max_centroid_sigma_px {
-            return Ok((PairOutcome::Uncertain { sigma_px }, Some(t)));
-        }
         let mut worst: Option<f64> = None;
         for (cam, m) in [(0, l), (1, r)] {
-            if let Some(expected) = self.expected_radius_px(cam, t.position_m) {
-                let ratio = m.radius_px / expected;
-                let allowed = (self.tracking.size_tolerance * expected).max(1.5);
-                if (m.radius_px - expected).abs() > allowed
-                    && worst.is_none_or(|w| ratio.ln().abs() > w.ln().abs())
-                {
+            if let Some((lo, hi)) = self.expected_radius_px(cam, t.position_m) {
+                let tol = self.tracking.size_tolerance;
+                let ok = m.radius_px >= (lo * (1.0 - tol)).min(lo - 1.5)
+                    && m.radius_px <= (hi * (1.0 + tol)).max(hi + 1.5);
+                let ratio = m.radius_px / (0.5 * (lo + hi));
+                if !ok && worst.is_none_or(|w| ratio.ln().abs() > w.ln().abs()) {
                     worst = Some(ratio);
                 }
             }
@@ -330,9 +344,14 @@ impl Tracker {
         }
         if let Some((p, gate)) = prediction {
             let distance_m = (nalgebra::Vector3::from(t.position_m) - p).norm();
-            if distance_m > gate {
+            if distance_m.is_nan() || distance_m > gate {
                 return Ok((PairOutcome::Gate { distance_m }, Some(t)));
             }
+        }
+        let base = self.centroid_sigma_px.max(0.05);
+        let sigma_px = l.centroid_sigma_px(base).max(r.centroid_sigma_px(base));
+        if sigma_px.is_nan() || sigma_px > self.tracking.max_centroid_sigma_px {
+            return Ok((PairOutcome::Uncertain { sigma_px }, Some(t)));
         }
         Ok((PairOutcome::Passed, Some(t)))
     }
@@ -354,7 +373,7 @@ impl Tracker {
             return Ok(None);
         }
         let gate_px = gate_m * model.fx().max(model.fy()) / q[2];
-        let radius = self.expected_radius_px(cam, p).unwrap_or(0.0);
+        let radius = self.expected_radius_px(cam, p).map_or(0.0, |(_, hi)| hi);
         let half = f64::from(self.search_half_width_px)
             .max(gate_px + 2.0 * radius + 16.0)
             .min(8192.0);
@@ -397,9 +416,11 @@ impl Tracker {
             Some(t) => {
                 let dt = self.elapsed_s(t, frame, check_skew);
                 let p = t.position + t.velocity * dt;
+                // The tip may turn at up to max speed: the prediction can be off by (max speed + |v|) dt.
                 Some((
                     p,
-                    self.tracking.gate_floor_m + self.tracking.max_speed_m_s * dt,
+                    self.tracking.gate_floor_m
+                        + (self.tracking.max_speed_m_s + t.velocity.norm()) * dt,
                 ))
             }
             None => None,
@@ -432,15 +453,25 @@ impl Tracker {
             lost: None,
             covariance_m2: None,
         };
+        // A pair grabbed too far apart is labelled so whatever else went wrong (a moving marker's skewed pair
+        // also fails the epipolar gate).
+        let skew_ms =
+            (check_skew && frame.skew_ns > self.max_skew_ns).then_some(frame.skew_ns as f64 * 1e-6);
         if left.candidates.is_empty() || right.candidates.is_empty() {
-            res.lost = Some(LostReason::NotDetected {
+            let reason = LostReason::NotDetected {
                 left: left.candidates.is_empty(),
                 right: right.candidates.is_empty(),
-            });
-            res.left = Some(left);
-            res.right = Some(right);
-            self.lost_frame();
-            return Ok(res);
+            };
+            return Ok(self.lost_result(res, left, right, reason, skew_ms));
+        }
+        // Without a track the candidates are ranked by the detector's selection only: when some would be cut off,
+        // the marker may be among them and a distractor pair could pass alone.
+        let most = left.candidates.len().max(right.candidates.len());
+        if prediction.is_none() && most > MAX_CANDIDATES {
+            let reason = LostReason::Cluttered {
+                candidates: most as u32,
+            };
+            return Ok(self.lost_result(res, left, right, reason, skew_ms));
         }
         let pick = |d: &Detection, cam: usize| -> Result<Vec<usize>, TrackError> {
             let mut idx: Vec<usize> = (0..d.candidates.len()).collect();
@@ -454,15 +485,19 @@ impl Tracker {
             Ok(idx)
         };
         let (li, ri) = (pick(&left, 0)?, pick(&right, 1)?);
-        // (outcome, triangulation, left index, right index) of every pair.
-        let mut passed: Vec<(Triangulation, usize, usize)> = Vec::new();
+        // Pairs consistent in geometry, size and motion (`true` = also seen well enough to report), and the
+        // pair that came closest to passing.
+        let mut consistent: Vec<(Triangulation, usize, usize, bool)> = Vec::new();
         let mut best_fail: Option<(PairOutcome, Option<Triangulation>)> = None;
         for &a in &li {
             for &b in &ri {
                 let (o, t) = self.judge(&left.candidates[a], &right.candidates[b], prediction)?;
                 match (o, t) {
-                    (PairOutcome::Passed, Some(t)) => passed.push((t, a, b)),
+                    (PairOutcome::Passed, Some(t)) => consistent.push((t, a, b, true)),
                     _ => {
+                        if let (PairOutcome::Uncertain { .. }, Some(t)) = (o, t) {
+                            consistent.push((t, a, b, false));
+                        }
                         let better = best_fail.as_ref().is_none_or(|(f, _)| {
                             o.stage() > f.stage()
                                 || (o.stage() == f.stage() && o.badness() < f.badness())
@@ -474,9 +509,9 @@ impl Tracker {
                 }
             }
         }
-        // Distinct positions among the pairs that passed (closer than min_separation_m = one marker).
+        // Distinct positions among the consistent pairs (closer than min_separation_m = one marker).
         let mut distinct: Vec<[f64; 3]> = Vec::new();
-        for (t, _, _) in &passed {
+        for (t, ..) in &consistent {
             let p = nalgebra::Vector3::from(t.position_m);
             if !distinct
                 .iter()
@@ -485,22 +520,22 @@ impl Tracker {
                 distinct.push(t.position_m);
             }
         }
-        let chosen = match (distinct.len(), prediction) {
-            (0, _) => None,
-            (1, _) => passed
+        let chosen = if distinct.len() == 1 {
+            consistent
                 .iter()
+                .filter(|c| c.3)
                 .min_by(|x, y| x.0.epipolar_px.total_cmp(&y.0.epipolar_px))
-                .copied(),
-            (_, _) => {
-                res.lost = Some(LostReason::Ambiguous {
-                    positions: distinct.len() as u32,
-                });
-                None
-            }
+                .map(|c| (c.0, c.1, c.2))
+        } else {
+            None
         };
-        let Some((t, a, b)) = chosen else {
-            if res.lost.is_none() {
-                res.lost = Some(match best_fail {
+        let Some((t, a, b)) = chosen.filter(|_| skew_ms.is_none()) else {
+            let reason = if distinct.len() > 1 {
+                LostReason::Ambiguous {
+                    positions: distinct.len() as u32,
+                }
+            } else {
+                match best_fail {
                     Some((PairOutcome::Geometry(TriangulationFailure::AtInfinity), _)) | None => {
                         LostReason::AtInfinity
                     }
@@ -526,13 +561,12 @@ impl Tracker {
                         gate_m: prediction.map_or(0.0, |(_, g)| g),
                     },
                     Some((PairOutcome::Passed, _)) => LostReason::AtInfinity,
-                });
-                res.triangulation = best_fail.and_then(|(_, t)| t);
-            }
-            res.left = Some(left);
-            res.right = Some(right);
-            self.lost_frame();
-            return Ok(res);
+                }
+            };
+            res.triangulation = chosen
+                .map(|c| c.0)
+                .or_else(|| best_fail.and_then(|(_, t)| t));
+            return Ok(self.lost_result(res, left, right, reason, skew_ms));
         };
         let (ml, mr) = (left.candidates[a].clone(), right.candidates[b].clone());
         left.marker = Some(ml.clone());
@@ -540,13 +574,6 @@ impl Tracker {
         res.left = Some(left);
         res.right = Some(right);
         res.triangulation = Some(t);
-        if check_skew && frame.skew_ns > self.max_skew_ns {
-            res.lost = Some(LostReason::Unsynchronised {
-                skew_ms: frame.skew_ns as f64 * 1e-6,
-            });
-            self.lost_frame();
-            return Ok(res);
-        }
         res.position_m = Some(match &self.base_from_camera {
             Some(b) => b.apply(t.position_m),
             None => t.position_m,
@@ -580,6 +607,36 @@ impl Tracker {
         }
         self.valid_frame(frame, t.position_m, check_skew);
         Ok(res)
+    }
+
+    /// Finishes a lost frame: neither image has a chosen marker (its candidates stay in the detections), the
+    /// reason is `unsynchronised` for a skewed pair, and the track counts the frame.
+    fn lost_result(
+        &mut self,
+        mut res: FrameResult,
+        mut left: Detection,
+        mut right: Detection,
+        reason: LostReason,
+        skew_ms: Option<f64>,
+    ) -> FrameResult {
+        left.marker = None;
+        right.marker = None;
+        res.left = Some(left);
+        res.right = Some(right);
+        res.position_m = None;
+        res.covariance_m2 = None;
+        res.lost = Some(match skew_ms {
+            Some(skew_ms) => LostReason::Unsynchronised { skew_ms },
+            None => reason,
+        });
+        self.lost_frame();
+        res
+    }
+
+    /// Counts a frame the cameras did not deliver (the loop calls it for [`CaptureEvent::Missed`]): like any
+    /// frame without a position it brings the track's re-acquisition closer.
+    pub fn missed_frame(&mut self) {
+        self.lost_frame();
     }
 
     /// Updates the track with a valid position (left-camera frame).
@@ -784,10 +841,13 @@ impl TrackLoop {
                 capture_time_ns,
                 camera,
                 ..
-            } => (
-                FrameResult::lost(index, capture_time_ns, LostReason::CaptureMissed { camera }),
-                None,
-            ),
+            } => {
+                self.tracker.missed_frame();
+                (
+                    FrameResult::lost(index, capture_time_ns, LostReason::CaptureMissed { camera }),
+                    None,
+                )
+            }
             CaptureEvent::Frame(f) => (self.tracker.process(&f, live)?, Some(f)),
         };
         self.emit(&res)?;
@@ -918,6 +978,7 @@ mod tests {
             },
             LostReason::Ambiguous { positions: 2 },
             LostReason::Uncertain { sigma_px: 3.0 },
+            LostReason::Cluttered { candidates: 9 },
             LostReason::BehindCamera,
             LostReason::AtInfinity,
             LostReason::CaptureMissed { camera: "left" },
@@ -1073,7 +1134,7 @@ mod tests {
             "{c:?}"
         );
         assert!(r1.position_m.is_some());
-        // A jump of 100 mm in one frame (3 ms at 30 Hz) is outside the window and the gate: lost, not followed,
+        // A jump of 100 mm in one frame (33 ms at 30 Hz) is outside the window and the gate: lost, not followed,
         // until the track is dropped after 3 frames; then the whole image re-acquires it.
         for i in 2..5 {
             let r = t.process(&at(i, 1500.0, 200.0), false).unwrap();
@@ -1110,6 +1171,31 @@ mod tests {
             "{:?}",
             r.lost
         );
+    }
+
+    #[test]
+    fn frames_the_cameras_miss_count_towards_dropping_the_track() {
+        let cfg = TrackConfig {
+            tracking: TrackingConfig {
+                reacquire_after_frames: 2,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let mut t = Tracker::new(&cfg, &calibration(), None).unwrap();
+        let d = 1380.0 * 0.08 / 0.28;
+        let f = StereoFrame {
+            index: 0,
+            capture_time_ns: 0,
+            skew_ns: 0,
+            left: with_disc(frame(1920, 1080, opencv::core::CV_8UC3), 960.0, 540.0),
+            right: with_disc(frame(1920, 1080, opencv::core::CV_8UC3), 960.0 - d, 540.0),
+        };
+        assert!(t.process(&f, false).unwrap().position_m.is_some());
+        t.missed_frame();
+        assert!(t.is_tracking());
+        t.missed_frame();
+        assert!(!t.is_tracking(), "two missed frames drop the track");
     }
 
     #[test]

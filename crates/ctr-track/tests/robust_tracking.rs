@@ -400,3 +400,105 @@ fn a_calibration_of_another_rig_or_a_misaligned_pair_gives_no_valid_frame() {
             .all(|x| x.lost.is_some_and(|l| l.label() == "residual")),
     );
 }
+
+#[test]
+fn a_lightly_hidden_marker_on_the_moments_path_reports_a_sigma_that_covers_its_error() {
+    let rig = paper_rig(0.08);
+    for fraction in [0.08, 0.12, 0.16] {
+        let mut t = tracker_with(&rig, &true_calibration(&rig));
+        let mut scenes = sequence(24, 16);
+        for (i, s) in scenes.iter_mut().enumerate() {
+            let side = i % 2;
+            let o = occluder_over_marker(&rig, side, s, fraction, 0.9 * i as f64).unwrap();
+            s.overlays[side].push(o);
+        }
+        let r = run(&rig, &mut t, &scenes);
+        r.check(&format!("{:.0} % of the diameter hidden", fraction * 100.0));
+        assert!(r.valid() >= 22, "{}", r.valid());
+        let mut covered = 0;
+        for (res, s) in r.results.iter().zip(&scenes) {
+            let (Some(p), Some(c)) = (res.position_m, res.covariance_m2) else {
+                continue;
+            };
+            let e = [0, 1, 2].map(|k| p[k] - s.marker.centre_m[k]);
+            let norm = dist(p, s.marker.centre_m).max(1e-12);
+            let c = [[c[0], c[1], c[2]], [c[1], c[3], c[4]], [c[2], c[4], c[5]]]
+                .map(|row| row.map(f64::from));
+            let var: f64 = (0..3)
+                .map(|a| (0..3).map(|b| e[a] * c[a][b] * e[b]).sum::<f64>())
+                .sum::<f64>()
+                / (norm * norm);
+            if norm <= 2.0 * var.sqrt() {
+                covered += 1;
+            }
+        }
+        assert!(
+            covered as f64 >= 0.9 * r.valid() as f64,
+            "{fraction}: {covered} of {} within 2 sigma",
+            r.valid()
+        );
+    }
+}
+
+#[test]
+fn a_marker_near_the_image_corners_passes_the_size_gate() {
+    // Off-axis, a sphere images as an ellipse up to 1 / cos(theta) longer than f r / Z: still the marker.
+    let rig = paper_rig(0.08);
+    let mut t = tracker_with(&rig, &true_calibration(&rig));
+    let mut n = 0;
+    for (i, p) in [
+        [0.085, 0.0, 0.30],
+        [-0.085, 0.0, 0.30],
+        [0.085, 0.0, 0.09],
+        [-0.085, 0.0, 0.09],
+        [0.0, 0.0, 0.33],
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let s = Scene::marker_at(
+            p,
+            Imaging {
+                seed: 1700 + i as u64,
+                ..Imaging::default()
+            },
+        );
+        let in_view = (0..2).all(|side| {
+            let q = rig.camera(side).project(&[p]).unwrap()[0];
+            q[0] > 30.0 && q[0] < 1890.0 && q[1] > 30.0 && q[1] < 1050.0
+        });
+        assert!(in_view, "{p:?} must be in both images");
+        t.reset();
+        let r = run(&rig, &mut t, std::slice::from_ref(&s));
+        r.check(&format!("marker at {p:?}"));
+        assert!(r.valid() == 1, "{p:?}: {:?}", r.results[0].lost);
+        n += 1;
+    }
+    assert_eq!(n, 5);
+}
+
+#[test]
+fn more_marker_like_blobs_than_are_paired_make_an_unheld_frame_cluttered() {
+    let rig = paper_rig(0.08);
+    let mut s = sequence(1, 17).remove(0);
+    let c = marker_centre_px(&rig, 0, &s).unwrap();
+    let r = marker_radius_px(&rig, 0, &s);
+    for k in 0..10 {
+        for side in 0..2 {
+            s.overlays[side].push(ImageShape::Ellipse {
+                centre_px: [c[0] - 400.0 + 80.0 * f64::from(k), c[1] + 300.0],
+                axes_px: [r * 1.2, r * 1.2],
+                angle_deg: 0.0,
+                bgr: MARKER_BGR,
+            });
+        }
+    }
+    let res = run(&rig, &mut tracker_with(&rig, &true_calibration(&rig)), &[s]);
+    res.check("ten red discs, no track");
+    assert_eq!(
+        res.results[0].lost.map(|l| l.label()),
+        Some("cluttered"),
+        "{:?}",
+        res.results[0].lost
+    );
+}

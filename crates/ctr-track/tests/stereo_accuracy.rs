@@ -240,7 +240,11 @@ fn a_hidden_marker_is_flagged_lost_not_dropped() {
         })
     );
     assert!(r.position_m.is_none() && r.quality_m().is_nan());
-    assert!(r.left.unwrap().marker.is_some());
+    let left = r.left.unwrap();
+    assert!(
+        left.marker.is_none() && !left.candidates.is_empty(),
+        "a lost frame chooses no marker, but keeps the candidates seen"
+    );
     assert_eq!(
         r.right.unwrap().miss_reason(),
         Some("no marker-coloured pixels"),
