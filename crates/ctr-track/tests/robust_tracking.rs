@@ -199,21 +199,32 @@ fn a_red_disc_in_both_views_is_never_taken_for_the_marker() {
     assert!(r.valid() >= 38, "{}", r.valid());
     // A second red bead of the marker's size 11.5 mm from the tip (seen consistently by both cameras),
     // arriving after acquisition: outside the motion gate.
-    let mut scenes = sequence(40, 5);
-    for s in scenes.iter_mut().skip(3) {
-        let p = s.marker.centre_m;
-        s.extra_spheres.push(Sphere {
-            centre_m: [p[0] + 0.0065, p[1] - 0.0065, p[2] + 0.0065],
-            radius_m: s.marker.radius_m,
-            bgr: MARKER_BGR,
-        });
-    }
-    let r = run(&rig, &mut tracker_with(&rig, &cal), &scenes);
+    let r = run(
+        &rig,
+        &mut tracker_with(&rig, &cal),
+        &with_bead(sequence(40, 5), 3),
+    );
     r.check("a second bead 11 mm away, after acquisition");
     assert!(r.valid() >= 38, "{}", r.valid());
     // The same bead from the first frame: ambiguous until one of them is alone; never a wrong position.
-    let mut scenes = sequence(20, 6);
-    for s in scenes.iter_mut() {
+    let r = run(
+        &rig,
+        &mut tracker_with(&rig, &cal),
+        &with_bead(sequence(20, 6), 0),
+    );
+    assert!(
+        r.results
+            .iter()
+            .all(|x| x.lost.is_some_and(|l| l.label() == "ambiguous")),
+        "two identical beads from the start are ambiguous"
+    );
+    r.check("a second bead 11 mm away, from the start");
+}
+
+/// Adds a second red bead of the marker's size 11.3 mm from the tip, seen consistently by both cameras, from
+/// frame `from` on.
+fn with_bead(mut scenes: Vec<Scene>, from: usize) -> Vec<Scene> {
+    for s in scenes.iter_mut().skip(from) {
         let p = s.marker.centre_m;
         s.extra_spheres.push(Sphere {
             centre_m: [p[0] + 0.0065, p[1] - 0.0065, p[2] + 0.0065],
@@ -221,8 +232,7 @@ fn a_red_disc_in_both_views_is_never_taken_for_the_marker() {
             bgr: MARKER_BGR,
         });
     }
-    let r = run(&rig, &mut tracker_with(&rig, &cal), &scenes);
-    r.check("a second bead 11 mm away, from the start");
+    scenes
 }
 
 #[test]
@@ -272,6 +282,7 @@ fn clutter_motion_blur_and_a_warm_cast_are_lost_or_right() {
     }
     let r = run(&rig, &mut tracker_with(&rig, &cal), &warm);
     r.check("warm colour cast");
+    assert!(r.valid() >= 28, "{}", r.valid());
     let mut blurred = sequence(30, 10);
     for s in &mut blurred {
         s.imaging.motion_blur_px = 25.0;
