@@ -262,19 +262,27 @@ def test_ctrl_c_stops_a_long_batch(robot: ctr.Robot, which: str) -> None:
     """A batch without the GIL still looks for signals (every 50 ms): Ctrl-C (here
     `_thread.interrupt_main`) ends it with KeyboardInterrupt long before it would finish."""
     import _thread
+    import signal
 
     q = robot.sample_joints(20000, seed=31)
     call = getattr(robot, which)
     t0 = time.perf_counter()
     call(q[:500])
     full = (time.perf_counter() - t0) * len(q) / 500  # what the whole batch would take
-    timer = threading.Timer(0.1, _thread.interrupt_main)
-    t0 = time.perf_counter()
-    timer.start()
-    with pytest.raises(KeyboardInterrupt):
-        call(q)
-    elapsed = time.perf_counter() - t0
-    timer.join()
+    # A process started in the background without job control inherits SIGINT ignored, and then
+    # interrupt_main does nothing: install Python's own handler for the test, as an interactive
+    # session has it.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        timer = threading.Timer(0.1, _thread.interrupt_main)
+        t0 = time.perf_counter()
+        timer.start()
+        with pytest.raises(KeyboardInterrupt):
+            call(q)
+        elapsed = time.perf_counter() - t0
+        timer.join()
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert elapsed < 0.25 * full, (elapsed, full)
 
 
