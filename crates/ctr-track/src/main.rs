@@ -356,7 +356,23 @@ fn run_cmd(a: &RunArgs) -> Result<()> {
     let mut last = Instant::now();
     // Capture stamp -> datagram sent (the callback runs right after the send), ns, one per frame.
     let mut latencies_ns: Vec<(u64, u64)> = Vec::new();
+    // After the first EARLY_FRAMES frames, say at once when the gates lose most of them for one reason (a live
+    // run may never end to print it).
+    const EARLY_FRAMES: u64 = 30;
+    let mut early: std::collections::BTreeMap<&'static str, u64> = Default::default();
+    let mut seen = 0u64;
+    let mut warned_early = false;
     let report = lp.run(a.max_frames, |res| {
+        seen += 1;
+        if let Some(l) = res.lost {
+            *early.entry(l.label()).or_insert(0) += 1;
+        }
+        if seen == EARLY_FRAMES {
+            for w in gate_warnings(&early, seen, &cfg) {
+                eprintln!("warning (first {EARLY_FRAMES} frames): {w}");
+                warned_early = true;
+            }
+        }
         if a.self_test {
             let sent = clock.now_ns();
             latencies_ns.push((res.index, sent.saturating_sub(res.capture_time_ns)));
@@ -396,27 +412,10 @@ fn run_cmd(a: &RunArgs) -> Result<()> {
         report.sent,
         report.session_id
     );
-    let share = |label: &str| {
-        report.lost.get(label).copied().unwrap_or(0) as f64 / report.frames.max(1) as f64
-    };
-    if share("size_mismatch") > 0.5 {
-        eprintln!(
-            "warning: in most frames the marker's image size does not match its triangulated distance: the \
-             calibration's scale (baseline) or [tracking] marker_diameter_m = {} m is wrong for this rig",
-            cfg.tracking.marker_diameter_m
-        );
-    }
-    if share("ambiguous") > 0.5 {
-        eprintln!(
-            "warning: in most frames several marker-like objects passed every gate: remove same-coloured objects \
-             from the view, or narrow [detection] hsv_ranges"
-        );
-    }
-    if share("residual") > 0.5 {
-        eprintln!(
-            "warning: in most frames the two cameras' candidates lie off each other's epipolar lines: a camera \
-             has moved since calibration, or the calibration is of another rig"
-        );
+    if !warned_early {
+        for w in gate_warnings(&report.lost, report.frames, &cfg) {
+            eprintln!("warning: {w}");
+        }
     }
     if report.send_errors > 0 {
         eprintln!(
@@ -436,6 +435,38 @@ fn run_cmd(a: &RunArgs) -> Result<()> {
         )?;
     }
     Ok(())
+}
+
+/// Warnings for a run whose frames were mostly lost to one gate, naming the likely cause.
+fn gate_warnings(
+    lost: &std::collections::BTreeMap<&'static str, u64>,
+    frames: u64,
+    cfg: &TrackConfig,
+) -> Vec<String> {
+    let share = |label: &str| lost.get(label).copied().unwrap_or(0) as f64 / frames.max(1) as f64;
+    let mut out = Vec::new();
+    if share("size_mismatch") > 0.5 {
+        out.push(format!(
+            "in most frames the marker's image size does not match its triangulated distance: the calibration's \
+             scale (baseline) or [tracking] marker_diameter_m = {} m is wrong for this rig",
+            cfg.tracking.marker_diameter_m
+        ));
+    }
+    if share("ambiguous") + share("cluttered") > 0.5 {
+        out.push(
+            "in most frames several marker-like objects passed every gate: remove same-coloured objects from the \
+             view, or narrow [detection] hsv_ranges"
+                .to_owned(),
+        );
+    }
+    if share("residual") > 0.5 {
+        out.push(
+            "in most frames the two cameras' candidates lie off each other's epipolar lines: a camera has moved \
+             since calibration, or the calibration is of another rig"
+                .to_owned(),
+        );
+    }
+    out
 }
 
 /// Nearest-rank percentile of sorted values (`p` in 0..=1); 0 for none.
@@ -645,5 +676,35 @@ fn main() -> std::process::ExitCode {
             eprintln!("error: {e:#}");
             std::process::ExitCode::FAILURE
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_run_lost_mostly_to_one_gate_is_told_the_likely_cause() {
+        let cfg = TrackConfig::default();
+        let mut lost = std::collections::BTreeMap::new();
+        lost.insert("size_mismatch", 20);
+        lost.insert("not_detected_right", 4);
+        let w = gate_warnings(&lost, 30, &cfg);
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(w[0].contains("marker_diameter_m = 0.004") && w[0].contains("baseline"));
+        // Half or fewer frames lost to a gate is not a pattern.
+        lost.insert("size_mismatch", 15);
+        assert!(gate_warnings(&lost, 30, &cfg).is_empty());
+        let mut lost = std::collections::BTreeMap::new();
+        lost.insert("ambiguous", 10);
+        lost.insert("cluttered", 6);
+        lost.insert("residual", 2);
+        let w = gate_warnings(&lost, 30, &cfg);
+        assert!(
+            w.len() == 1 && w[0].contains("marker-like objects"),
+            "{w:?}"
+        );
+        lost.insert("residual", 20);
+        assert_eq!(gate_warnings(&lost, 30, &cfg).len(), 2);
     }
 }
