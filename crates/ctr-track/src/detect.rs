@@ -723,6 +723,31 @@ mod tests {
     }
 
     #[test]
+    fn a_cut_at_the_contour_start_is_trimmed_like_any_other() {
+        // findContours starts at the top-most boundary pixel: an occluder from above (or from the top left)
+        // cuts the arc across contour index 0, where the runs wrap.
+        let det = Detector::new(DetectionConfig::default()).unwrap();
+        for (x, y, w, h) in [(100, 40, 110, 58), (100, 40, 48, 70)] {
+            let mut img = canvas();
+            disc(&mut img, 150.4, 100.6, 12.0, red());
+            imgproc::rectangle(
+                &mut img,
+                Rect::new(x, y, w, h),
+                Scalar::new(60.0, 60.0, 60.0, 0.0),
+                imgproc::FILLED,
+                imgproc::LINE_8,
+                0,
+            )
+            .unwrap();
+            let m = det.detect(&img).unwrap().marker.expect("marker");
+            assert_eq!(m.method, CentroidMethod::CircleFit, "{x},{y}");
+            let e = (m.centroid_px[0] - 150.4).hypot(m.centroid_px[1] - 100.6);
+            assert!(e < 0.5, "occluder at ({x}, {y}): centroid error {e} px");
+            assert!(m.partial && m.visible_fraction < 0.9, "{m:?}");
+        }
+    }
+
+    #[test]
     fn occluded_disc_uses_the_circle_fit() {
         let det = Detector::new(DetectionConfig::default()).unwrap();
         let mut img = canvas();
