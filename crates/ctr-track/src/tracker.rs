@@ -10,7 +10,7 @@ use crate::capture::{CaptureEvent, StereoFrame, StereoSource};
 use crate::config::{TrackConfig, TrackingConfig};
 use crate::detect::{Detection, Detector, MarkerDetection, describe_mat};
 use crate::error::TrackError;
-use crate::geometry::Rigid;
+use crate::geometry::{CameraModel, Rigid};
 use crate::preview::PreviewWriter;
 use crate::registration::Registration;
 use crate::triangulate::{StereoRig, Triangulation, TriangulationFailure};
@@ -289,11 +289,7 @@ impl Tracker {
         if r <= 0.0 {
             return None;
         }
-        let (q, model) = if cam == 0 {
-            (p, self.rig.left())
-        } else {
-            (self.rig.right_from_left().apply(p), self.rig.right())
-        };
+        let (q, model) = self.in_camera(cam, p);
         let d = nalgebra::Vector3::from(q).norm();
         let z = q[2];
         if !(z > r && d.is_finite()) {
@@ -356,21 +352,21 @@ impl Tracker {
         Ok((PairOutcome::Passed, Some(t)))
     }
 
-    /// The search window of camera `cam` around left-camera-frame point `p` for a gate of `gate_m`.
-    fn window(&self, cam: usize, p: [f64; 3], gate_m: f64) -> Result<Option<[i32; 4]>, TrackError> {
-        let c = self.rig.project(cam, &[p])?[0];
-        let q = if cam == 0 {
-            p
+    /// Left-camera-frame point `p` in camera `cam`'s frame (0 left, 1 right), with that camera's model.
+    fn in_camera(&self, cam: usize, p: [f64; 3]) -> ([f64; 3], &CameraModel) {
+        if cam == 0 {
+            (p, self.rig.left())
         } else {
-            self.rig.right_from_left().apply(p)
-        };
-        let model = if cam == 0 {
-            self.rig.left()
-        } else {
-            self.rig.right()
-        };
+            (self.rig.right_from_left().apply(p), self.rig.right())
+        }
+    }
+
+    /// The search window of camera `cam` around left-camera-frame point `p`, seen at pixel `c`, for a gate of
+    /// `gate_m`.
+    fn window(&self, cam: usize, p: [f64; 3], c: [f64; 2], gate_m: f64) -> Option<[i32; 4]> {
+        let (q, model) = self.in_camera(cam, p);
         if !(c[0].is_finite() && c[1].is_finite() && q[2] > 0.0) {
-            return Ok(None);
+            return None;
         }
         let gate_px = gate_m * model.fx().max(model.fy()) / q[2];
         let radius = self.expected_radius_px(cam, p).map_or(0.0, |(_, hi)| hi);
@@ -380,9 +376,9 @@ impl Tracker {
         let h = half.round() as i32;
         let (x, y) = (c[0].round(), c[1].round());
         if x.abs() > 1e6 || y.abs() > 1e6 {
-            return Ok(None);
+            return None;
         }
-        Ok(Some([x as i32 - h, y as i32 - h, 2 * h + 1, 2 * h + 1]))
+        Some([x as i32 - h, y as i32 - h, 2 * h + 1, 2 * h + 1])
     }
 
     /// Processes one pair: checks the frames, detects candidates in both images (in parallel; in windows around
@@ -425,12 +421,20 @@ impl Tracker {
             }
             None => None,
         };
+        // The prediction seen by each camera, pixels.
+        let predicted_px = match prediction {
+            Some((p, _)) => [
+                Some(self.rig.project(0, &[p.into()])?[0]),
+                Some(self.rig.project(1, &[p.into()])?[0]),
+            ],
+            None => [None, None],
+        };
         let mut windows = [None, None];
         if let Some((p, gate)) = prediction
             && self.search_half_width_px > 0
         {
             for (cam, w) in windows.iter_mut().enumerate() {
-                *w = self.window(cam, p.into(), gate)?;
+                *w = predicted_px[cam].and_then(|c| self.window(cam, p.into(), c, gate));
             }
         }
         let [dl, dr] = &self.detectors;
@@ -473,18 +477,17 @@ impl Tracker {
             };
             return Ok(self.lost_result(res, left, right, reason, skew_ms));
         }
-        let pick = |d: &Detection, cam: usize| -> Result<Vec<usize>, TrackError> {
+        let pick = |d: &Detection, cam: usize| -> Vec<usize> {
             let mut idx: Vec<usize> = (0..d.candidates.len()).collect();
-            if let Some((p, _)) = prediction {
-                let c = self.rig.project(cam, &[p.into()])?[0];
+            if let Some(c) = predicted_px[cam] {
                 let dist =
                     |m: &MarkerDetection| (m.centroid_px[0] - c[0]).hypot(m.centroid_px[1] - c[1]);
                 idx.sort_by(|&a, &b| dist(&d.candidates[a]).total_cmp(&dist(&d.candidates[b])));
             }
             idx.truncate(MAX_CANDIDATES);
-            Ok(idx)
+            idx
         };
-        let (li, ri) = (pick(&left, 0)?, pick(&right, 1)?);
+        let (li, ri) = (pick(&left, 0), pick(&right, 1));
         // Pairs consistent in geometry, size and motion (`true` = also seen well enough to report), and the
         // pair that came closest to passing.
         let mut consistent: Vec<(Triangulation, usize, usize, bool)> = Vec::new();
@@ -536,9 +539,13 @@ impl Tracker {
                 }
             } else {
                 match best_fail {
-                    Some((PairOutcome::Geometry(TriangulationFailure::AtInfinity), _)) | None => {
-                        LostReason::AtInfinity
-                    }
+                    // (best_fail never holds a pair that passed.)
+                    Some((
+                        PairOutcome::Geometry(TriangulationFailure::AtInfinity)
+                        | PairOutcome::Passed,
+                        _,
+                    ))
+                    | None => LostReason::AtInfinity,
                     Some((PairOutcome::Geometry(TriangulationFailure::BehindCamera { .. }), _)) => {
                         LostReason::BehindCamera
                     }
@@ -560,7 +567,6 @@ impl Tracker {
                         distance_m,
                         gate_m: prediction.map_or(0.0, |(_, g)| g),
                     },
-                    Some((PairOutcome::Passed, _)) => LostReason::AtInfinity,
                 }
             };
             res.triangulation = chosen

@@ -57,6 +57,8 @@ pub struct StereoRig {
     p: [Mat; 2],
     rt: [(Mat, Mat); 2],
     size: (u32, u32),
+    /// The essential matrix `[t]x R` of `right_from_left` (normalised coordinates).
+    essential: nalgebra::Matrix3<f64>,
 }
 
 impl StereoRig {
@@ -90,6 +92,7 @@ impl StereoRig {
             p: [p0, p1],
             rt: [Rigid::IDENTITY.to_rvec_tvec()?, r.to_rvec_tvec()?],
             size: (cal.image_width_px, cal.image_height_px),
+            essential: r.t().cross_matrix() * r.r(),
         })
     }
 
@@ -174,9 +177,7 @@ impl StereoRig {
 
     /// The epipolar distance of a pair of normalised points, pixels (see the module documentation).
     fn epipolar_px(&self, norm: [[f64; 2]; 2]) -> f64 {
-        let r = nalgebra::Matrix3::from_fn(|i, j| self.right_from_left.rotation[i][j]);
-        let t = nalgebra::Vector3::from(self.right_from_left.translation_m);
-        let e = t.cross_matrix() * r;
+        let e = &self.essential;
         let l = nalgebra::Vector3::new(norm[0][0], norm[0][1], 1.0);
         let q = nalgebra::Vector3::new(norm[1][0], norm[1][1], 1.0);
         let line_r = e * l;

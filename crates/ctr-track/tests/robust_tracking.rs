@@ -97,6 +97,19 @@ impl Run {
     }
 }
 
+/// The 3D error of `p` from `truth` in units of the reported sigma along the error's direction (`c` the
+/// datagram's upper-triangle covariance).
+fn error_in_sigmas(p: [f64; 3], truth: [f64; 3], c: [f32; 6]) -> f64 {
+    let norm = dist(p, truth);
+    let u = [0, 1, 2].map(|k| (p[k] - truth[k]) / norm.max(1e-12));
+    let c =
+        [[c[0], c[1], c[2]], [c[1], c[3], c[4]], [c[2], c[4], c[5]]].map(|row| row.map(f64::from));
+    let var: f64 = (0..3)
+        .map(|a| (0..3).map(|b| u[a] * c[a][b] * u[b]).sum::<f64>())
+        .sum();
+    norm / var.sqrt()
+}
+
 fn run(rig: &SynthRig, t: &mut Tracker, scenes: &[Scene]) -> Run {
     let mut results = Vec::new();
     let mut errors = Vec::new();
@@ -345,16 +358,7 @@ fn a_half_hidden_marker_reports_a_sigma_that_covers_its_error() {
         let (Some(p), Some(c)) = (res.position_m, res.covariance_m2) else {
             continue;
         };
-        let e = [0, 1, 2].map(|k| p[k] - s.marker.centre_m[k]);
-        let norm = dist(p, s.marker.centre_m);
-        let u = e.map(|v| v / norm.max(1e-12));
-        let c = [[c[0], c[1], c[2]], [c[1], c[3], c[4]], [c[2], c[4], c[5]]]
-            .map(|row| row.map(f64::from));
-        // The sigma along the error's direction.
-        let var: f64 = (0..3)
-            .map(|a| (0..3).map(|b| u[a] * c[a][b] * u[b]).sum::<f64>())
-            .sum();
-        let ratio = norm / var.sqrt();
+        let ratio = error_in_sigmas(p, s.marker.centre_m, c);
         worst = worst.max(ratio);
         n += 1;
         if ratio <= 2.0 {
@@ -431,15 +435,7 @@ fn a_lightly_hidden_marker_on_the_moments_path_reports_a_sigma_that_covers_its_e
             let (Some(p), Some(c)) = (res.position_m, res.covariance_m2) else {
                 continue;
             };
-            let e = [0, 1, 2].map(|k| p[k] - s.marker.centre_m[k]);
-            let norm = dist(p, s.marker.centre_m).max(1e-12);
-            let c = [[c[0], c[1], c[2]], [c[1], c[3], c[4]], [c[2], c[4], c[5]]]
-                .map(|row| row.map(f64::from));
-            let var: f64 = (0..3)
-                .map(|a| (0..3).map(|b| e[a] * c[a][b] * e[b]).sum::<f64>())
-                .sum::<f64>()
-                / (norm * norm);
-            if norm <= 2.0 * var.sqrt() {
+            if error_in_sigmas(p, s.marker.centre_m, c) <= 2.0 {
                 covered += 1;
             }
         }
