@@ -86,6 +86,14 @@ pub const FLAG_COVARIANCE: u8 = 0x01;
 pub const FLAG_TRACKING_VALID: u8 = 0x02;
 /// Flag: capture time is UNIX time (else sender monotonic).
 pub const FLAG_UNIX_TIME: u8 = 0x04;
+
+/// Now as UNIX time (`CLOCK_REALTIME`), ns: the time domain of [`FLAG_UNIX_TIME`]; 0 if the system clock is
+/// before 1970. Does not allocate.
+pub fn unix_time_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::SystemTime::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
 const FLAG_RESERVED: u8 = !0x07;
 
 /// One decoded tip datagram.

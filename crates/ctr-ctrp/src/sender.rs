@@ -6,7 +6,7 @@ use super::{
 use crate::error::CtrpError;
 use std::net::{SocketAddr, UdpSocket};
 use std::path::Path;
-use std::time::{Duration, Instant, SystemTime};
+use std::time::{Duration, Instant};
 
 /// One encoded datagram (v1 or v2) in a fixed buffer: no allocation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -131,9 +131,7 @@ impl TipSender {
     /// system clock is before 1970).
     pub fn clock_ns(&self) -> u64 {
         if self.unix_time {
-            SystemTime::now()
-                .duration_since(SystemTime::UNIX_EPOCH)
-                .map_or(0, |d| d.as_nanos() as u64)
+            crate::unix_time_ns()
         } else {
             self.origin.elapsed().as_nanos() as u64
         }
@@ -404,8 +402,8 @@ mod tests {
             assert_ne!(d.flags & FLAG_UNIX_TIME, 0, "{p:?}");
             assert_eq!(d.capture_time_ns, 5, "the given time is sent unchanged");
         }
-        let now = SystemTime::now()
-            .duration_since(SystemTime::UNIX_EPOCH)
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::SystemTime::UNIX_EPOCH)
             .unwrap()
             .as_nanos() as u64;
         assert!(unix.clock_ns().abs_diff(now) < 60_000_000_000, "UNIX time");

@@ -3,7 +3,7 @@
 use super::SourceSpec;
 use crate::error::TrackError;
 use ctr_ctrp::{FLAG_UNIX_TIME, TipSender};
-use std::time::{Instant, SystemTime};
+use std::time::Instant;
 
 /// The clock capture times are read on (module docs: which source uses which).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -45,9 +45,7 @@ impl CaptureClock {
     /// Now, ns on this clock (UNIX time before 1970 reads 0). Does not allocate.
     pub fn now_ns(self) -> u64 {
         match self {
-            CaptureClock::Unix => SystemTime::now()
-                .duration_since(SystemTime::UNIX_EPOCH)
-                .map_or(0, |d| d.as_nanos() as u64),
+            CaptureClock::Unix => ctr_ctrp::unix_time_ns(),
             CaptureClock::Monotonic { origin } => origin.elapsed().as_nanos() as u64,
         }
     }
