@@ -108,7 +108,12 @@ impl SourceSpec {
 
 enum Backend {
     Capture(Box<VideoCapture>),
-    Images { files: Vec<PathBuf>, next: usize },
+    /// `buf` holds the file being decoded, reused frame after frame.
+    Images {
+        files: Vec<PathBuf>,
+        next: usize,
+        buf: Vec<u8>,
+    },
     Frames(VecDeque<Mat>),
 }
 
@@ -219,7 +224,11 @@ impl FrameSource {
         FrameSource {
             camera,
             spec: dir.display().to_string(),
-            backend: Backend::Images { files, next: 0 },
+            backend: Backend::Images {
+                files,
+                next: 0,
+                buf: Vec::new(),
+            },
             live: false,
             notes: Vec::new(),
         }
@@ -256,7 +265,7 @@ impl FrameSource {
     /// and videos without a count.
     pub fn len_hint(&self) -> Option<usize> {
         match &self.backend {
-            Backend::Images { files, next } => Some(files.len() - next),
+            Backend::Images { files, next, .. } => Some(files.len() - next),
             Backend::Frames(f) => Some(f.len()),
             Backend::Capture(_) if self.live => None,
             Backend::Capture(cap) => cap
@@ -290,13 +299,13 @@ impl FrameSource {
                 }
                 (t_ns, m)
             }
-            Backend::Images { files, next } => {
+            Backend::Images { files, next, buf } => {
                 let Some(p) = files.get(*next) else {
                     return Ok(Shot::End);
                 };
                 *next += 1;
                 let t_ns = clock.now_ns();
-                match read_image(p) {
+                match read_image(p, buf) {
                     Ok(m) => return Ok(Shot::Frame { t_ns, mat: m }),
                     Err(why) => {
                         let reason = format!("{} {why}", p.display());
@@ -359,17 +368,23 @@ fn jpeg_is_complete(b: &[u8]) -> bool {
     b[sos..].windows(2).rev().any(|w| w == [0xFF, 0xD9])
 }
 
-/// Reads and decodes one image file to 8-bit BGR, or says why it cannot be a frame.
-fn read_image(p: &Path) -> Result<Mat, String> {
-    let bytes = std::fs::read(p).map_err(|e| format!("cannot be read ({e})"))?;
+/// Reads (into `buf`, reused between frames) and decodes one image file to 8-bit BGR, or says why it cannot be a
+/// frame.
+fn read_image(p: &Path, buf: &mut Vec<u8>) -> Result<Mat, String> {
+    use std::io::Read;
+    buf.clear();
+    std::fs::File::open(p)
+        .and_then(|mut f| f.read_to_end(buf))
+        .map_err(|e| format!("cannot be read ({e})"))?;
+    let bytes = &buf[..];
     if bytes.is_empty() {
         return Err("is an empty (0-byte) file".to_owned());
     }
-    if !jpeg_is_complete(&bytes) {
+    if !jpeg_is_complete(bytes) {
         return Err("is a truncated JPEG (no end-of-image marker after the image data)".to_owned());
     }
-    let buf = Mat::from_slice(&bytes).map_err(|e| format!("cannot be decoded ({e})"))?;
-    let m = imgcodecs::imdecode(&buf, imgcodecs::IMREAD_COLOR)
+    let encoded = Mat::from_slice(bytes).map_err(|e| format!("cannot be decoded ({e})"))?;
+    let m = imgcodecs::imdecode(&encoded, imgcodecs::IMREAD_COLOR)
         .map_err(|e| format!("cannot be decoded ({e})"))?;
     if m.empty() || m.typ() != opencv::core::CV_8UC3 {
         return Err(format!(
@@ -526,7 +541,8 @@ impl StereoSource {
     }
 
     /// Pairs two opened sources by index as they are (no count check; a recorded pair ends with the shorter
-    /// source), with the default clock for their kinds ([`CaptureClock::for_sources`]).
+    /// source), with the default clock for their kinds ([`CaptureClock::for_liveness`]: UNIX time when either is
+    /// live).
     pub fn from_sources(left: FrameSource, right: FrameSource, cfg: &CaptureConfig) -> Self {
         let clock = CaptureClock::for_liveness(left.is_live() || right.is_live());
         let notes = left.notes.iter().chain(&right.notes).cloned().collect();
