@@ -410,14 +410,14 @@ pub fn register_checked(
     rig.validate()?;
     check_input(pairs)?;
     let scale_ratio = check_units(pairs)?;
-    let first = register(pairs)?;
+    let mut reg = register(pairs)?;
     let n = pairs.len();
     let max_drop = (rig.registration_max_reject_fraction * n as f64 + 1e-9).floor() as usize;
     let mut active: Vec<usize> = (0..n).collect();
     let mut set_aside: Vec<usize> = Vec::new();
-    let mut reg = first;
+    // The pairs still in the fit (`active`), refitted after each outlier is set aside.
+    let mut sub: Vec<PointPair> = pairs.to_vec();
     let (sigma, limit) = loop {
-        let sub: Vec<PointPair> = active.iter().map(|&i| pairs[i]).collect();
         let sigma = robust_sigma(&reg.base_from_camera, &sub);
         let limit = (rig.registration_outlier_k * sigma.max(OUTLIER_SIGMA_FLOOR_M))
             .min(rig.registration_outlier_m);
@@ -466,7 +466,7 @@ pub fn register_checked(
         }
         set_aside.push(worst);
         active.retain(|&i| i != worst);
-        let sub: Vec<PointPair> = active.iter().map(|&i| pairs[i]).collect();
+        sub = active.iter().map(|&i| pairs[i]).collect();
         reg = register(&sub)?;
     };
     let outliers: Vec<Outlier> = set_aside
