@@ -20,9 +20,9 @@
 //!
 //! # Capture, in parallel
 //! The two cameras are served by two threads per frame: each grabs, stamps and retrieves (decodes) its own frame,
-//! so the grabs are as close together as the threads start and the two decodes (about 10 ms each for a 1080p JPEG
-//! or MJPEG frame) overlap. The pair's capture time is the mean of the two stamps, their difference the pair's
-//! skew.
+//! so the grabs are as close together as the threads start and the two decodes overlap (a 1080p JPEG or MJPEG
+//! frame: about 10 ms in OpenCV, about 7 ms for a JPEG file on the `zune-jpeg` fast path). The pair's capture
+//! time is the mean of the two stamps, their difference the pair's skew.
 //!
 //! # Clocks ([`CaptureClock`])
 //! * Cameras (either side live): **UNIX time** (`CLOCK_REALTIME`, ns since 1970-01-01 UTC) read when `grab()`
@@ -42,6 +42,7 @@
 //! not 8-bit BGR (memory frames, odd camera drivers) is an error.
 
 mod clock;
+mod jpeg;
 mod pairing;
 
 pub use clock::{CaptureClock, stamp_sender};
@@ -369,7 +370,7 @@ fn jpeg_is_complete(b: &[u8]) -> bool {
 }
 
 /// Reads (into `buf`, reused between frames) and decodes one image file to 8-bit BGR, or says why it cannot be a
-/// frame.
+/// frame. Plain JPEGs are decoded by [`jpeg::decode_bgr`] (the fast path), everything else by OpenCV.
 fn read_image(p: &Path, buf: &mut Vec<u8>) -> Result<Mat, String> {
     use std::io::Read;
     buf.clear();
@@ -382,6 +383,9 @@ fn read_image(p: &Path, buf: &mut Vec<u8>) -> Result<Mat, String> {
     }
     if !jpeg_is_complete(bytes) {
         return Err("is a truncated JPEG (no end-of-image marker after the image data)".to_owned());
+    }
+    if let Some(m) = jpeg::decode_bgr(bytes) {
+        return Ok(m);
     }
     let encoded = Mat::from_slice(bytes).map_err(|e| format!("cannot be decoded ({e})"))?;
     let m = imgcodecs::imdecode(&encoded, imgcodecs::IMREAD_COLOR)
