@@ -12,6 +12,8 @@
 //!   errors, drive lag, backlash, twist deadband; [`Tracker`]: frame rate, latency, noise,
 //!   dropouts, registration error) that follows its equilibrium branch (and snaps when it
 //!   ends), with the paper's metrics and joint chatter.
+//! - [`ReachEnv`]: goal-conditioned reaching on that plant, the core of the Python Gymnasium
+//!   environments (`ctr.envs`).
 //!
 //! Conventions (those of `ctr-model`): SI units; joints `q = [beta_1..beta_N, theta_1..theta_N]`
 //! (m, rad), tube 1 innermost; base torsions `psi` (1/m); tip positions in the world frame
@@ -51,6 +53,7 @@ pub mod estimator;
 pub mod mpc;
 pub mod plant;
 mod qp;
+pub mod reach;
 pub mod scenario;
 pub mod settings;
 pub mod trajectory;
@@ -66,6 +69,7 @@ pub use error::{MpcError, Result};
 pub use estimator::{Estimator, EstimatorSettings, EstimatorStats, Update};
 pub use mpc::{Mpc, stability_measure};
 pub use plant::{Measurement, Perturbation, Plant, PlantConfig, Tracker, TrackerConfig};
+pub use reach::{ReachConfig, ReachEnv, ReachObservation, RewardKind, StepOutcome};
 pub use scenario::{Origin, RandomSteps, Scenario, ScenarioConfig, ScenarioParts};
 pub use settings::{JacobianLaw, JacobianSettings, MpcSettings, SolveMode};
 pub use trajectory::Trajectory;
