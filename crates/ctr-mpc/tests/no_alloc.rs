@@ -101,3 +101,33 @@ fn estimator_steps_do_not_allocate() {
         }
     }
 }
+
+/// The reaching environment's steps (the Gymnasium environments' core): none allocates, with
+/// noise, delay, parameter errors, drive lag and actions that the limits clip.
+#[test]
+fn reach_steps_do_not_allocate() {
+    let cfg = ctr_mpc::ReachConfig {
+        noise_std_m: 1e-4,
+        delay_steps: 2,
+        plant: ctr_mpc::PlantConfig {
+            moduli_error: 0.1,
+            drive_lag_s: 0.02,
+            ..ctr_mpc::ReachConfig::default().plant
+        },
+        ..ctr_mpc::ReachConfig::default()
+    };
+    let mut env =
+        ctr_mpc::ReachEnv::new(Robot::khadem2020(), ModelSettings::default(), cfg).unwrap();
+    env.reset(3).unwrap();
+    let mut allocs = 0;
+    let mut clipped = 0;
+    for k in 0..200 {
+        let a = [1.5, 0.8, 1.0, (k as f64 * 0.3).sin(), -0.5, 0.2];
+        ctr_alloc_count::start();
+        let (_, s) = env.step(&a).unwrap();
+        allocs += ctr_alloc_count::stop();
+        clipped += usize::from(s.clipped);
+    }
+    assert_eq!(allocs, 0);
+    assert!(clipped > 0);
+}
