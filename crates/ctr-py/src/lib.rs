@@ -26,12 +26,15 @@
 //!   `DlsController`) and their `ControlStep`.
 //! - [`sim`]: `simulate` (the closed-loop simulator) and `SimResult`, `read_scenario`.
 //! - [`calibrate`]: `Robot.calibrate` and `Calibration`, `simulate_calibration_data`.
+//! - [`envs`]: the native cores of the Gymnasium environments `ctr.envs` (`_ReachCore`,
+//!   `_ReachBatch`).
 #![warn(missing_docs)]
 
 pub mod batch;
 pub mod calibrate;
 pub mod control;
 pub mod convert;
+pub mod envs;
 pub mod errors;
 pub mod model;
 pub mod sim;
@@ -49,6 +52,8 @@ pub mod _ctr {
     use crate::calibrate::{Calibration, simulate_calibration_data};
     #[pymodule_export]
     use crate::control::{ControlStep, PyDlsController, PyJacobianController, PyMpc};
+    #[pymodule_export]
+    use crate::envs::{ReachBatch, ReachCore};
     #[pymodule_export]
     use crate::errors::_raise_error;
     #[pymodule_export]

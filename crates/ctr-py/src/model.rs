@@ -125,7 +125,7 @@ pub(crate) fn threads_arg(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Threads> {
 }
 
 /// A pool of `n` worker threads (`None`: rayon's default size, one per core).
-fn build_pool(n: Option<usize>) -> std::result::Result<rayon::ThreadPool, String> {
+pub(crate) fn build_pool(n: Option<usize>) -> std::result::Result<rayon::ThreadPool, String> {
     rayon::ThreadPoolBuilder::new()
         .num_threads(n.unwrap_or(0))
         .stack_size(WORKER_STACK)
@@ -144,7 +144,7 @@ fn build_pool(n: Option<usize>) -> std::result::Result<rayon::ThreadPool, String
 /// work handed to it would wait forever. So the pool is kept with the id of the process that
 /// started it, and a forked child starts its own (the parent's is left alone: its threads do
 /// not exist in the child, and it is never dropped).
-fn shared_pool() -> PyResult<&'static rayon::ThreadPool> {
+pub(crate) fn shared_pool() -> PyResult<&'static rayon::ThreadPool> {
     type Started = Option<(u32, &'static rayon::ThreadPool)>;
     static POOL: std::sync::Mutex<Started> = std::sync::Mutex::new(None);
     let pid = std::process::id();

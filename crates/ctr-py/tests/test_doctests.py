@@ -8,7 +8,7 @@ import importlib
 import pytest
 
 # every module of the package whose docstrings hold examples; the front page must hold some
-MODULES = ["ctr", "ctr._sweep", "ctr._errors", "ctr.plot"]
+MODULES = ["ctr", "ctr._sweep", "ctr._errors", "ctr.plot", "ctr.envs"]
 
 
 @pytest.mark.parametrize("name", MODULES)

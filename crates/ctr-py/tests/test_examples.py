@@ -72,3 +72,21 @@ def test_paper_simulation_example(tmp_path: Path) -> None:
     ours = out["summaries"]["paper-linear"][1]
     for k in ("mean_error_mm", "max_error_mm", "rmse_u", "violations", "snaps"):
         assert again[k] == pytest.approx(ours[k], rel=1e-12), k
+
+
+def test_gym_reach_example() -> None:
+    """The controllers as policies in ctr/Reach-v0: the NMPC with its stability margin reaches
+    at least 95% of 40 sampled goals within 1 mm; every policy meets the same goals."""
+    pytest.importorskip("gymnasium")
+    script = REPO / "examples" / "gym_reach.py"
+    res = subprocess.run([sys.executable, str(script), "--episodes", "40"],
+                         capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out["episodes"] == 40 and out["tolerance_m"] == 1e-3
+    assert out["mpc-stable"]["success_rate"] >= 0.95, out["mpc-stable"]
+    for name in ("mpc-stable", "mpc", "jacobian"):
+        r = out[name]
+        assert 0.0 <= r["success_rate"] <= 1.0 and r["snaps"] <= 40 * (1 - r["success_rate"]) + 1e-9
+    # the NMPC is ahead of the resolved-rate baseline on the same goals
+    assert out["mpc-stable"]["success_rate"] > out["jacobian"]["success_rate"]

@@ -1098,3 +1098,68 @@ def _batch_from_state(
     errors: Sequence[Optional[BaseException]],
 ) -> SolutionBatch: ...
 def _sim_result_from_state(state: Any) -> SimResult: ...
+
+_Bools = NDArray[np.bool_]
+
+@final
+class _ReachCore:
+    """One reaching environment (`ctr_mpc::ReachEnv`); `ctr.envs.ReachEnv` wraps it."""
+    def __init__(self, robot: Robot, config: _SettingsOrPath = None) -> None: ...
+    def describe(self) -> Dict[str, Any]:
+        """Sizes, bounds and the settings (a dict)."""
+    def has_seed_stream(self) -> bool:
+        """True once the stream of episode seeds was started."""
+    def reset(self, seed: Optional[int] = None) -> Tuple[_F64, _F64, _F64]:
+        """Next episode of the seed stream (`seed` restarts it): `(observation, achieved, goal)`."""
+    def step(
+        self, action: ArrayLike
+    ) -> Tuple[_F64, _F64, _F64, float, bool, bool, bool, bool, bool, float, float]:
+        """
+        One step: `(observation, achieved, goal, reward, terminated, truncated, is_success,
+        snapped, clipped, distance_m, true_distance_m)`.
+        """
+    def goal_joints(self) -> _F64:
+        """The plant's joints that put the tip on the goal (2N,)."""
+    def joints(self) -> _F64:
+        """The encoders (2N,): the joints as the agent observes them."""
+    def true_tip(self) -> Optional[_F64]:
+        """The plant's true tip (3,), or None before the first reset."""
+
+@final
+class _ReachBatch:
+    """A vector of reaching environments stepped in parallel; `ctr.envs.ReachVectorEnv` wraps it."""
+    def __init__(
+        self,
+        robot: Robot,
+        num_envs: int,
+        config: _SettingsOrPath = None,
+        threads: Optional[int] = None,
+    ) -> None: ...
+    def describe(self) -> Dict[str, Any]:
+        """Sizes, bounds and the settings (a dict)."""
+    @property
+    def num_envs(self) -> int:
+        """Number of sub-environments."""
+    @property
+    def threads(self) -> int:
+        """Worker threads."""
+    def has_seed_stream(self) -> List[bool]:
+        """Which sub-environments have started their seed stream."""
+    def reset(self, seeds: Sequence[Optional[int]]) -> Tuple[_F64, _F64, _F64]:
+        """
+        Resets every sub-environment (`seeds`: one per sub-environment, each an int or None
+        to continue its stream): `(observations, achieved, goals)`.
+        """
+    def step(
+        self, actions: ArrayLike
+    ) -> Tuple[
+        _F64, _F64, _F64, _F64, _Bools, _Bools, _Bools, _Bools, _Bools, _F64, _F64, _Bools
+    ]:
+        """
+        One step of every sub-environment with `actions` (num_envs, 2N); a sub-environment whose
+        previous step ended its episode is reset instead (its action ignored): `(observations,
+        achieved, goals, rewards, terminated, truncated, is_success, snapped, clipped,
+        distance_m, true_distance_m, was_reset)`.
+        """
+    def goal_joints(self) -> _F64:
+        """The plant's joints that put each sub-environment's tip on its goal (num_envs, 2N)."""
