@@ -18,7 +18,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
+
+# numpy's OpenBLAS threads spin between calls and take the cores the environments step on
+# (the vector benchmark: 19.7k steps/s on two threads with them, 26.8k without)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 from typing import Any, Callable, Dict
 
 import gymnasium as gym
