@@ -270,23 +270,12 @@ impl ReachBatch {
                 seeds.len()
             )));
         }
-        let envs = &mut self.envs;
-        let run = || {
-            envs.par_iter_mut()
-                .zip(seeds.par_iter())
-                .map(|(e, s)| e.reset_next(*s))
-                .collect::<Vec<_>>()
-        };
-        let pool = match &self.pool {
-            Pool::Own(p) => p,
-            Pool::Shared => shared_pool()?,
-        };
-        let res = py.detach(|| pool.install(run));
-        let mut slots = Vec::with_capacity(m);
-        for (i, r) in res.into_iter().enumerate() {
-            let obs = r.map_err(|e| sub_env_error(py, i, e))?;
-            slots.push(Slot { obs, outcome: None });
-        }
+        let slots = self.each(py, |i, e, _| {
+            Ok(Slot {
+                obs: e.reset_next(seeds[i])?,
+                outcome: None,
+            })
+        })?;
         self.pending.fill(false);
         self.arrays(py, &slots)
     }
@@ -321,36 +310,20 @@ impl ReachBatch {
                 .into());
             }
         }
-        let (envs, pending) = (&mut self.envs, &self.pending);
-        let run = || {
-            envs.par_iter_mut()
-                .zip(a.par_chunks(n))
-                .zip(pending.par_iter())
-                .map(|((e, act), &reset)| -> ctr_mpc::Result<Slot> {
-                    if reset {
-                        Ok(Slot {
-                            obs: e.reset_next(None)?,
-                            outcome: None,
-                        })
-                    } else {
-                        let (obs, s) = e.step(act)?;
-                        Ok(Slot {
-                            obs,
-                            outcome: Some(s),
-                        })
-                    }
+        let slots = self.each(py, |i, e, reset| {
+            if reset {
+                Ok(Slot {
+                    obs: e.reset_next(None)?,
+                    outcome: None,
                 })
-                .collect::<Vec<_>>()
-        };
-        let pool = match &self.pool {
-            Pool::Own(p) => p,
-            Pool::Shared => shared_pool()?,
-        };
-        let res = py.detach(|| pool.install(run));
-        let mut slots = Vec::with_capacity(m);
-        for (i, r) in res.into_iter().enumerate() {
-            slots.push(r.map_err(|e| sub_env_error(py, i, e))?);
-        }
+            } else {
+                let (obs, s) = e.step(&a[i * n..(i + 1) * n])?;
+                Ok(Slot {
+                    obs,
+                    outcome: Some(s),
+                })
+            }
+        })?;
         for (p, s) in self.pending.iter_mut().zip(&slots) {
             *p = s.outcome.is_some_and(|o| o.terminated || o.truncated);
         }
@@ -394,6 +367,34 @@ impl ReachBatch {
 }
 
 impl ReachBatch {
+    /// `f(i, sub-environment i, its pending reset)` for every sub-environment, in parallel on
+    /// the batch's threads without the GIL; the results in order, or the first failing
+    /// sub-environment's error (its index in the message).
+    fn each(
+        &mut self,
+        py: Python<'_>,
+        f: impl Fn(usize, &mut ReachEnv, bool) -> ctr_mpc::Result<Slot> + Sync,
+    ) -> PyResult<Vec<Slot>> {
+        let pool = match &self.pool {
+            Pool::Own(p) => p,
+            Pool::Shared => shared_pool()?,
+        };
+        let (envs, pending) = (&mut self.envs, &self.pending);
+        let res: Vec<ctr_mpc::Result<Slot>> = py.detach(|| {
+            pool.install(|| {
+                envs.par_iter_mut()
+                    .enumerate()
+                    .map(|(i, e)| f(i, e, pending[i]))
+                    .collect()
+            })
+        });
+        let mut slots = Vec::with_capacity(res.len());
+        for (i, r) in res.into_iter().enumerate() {
+            slots.push(r.map_err(|e| sub_env_error(py, i, e))?);
+        }
+        Ok(slots)
+    }
+
     /// `(observations (m, 3N+3), achieved (m, 3), goals (m, 3))`.
     fn arrays<'py>(&self, py: Python<'py>, slots: &[Slot]) -> PyResult<Bound<'py, PyTuple>> {
         let m = slots.len();
