@@ -12,6 +12,7 @@ use crate::error::HwError;
 use crate::frame::Frame;
 use crate::sim_drives::SimNetwork;
 use crate::transport::CanTransport;
+use rustix::event::{PollFd, PollFlags, Timespec};
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -233,11 +234,29 @@ impl SocketcandBus {
         }
     }
 
-    /// Reads available bytes (waiting up to `timeout`); false on timeout.
+    /// Reads available bytes (waiting up to `timeout`; zero: only a look); false on timeout.
+    ///
+    /// The wait is poll(2) with a nanosecond timeout (ppoll on Linux), not a socket read
+    /// timeout: `SO_RCVTIMEO` rounds up to the kernel's timer tick, so a 0.3-3 ms wait for the
+    /// next SYNC deadline blocked about 8 ms on the CI kernel and the SYNC interval alternated
+    /// 7-8 and 11-12 ms (std 3.6 ms at a 10 ms period). After poll reports the socket readable
+    /// (data, end of stream or an error) the read returns at once.
     fn fill(&mut self, timeout: Duration) -> Result<bool, HwError> {
-        self.stream
-            .set_read_timeout(Some(timeout.max(Duration::from_micros(100))))
-            .map_err(io("setting the socketcand read timeout"))?;
+        let ts = Timespec {
+            tv_sec: timeout.as_secs().min(i64::MAX as u64) as i64,
+            tv_nsec: i64::from(timeout.subsec_nanos()),
+        };
+        let ready = loop {
+            let mut fds = [PollFd::new(&self.stream, PollFlags::IN)];
+            match rustix::event::poll(&mut fds, Some(&ts)) {
+                Ok(n) => break n,
+                Err(rustix::io::Errno::INTR) => continue,
+                Err(e) => return Err(HwError::io("waiting for socketcand", e.into())),
+            }
+        };
+        if ready == 0 {
+            return Ok(false);
+        }
         let mut b = [0u8; 4096];
         match self.stream.read(&mut b) {
             Ok(0) => Err(HwError::Socketcand {
@@ -285,15 +304,8 @@ impl CanTransport for SocketcandBus {
             }
             let left = end.saturating_duration_since(Instant::now());
             if left.is_zero() {
-                // One non-blocking look so that a zero timeout still drains the socket.
-                self.stream
-                    .set_nonblocking(true)
-                    .map_err(io("socketcand nonblocking"))?;
-                let r = self.fill(Duration::ZERO);
-                self.stream
-                    .set_nonblocking(false)
-                    .map_err(io("socketcand blocking"))?;
-                r?;
+                // One look (a zero poll) so that a zero timeout still drains the socket.
+                self.fill(Duration::ZERO)?;
                 self.parse_pending();
                 return Ok(self.pending.pop_front());
             }
