@@ -110,9 +110,21 @@ fn sil_tracks_paper_circle_at_10_ms() {
     assert_eq!(v["summary"]["holds"].as_u64(), Some(0), "{}", o.stdout);
     assert_eq!(v["failed_steps"].as_u64(), Some(0), "{}", o.stdout);
     assert!(
-        o.stdout.contains("latency datagram arrival"),
+        o.stdout.contains("latency datagram arrival") && o.stdout.contains("SYNC interval"),
         "{}",
         o.stdout
+    );
+    // the SYNC statistics: one interval per cycle after the first, judged against 10 ms (the
+    // mean of an absolute schedule is its period; no bound on the jitter here: timing belongs in
+    // the closing notes, not in a test on a shared machine)
+    let y = &v["sync_interval_ms"];
+    assert_eq!(y["period"].as_f64(), Some(10.0), "{y}");
+    assert!(y["intervals"].as_u64().unwrap() >= 1199, "{y}");
+    let mean = y["mean"].as_f64().unwrap();
+    assert!((mean - 10.0).abs() < 1.0, "{y}");
+    assert!(
+        y["std"].as_f64().unwrap().is_finite() && y["missed"].as_u64().is_some(),
+        "{y}"
     );
     let csv = std::fs::read_to_string(tmp("circle10.csv")).unwrap();
     let header = csv.lines().next().unwrap();

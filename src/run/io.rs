@@ -279,6 +279,58 @@ pub struct IoParams {
     pub fail_sends_after: Option<Duration>,
 }
 
+/// Statistics of the intervals between consecutive SYNC frames sent (wall clock of the send
+/// calls), accumulated without allocation (Welford's running mean and variance).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SyncStats {
+    /// The SYNC period the intervals are judged against (s).
+    pub period_s: f64,
+    /// Intervals measured.
+    pub intervals: u64,
+    /// Mean interval (s).
+    pub mean_s: f64,
+    m2: f64,
+    /// Largest deviation of an interval from the period (s).
+    pub max_deviation_s: f64,
+    /// SYNCs missing: an interval of about `k` periods (`k >= 2`, rounded) counts `k - 1`.
+    pub missed: u64,
+}
+
+impl SyncStats {
+    /// Empty statistics for a SYNC period.
+    pub fn new(period: Duration) -> Self {
+        SyncStats {
+            period_s: period.as_secs_f64(),
+            ..SyncStats::default()
+        }
+    }
+
+    /// Adds one interval between two SYNC sends.
+    pub fn add(&mut self, interval: Duration) {
+        let x = interval.as_secs_f64();
+        self.intervals += 1;
+        let d = x - self.mean_s;
+        self.mean_s += d / self.intervals as f64;
+        self.m2 += d * (x - self.mean_s);
+        self.max_deviation_s = self.max_deviation_s.max((x - self.period_s).abs());
+        if self.period_s > 0.0 {
+            let k = (x / self.period_s).round();
+            if k >= 2.0 {
+                self.missed += k as u64 - 1;
+            }
+        }
+    }
+
+    /// Standard deviation of the intervals (s; 0 below two intervals).
+    pub fn std_s(&self) -> f64 {
+        if self.intervals < 2 {
+            0.0
+        } else {
+            (self.m2 / (self.intervals - 1) as f64).sqrt()
+        }
+    }
+}
+
 /// What the I/O thread reports at its end.
 #[derive(Debug, Clone)]
 pub struct IoReport {
@@ -290,6 +342,8 @@ pub struct IoReport {
     pub late_commands: u64,
     /// The drives' first stop event.
     pub stop: Option<StopEvent>,
+    /// The SYNC intervals of the cyclic phase.
+    pub sync: SyncStats,
 }
 
 /// Owns the drives; on drop (also on a panic) quick-stops and disables them if that was not
@@ -367,6 +421,8 @@ pub fn io_main(
     let mut late = 0u64;
     let mut in_flight: Option<Command> = None;
     let mut end = IoEnd::Finished;
+    let mut sync_stats = SyncStats::new(p.sync);
+    let mut last_sync: Option<Instant> = None;
     {
         let mut s = lock(&ex.m);
         s.snap = snapshot(&g.robot, 0, &slot);
@@ -439,6 +495,13 @@ pub fn io_main(
             in_flight = Some(c);
         }
         let st = g.robot.cycle();
+        let sync_at = g.robot.bus().last_sync();
+        if let Some(prev) = last_sync
+            && sync_at > prev
+        {
+            sync_stats.add(sync_at - prev);
+        }
+        last_sync = Some(sync_at);
         cycle = next;
         let mut s = lock(&ex.m);
         if let Some(c) = in_flight.take() {
@@ -479,5 +542,27 @@ pub fn io_main(
         cycles: cycle,
         late_commands: late,
         stop: stop.or(g.robot.stop_event()),
+        sync: sync_stats,
+    }
+}
+
+#[cfg(test)]
+mod sync_stats_tests {
+    use super::*;
+
+    #[test]
+    fn intervals_give_mean_std_deviation_and_missed_syncs() {
+        let mut s = SyncStats::new(Duration::from_millis(10));
+        for ms in [9.0, 11.0, 10.0, 30.0] {
+            s.add(Duration::from_secs_f64(ms * 1e-3));
+        }
+        assert_eq!(s.intervals, 4);
+        assert!((s.mean_s - 0.015).abs() < 1e-12);
+        // sample std of 9, 11, 10, 30 ms
+        let expect = ((36.0 + 16.0 + 25.0 + 225.0) / 3.0f64).sqrt() * 1e-3;
+        assert!((s.std_s() - expect).abs() < 1e-12, "{}", s.std_s());
+        assert!((s.max_deviation_s - 0.020).abs() < 1e-12);
+        assert_eq!(s.missed, 2, "a 30 ms gap is two missing 10 ms SYNCs");
+        assert_eq!(SyncStats::new(Duration::from_millis(10)).std_s(), 0.0);
     }
 }

@@ -731,11 +731,23 @@ fn run_with_probe(
             c.session_switches
         );
     }
+    let sync = io.as_ref().ok().map(|r| r.sync);
     if latency_report {
         println!(
             "latency datagram arrival -> last CAN frame of the sample's commands: p50 {p50:.3} ms, p99 {p99:.3} ms, max {pmax:.3} ms over {} samples",
             lat.len()
         );
+        if let Some(y) = &sync {
+            println!(
+                "SYNC interval (period {:.3} ms): mean {:.3} ms, std {:.3} ms, max deviation {:.3} ms, missed {} over {} intervals",
+                y.period_s * 1e3,
+                y.mean_s * 1e3,
+                y.std_s() * 1e3,
+                y.max_deviation_s * 1e3,
+                y.missed,
+                y.intervals
+            );
+        }
     }
     if let Some(p) = summary_json {
         let j = serde_json::json!({
@@ -747,6 +759,14 @@ fn run_with_probe(
             "failed_steps": stats.failed_steps,
             "refused": stats.refused,
             "latency_ms": {"p50": p50, "p99": p99, "max": pmax, "n": lat.len()},
+            "sync_interval_ms": sync.map(|y| serde_json::json!({
+                "period": y.period_s * 1e3,
+                "mean": y.mean_s * 1e3,
+                "std": y.std_s() * 1e3,
+                "max_deviation": y.max_deviation_s * 1e3,
+                "missed": y.missed,
+                "intervals": y.intervals,
+            })),
             "measured_rmse_mm": rep.rmse_measured_mm,
             "drives_end": drives_end.as_ref().map(|r| r.nodes.iter().map(|n| serde_json::json!({
                 "node": n.node,
