@@ -8,8 +8,9 @@
 //! the encoders are, and follows the plant's equilibrium branch (snapping where it ends, like
 //! the simulator's plant). An action outside `[-1, 1]`, or an increment that would take the
 //! joints past a position limit (stroke, entry, collar gaps, tip order, rotation ranges), is
-//! clipped: to the box, then onto the limits (alternating projections, then the largest step
-//! towards that point that keeps every limit); [`StepOutcome::clipped`] says so. Non-finite
+//! clipped: to the box, then onto the limits of the nominal robot and of the plant
+//! (alternating projections; if need be, the largest step towards that point that keeps every
+//! limit, for the translations and the rotations apart); [`StepOutcome::clipped`] says so. Non-finite
 //! actions are refused.
 //!
 //! What the agent sees is what a lab sees: the encoders, and the tip through the tracker
@@ -92,8 +93,10 @@ pub struct ReachConfig {
     /// inside every limit that the plant reaches from the start along the straight joint path
     /// without a snap, at a stable equilibrium farther than twice the tolerance from the start's
     /// tip: a goal the plant can reach within the episode (moving every joint straight to the
-    /// goal's joints at most at its rate limit takes `goal_steps` steps). In (0, 1e6].
-    /// Default 30.
+    /// goal's joints at most at its rate limit takes `goal_steps` steps, fewer than the
+    /// episode's `max_steps` unless set otherwise; drive lag makes the plant slower). Start and
+    /// goal are inside the limits of the nominal robot and of the plant (whose tube lengths may
+    /// differ). In (0, 1e6]. Default 30.
     pub goal_steps: f64,
     /// End the episode (terminated) when the goal is reached. Default false (the
     /// goal-conditioned convention: episodes end at a snap or by truncation).
@@ -248,6 +251,8 @@ pub struct ReachEnv {
     model: ModelSettings,
     cfg: ReachConfig,
     limits: JointConstraints,
+    /// The plant's own limits (its tube lengths may differ from the nominal ones).
+    plant_limits: JointConstraints,
     n: usize,
     rng: ChaCha8Rng,
     plant: Option<Plant>,
@@ -277,6 +282,7 @@ impl ReachEnv {
             nominal: robot,
             model,
             cfg,
+            plant_limits: limits.clone(),
             limits,
             n,
             rng: ChaCha8Rng::seed_from_u64(0),
@@ -318,6 +324,9 @@ impl ReachEnv {
     }
 
     /// Steps taken in the episode.
+    ///
+    /// After an error of [`ReachEnv::step`] or [`ReachEnv::reset`] (the model failing on the
+    /// plant's path), start a new episode: the plant's state is not defined.
     pub fn steps(&self) -> usize {
         self.steps
     }
@@ -349,8 +358,15 @@ impl ReachEnv {
             let Some(q) = sample::random_valid_q(&robot, || self.rng.random::<f64>()) else {
                 break;
             };
-            let eq = solve(&robot, &self.model, &q[..n], None)?;
-            if eq.status.is_solution() && eq.stability.is_stable() {
+            // inside the nominal limits too (the ones the actions are held to), and a model
+            // failure is a rejected draw
+            if self.nominal.check_limits(&q[..n]).is_err() {
+                continue;
+            }
+            if let Ok(eq) = solve(&robot, &self.model, &q[..n], None)
+                && eq.status.is_solution()
+                && eq.stability.is_stable()
+            {
                 start = Some((q, eq));
                 break;
             }
@@ -368,12 +384,13 @@ impl ReachEnv {
                 let reach = self.cfg.goal_steps * self.max_increment(j);
                 qg[j] = q0[j] + reach * self.rng.random_range(-1.0..=1.0);
             }
-            if robot.check_limits(&qg[..n]).is_err() {
+            if robot.check_limits(&qg[..n]).is_err() || self.nominal.check_limits(&qg[..n]).is_err()
+            {
                 continue;
             }
             // along the straight joint path from the start: a goal on the start's branch
-            let eq = follow(&robot, &self.model, &eq0, &qg[..n], None)?;
-            if eq.status == SolveStatus::Converged
+            if let Ok(eq) = follow(&robot, &self.model, &eq0, &qg[..n], None)
+                && eq.status == SolveStatus::Converged
                 && eq.snaps == 0
                 && eq.stability.is_stable()
                 && (eq.tip.position - tip0).norm() > 2.0 * self.cfg.tolerance_m
@@ -388,6 +405,7 @@ impl ReachEnv {
                 self.cfg.goal_steps
             )));
         };
+        self.plant_limits = JointConstraints::new(&robot);
         let plant = Plant::new(robot, self.model, &self.cfg.plant, &q0[..n])?;
         self.goal = tip_goal;
         self.goal_joints = qg;
@@ -492,10 +510,11 @@ impl ReachEnv {
             lo[j] = q[j] - m;
             hi[j] = q[j] + m;
         }
-        clipped |= project_onto_limits(&self.limits, &q[..n], &lo[..n], &hi[..n], &mut target);
+        let sets = [&self.limits, &self.plant_limits];
+        clipped |= project_onto_limits(sets, &q[..n], &lo[..n], &hi[..n], &mut target);
         plant.command(self.t, &target[..n], dt);
+        let snaps = plant.advance_to(self.t + dt)?;
         self.t += dt;
-        let snaps = plant.advance_to(self.t)?;
         let tip = plant.tip();
         self.head = (self.head + 1) % (MAX_DELAY_STEPS + 1);
         self.history[self.head] = tip;
@@ -520,26 +539,30 @@ impl ReachEnv {
     }
 }
 
-/// Moves `target` (inside the box `[lo, hi]` around `q`) onto the position limits when it
-/// leaves them: alternating projections onto each violated row and the box, then the largest
-/// step from `q` (inside the limits) towards that point that keeps every row. True when
-/// `target` changed. Does not allocate.
+/// Moves `target` (inside the box `[lo, hi]` around `q`) onto the position limits of every
+/// set in `sets` when it leaves them: alternating projections onto each violated row (tightened
+/// by a rounding margin, so that the point lands inside) and the box; if rows are still broken
+/// after [`PROJECTION_SWEEPS`] sweeps, the largest step from `q` (inside the limits) towards that
+/// point that keeps them, taken separately for the translations and the rotations (no row mixes
+/// the two, so a tube held at a translation limit still turns). True when `target` changed.
+/// Does not allocate.
 fn project_onto_limits(
-    limits: &JointConstraints,
+    sets: [&JointConstraints; 2],
     q: &[f64],
     lo: &[f64],
     hi: &[f64],
     target: &mut [f64; MAX_JOINTS],
 ) -> bool {
-    const TOL: f64 = 1e-12;
-    let rows = limits.rows();
-    if rows.iter().all(|r| r.excess(target) <= 0.0) {
+    const MARGIN: f64 = 1e-12;
+    let rows = || sets.iter().flat_map(|c| c.rows().iter());
+    if rows().all(|r| r.excess(target) <= 0.0) {
         return false;
     }
     let n = q.len();
+    let nt = n / 2;
     for _ in 0..PROJECTION_SWEEPS {
-        for r in rows {
-            let e = r.excess(target);
+        for r in rows() {
+            let e = r.excess(target) + MARGIN;
             if e > 0.0 {
                 let norm2: f64 = r.coef[..r.len].iter().map(|(_, c)| c * c).sum();
                 for &(j, c) in &r.coef[..r.len] {
@@ -550,25 +573,31 @@ fn project_onto_limits(
         for j in 0..n {
             target[j] = target[j].clamp(lo[j], hi[j]);
         }
-        if rows.iter().all(|r| r.excess(target) <= TOL) {
-            break;
+        if rows().all(|r| r.excess(target) <= 0.0) {
+            return true;
         }
     }
-    // the segment q -> target: keep the part inside every row (q is inside, up to round-off)
-    let mut t = 1.0f64;
-    for r in rows {
+    // still outside: per group (translations, rotations), keep the part of q -> target inside
+    // every row of that group that the target breaks (q is inside, up to round-off)
+    let mut t = [1.0f64; 2];
+    for r in rows() {
+        if r.excess(target) <= 0.0 {
+            continue;
+        }
+        let g = usize::from(r.coef[0].0 >= nt);
         let mut slope = 0.0;
         for &(j, c) in &r.coef[..r.len] {
             slope += c * (target[j] - q[j]);
         }
         if slope > 0.0 {
             let room = -r.excess(q);
-            t = t.min((room / slope).max(0.0));
+            t[g] = t[g].min((room / slope).max(0.0));
         }
     }
-    if t < 1.0 {
-        for j in 0..n {
-            target[j] = q[j] + t * (target[j] - q[j]);
+    for j in 0..n {
+        let g = usize::from(j >= nt);
+        if t[g] < 1.0 {
+            target[j] = q[j] + t[g] * (target[j] - q[j]);
         }
     }
     true
@@ -687,6 +716,37 @@ mod tests {
             .map(|r| r.excess(&q))
             .fold(f64::NEG_INFINITY, f64::max);
         assert!(active.abs() < 1e-9, "largest row excess {active:e}");
+    }
+
+    /// Pressed into two-joint limits (tip order), the tubes still turn: a translation limit
+    /// never stops the rotations (review finding: every joint froze).
+    #[test]
+    fn a_tube_held_at_a_limit_still_turns() {
+        let mut e = env(ReachConfig {
+            max_steps: 1000,
+            ..ReachConfig::default()
+        });
+        e.reset(1).unwrap();
+        let lim = JointConstraints::new(e.robot());
+        let n = e.n_joints();
+        for _ in 0..200 {
+            e.step(&[-1.0, -1.0, 1.0, 0.01, 0.01, 0.01]).unwrap();
+        }
+        for a in [
+            [-1.0, 0.0, 0.0, 1.0, 1.0, 1.0],
+            [0.0, 0.0, 1.0, 1.0, 1.0, 1.0],
+        ] {
+            let q0 = e.observation().joints;
+            let (o, _) = e.step(&a).unwrap();
+            for j in 3..6 {
+                let moved = (o.joints[j] - q0[j]) / e.max_increment(j);
+                assert!(
+                    (moved - 1.0).abs() < 1e-9,
+                    "joint {j} moved {moved} of its rate"
+                );
+            }
+            assert!(lim.position_violation(&o.joints[..n], 1e-12).is_none());
+        }
     }
 
     #[test]
