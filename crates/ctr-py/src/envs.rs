@@ -76,7 +76,9 @@ fn describe<'py>(py: Python<'py>, env: &ReachEnv) -> PyResult<Bound<'py, PyDict>
     d.set_item("max_increment", inc)?;
     d.set_item("min_base_m", robot.limits().min_base[..nt].to_vec())?;
     let longest = robot.tubes().iter().map(|t| t.length).fold(0.0, f64::max);
-    d.set_item("tip_bound_m", 1.5 * longest + 0.05)?;
+    // room for the tracker's noise: 20 standard deviations
+    let noise = env.config().noise_std_m;
+    d.set_item("tip_bound_m", 1.5 * longest + 0.05 + 20.0 * noise)?;
     d.set_item("config", pythonize(py, env.config())?)?;
     Ok(d)
 }
@@ -270,13 +272,17 @@ impl ReachBatch {
                 seeds.len()
             )));
         }
-        let slots = self.each(py, |i, e, _| {
+        let res = self.each(py, |i, e, _| {
             Ok(Slot {
                 obs: e.reset_next(seeds[i])?,
                 outcome: None,
             })
-        })?;
-        self.pending.fill(false);
+        });
+        // a sub-environment that failed keeps its pending reset; the others start afresh
+        for (p, r) in self.pending.iter_mut().zip(&res) {
+            *p = r.is_err();
+        }
+        let slots = first_error(py, res)?;
         self.arrays(py, &slots)
     }
 
@@ -310,7 +316,7 @@ impl ReachBatch {
                 .into());
             }
         }
-        let slots = self.each(py, |i, e, reset| {
+        let res = self.each(py, |i, e, reset| {
             if reset {
                 Ok(Slot {
                     obs: e.reset_next(None)?,
@@ -323,10 +329,16 @@ impl ReachBatch {
                     outcome: Some(s),
                 })
             }
-        })?;
-        for (p, s) in self.pending.iter_mut().zip(&slots) {
-            *p = s.outcome.is_some_and(|o| o.terminated || o.truncated);
+        });
+        // every sub-environment's next step, also when another one failed: after an end or an
+        // error it is reset
+        for (p, r) in self.pending.iter_mut().zip(&res) {
+            *p = match r {
+                Ok(s) => s.outcome.is_some_and(|o| o.terminated || o.truncated),
+                Err(_) => true,
+            };
         }
+        let slots = first_error(py, res)?;
         let base = self.arrays(py, &slots)?;
         let col = |f: fn(&StepOutcome) -> f64| -> Vec<f64> {
             slots
@@ -368,31 +380,37 @@ impl ReachBatch {
 
 impl ReachBatch {
     /// `f(i, sub-environment i, its pending reset)` for every sub-environment, in parallel on
-    /// the batch's threads without the GIL; the results in order, or the first failing
-    /// sub-environment's error (its index in the message).
+    /// the batch's threads without the GIL; the results in order.
     fn each(
         &mut self,
         py: Python<'_>,
         f: impl Fn(usize, &mut ReachEnv, bool) -> ctr_mpc::Result<Slot> + Sync,
-    ) -> PyResult<Vec<Slot>> {
+    ) -> Vec<ctr_mpc::Result<Slot>> {
+        let shared;
         let pool = match &self.pool {
             Pool::Own(p) => p,
-            Pool::Shared => shared_pool()?,
+            Pool::Shared => match shared_pool() {
+                Ok(p) => {
+                    shared = p;
+                    shared
+                }
+                Err(e) => {
+                    let msg = e.value(py).to_string();
+                    return (0..self.envs.len())
+                        .map(|_| Err(ctr_mpc::MpcError::InvalidStart(msg.clone())))
+                        .collect();
+                }
+            },
         };
         let (envs, pending) = (&mut self.envs, &self.pending);
-        let res: Vec<ctr_mpc::Result<Slot>> = py.detach(|| {
+        py.detach(|| {
             pool.install(|| {
                 envs.par_iter_mut()
                     .enumerate()
                     .map(|(i, e)| f(i, e, pending[i]))
                     .collect()
             })
-        });
-        let mut slots = Vec::with_capacity(res.len());
-        for (i, r) in res.into_iter().enumerate() {
-            slots.push(r.map_err(|e| sub_env_error(py, i, e))?);
-        }
-        Ok(slots)
+        })
     }
 
     /// `(observations (m, 3N+3), achieved (m, 3), goals (m, 3))`.
@@ -415,6 +433,15 @@ impl ReachBatch {
         )
             .into_pyobject(py)
     }
+}
+
+/// The slots, or the first failing sub-environment's error (its index in the message).
+fn first_error(py: Python<'_>, res: Vec<ctr_mpc::Result<Slot>>) -> PyResult<Vec<Slot>> {
+    let mut slots = Vec::with_capacity(res.len());
+    for (i, r) in res.into_iter().enumerate() {
+        slots.push(r.map_err(|e| sub_env_error(py, i, e))?);
+    }
+    Ok(slots)
 }
 
 /// A sub-environment's error, with its index in the message.

@@ -170,6 +170,21 @@ def test_noise_delay_and_plant_options_act() -> None:
     assert len(tips) == 3
 
 
+def test_tube_length_errors_keep_start_goal_and_commands_inside_both_limits() -> None:
+    """With the plant's tube lengths perturbed, start and goal lie inside the nominal robot's
+    limits and the plant's, and a zero action moves nothing (review finding: starts outside the
+    nominal limits made a zero action move a full rate step)."""
+    nominal = ctr.Robot.khadem2020()
+    for s in range(20):
+        env = ReachEnv(plant={"length_error_m": 0.01})
+        env.reset(seed=s)
+        assert nominal.within_limits(env.joints[None])[0], s
+        assert nominal.within_limits(env.goal_joints[None])[0], s
+        q0 = env.joints
+        _, _, _, _, info = env.step(np.zeros(6))
+        assert not info["clipped"] and np.array_equal(env.joints, q0), s
+
+
 def test_bad_input_is_refused_and_moves_nothing() -> None:
     env = ReachEnv()
     env.reset(seed=2)
@@ -187,6 +202,10 @@ def test_bad_input_is_refused_and_moves_nothing() -> None:
         ReachEnv(plant={"backlash_m": 1.0})
     with pytest.raises(TypeError, match="robot"):
         ReachEnv(robot=3)
+    with pytest.raises(ValueError, match="seed"):
+        env.reset(seed=2**64)
+    with pytest.raises(ValueError, match="seed"):
+        ReachVectorEnv(2).reset(seed=2**64 - 1)  # the second sub-environment's is 2**64
     v = ReachVectorEnv(4)
     obs, _ = v.reset(seed=0)
     acts = np.zeros((4, 6))

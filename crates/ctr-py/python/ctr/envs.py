@@ -136,7 +136,13 @@ def _reward(achieved_goal: Any, desired_goal: Any, kind: str, tol: float) -> NDA
     d = _distance(achieved_goal, desired_goal)
     if kind == "dense":
         return -d
-    return -(d > tol).astype(np.float64)
+    return np.where(d > tol, -1.0, 0.0)
+
+
+def _check_seed(seed: Optional[int], count: int) -> None:
+    """Seeds are unsigned 64-bit (``seed + count - 1`` too): refused before anything changes."""
+    if seed is not None and not (0 <= seed and seed + count - 1 < 2**64):
+        raise ValueError(f"`seed`: expected an integer in [0, 2**64 - {count}], got {seed}")
 
 
 class ReachEnv(gym.Env):
@@ -147,7 +153,9 @@ class ReachEnv(gym.Env):
     ``max_steps`` (100), ``tolerance_m`` (0.001), ``reward`` ("dense" or "sparse"),
     ``goal_steps`` (30), ``terminate_on_success`` (False), ``plant`` (a dict of the simulator's
     plant options; default the nominal robot with ideal drives), ``noise_std_m`` (0),
-    ``delay_steps`` (0). A bad option raises :class:`ctr.ConfigError` naming it.
+    ``delay_steps`` (0). An unknown option name raises ``TypeError``, a value out of its range
+    :class:`ctr.ConfigError` naming the field. After an exception from ``step`` (the model
+    failing on the plant's path) call ``reset``.
     """
 
     metadata: dict[str, Any] = {"render_modes": []}
@@ -172,6 +180,7 @@ class ReachEnv(gym.Env):
         ``options`` is not used (it must be None or empty)."""
         if options:
             raise ValueError(f"`options`: ReachEnv.reset takes no options, got {sorted(options)}")
+        _check_seed(seed, 1)
         super().reset(seed=seed)
         if seed is None and not self._core.has_seed_stream():
             seed = int(self.np_random.integers(0, 2**63))
@@ -252,12 +261,14 @@ class ReachVectorEnv(VectorEnv):
               options: Optional[dict[str, Any]] = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """Resets every sub-environment: ``seed`` an int (sub-environment ``i`` gets
         ``seed + i``), a sequence (one int or None per sub-environment) or None (each continues
-        its seed stream)."""
+        its seed stream). ``options`` (such as Gymnasium's ``reset_mask``) are not supported:
+        sub-environments reset themselves at the step after their episode ends."""
         if options:
             raise ValueError(f"`options`: ReachVectorEnv.reset takes no options, got {sorted(options)}")
         if isinstance(seed, bool):
             raise TypeError("`seed`: expected an int, a sequence of ints or None, got a bool")
         if isinstance(seed, (int, np.integer)):
+            _check_seed(int(seed), self.num_envs)
             super().reset(seed=int(seed))
             seeds: list[Optional[int]] = [int(seed) + i for i in range(self.num_envs)]
         elif seed is None:
@@ -267,6 +278,8 @@ class ReachVectorEnv(VectorEnv):
             seeds = [None if s is None else int(s) for s in seed]
             if len(seeds) != self.num_envs:
                 raise ValueError(f"`seed`: expected {self.num_envs} seeds, got {len(seeds)}")
+            for s in seeds:
+                _check_seed(s, 1)
         started = self._batch.has_seed_stream()
         seeds = [int(self.np_random.integers(0, 2**63)) if s is None and not started[i] else s
                  for i, s in enumerate(seeds)]
