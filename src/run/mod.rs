@@ -20,6 +20,7 @@ pub mod config;
 pub mod control;
 pub mod io;
 pub mod log;
+pub mod realtime;
 pub mod reference;
 pub mod safety;
 pub mod sil;
@@ -326,10 +327,20 @@ pub fn main(args: &RunArgs) -> ExitCode {
         );
         return ExitCode::from(EXIT_COMPLETED);
     }
+    // real-time scheduling: the memory lock and the SCHED_FIFO permission, before anything opens
+    let rt_fifo = match realtime::apply_at_start(&cfg.file.realtime) {
+        Ok(f) => f,
+        Err(e) => {
+            tracing::error!("refused: {e:#}");
+            eprintln!("error: {e:#}");
+            return ExitCode::from(EXIT_REFUSED);
+        }
+    };
     let flags = Flags {
         sigint,
         sigterm,
         stop_now,
+        rt_fifo,
     };
     let mut startup_end = None;
     let r = run(&cfg, args, &flags, &mut startup_end);
@@ -357,6 +368,8 @@ struct Flags {
     sigint: Arc<AtomicBool>,
     sigterm: Arc<AtomicBool>,
     stop_now: Arc<AtomicBool>,
+    /// `[realtime]` is on and the kernel grants SCHED_FIFO: the loop's threads take it.
+    rt_fifo: bool,
 }
 
 fn interrupted(f: &Flags) -> Result<()> {
@@ -562,10 +575,20 @@ fn run_with_probe(
             log_tx.clone(),
             Arc::clone(&flags.stop_now),
         );
+        let (fifo, prio) = (flags.rt_fifo, cfg.file.realtime.io_priority);
         std::thread::Builder::new()
             .name(io::THREAD_NAME.into())
-            .spawn(move || io::io_main(robot, ex, slot, params, tx, stop_now))?
+            .spawn(move || {
+                realtime::enter("I/O", fifo, prio);
+                io::io_main(robot, ex, slot, params, tx, stop_now)
+            })?
     };
+    // every other thread is started: the controller (this) thread takes its priority now
+    realtime::enter(
+        "controller",
+        flags.rt_fifo,
+        cfg.file.realtime.control_priority,
+    );
     let mut stats = LoopStats::default();
     let end = control::run_loop_guarded(
         LoopCtx {

@@ -242,6 +242,9 @@ pub struct RunFile {
     /// Software in the loop.
     #[serde(default)]
     pub sil: SilConfig,
+    /// Real-time scheduling of the loop's threads (robot PC). Default off.
+    #[serde(default)]
+    pub realtime: crate::run::realtime::RealtimeConfig,
 }
 
 fn default_controller() -> ControllerName {
@@ -477,6 +480,7 @@ impl RunFile {
             .map_err(|e| anyhow!("[tracker] of {}: {e}", path.display()))?;
         self.safety.validate()?;
         self.sil.validate()?;
+        self.realtime.validate()?;
         for (j, jc) in self.joints.iter().enumerate() {
             if !jc.offset_m_or_rad.is_finite() {
                 bail!(
