@@ -54,6 +54,7 @@ fn steady_state_loop_does_not_allocate() {
         sigint: Arc::new(AtomicBool::new(false)),
         sigterm: Arc::new(AtomicBool::new(false)),
         stop_now: Arc::new(AtomicBool::new(false)),
+        rt_fifo: false,
     };
     let mut startup_end = None;
     let code = super::run_with_probe(

@@ -115,7 +115,7 @@ pub fn fifo_current_thread(priority: u8) -> Result<(), String> {
 fn normal_current_thread() -> Result<(), String> {
     set_thread_priority_and_policy(
         thread_native_id(),
-        ThreadPriority::Crossplatform(0u8.try_into().map_err(|e| format!("{e}"))?),
+        ThreadPriority::Crossplatform(0u8.try_into()?),
         ThreadSchedulePolicy::Normal(thread_priority::NormalThreadSchedulePolicy::Other),
     )
     .map_err(|e| format!("SCHED_OTHER: {e:?}"))
