@@ -74,12 +74,14 @@ impl RealtimeConfig {
 
 /// What the permission error means, and how to grant it.
 fn permission_hint(errno: i32) -> &'static str {
-    match errno {
-        1 => {
+    match rustix::io::Errno::from_raw_os_error(errno) {
+        rustix::io::Errno::PERM => {
             "not permitted (EPERM): run as root, grant CAP_SYS_NICE, or raise the rtprio limit \
              (ulimit -r; e.g. '@realtime - rtprio 90' in /etc/security/limits.conf)"
         }
-        22 => "invalid (EINVAL): the priority is outside what this kernel allows",
+        rustix::io::Errno::INVAL => {
+            "invalid (EINVAL): the priority is outside what this kernel allows"
+        }
         _ => "refused by the kernel",
     }
 }

@@ -137,22 +137,7 @@ impl ReachConfig {
     /// # Errors
     /// [`MpcError::InvalidSetting`] naming the field (`reach`, `<field>`).
     pub fn validate(&self, robot: &Robot) -> Result<()> {
-        check_range(
-            "reach",
-            "sample_time_s",
-            self.sample_time_s,
-            0.0,
-            10.0,
-            " s",
-        )?;
-        if self.sample_time_s == 0.0 {
-            return Err(invalid(
-                "reach",
-                "sample_time_s",
-                self.sample_time_s,
-                "must be > 0 s",
-            ));
-        }
+        positive_up_to("sample_time_s", self.sample_time_s, 10.0, " s")?;
         if !(1..=1_000_000).contains(&self.max_steps) {
             return Err(invalid(
                 "reach",
@@ -161,14 +146,8 @@ impl ReachConfig {
                 "must be in 1..=1000000",
             ));
         }
-        check_range("reach", "tolerance_m", self.tolerance_m, 0.0, 0.1, " m")?;
-        if self.tolerance_m == 0.0 {
-            return Err(invalid("reach", "tolerance_m", 0, "must be > 0 m"));
-        }
-        check_range("reach", "goal_steps", self.goal_steps, 0.0, 1e6, "")?;
-        if self.goal_steps == 0.0 {
-            return Err(invalid("reach", "goal_steps", 0, "must be > 0"));
-        }
+        positive_up_to("tolerance_m", self.tolerance_m, 0.1, " m")?;
+        positive_up_to("goal_steps", self.goal_steps, 1e6, "")?;
         check_range("reach", "noise_std_m", self.noise_std_m, 0.0, 0.01, " m")?;
         if self.delay_steps > MAX_DELAY_STEPS {
             return Err(invalid(
@@ -186,6 +165,20 @@ impl ReachConfig {
         self.plant.moduli_error > 0.0
             || self.plant.precurvature_error > 0.0
             || self.plant.length_error_m > 0.0
+    }
+}
+
+/// `v` finite and in `(0, hi]`, or [`MpcError::InvalidSetting`] naming `reach.<field>`.
+fn positive_up_to(field: &str, v: f64, hi: f64, unit: &str) -> Result<()> {
+    if v.is_finite() && v > 0.0 && v <= hi {
+        Ok(())
+    } else {
+        Err(invalid(
+            "reach",
+            field,
+            v,
+            format!("must be in (0, {hi}]{unit}"),
+        ))
     }
 }
 

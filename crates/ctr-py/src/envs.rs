@@ -277,7 +277,7 @@ impl ReachBatch {
                 obs: e.reset_next(seeds[i])?,
                 outcome: None,
             })
-        });
+        })?;
         // a sub-environment that failed keeps its pending reset; the others start afresh
         for (p, r) in self.pending.iter_mut().zip(&res) {
             *p = r.is_err();
@@ -329,7 +329,7 @@ impl ReachBatch {
                     outcome: Some(s),
                 })
             }
-        });
+        })?;
         // every sub-environment's next step, also when another one failed: after an end or an
         // error it is reset
         for (p, r) in self.pending.iter_mut().zip(&res) {
@@ -380,37 +380,26 @@ impl ReachBatch {
 
 impl ReachBatch {
     /// `f(i, sub-environment i, its pending reset)` for every sub-environment, in parallel on
-    /// the batch's threads without the GIL; the results in order.
+    /// the batch's threads without the GIL; the results in order (an error only when the
+    /// shared pool cannot start, before any sub-environment ran).
     fn each(
         &mut self,
         py: Python<'_>,
         f: impl Fn(usize, &mut ReachEnv, bool) -> ctr_mpc::Result<Slot> + Sync,
-    ) -> Vec<ctr_mpc::Result<Slot>> {
-        let shared;
+    ) -> PyResult<Vec<ctr_mpc::Result<Slot>>> {
         let pool = match &self.pool {
             Pool::Own(p) => p,
-            Pool::Shared => match shared_pool() {
-                Ok(p) => {
-                    shared = p;
-                    shared
-                }
-                Err(e) => {
-                    let msg = e.value(py).to_string();
-                    return (0..self.envs.len())
-                        .map(|_| Err(ctr_mpc::MpcError::InvalidStart(msg.clone())))
-                        .collect();
-                }
-            },
+            Pool::Shared => shared_pool()?,
         };
         let (envs, pending) = (&mut self.envs, &self.pending);
-        py.detach(|| {
+        Ok(py.detach(|| {
             pool.install(|| {
                 envs.par_iter_mut()
                     .enumerate()
                     .map(|(i, e)| f(i, e, pending[i]))
                     .collect()
             })
-        })
+        }))
     }
 
     /// `(observations (m, 3N+3), achieved (m, 3), goals (m, 3))`.
