@@ -39,7 +39,9 @@ pub struct ModelSettings {
     /// Smallest continuation step (fraction of the path) before a branch is declared ended
     /// (a fold), in (0, 0.1]. Default 1e-4.
     pub min_continuation_step: f64,
-    /// Largest continuation step (fraction of the path), in (0, 1]. Default 0.5.
+    /// Largest continuation step (fraction of the path), in (0, 1]. Default 0.5. Branch
+    /// following takes a whole path in one corrector step when the unknowns move at most
+    /// `max_continuation_step * max_continuation_move` on it.
     pub max_continuation_step: f64,
     /// Largest change of the unknowns in one continuation step (max-norm, 1/m), > 0: smaller
     /// steps are taken where the branch moves faster, so that the corrector cannot jump to a

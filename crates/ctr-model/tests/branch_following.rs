@@ -174,3 +174,162 @@ fn path_rule_solves_unrelated_rows_cold_and_follows_the_rest() {
         ColdStart::Continuation
     );
 }
+
+/// The first snap of a turn walked in `steps` equal steps from the aligned configuration: its
+/// angle and the equilibrium one step before it.
+fn first_snap(robot: &Robot, s: &ModelSettings, steps: usize) -> (f64, f64, Equilibrium) {
+    let mut eq = solve(robot, s, &q_at(0.0), None).unwrap();
+    for k in 1..=steps {
+        let th = 2.0 * PI * k as f64 / steps as f64;
+        let next = follow(robot, s, &eq, &q_at(th), None).unwrap();
+        if next.status == SolveStatus::Snapped {
+            return (th, 2.0 * PI * (k - 1) as f64 / steps as f64, eq);
+        }
+        eq = next;
+    }
+    panic!("no snap in a turn of {steps} steps");
+}
+
+#[test]
+fn short_steps_across_a_fold_snap_once_where_long_ones_do() {
+    // A short step is taken in one corrector step when the branch moves little: steps of any
+    // size up to the fold must neither slide over it onto the other branch nor snap early.
+    let robot = snapping_pair();
+    let s = ModelSettings::default();
+    let (th_snap, th_before, before) = first_snap(&robot, &s, 120);
+    for step_deg in [0.5, 0.05, 0.005] {
+        let step = step_deg * PI / 180.0;
+        let mut eq = before;
+        let mut snaps = Vec::new();
+        let mut th = th_before;
+        while th < th_snap + 0.05 {
+            th += step;
+            eq = follow(&robot, &s, &eq, &q_at(th), None).unwrap();
+            assert!(eq.status.is_solution() && eq.stability.is_stable(), "{th}");
+            if eq.status == SolveStatus::Snapped {
+                snaps.push(th);
+            }
+        }
+        assert_eq!(
+            snaps.len(),
+            1,
+            "steps of {step_deg} deg: snaps at {snaps:?}"
+        );
+        assert!(
+            snaps[0] > th_before && snaps[0] <= th_snap,
+            "steps of {step_deg} deg snap at {}, coarse steps between {th_before} and {th_snap}",
+            snaps[0]
+        );
+    }
+    // the finest walk stops where the branch ends: near a fold the squared stability measure
+    // falls linearly with the angle, and its zero, extrapolated from the last two stable
+    // points, lies within one more step
+    let step = 0.005 * PI / 180.0;
+    let mut eq = before;
+    let mut th = th_before;
+    let mut last = Vec::new();
+    loop {
+        let next = follow(&robot, &s, &eq, &q_at(th + step), None).unwrap();
+        if next.status == SolveStatus::Snapped {
+            break;
+        }
+        th += step;
+        eq = next;
+        last.push((th, eq.stability.measure().powi(2)));
+    }
+    let [(t1, m1), (t2, m2)] = last[last.len() - 2..] else {
+        panic!("too few stable steps before the fold: {last:?}");
+    };
+    let fold = t2 + m2 * (t2 - t1) / (m1 - m2);
+    assert!(
+        m1 > m2 && fold > t2 && fold - t2 <= 1.5 * step,
+        "last stable {t2}, extrapolated fold {fold}, step {step}"
+    );
+}
+
+#[test]
+fn following_without_a_snap_stops_at_the_fold() {
+    let robot = snapping_pair();
+    let s = ModelSettings::default();
+    let (th_snap, _, before) = first_snap(&robot, &s, 120);
+    let across = q_at(th_snap + 0.05);
+    assert!(
+        follow_without_snap(&robot, &s, &before, &across, None)
+            .unwrap()
+            .is_none()
+    );
+    assert_eq!(
+        follow(&robot, &s, &before, &across, None).unwrap().status,
+        SolveStatus::Snapped
+    );
+    // a path without a fold: exactly what follow returns
+    let start = solve(&robot, &s, &q_at(0.0), None).unwrap();
+    let short = q_at(0.5);
+    let f = follow(&robot, &s, &start, &short, None).unwrap();
+    let g = follow_without_snap(&robot, &s, &start, &short, None)
+        .unwrap()
+        .unwrap();
+    assert_eq!(f.status, SolveStatus::Converged);
+    assert_eq!(
+        (g.status, g.psi(), g.tip.position),
+        (f.status, f.psi(), f.tip.position)
+    );
+    // and errors as follow's
+    assert!(follow_without_snap(&robot, &s, &start, &[0.0; 3], None).is_err());
+}
+#[test]
+fn a_step_followed_at_once_is_the_step_followed_in_fine_parts() {
+    // Random walks of the Table I robot in steps of up to 4.5 mm and 0.6 rad (the rate limits
+    // of a 150 ms sample, tripled), each step followed at once and in 8 parts: the short-path
+    // corrector must snap on the same steps (the reference is the fine walk) and end on the
+    // same equilibria. Without its move and stability checks it snaps on thousands of
+    // steps that the fine walk does not, and ends 27 mm away.
+    use rand::Rng;
+    let robot = Robot::khadem2020();
+    let s = ModelSettings::default();
+    let mut r = rng(7);
+    let (mut steps, mut snap_steps, mut worst) = (0, 0, 0.0f64);
+    for _ in 0..40 {
+        let q0 = random_q(&robot, &mut r);
+        let mut at_once = solve(&robot, &s, &q0, None).unwrap();
+        if !at_once.stability.is_stable() {
+            continue;
+        }
+        let mut in_parts = at_once;
+        let mut q = q0;
+        for _ in 0..30 {
+            let mut next = q.clone();
+            for (j, v) in next.iter_mut().enumerate() {
+                let m = if j < 3 { 0.0045 } else { 0.6 };
+                *v += m * r.random_range(-1.0..=1.0);
+            }
+            if robot.check_joints(&next).is_err() {
+                continue;
+            }
+            let a = follow(&robot, &s, &at_once, &next, None).unwrap();
+            let mut b = in_parts;
+            let mut parts_snaps = 0;
+            for k in 1..=8 {
+                let t = k as f64 / 8.0;
+                let qk: Vec<f64> = if k == 8 {
+                    next.clone()
+                } else {
+                    q.iter().zip(&next).map(|(x, y)| x + t * (y - x)).collect()
+                };
+                b = follow(&robot, &s, &b, &qk, None).unwrap();
+                parts_snaps += b.snaps;
+            }
+            assert!(a.status.is_solution() && b.status.is_solution());
+            assert_eq!(a.snaps > 0, parts_snaps > 0, "step {steps}: {next:?}");
+            worst = worst.max((a.tip.position - b.tip.position).norm());
+            steps += 1;
+            snap_steps += usize::from(parts_snaps > 0);
+            (at_once, in_parts, q) = (a, b, next);
+        }
+    }
+    assert!(
+        steps > 600 && snap_steps > 20,
+        "{steps} steps, {snap_steps} with snaps"
+    );
+    assert!(worst < 1e-8, "tips {worst} m apart");
+}

@@ -23,6 +23,16 @@ pub(super) struct ContOut<const D: usize> {
 /// that continuation does not depend on the solves built on it.
 pub(super) type ColdSolve = fn(&Problem, &Point) -> Equilibrium;
 
+/// What [`continuation`] does where the branch ends (a fold).
+#[derive(Clone, Copy)]
+pub(super) enum AtFold {
+    /// Lands on the stable solution just past the fold (a snap) and goes on, with this cold
+    /// solve as the last resort of the landing.
+    Land(ColdSolve),
+    /// Stops there: not reached, one snap counted (the path meets a fold).
+    Stop,
+}
+
 /// Residual (1/m) at which the corrector of an intermediate continuation step stops.
 const CORRECTOR_TOLERANCE: f64 = 1e-6;
 
@@ -32,7 +42,7 @@ pub(super) fn continuation<const D: usize, const N: usize>(
     a: &Point,
     b: &Point,
     z0: SVector<f64, D>,
-    cold: ColdSolve,
+    at_fold: AtFold,
 ) -> ContOut<D> {
     let n = p.n();
     let st = p.settings;
@@ -117,6 +127,16 @@ pub(super) fn continuation<const D: usize, const N: usize>(
             continue;
         }
         // The branch ends near lam: a fold. Find the stable solution it jumps to just past it.
+        let AtFold::Land(cold) = at_fold else {
+            return ContOut {
+                z,
+                r,
+                jac,
+                iterations,
+                snaps: snaps + 1,
+                reached: false,
+            };
+        };
         let lam_land = (lam + 2.0 * st.min_continuation_step).min(1.0);
         let land_pt = Point::lerp(a, b, lam_land, n);
         match land::<D, N>(p, &land_pt, &z, &jac, sign0, cold) {
@@ -270,7 +290,7 @@ mod tests {
         let z0 = SVector::<f64, 3>::from_column_slice(from.psi());
         let a = point(&Q0, Wrench::default());
         let b = point(&q1, Wrench::default());
-        let out = continuation::<3, 3>(&p, &a, &b, z0, no_cold);
+        let out = continuation::<3, 3>(&p, &a, &b, z0, AtFold::Land(no_cold));
         assert!(out.reached && out.snaps == 0);
         assert!(out.r.amax() < settings.bvp_tolerance);
         let psi_b = SVector::<f64, 3>::from_column_slice(to.psi());
@@ -296,7 +316,7 @@ mod tests {
             &point(&Q0, Wrench::default()),
             &point(&Q0, w),
             z0,
-            no_cold,
+            AtFold::Land(no_cold),
         );
         assert!(out.reached && out.snaps == 0);
         assert!(out.r.amax() < settings.bvp_tolerance);

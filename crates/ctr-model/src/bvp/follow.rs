@@ -4,8 +4,8 @@
 
 use nalgebra::SVector;
 
-use super::continuation::continuation;
-use super::newton::{Point, Problem};
+use super::continuation::{AtFold, continuation};
+use super::newton::{Point, Problem, newton_monitored, stability_det};
 use super::solve::{by_unknowns, check_inputs, cold_dim, finish, solve};
 use super::status::{ColdStart, Equilibrium, SolveStatus};
 use crate::error::{ModelError, Result};
@@ -17,6 +17,7 @@ fn follow_dim<const D: usize, const N: usize>(
     p: &Problem,
     from: &Equilibrium,
     to: &Point,
+    land: bool,
 ) -> Equilibrium {
     let n = p.n();
     let a = Point {
@@ -31,7 +32,15 @@ fn follow_dim<const D: usize, const N: usize>(
         z0[n] = from.moment0[0];
         z0[n + 1] = from.moment0[1];
     }
-    let out = continuation::<D, N>(p, &a, to, z0, cold_dim::<D, N>);
+    if let Some(e) = one_step::<D, N>(p, from, to, &z0) {
+        return e;
+    }
+    let at_fold = if land {
+        AtFold::Land(cold_dim::<D, N>)
+    } else {
+        AtFold::Stop
+    };
+    let out = continuation::<D, N>(p, &a, to, z0, at_fold);
     let status = match (out.reached, out.snaps) {
         (false, _) => SolveStatus::NotConverged,
         (true, 0) => SolveStatus::Converged,
@@ -47,9 +56,65 @@ fn follow_dim<const D: usize, const N: usize>(
     )
 }
 
+/// Newton iterations the one-step path of [`follow`] may take (as a continuation step's
+/// corrector).
+const ONE_STEP_ITERATIONS: usize = 8;
+
+/// The short path of [`follow`]: Newton at `to` straight from the solution `z0` of `from`,
+/// monitored (it stops as soon as its steps stop contracting) and tethered to `z0`. Taken only
+/// when it converges, the unknowns move at most `max_continuation_step * max_continuation_move`
+/// end to end (half of what one continuation step may move by default, so the branch is far
+/// from a fold, where it moves fast) and the stability determinant keeps the sign of `from`'s.
+/// Otherwise `None`, and the caller follows the path by continuation. A robot's next sample
+/// (a control step, an environment step) costs one corrector instead of the continuation's
+/// re-check of `from`, two steps and their tangents.
+fn one_step<const D: usize, const N: usize>(
+    p: &Problem,
+    from: &Equilibrium,
+    to: &Point,
+    z0: &SVector<f64, D>,
+) -> Option<Equilibrium> {
+    let st = p.settings;
+    let det0 = from.stability.det;
+    // the sign of `from`'s determinant is that of the unknowns' problem only if it was made
+    // with (or without) a load like this one
+    if !from.status.is_solution() || from.loaded() != p.loaded || !det0.is_finite() || det0 == 0.0 {
+        return None;
+    }
+    let reach = st.max_continuation_step * st.max_continuation_move;
+    let out = newton_monitored::<D, N>(
+        p,
+        to,
+        *z0,
+        ONE_STEP_ITERATIONS,
+        st.bvp_tolerance,
+        true,
+        Some((z0, reach)),
+    );
+    let ok = out.converged
+        && (out.z - z0).amax() <= reach
+        && stability_det(&out.jac, p.n(), p.loaded).signum() == det0.signum();
+    ok.then(|| {
+        finish::<D, N>(
+            p,
+            to,
+            &out.z,
+            &out.r,
+            &out.jac,
+            (
+                SolveStatus::Converged,
+                ColdStart::Continuation,
+                out.iterations,
+                0,
+            ),
+        )
+    })
+}
+
 /// Branch following: moves the equilibrium `from` along the straight joint (and wrench) path
-/// to `q_new`, by continuation with adaptive steps. When the branch ends on the way (a fold:
-/// the stability matrix becomes singular), the robot snaps: the returned solution is the stable
+/// to `q_new`, by continuation with adaptive steps (a path short enough for the branch to move
+/// little, such as a robot's next sample, in a single corrector step). When the branch ends on
+/// the way (a fold: the stability matrix becomes singular), the robot snaps: the returned solution is the stable
 /// equilibrium it jumps to, with status [`SolveStatus::Snapped`] and the count in
 /// [`Equilibrium::snaps`]. This makes a simulated robot path-dependent like the real one.
 /// Does not allocate.
@@ -62,6 +127,37 @@ pub fn follow(
     from: &Equilibrium,
     q_new: &[f64],
     wrench: Option<&Wrench>,
+) -> Result<Equilibrium> {
+    follow_with(robot, settings, from, q_new, wrench, true)
+}
+
+/// As [`follow`], but a path that meets a fold is not followed past it: `Ok(None)` there,
+/// without searching the branch the robot would snap to (most of a snapping follow's cost).
+/// Otherwise what [`follow`] returns (its status `NotConverged` when the branch was lost for
+/// another reason). For samplers that only keep configurations reached without a snap (an
+/// environment's goals, reachability maps). Does not
+/// allocate.
+///
+/// # Errors
+/// As [`follow`].
+pub fn follow_without_snap(
+    robot: &Robot,
+    settings: &ModelSettings,
+    from: &Equilibrium,
+    q_new: &[f64],
+    wrench: Option<&Wrench>,
+) -> Result<Option<Equilibrium>> {
+    let e = follow_with(robot, settings, from, q_new, wrench, false)?;
+    Ok((e.snaps == 0).then_some(e))
+}
+
+fn follow_with(
+    robot: &Robot,
+    settings: &ModelSettings,
+    from: &Equilibrium,
+    q_new: &[f64],
+    wrench: Option<&Wrench>,
+    land: bool,
 ) -> Result<Equilibrium> {
     let n = robot.n_tubes();
     if from.n != n {
@@ -79,7 +175,7 @@ pub fn follow(
         loaded,
         cold_landing: true,
     };
-    Ok(by_unknowns!(n, loaded, follow_dim, &p, from, &to))
+    Ok(by_unknowns!(n, loaded, follow_dim, &p, from, &to, land))
 }
 
 /// The largest change from one row of a joint path to the next that [`follow_or_solve`] follows

@@ -6,7 +6,7 @@ use std::f64::consts::PI;
 
 use nalgebra::{SMatrix, SVector};
 
-use super::continuation::{ContOut, continuation};
+use super::continuation::{AtFold, ContOut, continuation};
 use super::newton::{Point, Problem, newton, stability_of};
 use super::status::{ColdStart, Equilibrium, SolveStatus, Stability};
 use crate::error::{ModelError, Result};
@@ -143,7 +143,7 @@ fn cold_free<const D: usize, const N: usize>(
             a.q[n + i] = aligned[i];
             b.q[n + i] = aligned[i] + dd[i];
         }
-        let out = continuation::<D, N>(p, &a, &b, SVector::zeros(), cold_dim::<D, N>);
+        let out = continuation::<D, N>(p, &a, &b, SVector::zeros(), AtFold::Land(cold_dim::<D, N>));
         (b, out)
     };
     let (b0, first) = run(&d);
@@ -248,7 +248,8 @@ pub(super) fn solve_dim<const D: usize, const N: usize>(
             for i in 0..n {
                 z0[i] = e0.psi[i];
             }
-            let out = continuation::<D, N>(p, &unloaded, target, z0, cold_dim::<D, N>);
+            let out =
+                continuation::<D, N>(p, &unloaded, target, z0, AtFold::Land(cold_dim::<D, N>));
             // As for the load-free cold solve, a fold on the load ramp is how the solve got
             // here, not a jump of the robot (it has no previous state): the answer is a stable
             // equilibrium under the load. `snaps` keeps the count (another branch than the
