@@ -299,13 +299,41 @@ impl Plant {
             });
         }
         let eq = solve(&robot, &model, q_start, None)?;
-        if !eq.status.is_solution() || !eq.stability.is_stable() {
+        Plant::at(robot, model, cfg, eq)
+    }
+
+    /// As [`Plant::new`], at rest at the equilibrium `start` of `robot` (a load-free solve of
+    /// this robot and model the caller already has: not solved again).
+    ///
+    /// # Errors
+    /// `start` is not a stable load-free solution with one value per tube of `robot`.
+    pub fn at(
+        robot: Robot,
+        model: ModelSettings,
+        cfg: &PlantConfig,
+        start: Equilibrium,
+    ) -> Result<Plant> {
+        let n = robot.n_joints();
+        if start.n != robot.n_tubes() {
+            return Err(MpcError::Dimension {
+                argument: "start.psi",
+                expected: robot.n_tubes(),
+                actual: start.n,
+            });
+        }
+        if start.loaded() {
+            return Err(MpcError::InvalidStart(
+                "the plant's start is an equilibrium under a tip load; the plant starts load-free"
+                    .into(),
+            ));
+        }
+        if !start.status.is_solution() || !start.stability.is_stable() {
             return Err(MpcError::InvalidStart(
                 "the perturbed plant has no stable equilibrium at start_q".into(),
             ));
         }
-        let mut q = [0.0; MAX_JOINTS];
-        q[..n].copy_from_slice(q_start);
+        let eq = start;
+        let q = eq.q;
         Ok(Plant {
             robot,
             model,
@@ -659,6 +687,43 @@ mod tests {
         let robot = Robot::khadem2020();
         let q = [-0.33, -0.25, -0.12, 0.3, -0.2, 0.1];
         Plant::new(robot, ModelSettings::default(), cfg, &q).unwrap()
+    }
+
+    #[test]
+    fn a_plant_at_a_solved_start_is_the_plant_solved_there() {
+        let robot = Robot::khadem2020();
+        let s = ModelSettings::default();
+        let cfg = PlantConfig::default();
+        let q = [-0.33, -0.25, -0.12, 0.3, -0.2, 0.1];
+        let eq = solve(&robot, &s, &q, None).unwrap();
+        let a = Plant::at(robot.clone(), s, &cfg, eq).unwrap();
+        let b = Plant::new(robot.clone(), s, &cfg, &q).unwrap();
+        assert_eq!((a.tip(), a.encoders()), (b.tip(), b.encoders()));
+        // what a plant cannot start from
+        let loaded = solve(
+            &robot,
+            &s,
+            &q,
+            Some(&ctr_model::Wrench::force(Vector3::new(0.1, 0.0, 0.0))),
+        )
+        .unwrap();
+        let e = Plant::at(robot.clone(), s, &cfg, loaded).unwrap_err();
+        assert!(e.to_string().contains("tip load"), "{e}");
+        let mut unstable = eq;
+        unstable.stability.det = -1.0;
+        assert!(matches!(
+            Plant::at(robot.clone(), s, &cfg, unstable),
+            Err(MpcError::InvalidStart(_))
+        ));
+        let mut failed = eq;
+        failed.status = ctr_model::SolveStatus::NotConverged;
+        assert!(Plant::at(robot.clone(), s, &cfg, failed).is_err());
+        let mut other = eq;
+        other.n = 2;
+        assert!(matches!(
+            Plant::at(robot, s, &cfg, other),
+            Err(MpcError::Dimension { .. })
+        ));
     }
 
     /// A first-order lag behind a ramp: the following error tends to `speed x lag`, and the

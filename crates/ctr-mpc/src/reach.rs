@@ -21,7 +21,9 @@
 //! Everything random comes from the reset's seed: an episode is a pure function of its seed
 //! and its actions. Nothing allocates in [`ReachEnv::step`].
 
-use ctr_model::{MAX_JOINTS, ModelSettings, Robot, SolveStatus, follow, sample, solve};
+use ctr_model::{
+    MAX_JOINTS, ModelSettings, Robot, SolveStatus, follow_without_snap, sample, solve,
+};
 use nalgebra::Vector3;
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -382,9 +384,8 @@ impl ReachEnv {
                 continue;
             }
             // along the straight joint path from the start: a goal on the start's branch
-            if let Ok(eq) = follow(&robot, &self.model, &eq0, &qg[..n], None)
+            if let Ok(Some(eq)) = follow_without_snap(&robot, &self.model, &eq0, &qg[..n], None)
                 && eq.status == SolveStatus::Converged
-                && eq.snaps == 0
                 && eq.stability.is_stable()
                 && (eq.tip.position - tip0).norm() > 2.0 * self.cfg.tolerance_m
             {
@@ -399,7 +400,7 @@ impl ReachEnv {
             )));
         };
         self.plant_limits = JointConstraints::new(&robot);
-        let plant = Plant::new(robot, self.model, &self.cfg.plant, &q0[..n])?;
+        let plant = Plant::at(robot, self.model, &self.cfg.plant, eq0)?;
         self.goal = tip_goal;
         self.goal_joints = qg;
         self.history = [plant.tip(); MAX_DELAY_STEPS + 1];
