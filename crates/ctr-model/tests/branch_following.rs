@@ -277,22 +277,20 @@ fn following_without_a_snap_stops_at_the_fold() {
     // and errors as follow's
     assert!(follow_without_snap(&robot, &s, &start, &[0.0; 3], None).is_err());
 }
-#[test]
-fn a_step_followed_at_once_is_the_step_followed_in_fine_parts() {
-    // Random walks of the Table I robot in steps of up to 4.5 mm and 0.6 rad (the rate limits
-    // of a 150 ms sample, tripled), each step followed at once and in 8 parts: the short-path
-    // corrector must snap on the same steps (the reference is the fine walk) and end on the
-    // same equilibria. Without its move and stability checks it snaps on thousands of
-    // steps that the fine walk does not, and ends 27 mm away.
+/// Random walks of the Table I robot (`walks` of 30 steps, up to 4.5 mm and 0.6 rad per step:
+/// the rate limits of a 150 ms sample, tripled) under a constant tip `wrench`, each step
+/// followed at once and in 8 parts: (steps, steps with a snap, largest tip difference (m)).
+/// Asserts that both snap on the same steps (the reference is the fine walk).
+fn walk_at_once_and_in_parts(walks: usize, wrench: Option<&Wrench>) -> (usize, usize, f64) {
     use rand::Rng;
     let robot = Robot::khadem2020();
     let s = ModelSettings::default();
     let mut r = rng(7);
     let (mut steps, mut snap_steps, mut worst) = (0, 0, 0.0f64);
-    for _ in 0..40 {
+    for _ in 0..walks {
         let q0 = random_q(&robot, &mut r);
-        let mut at_once = solve(&robot, &s, &q0, None).unwrap();
-        if !at_once.stability.is_stable() {
+        let mut at_once = solve(&robot, &s, &q0, wrench).unwrap();
+        if !at_once.status.is_solution() || !at_once.stability.is_stable() {
             continue;
         }
         let mut in_parts = at_once;
@@ -306,7 +304,7 @@ fn a_step_followed_at_once_is_the_step_followed_in_fine_parts() {
             if robot.check_joints(&next).is_err() {
                 continue;
             }
-            let a = follow(&robot, &s, &at_once, &next, None).unwrap();
+            let a = follow(&robot, &s, &at_once, &next, wrench).unwrap();
             let mut b = in_parts;
             let mut parts_snaps = 0;
             for k in 1..=8 {
@@ -316,7 +314,7 @@ fn a_step_followed_at_once_is_the_step_followed_in_fine_parts() {
                 } else {
                     q.iter().zip(&next).map(|(x, y)| x + t * (y - x)).collect()
                 };
-                b = follow(&robot, &s, &b, &qk, None).unwrap();
+                b = follow(&robot, &s, &b, &qk, wrench).unwrap();
                 parts_snaps += b.snaps;
             }
             assert!(a.status.is_solution() && b.status.is_solution());
@@ -327,8 +325,32 @@ fn a_step_followed_at_once_is_the_step_followed_in_fine_parts() {
             (at_once, in_parts, q) = (a, b, next);
         }
     }
+    (steps, snap_steps, worst)
+}
+
+#[test]
+fn a_step_followed_at_once_is_the_step_followed_in_fine_parts() {
+    // The short-path corrector must snap on the same steps as the fine walk and end on the
+    // same equilibria. Without its move and stability checks it snaps on thousands of steps
+    // that the fine walk does not, and ends 27 mm away.
+    let (steps, snap_steps, worst) = walk_at_once_and_in_parts(40, None);
     assert!(
         steps > 600 && snap_steps > 20,
+        "{steps} steps, {snap_steps} with snaps"
+    );
+    assert!(worst < 1e-8, "tips {worst} m apart");
+}
+
+#[test]
+fn a_loaded_step_followed_at_once_is_the_step_followed_in_fine_parts() {
+    // the same under a tip load (the stability sign is then the Schur complement's)
+    let w = Wrench {
+        force: nalgebra::Vector3::new(0.3, -0.2, 0.1),
+        moment: nalgebra::Vector3::new(0.0, 0.005, 0.0),
+    };
+    let (steps, snap_steps, worst) = walk_at_once_and_in_parts(12, Some(&w));
+    assert!(
+        steps > 300 && snap_steps > 5,
         "{steps} steps, {snap_steps} with snaps"
     );
     assert!(worst < 1e-8, "tips {worst} m apart");
