@@ -332,8 +332,7 @@ impl Plant {
                 "the perturbed plant has no stable equilibrium at start_q".into(),
             ));
         }
-        let eq = start;
-        let q = eq.q;
+        let q = start.q;
         Ok(Plant {
             robot,
             model,
@@ -348,7 +347,7 @@ impl Plant {
             t0: 0.0,
             span: 1.0,
             t: 0.0,
-            eq,
+            eq: start,
             snaps: 0,
         })
     }

@@ -10,8 +10,8 @@
 //! joints past a position limit (stroke, entry, collar gaps, tip order, rotation ranges), is
 //! clipped: to the box, then onto the limits of the nominal robot and of the plant
 //! (alternating projections; if need be, the largest step towards that point that keeps every
-//! limit, for the translations and the rotations apart); [`StepOutcome::clipped`] says so. Non-finite
-//! actions are refused.
+//! limit, for the translations and the rotations apart); [`StepOutcome::clipped`] says so.
+//! Non-finite actions are refused.
 //!
 //! What the agent sees is what a lab sees: the encoders, and the tip through the tracker
 //! (Gaussian noise per axis, a delay of whole steps). The plant can differ from the nominal

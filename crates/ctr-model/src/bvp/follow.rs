@@ -114,9 +114,9 @@ fn one_step<const D: usize, const N: usize>(
 /// Branch following: moves the equilibrium `from` along the straight joint (and wrench) path
 /// to `q_new`, by continuation with adaptive steps (a path short enough for the branch to move
 /// little, such as a robot's next sample, in a single corrector step). When the branch ends on
-/// the way (a fold: the stability matrix becomes singular), the robot snaps: the returned solution is the stable
-/// equilibrium it jumps to, with status [`SolveStatus::Snapped`] and the count in
-/// [`Equilibrium::snaps`]. This makes a simulated robot path-dependent like the real one.
+/// the way (a fold: the stability matrix becomes singular), the robot snaps: the returned
+/// solution is the stable equilibrium it jumps to, with status [`SolveStatus::Snapped`] and the
+/// count in [`Equilibrium::snaps`]. This makes a simulated robot path-dependent like the real one.
 /// Does not allocate.
 ///
 /// # Errors
@@ -135,8 +135,7 @@ pub fn follow(
 /// without searching the branch the robot would snap to (most of a snapping follow's cost).
 /// Otherwise what [`follow`] returns (its status `NotConverged` when the branch was lost for
 /// another reason). For samplers that only keep configurations reached without a snap (an
-/// environment's goals, reachability maps). Does not
-/// allocate.
+/// environment's goals, reachability maps). Does not allocate.
 ///
 /// # Errors
 /// As [`follow`].
