@@ -3,8 +3,8 @@
 #![allow(missing_docs)] // criterion_group! generates an undocumented function
 use criterion::{Criterion, criterion_group, criterion_main};
 use ctr_model::{
-    Equilibrium, IvpDerivatives, ModelSettings, Robot, Wrench, ivp, ivp_derivatives, sample, solve,
-    solve_from, tip_jacobian,
+    Equilibrium, FollowCache, IvpDerivatives, ModelSettings, Robot, Wrench, follow, follow_cached,
+    ivp, ivp_derivatives, sample, solve, solve_from, tip_jacobian,
 };
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
@@ -86,6 +86,29 @@ fn bench(c: &mut Criterion) {
             let cs = &free[next(free.len())];
             ivp_derivatives(&robot, &s, &cs.q, cs.eq.psi(), &mut d).unwrap();
             black_box(&d);
+        })
+    });
+    // a simulated robot's next sample: following the branch one control step, without and
+    // with the Jacobian kept from the previous sample (`Plant`, `ReachEnv`)
+    c.bench_function("follow_next_sample", |b| {
+        b.iter(|| {
+            let cs = &free[next(free.len())];
+            black_box(follow(&robot, &s, &cs.eq, &cs.q_near, None).unwrap())
+        })
+    });
+    let kept: Vec<(Equilibrium, FollowCache)> = free
+        .iter()
+        .map(|cs| {
+            let mut cache = FollowCache::default();
+            let e = follow_cached(&robot, &s, &cs.eq, &cs.q, None, &mut cache).unwrap();
+            (e, cache)
+        })
+        .collect();
+    c.bench_function("follow_cached_next_sample", |b| {
+        b.iter(|| {
+            let i = next(free.len());
+            let (e, mut cache) = kept[i];
+            black_box(follow_cached(&robot, &s, &e, &free[i].q_near, None, &mut cache).unwrap())
         })
     });
     // load-free, then with tip forces to 0.5 N (`_loaded`)

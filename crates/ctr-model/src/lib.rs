@@ -80,9 +80,9 @@ pub mod sample;
 pub mod settings;
 
 pub use bvp::{
-    ColdStart, Equilibrium, Frame, PATH_STEP, PathStep, SolveStatus, Stability, compliance,
-    equilibria, follow, follow_or_solve, follow_without_snap, pose_compliance, pose_jacobian,
-    solve, solve_from, tip_jacobian,
+    ColdStart, Equilibrium, FollowCache, Frame, PATH_STEP, PathStep, SolveStatus, Stability,
+    compliance, equilibria, follow, follow_cached, follow_or_solve, follow_without_snap,
+    pose_compliance, pose_jacobian, solve, solve_from, tip_jacobian,
 };
 pub use calibrate::{Calibration, CalibrationData, CalibrationSettings, calibrate};
 pub use config::{LimitsConfig, RobotConfig, TubeConfig};

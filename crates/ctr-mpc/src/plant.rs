@@ -24,7 +24,7 @@
 //! the distributed friction state of their model, which would need a model beyond the
 //! quasi-static Cosserat rod of the controllers.
 
-use ctr_model::{Equilibrium, MAX_JOINTS, ModelSettings, Robot, follow, solve};
+use ctr_model::{Equilibrium, FollowCache, MAX_JOINTS, ModelSettings, Robot, follow_cached, solve};
 use nalgebra::{Rotation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -275,6 +275,8 @@ pub struct Plant {
     /// Time of the state.
     t: f64,
     eq: Equilibrium,
+    /// What the next follow from `eq` reuses.
+    cache: FollowCache,
     snaps: usize,
 }
 
@@ -348,6 +350,7 @@ impl Plant {
             span: 1.0,
             t: 0.0,
             eq: start,
+            cache: FollowCache::default(),
             snaps: 0,
         })
     }
@@ -419,7 +422,14 @@ impl Plant {
             let m = self.motor[j];
             self.tube[j] = self.tube[j].clamp(m - half, m + half);
         }
-        let next = follow(&self.robot, &self.model, &self.eq, &self.tube[..n], None)?;
+        let next = follow_cached(
+            &self.robot,
+            &self.model,
+            &self.eq,
+            &self.tube[..n],
+            None,
+            &mut self.cache,
+        )?;
         self.eq = next;
         self.snaps += next.snaps;
         Ok(next.snaps)

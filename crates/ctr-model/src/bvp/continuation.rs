@@ -99,6 +99,7 @@ pub(super) fn continuation<const D: usize, const N: usize>(
             tol,
             true,
             Some((&z, st.max_continuation_move)),
+            None,
         );
         iterations += out.iterations;
         let moved = (out.z - z).amax();
@@ -209,6 +210,7 @@ fn land<const D: usize, const N: usize>(
                     p.settings.max_newton_iterations,
                     p.settings.bvp_tolerance,
                     monitor,
+                    None,
                     None,
                 );
                 if !out.converged || stability_det(&out.jac, n, p.loaded).signum() != sign0 {

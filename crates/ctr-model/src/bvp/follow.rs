@@ -2,15 +2,15 @@
 //! robot from a jump to another configuration ([`PathStep`], [`PATH_STEP`]), and the per-row
 //! choice between following and a cold solve ([`follow_or_solve`]).
 
-use nalgebra::SVector;
+use nalgebra::{SMatrix, SVector};
 
 use super::continuation::{AtFold, continuation};
-use super::newton::{Point, Problem, newton_monitored, stability_det};
+use super::newton::{MAX_UNKNOWNS, Point, Problem, newton_monitored, stability_det};
 use super::solve::{by_unknowns, check_inputs, cold_dim, finish, solve};
 use super::status::{ColdStart, Equilibrium, SolveStatus};
 use crate::error::{ModelError, Result};
-use crate::ivp::Wrench;
-use crate::robot::Robot;
+use crate::ivp::{MAX_JOINTS, Wrench};
+use crate::robot::{MAX_TUBES, Robot};
 use crate::settings::ModelSettings;
 
 fn follow_dim<const D: usize, const N: usize>(
@@ -18,6 +18,7 @@ fn follow_dim<const D: usize, const N: usize>(
     from: &Equilibrium,
     to: &Point,
     land: bool,
+    cache: Option<&mut FollowCache>,
 ) -> Equilibrium {
     let n = p.n();
     let a = Point {
@@ -32,28 +33,107 @@ fn follow_dim<const D: usize, const N: usize>(
         z0[n] = from.moment0[0];
         z0[n + 1] = from.moment0[1];
     }
-    if let Some(e) = one_step::<D, N>(p, from, to, &z0) {
-        return e;
+    let jac0 = cache
+        .as_deref()
+        .and_then(|c| c.jacobian::<D>(from, p.loaded));
+    let (e, jac) = match one_step::<D, N>(p, from, to, &z0, jac0.as_ref()) {
+        Some(done) => done,
+        None => {
+            let at_fold = if land {
+                AtFold::Land(cold_dim::<D, N>)
+            } else {
+                AtFold::Stop
+            };
+            let out = continuation::<D, N>(p, &a, to, z0, at_fold);
+            let status = match (out.reached, out.snaps) {
+                (false, _) => SolveStatus::NotConverged,
+                (true, 0) => SolveStatus::Converged,
+                _ => SolveStatus::Snapped,
+            };
+            let e = finish::<D, N>(
+                p,
+                to,
+                &out.z,
+                &out.r,
+                &out.jac,
+                (status, ColdStart::Continuation, out.iterations, out.snaps),
+            );
+            (e, out.jac)
+        }
+    };
+    if let Some(c) = cache {
+        c.store(&e, p.loaded, &jac);
     }
-    let at_fold = if land {
-        AtFold::Land(cold_dim::<D, N>)
-    } else {
-        AtFold::Stop
-    };
-    let out = continuation::<D, N>(p, &a, to, z0, at_fold);
-    let status = match (out.reached, out.snaps) {
-        (false, _) => SolveStatus::NotConverged,
-        (true, 0) => SolveStatus::Converged,
-        _ => SolveStatus::Snapped,
-    };
-    finish::<D, N>(
-        p,
-        to,
-        &out.z,
-        &out.r,
-        &out.jac,
-        (status, ColdStart::Continuation, out.iterations, out.snaps),
-    )
+    e
+}
+
+/// What [`follow_cached`] keeps of the last equilibrium it returned: the Jacobian of the BVP's
+/// residuals with respect to the unknowns there. The next follow from that equilibrium takes
+/// its first Newton step with it and the residual alone, instead of integrating the
+/// derivatives at the start (a robot's next sample: two integrations with derivatives instead
+/// of three). It is used only when the `from` given is exactly the equilibrium it was kept for
+/// (joints, base torsions, entry moment, wrench), and is refreshed by every call; a new cache
+/// (`FollowCache::default()`) is empty. Fixed size, no allocation.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct FollowCache {
+    kept: Option<Kept>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Kept {
+    n: usize,
+    loaded: bool,
+    q: [f64; MAX_JOINTS],
+    psi: [f64; MAX_TUBES],
+    moment0: [f64; 2],
+    wrench: Wrench,
+    /// Row-major, `D x D` used.
+    jac: [f64; MAX_UNKNOWNS * MAX_UNKNOWNS],
+}
+
+impl FollowCache {
+    /// Empties the cache (the next follow starts as [`follow`] does).
+    pub fn clear(&mut self) {
+        self.kept = None;
+    }
+
+    fn store<const D: usize>(&mut self, e: &Equilibrium, loaded: bool, jac: &SMatrix<f64, D, D>) {
+        if !e.status.is_solution() || !jac.iter().all(|v| v.is_finite()) {
+            self.kept = None;
+            return;
+        }
+        let mut m = [0.0; MAX_UNKNOWNS * MAX_UNKNOWNS];
+        for i in 0..D {
+            for j in 0..D {
+                m[i * D + j] = jac[(i, j)];
+            }
+        }
+        self.kept = Some(Kept {
+            n: e.n,
+            loaded,
+            q: e.q,
+            psi: e.psi,
+            moment0: e.moment0,
+            wrench: e.wrench,
+            jac: m,
+        });
+    }
+
+    /// The kept Jacobian, if it was kept for exactly `from` (and the same formulation).
+    fn jacobian<const D: usize>(
+        &self,
+        from: &Equilibrium,
+        loaded: bool,
+    ) -> Option<SMatrix<f64, D, D>> {
+        let k = self.kept.as_ref()?;
+        let same = k.n == from.n
+            && k.loaded == loaded
+            && k.q == from.q
+            && k.psi == from.psi
+            && k.moment0 == from.moment0
+            && k.wrench == from.wrench;
+        same.then(|| SMatrix::<f64, D, D>::from_fn(|i, j| k.jac[i * D + j]))
+    }
 }
 
 /// Newton iterations the one-step path of [`follow`] may take (as a continuation step's
@@ -73,7 +153,8 @@ fn one_step<const D: usize, const N: usize>(
     from: &Equilibrium,
     to: &Point,
     z0: &SVector<f64, D>,
-) -> Option<Equilibrium> {
+    jac0: Option<&SMatrix<f64, D, D>>,
+) -> Option<(Equilibrium, SMatrix<f64, D, D>)> {
     let st = p.settings;
     let det0 = from.stability.det;
     // the sign of `from`'s determinant is that of the unknowns' problem only if it was made
@@ -90,12 +171,13 @@ fn one_step<const D: usize, const N: usize>(
         st.bvp_tolerance,
         true,
         Some((z0, reach)),
+        jac0,
     );
     let ok = out.converged
         && (out.z - z0).amax() <= reach
         && stability_det(&out.jac, p.n(), p.loaded).signum() == det0.signum();
     ok.then(|| {
-        finish::<D, N>(
+        let e = finish::<D, N>(
             p,
             to,
             &out.z,
@@ -107,7 +189,8 @@ fn one_step<const D: usize, const N: usize>(
                 out.iterations,
                 0,
             ),
-        )
+        );
+        (e, out.jac)
     })
 }
 
@@ -128,7 +211,25 @@ pub fn follow(
     q_new: &[f64],
     wrench: Option<&Wrench>,
 ) -> Result<Equilibrium> {
-    follow_with(robot, settings, from, q_new, wrench, true)
+    follow_with(robot, settings, from, q_new, wrench, true, None)
+}
+
+/// As [`follow`], keeping what the next follow from the result can reuse in `cache` (see
+/// [`FollowCache`]): for a robot followed sample after sample (a simulated plant, an
+/// environment), where every call starts from the previous call's result. The result is the
+/// one [`follow`] gives, to within the solver's tolerance.
+///
+/// # Errors
+/// As [`follow`].
+pub fn follow_cached(
+    robot: &Robot,
+    settings: &ModelSettings,
+    from: &Equilibrium,
+    q_new: &[f64],
+    wrench: Option<&Wrench>,
+    cache: &mut FollowCache,
+) -> Result<Equilibrium> {
+    follow_with(robot, settings, from, q_new, wrench, true, Some(cache))
 }
 
 /// As [`follow`], but a path that meets a fold is not followed past it: `Ok(None)` there,
@@ -146,7 +247,7 @@ pub fn follow_without_snap(
     q_new: &[f64],
     wrench: Option<&Wrench>,
 ) -> Result<Option<Equilibrium>> {
-    let e = follow_with(robot, settings, from, q_new, wrench, false)?;
+    let e = follow_with(robot, settings, from, q_new, wrench, false, None)?;
     Ok((e.snaps == 0).then_some(e))
 }
 
@@ -157,6 +258,7 @@ fn follow_with(
     q_new: &[f64],
     wrench: Option<&Wrench>,
     land: bool,
+    cache: Option<&mut FollowCache>,
 ) -> Result<Equilibrium> {
     let n = robot.n_tubes();
     if from.n != n {
@@ -174,7 +276,9 @@ fn follow_with(
         loaded,
         cold_landing: true,
     };
-    Ok(by_unknowns!(n, loaded, follow_dim, &p, from, &to, land))
+    Ok(by_unknowns!(
+        n, loaded, follow_dim, &p, from, &to, land, cache
+    ))
 }
 
 /// The largest change from one row of a joint path to the next that [`follow_or_solve`] follows
@@ -346,5 +450,63 @@ mod tests {
         failed.status = SolveStatus::NotConverged;
         let again = follow_or_solve(&robot, &s, Some(&failed), &near, None).unwrap();
         assert_ne!(again.start, ColdStart::Continuation);
+    }
+    #[test]
+    fn follow_cached_gives_follows_results_and_keeps_the_jacobian_of_its_last_result() {
+        let robot = Robot::khadem2020();
+        let s = ModelSettings::default();
+        let start = solve(&robot, &s, &Q0, None).unwrap();
+        let (mut plain, mut cached) = (start, start);
+        let mut cache = FollowCache::default();
+        let mut q = Q0;
+        let p = Problem {
+            robot: &robot,
+            settings: &s,
+            loaded: false,
+            cold_landing: true,
+        };
+        for k in 0..40 {
+            // a walk at a robot's rates: turns of up to 0.2 rad, moves of up to 1 mm
+            let sign = if k % 2 == 0 { 1.0 } else { -0.6 };
+            q[3 + k % 3] += 0.2 * sign;
+            q[k % 3] += 0.001 * sign;
+            plain = follow(&robot, &s, &plain, &q, None).unwrap();
+            cached = follow_cached(&robot, &s, &cached, &q, None, &mut cache).unwrap();
+            assert_eq!(
+                (cached.status, cached.snaps),
+                (plain.status, plain.snaps),
+                "step {k}"
+            );
+            assert!(cached.residual_norm < s.bvp_tolerance);
+            assert!(
+                (cached.tip.position - plain.tip.position).amax() < 1e-9,
+                "step {k}"
+            );
+            let rel =
+                (cached.stability.det - plain.stability.det).abs() / plain.stability.det.abs();
+            assert!(rel < 1e-4, "step {k}: stability det off by {rel:e}");
+            // what is kept is the Jacobian at the result (of the iterate just before a final
+            // step: within 1e-4 of it)
+            let kept = cache
+                .jacobian::<3>(&cached, false)
+                .expect("kept for the result");
+            let pt = check_inputs(&robot, &q, None).unwrap();
+            let z = SVector::<f64, 3>::from_column_slice(cached.psi());
+            let (_, exact) = p.eval::<3, 3>(&pt, &z);
+            let err = (kept - exact).amax() / exact.amax();
+            assert!(err < 1e-4, "step {k}: kept Jacobian off by {err:e}");
+        }
+        // kept for that equilibrium only: not for another one, nor for the loaded formulation
+        assert!(cache.jacobian::<3>(&start, false).is_none());
+        assert!(cache.jacobian::<3>(&cached, true).is_none());
+        let mut moved = cached;
+        moved.psi[0] += 1e-12;
+        assert!(cache.jacobian::<3>(&moved, false).is_none());
+        // from another equilibrium the cache is not used, and is refreshed
+        let e = follow_cached(&robot, &s, &start, &Q0, None, &mut cache).unwrap();
+        assert!((e.tip.position - start.tip.position).amax() < 1e-9);
+        assert!(cache.jacobian::<3>(&e, false).is_some());
+        cache.clear();
+        assert!(cache.jacobian::<3>(&e, false).is_none());
     }
 }

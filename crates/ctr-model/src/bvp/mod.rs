@@ -43,7 +43,9 @@ mod solve;
 mod status;
 
 pub use equilibria::equilibria;
-pub use follow::{PATH_STEP, PathStep, follow, follow_or_solve, follow_without_snap};
+pub use follow::{
+    FollowCache, PATH_STEP, PathStep, follow, follow_cached, follow_or_solve, follow_without_snap,
+};
 pub use jacobian::{compliance, tip_jacobian};
 pub use newton::MAX_UNKNOWNS;
 pub(crate) use newton::loaded_residual;

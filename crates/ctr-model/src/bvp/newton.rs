@@ -103,7 +103,7 @@ impl Problem<'_> {
     }
 
     /// Residual and its Jacobian with respect to the unknowns `z`.
-    fn eval<const D: usize, const N: usize>(
+    pub(super) fn eval<const D: usize, const N: usize>(
         &self,
         pt: &Point,
         z: &SVector<f64, D>,
@@ -120,6 +120,18 @@ impl Problem<'_> {
             jac.set_row(i, &grad(&res[i]).transpose());
         }
         (r, jac)
+    }
+
+    /// The residual alone at `z`, without derivatives (a fraction of [`Problem::eval`]'s work):
+    /// the check of a final Newton step.
+    fn residual<const D: usize, const N: usize>(
+        &self,
+        pt: &Point,
+        z: &SVector<f64, D>,
+    ) -> SVector<f64, D> {
+        let xd = self.inputs_at(pt, z).lift::<0>(self.n(), [None; 6]);
+        let res = self.residual_lifted::<D, 0, N>(&xd);
+        SVector::<f64, D>::from_fn(|i, _| res[i].re)
     }
 
     /// The derivative of the residual along the straight path `a -> b` (per unit of the path
@@ -238,14 +250,54 @@ pub(super) fn newton<const D: usize, const N: usize>(
     z0: SVector<f64, D>,
     max_iter: usize,
 ) -> NewtonOut<D> {
-    newton_monitored::<D, N>(p, pt, z0, max_iter, p.settings.bvp_tolerance, false, None)
+    newton_monitored::<D, N>(
+        p,
+        pt,
+        z0,
+        max_iter,
+        p.settings.bvp_tolerance,
+        false,
+        None,
+        None,
+    )
+}
+
+/// Largest Newton step (max-norm of the unknowns, rad or the moment's scaled units) whose
+/// iterate is taken as the solution on the residual alone, with the Jacobian of the point it
+/// started from (see [`final_step`]): the Jacobian is then that of the solution to about this
+/// much, far below what its determinant's sign or a tangent needs.
+const FINAL_STEP_MAX: f64 = 1e-4;
+
+/// Is the Newton step from an iterate with residual `rn` (max-norm; the previous iterate's was
+/// `prev`, infinite at the first), of length `step`, the last one? Close to a solution Newton
+/// converges quadratically, `r' ~ C r^2`, with `C ~ rn / prev^2` measured on the last two
+/// iterates: when that predicts at most the tolerance and the step is at most
+/// [`FINAL_STEP_MAX`], the step's iterate is checked with the residual alone instead of the
+/// residual and its Jacobian (about a fifth of the work for three unknowns: the derivatives'
+/// share is saved on the last iteration of nearly every solve; a wrong prediction costs that
+/// fifth, and Newton goes on as before). At the first iterate, with no contraction measured
+/// yet, only a residual within 100 tolerances qualifies.
+fn final_step(rn: f64, prev: f64, step: f64, tol: f64) -> bool {
+    if step > FINAL_STEP_MAX {
+        return false;
+    }
+    if prev.is_finite() {
+        rn * rn * rn <= tol * prev * prev
+    } else {
+        rn <= 100.0 * tol
+    }
 }
 
 /// Damped Newton. With `monitor`, it gives up as soon as the full steps stop contracting
 /// (a step longer than half the previous one): the corrector of a continuation must not wander
 /// off to another branch. With `tether = (z_a, d)`, it also gives up as soon as an iterate is
 /// farther than `d` (max-norm) from `z_a` (a continuation step that moves that far is refused
-/// anyway, so its iterations would be wasted).
+/// anyway, so its iterations would be wasted). With `jac0`, the first step is taken with that
+/// Jacobian (of a nearby point: the previous solution of a path) and the residual alone at
+/// `z0`, instead of integrating the derivatives there. The returned Jacobian is that of the
+/// last iterate whose derivatives were integrated: the solution's own, or, when the last step
+/// was a [`final_step`], of the iterate just before it.
+#[allow(clippy::too_many_arguments)]
 pub(super) fn newton_monitored<const D: usize, const N: usize>(
     p: &Problem,
     pt: &Point,
@@ -254,14 +306,26 @@ pub(super) fn newton_monitored<const D: usize, const N: usize>(
     tol: f64,
     monitor: bool,
     tether: Option<(&SVector<f64, D>, f64)>,
+    jac0: Option<&SMatrix<f64, D, D>>,
 ) -> NewtonOut<D> {
     let mut z = z0;
-    let (mut r, mut jac) = p.eval::<D, N>(pt, &z);
+    // `fresh`: `jac` is this point's own (not `jac0`)
+    let (mut r, mut jac, mut fresh) = match jac0 {
+        Some(j) => (p.residual::<D, N>(pt, &z), *j, false),
+        None => {
+            let (r, j) = p.eval::<D, N>(pt, &z);
+            (r, j, true)
+        }
+    };
     let mut iterations = 0;
     let mut prev_step = f64::INFINITY;
+    let mut prev_residual = f64::INFINITY;
     loop {
         let rn = r.amax();
         if rn < tol {
+            if !fresh {
+                (r, jac) = p.eval::<D, N>(pt, &z);
+            }
             return NewtonOut {
                 z,
                 r,
@@ -299,7 +363,21 @@ pub(super) fn newton_monitored<const D: usize, const N: usize>(
                 converged: false,
             };
         }
+        if fresh && step <= p.settings.max_newton_step && final_step(rn, prev_residual, step, tol) {
+            let zt = z + dz;
+            let rt = p.residual::<D, N>(pt, &zt);
+            if rt.iter().all(|v| v.is_finite()) && rt.amax() < tol {
+                return NewtonOut {
+                    z: zt,
+                    r: rt,
+                    jac,
+                    iterations,
+                    converged: true,
+                };
+            }
+        }
         prev_step = step;
+        prev_residual = rn;
         if step > p.settings.max_newton_step {
             dz *= p.settings.max_newton_step / step;
         }
@@ -315,6 +393,7 @@ pub(super) fn newton_monitored<const D: usize, const N: usize>(
                 z = zt;
                 r = rt;
                 jac = jt;
+                fresh = true;
                 accepted = true;
                 break;
             }
@@ -543,5 +622,44 @@ mod tests {
         // one iteration is not enough from there
         let out = newton::<3, 3>(&p, &pt, start, 1);
         assert!(!out.converged && out.iterations == 1);
+    }
+    #[test]
+    fn a_final_step_needs_a_short_step_and_quadratic_contraction_to_the_tolerance() {
+        let tol = 1e-9;
+        // quadratic: 1e-2 -> 1e-5 predicts 1e-5^3 / 1e-2^2 = 1e-11 next
+        assert!(final_step(1e-5, 1e-2, 1e-6, tol));
+        // linear contraction (1e-3 -> 1e-4) predicts 1e-6: not yet
+        assert!(!final_step(1e-4, 1e-3, 1e-6, tol));
+        // a step longer than FINAL_STEP_MAX: the Jacobian would be too stale
+        assert!(!final_step(1e-8, 1e-2, 2.0 * FINAL_STEP_MAX, tol));
+        // the first iterate: only within 100 tolerances
+        assert!(final_step(50.0 * tol, f64::INFINITY, 1e-8, tol));
+        assert!(!final_step(500.0 * tol, f64::INFINITY, 1e-8, tol));
+    }
+
+    #[test]
+    fn newton_started_with_another_points_jacobian_converges_and_returns_its_own() {
+        let robot = Robot::khadem2020();
+        let settings = ModelSettings::default();
+        let p = problem(&robot, &settings, false);
+        let a = point(&Q0, Wrench::default());
+        let first = newton::<3, 3>(&p, &a, SVector::zeros(), 50);
+        assert!(first.converged);
+        let mut q = Q0;
+        q[4] += 0.15;
+        q[1] -= 0.001;
+        let b = point(&q, Wrench::default());
+        let tol = settings.bvp_tolerance;
+        let with = newton_monitored::<3, 3>(&p, &b, first.z, 8, tol, true, None, Some(&first.jac));
+        let without = newton_monitored::<3, 3>(&p, &b, first.z, 8, tol, true, None, None);
+        assert!(with.converged && without.converged);
+        assert!(with.r.amax() < tol && (with.z - without.z).amax() < 1e-9);
+        let (_, exact) = p.eval::<3, 3>(&b, &with.z);
+        assert!((with.jac - exact).amax() < 1e-4 * exact.amax());
+        // at a solution already, the Jacobian returned is the point's own, not the one given
+        let same = newton_monitored::<3, 3>(&p, &b, with.z, 8, tol, true, None, Some(&first.jac));
+        assert!(same.converged && same.iterations == 0);
+        let (_, here) = p.eval::<3, 3>(&b, &same.z);
+        assert_eq!(same.jac, here);
     }
 }
