@@ -394,10 +394,19 @@ impl ReachBatch {
         let (envs, pending) = (&mut self.envs, &self.pending);
         Ok(py.detach(|| {
             pool.install(|| {
-                envs.par_iter_mut()
-                    .enumerate()
-                    .map(|(i, e)| f(i, e, pending[i]))
-                    .collect()
+                // The resets first, one sub-environment per task: a reset costs as much as
+                // about 40 steps, and taken last it leaves the other threads idle while it
+                // runs (2 threads: 1.2-1.6 times one thread's throughput, against 2 for two
+                // processes); taken first, work stealing spreads the steps after it.
+                let mut order: Vec<(usize, &mut ReachEnv)> = envs.iter_mut().enumerate().collect();
+                order.sort_by_key(|(i, _)| !pending[*i]);
+                let mut done: Vec<(usize, ctr_mpc::Result<Slot>)> = order
+                    .into_par_iter()
+                    .with_max_len(1)
+                    .map(|(i, e)| (i, f(i, e, pending[i])))
+                    .collect();
+                done.sort_by_key(|(i, _)| *i);
+                done.into_iter().map(|(_, r)| r).collect()
             })
         }))
     }
