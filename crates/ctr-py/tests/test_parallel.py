@@ -106,9 +106,10 @@ def test_the_first_failing_row_is_reported(robot: ctr.Robot) -> None:
 
 
 def unreachable_tolerance(robot: ctr.Robot) -> tuple[ctr.Robot, np.ndarray, np.ndarray]:
-    """The robot with a BVP tolerance at the rounding error (1e-15 1/m), 120 random rows and
-    the rows it leaves unconverged (found row after row)."""
-    strict = robot.with_settings({"bvp_tolerance": 1e-15})
+    """The robot with a BVP tolerance below the rounding error (5e-16 1/m; at 1e-15 Newton's
+    final steps reach it on every row), 120 random rows and the rows it leaves unconverged
+    (found row after row)."""
+    strict = robot.with_settings({"bvp_tolerance": 5e-16})
     q = robot.sample_joints(120, seed=44)
     failed = np.flatnonzero(~strict.solve_batch(q, threads=1).converged)
     assert len(failed) >= 2, f"this test needs unconverged rows: {failed}"
