@@ -396,8 +396,7 @@ impl ReachBatch {
             pool.install(|| {
                 // The resets first, one sub-environment per task: a reset costs as much as
                 // about 40 steps, and taken last it leaves the other threads idle while it
-                // runs (2 threads: 1.2-1.6 times one thread's throughput, against 2 for two
-                // processes); taken first, work stealing spreads the steps after it.
+                // runs; taken first, work stealing spreads the steps after it.
                 let mut order: Vec<(usize, &mut ReachEnv)> = envs.iter_mut().enumerate().collect();
                 order.sort_by_key(|(i, _)| !pending[*i]);
                 let mut done: Vec<(usize, ctr_mpc::Result<Slot>)> = order
