@@ -130,30 +130,31 @@ fn aligned_offsets(robot: &Robot, q: &[f64]) -> ([f64; MAX_TUBES], [f64; MAX_TUB
 
 /// Load-free cold solve by continuation from the aligned configuration; tries the other
 /// winding of each tube when the first way meets a fold.
+///
+/// First every winding is followed only up to its first fold ([`AtFold::Stop`]): the first one
+/// that reaches `target` without a snap is the answer, the one the landing search below would
+/// pick too, without searching the branches past the folds of the ones before it (a landing
+/// costs about ten times a clean solve: 9 % of random rows of the Table I robot took 1.7 ms
+/// against 0.11 ms). Only when every winding meets a fold are they followed through their
+/// snaps, and the one with the fewest is taken.
 fn cold_free<const D: usize, const N: usize>(
     p: &Problem,
     target: &Point,
 ) -> (Point, SVector<f64, D>, ContOut<D>, ColdStart) {
     let n = p.n();
     let (aligned, d) = aligned_offsets(p.robot, &target.q);
-    let run = |dd: &[f64; MAX_TUBES]| {
+    let run = |dd: &[f64; MAX_TUBES], at_fold: AtFold| {
         let mut a = *target;
         let mut b = *target;
         for i in 0..n {
             a.q[n + i] = aligned[i];
             b.q[n + i] = aligned[i] + dd[i];
         }
-        let out = continuation::<D, N>(p, &a, &b, SVector::zeros(), AtFold::Land(cold_dim::<D, N>));
+        let out = continuation::<D, N>(p, &a, &b, SVector::zeros(), at_fold);
         (b, out)
     };
-    let (b0, first) = run(&d);
-    if first.reached && first.snaps == 0 {
-        return (b0, first.z, first, ColdStart::ContinuationFromAligned);
-    }
-    // Alternatives: turn any subset of tubes 2..N the other way round.
-    let mut best = (b0, first, ColdStart::ContinuationFromAligned);
-    let combos = 1usize << (n - 1);
-    for mask in 1..combos.min(8) {
+    // winding `mask`: any subset of tubes 2..N turned the other way round
+    let winding = |mask: usize| {
         let mut dd = d;
         for i in 1..n {
             if mask & (1 << (i - 1)) != 0 {
@@ -164,16 +165,33 @@ fn cold_free<const D: usize, const N: usize>(
                 };
             }
         }
-        let (b, out) = run(&dd);
+        dd
+    };
+    let how = |mask: usize| {
+        if mask == 0 {
+            ColdStart::ContinuationFromAligned
+        } else {
+            ColdStart::AlternativeWinding
+        }
+    };
+    let combos = (1usize << (n - 1)).min(8);
+    for mask in 0..combos {
+        let (b, out) = run(&winding(mask), AtFold::Stop);
+        if out.reached && out.snaps == 0 {
+            return (b, out.z, out, how(mask));
+        }
+    }
+    let land = AtFold::Land(cold_dim::<D, N>);
+    let (b0, first) = run(&d, land);
+    let mut best = (b0, first, ColdStart::ContinuationFromAligned);
+    for mask in 1..combos {
+        let (b, out) = run(&winding(mask), land);
         let better = match (&best.1, &out) {
             (old, new) if !old.reached => new.reached,
             (old, new) => new.reached && (new.snaps < old.snaps),
         };
         if better {
-            best = (b, out, ColdStart::AlternativeWinding);
-            if best.1.snaps == 0 {
-                break;
-            }
+            best = (b, out, how(mask));
         }
     }
     let (b, out, how) = best;
@@ -503,5 +521,84 @@ mod tests {
         assert_eq!(e.residual_norm, f64::INFINITY);
         assert!(e.stability.det.is_nan() && e.stability.min_singular_value.is_nan());
         assert_eq!((e.start, e.iterations), (ColdStart::Warm, 4));
+    }
+
+    /// The search that followed every winding through its snaps, in winding order, and took
+    /// the first one without a snap (else the one with the fewest): what `cold_free` must
+    /// still return.
+    fn cold_free_landing_every_winding(
+        p: &Problem,
+        target: &Point,
+    ) -> (Point, SVector<f64, 3>, ContOut<3>, ColdStart) {
+        let n = p.n();
+        let (aligned, d) = aligned_offsets(p.robot, &target.q);
+        let mut best: Option<(Point, ContOut<3>, ColdStart)> = None;
+        for mask in 0..(1usize << (n - 1)).min(8) {
+            let (mut a, mut b) = (*target, *target);
+            for i in 0..n {
+                let turn = match (i > 0 && mask & (1 << (i - 1)) != 0, d[i] >= 0.0) {
+                    (false, _) => 0.0,
+                    (true, true) => -2.0 * PI,
+                    (true, false) => 2.0 * PI,
+                };
+                a.q[n + i] = aligned[i];
+                b.q[n + i] = aligned[i] + d[i] + turn;
+            }
+            let out =
+                continuation::<3, 3>(p, &a, &b, SVector::zeros(), AtFold::Land(cold_dim::<3, 3>));
+            let how = if mask == 0 {
+                ColdStart::ContinuationFromAligned
+            } else {
+                ColdStart::AlternativeWinding
+            };
+            let better = match &best {
+                None => true,
+                Some((_, old, _)) if !old.reached => out.reached,
+                Some((_, old, _)) => out.reached && out.snaps < old.snaps,
+            };
+            if better {
+                best = Some((b, out, how));
+            }
+            if best
+                .as_ref()
+                .is_some_and(|(_, o, _)| o.reached && o.snaps == 0)
+            {
+                break;
+            }
+        }
+        let (b, out, how) = best.unwrap();
+        (b, out.z, out, how)
+    }
+
+    #[test]
+    fn cold_free_returns_what_landing_on_every_winding_in_turn_returns() {
+        use rand::{Rng, SeedableRng};
+        let robot = Robot::khadem2020();
+        let s = ModelSettings::default();
+        let p = Problem {
+            robot: &robot,
+            settings: &s,
+            loaded: false,
+            cold_landing: true,
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut alternative = 0;
+        for row in 0..240 {
+            let q = crate::sample::random_valid_q(&robot, || rng.random::<f64>()).unwrap();
+            let pt = check_inputs(&robot, &q[..6], None).unwrap();
+            let (b, z, out, how) = cold_free::<3, 3>(&p, &pt);
+            let (b_ref, z_ref, out_ref, how_ref) = cold_free_landing_every_winding(&p, &pt);
+            assert_eq!(how, how_ref, "row {row}: {q:?}");
+            assert_eq!(b.q, b_ref.q, "row {row}: the winding");
+            assert_eq!(z, z_ref, "row {row}: the solution");
+            assert_eq!(
+                (out.reached, out.snaps, out.iterations),
+                (out_ref.reached, out_ref.snaps, out_ref.iterations),
+                "row {row}"
+            );
+            alternative += usize::from(how == ColdStart::AlternativeWinding);
+        }
+        // the rows the change is about: the aligned winding meets a fold
+        assert!(alternative >= 10, "{alternative} rows on another winding");
     }
 }
