@@ -114,6 +114,32 @@ fn sil_tracks_paper_circle_at_10_ms() {
         "{}",
         o.stdout
     );
+    // the path in parts: every datagram's instants in order (arrival, sample start, command
+    // posted, last frame of its SYNC cycle), so no part is negative and none is longer than the
+    // whole; one figure per datagram used (30 Hz tracker, 2 % dropouts, 12 s)
+    let l = &v["latency_ms"];
+    let n = l["n"].as_u64().unwrap();
+    assert!((300..=370).contains(&n), "{l}");
+    assert!(l["min"].as_f64().unwrap() >= 0.0, "{l}");
+    for part in [
+        "arrival_to_feedback_start",
+        "feedback_start_to_posted",
+        "posted_to_frame_sent",
+    ] {
+        let p = &l["parts"][part];
+        let (min, max) = (p["min"].as_f64().unwrap(), p["max"].as_f64().unwrap());
+        assert!(min >= 0.0, "{part} out of order: {l}");
+        assert!(max <= l["max"].as_f64().unwrap() + 1e-9, "{part}: {l}");
+        assert!(
+            p["p50"].as_f64().unwrap() <= p["p99"].as_f64().unwrap(),
+            "{l}"
+        );
+    }
+    assert!(
+        o.stdout.contains("feedback start -> command posted"),
+        "{}",
+        o.stdout
+    );
     // the SYNC statistics: one interval per cycle after the first, judged against 10 ms (the
     // mean of an absolute schedule is its period; no bound on the jitter here: timing belongs in
     // the closing notes, not in a test on a shared machine)

@@ -165,6 +165,7 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
         .map_or(0, |t| t.lock().unwrap_or_else(|p| p.into_inner()).snaps);
     for k in 0..cfg.n_samples as u64 {
         let (snap, io_end) = c.ex.wait_cycle(k * n, wait);
+        let feedback_start = Instant::now();
         if k >= STEADY {
             (c.probe)(k, None);
         }
@@ -322,6 +323,8 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
             sample: k,
             axis_target,
             tip_arrival: if stale { None } else { arrival },
+            feedback_start,
+            posted,
         });
         let slack_s = if posted <= deadline {
             (deadline - posted).as_secs_f64()

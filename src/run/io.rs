@@ -19,7 +19,7 @@ use ctr_hw::driver::{CycleStatus, ShutdownReport, StopEvent};
 use ctr_hw::udp::{TipSample, TipSlot};
 use ctr_hw::{CanTransport, Drives, Frame, HwError};
 
-use super::log::LogMsg;
+use super::log::{Latency, LogMsg};
 
 /// The I/O thread's name.
 pub const THREAD_NAME: &str = "ctr-io";
@@ -113,8 +113,13 @@ pub struct Command {
     pub sample: u64,
     /// Axis targets (rad or m).
     pub axis_target: [f64; MAX_AXES],
-    /// Arrival time of the tip datagram the command was computed from.
+    /// Arrival time of the tip datagram the command was computed from (first use only: a
+    /// datagram counts once in the latency figures).
     pub tip_arrival: Option<Instant>,
+    /// When the controller started the sample (its measurement in hand).
+    pub feedback_start: Instant,
+    /// When the command was posted to the I/O thread (set by [`Exchange::post`]).
+    pub posted: Instant,
 }
 
 /// How the run ends.
@@ -220,10 +225,11 @@ impl Exchange {
     }
 
     /// Posts the command of a sample (replacing an unsent one).
-    pub fn post(&self, c: Command) {
+    pub fn post(&self, mut c: Command) {
         let mut g = lock(&self.m);
+        c.posted = Instant::now();
         g.cmd = Some(c);
-        g.last_post = Instant::now();
+        g.last_post = c.posted;
         drop(g);
         self.cv.notify_all();
     }
@@ -508,9 +514,12 @@ pub fn io_main(
             s.applied = Some((c.sample, cycle));
             if let Some(a) = c.tip_arrival {
                 let sent = g.robot.bus().last_send();
-                let _ = log.try_send(LogMsg::Latency {
-                    latency_s: sent.saturating_duration_since(a).as_secs_f64(),
-                });
+                let _ = log.try_send(LogMsg::Latency(Latency::new(
+                    a,
+                    c.feedback_start,
+                    c.posted,
+                    sent,
+                )));
             }
         }
         s.snap = snapshot(&g.robot, cycle, &slot);

@@ -117,11 +117,9 @@ pub struct Row {
 pub enum LogMsg {
     /// A sample.
     Row(Row),
-    /// Datagram arrival to the last CAN frame of the cycle that carried the sample's commands.
-    Latency {
-        /// Seconds.
-        latency_s: f64,
-    },
+    /// Datagram arrival to the last CAN frame of the cycle that carried the sample's commands,
+    /// in parts.
+    Latency(Latency),
     /// A missed command deadline.
     Miss {
         /// Sample.
@@ -158,13 +156,49 @@ pub enum Event {
     StepError,
 }
 
+/// The path of one tip datagram to the drives, in parts (s). Each part is the signed
+/// difference of two instants (negative only if they were out of order), so the parts add up
+/// to the total.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Latency {
+    /// Datagram arrival (receiver thread) to the start of the controller sample that used it
+    /// first: waiting for the sample.
+    pub to_feedback_s: f64,
+    /// Sample start to the command posted to the I/O thread: the feedback step (estimator,
+    /// controller, safety check).
+    pub feedback_s: f64,
+    /// Command posted to the last CAN frame of the SYNC cycle that carried it: waiting for the
+    /// SYNC and sending.
+    pub to_frame_s: f64,
+}
+
+impl Latency {
+    /// From the four instants of the path.
+    pub fn new(arrival: Instant, feedback_start: Instant, posted: Instant, sent: Instant) -> Self {
+        let d = |a: Instant, b: Instant| match b.checked_duration_since(a) {
+            Some(x) => x.as_secs_f64(),
+            None => -a.duration_since(b).as_secs_f64(),
+        };
+        Latency {
+            to_feedback_s: d(arrival, feedback_start),
+            feedback_s: d(feedback_start, posted),
+            to_frame_s: d(posted, sent),
+        }
+    }
+
+    /// Arrival to the last frame (s).
+    pub fn total_s(&self) -> f64 {
+        self.to_feedback_s + self.feedback_s + self.to_frame_s
+    }
+}
+
 /// What the logger thread collected.
 #[derive(Debug, Default)]
 pub struct LogReport {
     /// Samples in the ctr-mpc form, for the summary.
     pub samples: Vec<ctr_mpc::Sample>,
-    /// Latencies (s).
-    pub latencies: Vec<f64>,
+    /// Latencies, one per datagram used.
+    pub latencies: Vec<Latency>,
     /// Missed deadlines.
     pub misses: u64,
     /// RMSE of the measured tip against the desired tip (mm; fresh samples only).
@@ -261,7 +295,7 @@ pub fn spawn_logger(
             while let Ok(m) = rx.recv() {
                 match m {
                     LogMsg::Done => break,
-                    LogMsg::Latency { latency_s, .. } => rep.latencies.push(latency_s),
+                    LogMsg::Latency(l) => rep.latencies.push(l),
                     LogMsg::Event { sample, event } => match event {
                         Event::TrackerStale { age_ms } => tracing::warn!(
                             sample,
@@ -382,4 +416,24 @@ pub fn spawn_logger(
             rep.rmse_measured_mm = (sq / nsq.max(1) as f64).sqrt() * 1e3;
             rep
         })?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn latency_parts_are_signed_and_add_up_to_the_total() {
+        let t0 = Instant::now();
+        let ms = |x: u64| t0 + Duration::from_millis(x);
+        let l = Latency::new(ms(0), ms(7), ms(8), ms(11));
+        assert!((l.to_feedback_s - 0.007).abs() < 1e-12, "{l:?}");
+        assert!((l.feedback_s - 0.001).abs() < 1e-12, "{l:?}");
+        assert!((l.to_frame_s - 0.003).abs() < 1e-12, "{l:?}");
+        assert!((l.total_s() - 0.011).abs() < 1e-12, "{l:?}");
+        // instants out of order show as a negative part (a test can see it), not as zero
+        let l = Latency::new(ms(5), ms(2), ms(8), ms(9));
+        assert!((l.to_feedback_s + 0.003).abs() < 1e-12, "{l:?}");
+        assert!((l.total_s() - 0.004).abs() < 1e-12, "{l:?}");
+    }
 }

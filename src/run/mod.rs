@@ -122,7 +122,8 @@ pub struct RunArgs {
     #[arg(long)]
     pub summary_json: Option<PathBuf>,
     /// Print the latency from tip-datagram arrival to the last CAN frame of the sample's
-    /// commands (p50 / p99 / max) at the end.
+    /// commands (p50 / p99 / max), in parts (arrival -> sample start -> command posted -> last
+    /// frame sent), and the SYNC interval statistics at the end.
     #[arg(long)]
     pub latency_report: bool,
     /// Only load and check the configuration, then exit (nothing is opened or moved).
@@ -695,10 +696,25 @@ fn run_with_probe(
     let mut summary =
         ctr_mpc::closed_loop::summarise(&cfg.scenario, ctrl.as_ref(), &rep.samples, snaps);
     summary.estimator = stats.estimator;
-    let mut lat: Vec<f64> = rep.latencies.iter().map(|v| v * 1e3).collect();
-    lat.sort_by(f64::total_cmp);
-    let pct = |p: f64| ctr_mpc::percentile(&lat, p);
-    let (p50, p99, pmax) = (pct(0.5), pct(0.99), lat.last().copied().unwrap_or(f64::NAN));
+    let lat = Spread::of(rep.latencies.iter().map(|l| l.total_s()));
+    let (p50, p99, pmax) = (lat.p50, lat.p99, lat.max);
+    let parts = [
+        (
+            "arrival -> feedback start",
+            "arrival_to_feedback_start",
+            Spread::of(rep.latencies.iter().map(|l| l.to_feedback_s)),
+        ),
+        (
+            "feedback start -> command posted",
+            "feedback_start_to_posted",
+            Spread::of(rep.latencies.iter().map(|l| l.feedback_s)),
+        ),
+        (
+            "command posted -> last frame sent",
+            "posted_to_frame_sent",
+            Spread::of(rep.latencies.iter().map(|l| l.to_frame_s)),
+        ),
+    ];
     println!(
         "run: {} of {} samples, {:?}; {} / {} (Ts {} s, {} SYNC/sample)",
         stats.samples,
@@ -758,8 +774,14 @@ fn run_with_probe(
     if latency_report {
         println!(
             "latency datagram arrival -> last CAN frame of the sample's commands: p50 {p50:.3} ms, p99 {p99:.3} ms, max {pmax:.3} ms over {} samples",
-            lat.len()
+            lat.n
         );
+        for (label, _, p) in &parts {
+            println!(
+                "  {label}: p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms, min {:.3} ms",
+                p.p50, p.p99, p.max, p.min
+            );
+        }
         if let Some(y) = &sync {
             println!(
                 "SYNC interval (period {:.3} ms): mean {:.3} ms, std {:.3} ms, max deviation {:.3} ms, missed {} over {} intervals",
@@ -781,7 +803,10 @@ fn run_with_probe(
             "tracker_holds": stats.tracker_holds,
             "failed_steps": stats.failed_steps,
             "refused": stats.refused,
-            "latency_ms": {"p50": p50, "p99": p99, "max": pmax, "n": lat.len()},
+            "latency_ms": {
+                "p50": p50, "p99": p99, "max": pmax, "min": lat.min, "n": lat.n,
+                "parts": parts.iter().map(|(_, key, p)| ((*key).to_owned(), p.json())).collect::<serde_json::Map<_, _>>(),
+            },
             "sync_interval_ms": sync.map(|y| serde_json::json!({
                 "period": y.period_s * 1e3,
                 "mean": y.mean_s * 1e3,
@@ -808,6 +833,34 @@ fn run_with_probe(
         }
     }
     Ok(code)
+}
+
+/// Percentiles of a latency figure (ms; NaN when there are none).
+struct Spread {
+    n: usize,
+    p50: f64,
+    p99: f64,
+    max: f64,
+    min: f64,
+}
+
+impl Spread {
+    /// Of values in seconds.
+    fn of(values: impl Iterator<Item = f64>) -> Spread {
+        let mut v: Vec<f64> = values.map(|x| x * 1e3).collect();
+        v.sort_by(f64::total_cmp);
+        Spread {
+            n: v.len(),
+            p50: ctr_mpc::percentile(&v, 0.5),
+            p99: ctr_mpc::percentile(&v, 0.99),
+            max: v.last().copied().unwrap_or(f64::NAN),
+            min: v.first().copied().unwrap_or(f64::NAN),
+        }
+    }
+
+    fn json(&self) -> serde_json::Value {
+        serde_json::json!({"p50": self.p50, "p99": self.p99, "max": self.max, "min": self.min})
+    }
 }
 
 /// Logs a note of the tip receiver (on the receiver's thread: rate-limited rejections, session
