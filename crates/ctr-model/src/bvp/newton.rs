@@ -217,20 +217,54 @@ fn sv_min(m: &Pad, d: usize) -> f64 {
     }
 }
 
+/// Runs `$body` with `$k` bound to the literal equal to `$d` (a const generic up to
+/// [`MAX_UNKNOWNS`]), so that nalgebra's decompositions, which need a concrete size, run on the
+/// `D x D` matrix itself. `$d` is known at compile time: the other arms are removed.
+macro_rules! at_size {
+    ($d:expr, $body:ident) => {
+        match $d {
+            1 => $body!(1),
+            2 => $body!(2),
+            3 => $body!(3),
+            4 => $body!(4),
+            5 => $body!(5),
+            6 => $body!(6),
+            7 => $body!(7),
+            _ => $body!(8),
+        }
+    };
+}
+
+/// Solves `m x = b` by LU with partial pivoting on the `D x D` matrix (`None` when singular).
+/// The same pivots and operations as on the matrix padded to `MAX_UNKNOWNS` with the identity
+/// (whose extra rows and columns are zero in the block's), at a fraction of the cost.
 pub(super) fn lin_solve<const D: usize>(
     m: &SMatrix<f64, D, D>,
     b: &SVector<f64, D>,
 ) -> Option<SVector<f64, D>> {
-    let mut bb = SVector::<f64, MAX_UNKNOWNS>::zeros();
-    for i in 0..D {
-        bb[i] = b[i];
+    macro_rules! solve {
+        ($k:literal) => {{
+            let mk = SMatrix::<f64, $k, $k>::from_fn(|i, j| m[(i, j)]);
+            let bk = SVector::<f64, $k>::from_fn(|i, _| b[i]);
+            let x = mk.lu().solve(&bk)?;
+            Some(SVector::<f64, D>::from_fn(|i, _| x[i]))
+        }};
     }
-    let x = pad(m).lu().solve(&bb)?;
-    let mut out = SVector::<f64, D>::zeros();
-    for i in 0..D {
-        out[i] = x[i];
+    at_size!(D, solve)
+}
+
+/// The determinant of `m` as the product of its LU factors' pivots (for every size: the
+/// closed forms nalgebra uses up to 3 x 3 round differently, and the sign of a stability
+/// determinant near zero must not depend on the size).
+fn lu_determinant<const D: usize>(m: &SMatrix<f64, D, D>) -> f64 {
+    macro_rules! det {
+        ($k:literal) => {
+            SMatrix::<f64, $k, $k>::from_fn(|i, j| m[(i, j)])
+                .lu()
+                .determinant()
+        };
     }
-    Some(out)
+    at_size!(D, det)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -419,10 +453,9 @@ pub(super) fn stability_of<const D: usize>(
     loaded: bool,
 ) -> Stability {
     if !loaded {
-        let m = pad(jac);
         return Stability {
-            det: m.determinant(),
-            min_singular_value: sv_min(&m, D),
+            det: lu_determinant(jac),
+            min_singular_value: sv_min(&pad(jac), D),
         };
     }
     // Loaded: rows [e_2..e_N, m_x, m_y, m_z], columns [psi_1..psi_N, m0x, m0y]. Eliminate the
@@ -476,7 +509,7 @@ pub(super) fn stability_det<const D: usize>(
     n: usize,
     loaded: bool,
 ) -> f64 {
-    let det = pad(jac).determinant();
+    let det = lu_determinant(jac);
     if !loaded {
         return det;
     }
