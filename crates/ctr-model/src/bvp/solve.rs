@@ -497,16 +497,20 @@ mod tests {
         assert!(pt.q[6..].iter().all(|v| *v == 0.0) && pt.wrench.is_zero());
     }
 
-    #[test]
-    fn finish_reports_an_overflowed_iterate_as_no_solution() {
-        let robot = Robot::khadem2020();
-        let s = ModelSettings::default();
-        let p = Problem {
-            robot: &robot,
-            settings: &s,
+    /// The load-free problem of `robot`.
+    fn free_problem<'a>(robot: &'a Robot, s: &'a ModelSettings) -> Problem<'a> {
+        Problem {
+            robot,
+            settings: s,
             loaded: false,
             cold_landing: true,
-        };
+        }
+    }
+
+    #[test]
+    fn finish_reports_an_overflowed_iterate_as_no_solution() {
+        let (robot, s) = (Robot::khadem2020(), ModelSettings::default());
+        let p = free_problem(&robot, &s);
         let pt = check_inputs(&robot, &Q0, None).unwrap();
         let z = SVector::<f64, 3>::new(f64::NAN, 0.0, 0.0);
         let e = finish::<3, 3>(
@@ -573,14 +577,8 @@ mod tests {
     #[test]
     fn cold_free_returns_what_landing_on_every_winding_in_turn_returns() {
         use rand::{Rng, SeedableRng};
-        let robot = Robot::khadem2020();
-        let s = ModelSettings::default();
-        let p = Problem {
-            robot: &robot,
-            settings: &s,
-            loaded: false,
-            cold_landing: true,
-        };
+        let (robot, s) = (Robot::khadem2020(), ModelSettings::default());
+        let p = free_problem(&robot, &s);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         let mut alternative = 0;
         for row in 0..240 {
