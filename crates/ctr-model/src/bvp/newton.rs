@@ -520,7 +520,7 @@ pub(super) fn stability_det<const D: usize>(
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use crate::solve;
 
@@ -603,7 +603,12 @@ mod tests {
         );
     }
 
-    fn problem<'a>(robot: &'a Robot, settings: &'a ModelSettings, loaded: bool) -> Problem<'a> {
+    /// The problem of `robot`, with or without a load (for the tests of the BVP modules).
+    pub(in crate::bvp) fn problem<'a>(
+        robot: &'a Robot,
+        settings: &'a ModelSettings,
+        loaded: bool,
+    ) -> Problem<'a> {
         Problem {
             robot,
             settings,

@@ -403,6 +403,7 @@ pub fn solve_from(
 mod tests {
     use nalgebra::Vector3;
 
+    use super::super::newton::tests::problem;
     use super::*;
 
     const Q0: [f64; 6] = [-0.25, -0.2, -0.1, 0.3, -0.5, 1.0];
@@ -497,20 +498,10 @@ mod tests {
         assert!(pt.q[6..].iter().all(|v| *v == 0.0) && pt.wrench.is_zero());
     }
 
-    /// The load-free problem of `robot`.
-    fn free_problem<'a>(robot: &'a Robot, s: &'a ModelSettings) -> Problem<'a> {
-        Problem {
-            robot,
-            settings: s,
-            loaded: false,
-            cold_landing: true,
-        }
-    }
-
     #[test]
     fn finish_reports_an_overflowed_iterate_as_no_solution() {
         let (robot, s) = (Robot::khadem2020(), ModelSettings::default());
-        let p = free_problem(&robot, &s);
+        let p = problem(&robot, &s, false);
         let pt = check_inputs(&robot, &Q0, None).unwrap();
         let z = SVector::<f64, 3>::new(f64::NAN, 0.0, 0.0);
         let e = finish::<3, 3>(
@@ -578,7 +569,7 @@ mod tests {
     fn cold_free_returns_what_landing_on_every_winding_in_turn_returns() {
         use rand::{Rng, SeedableRng};
         let (robot, s) = (Robot::khadem2020(), ModelSettings::default());
-        let p = free_problem(&robot, &s);
+        let p = problem(&robot, &s, false);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         let mut alternative = 0;
         for row in 0..240 {
