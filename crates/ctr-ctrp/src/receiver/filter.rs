@@ -5,8 +5,8 @@ use super::config::TipReceiverConfig;
 use crate::error::CtrpError;
 use crate::{RejectReason, TipDatagram, TipKey};
 use std::net::IpAddr;
-use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
 
 /// A validated tip sample, in the robot base frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -406,26 +406,68 @@ impl TipFilter {
     }
 }
 
-/// A latest-wins single-sample cell shared between the receiver thread and the controller.
+/// A latest-wins single-sample cell shared between the receiver thread and the controller. It
+/// counts what was published, and a controller can sleep until something newer arrives
+/// ([`TipSlot::wait_newer`]: the measurement-triggered loop starts its feedback step on it).
+/// Nothing in it allocates.
 #[derive(Debug, Default)]
 pub struct TipSlot {
-    cell: Mutex<Option<TipSample>>,
+    cell: Mutex<SlotState>,
+    cv: Condvar,
+}
+
+#[derive(Debug, Default, Clone, Copy)]
+struct SlotState {
+    sample: Option<TipSample>,
+    /// Samples published so far.
+    published: u64,
 }
 
 impl TipSlot {
-    /// Replaces the stored sample.
+    fn lock(&self) -> MutexGuard<'_, SlotState> {
+        // a panicking publisher cannot leave the plain `Copy` state half-written
+        self.cell.lock().unwrap_or_else(|p| p.into_inner())
+    }
+    /// Replaces the stored sample and wakes every [`TipSlot::wait_newer`].
     pub fn publish(&self, s: TipSample) {
-        if let Ok(mut g) = self.cell.lock() {
-            *g = Some(s);
-        }
+        let mut g = self.lock();
+        g.sample = Some(s);
+        g.published += 1;
+        drop(g);
+        self.cv.notify_all();
     }
     /// The newest sample (copied), if any.
     pub fn latest(&self) -> Option<TipSample> {
-        self.cell.lock().ok().and_then(|g| *g)
+        self.lock().sample
     }
     /// Takes the newest sample, leaving the slot empty.
     pub fn take(&self) -> Option<TipSample> {
-        self.cell.lock().ok().and_then(|mut g| g.take())
+        self.lock().sample.take()
+    }
+    /// How many samples were published so far.
+    pub fn published(&self) -> u64 {
+        self.lock().published
+    }
+    /// The count of published samples and the newest sample, read together.
+    pub fn newest(&self) -> (u64, Option<TipSample>) {
+        let g = self.lock();
+        (g.published, g.sample)
+    }
+    /// Sleeps until more than `seen` samples were published or until `until`, whichever comes
+    /// first; returns the count of published samples then (above `seen` when one arrived).
+    pub fn wait_newer(&self, seen: u64, until: Instant) -> u64 {
+        let mut g = self.lock();
+        while g.published <= seen {
+            let left = until.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                break;
+            }
+            g = self
+                .cv
+                .wait_timeout(g, left)
+                .map_or_else(|p| p.into_inner().0, |r| r.0);
+        }
+        g.published
     }
 }
 
@@ -450,6 +492,45 @@ mod tests {
 
     fn ms(v: u64) -> Duration {
         Duration::from_millis(v)
+    }
+
+    #[test]
+    fn slot_counts_publications_and_wakes_a_waiter() {
+        let slot = Arc::new(TipSlot::default());
+        assert_eq!(slot.published(), 0);
+        // nothing arrives: the wait ends at its deadline with the count unchanged
+        let t0 = Instant::now();
+        assert_eq!(slot.wait_newer(0, t0 + ms(5)), 0);
+        assert!(t0.elapsed() >= ms(5));
+        let mut f = TipFilter::new(TipReceiverConfig::default()).unwrap();
+        let s = match f.accept(&dg(1, 0, [0.0, 0.0, 0.1]), None, ms(1)) {
+            Ok(TipEvent::Sample(s)) => s,
+            other => panic!("{other:?}"),
+        };
+        // a publication from another thread ends the wait long before its deadline (published
+        // until the waiter is done: without the wake-up it would sleep its whole minute)
+        let waiter = {
+            let slot = Arc::clone(&slot);
+            std::thread::spawn(move || slot.wait_newer(0, Instant::now() + Duration::from_secs(60)))
+        };
+        let t1 = Instant::now();
+        while !waiter.is_finished() {
+            slot.publish(s);
+            assert!(
+                t1.elapsed() < Duration::from_secs(30),
+                "the waiter was not woken"
+            );
+            std::thread::yield_now();
+        }
+        let seen = waiter.join().unwrap();
+        assert!(seen >= 1 && seen <= slot.published(), "{seen}");
+        let n = slot.published();
+        // an already newer slot returns at once, also with a deadline in the past
+        assert_eq!(slot.wait_newer(0, t0), n);
+        assert_eq!(slot.newest().0, n);
+        assert_eq!(slot.latest().map(|l| l.sequence), Some(1));
+        assert_eq!(slot.take().map(|l| l.sequence), Some(1));
+        assert_eq!((slot.latest(), slot.published()), (None, n));
     }
 
     #[test]
