@@ -163,6 +163,18 @@ impl<T: CanTransport> Drives<T> {
         self.m.bus()
     }
 
+    /// Time from now (the transport's clock) to the next SYNC of the schedule (zero when it is
+    /// due): a thread that prepares the next cycle wakes on it, not on the time of the last
+    /// SYNC sent, which would carry every late cycle's delay into the next.
+    pub fn until_next_sync(&self) -> Duration {
+        self.sync.deadline().saturating_sub(self.m.now())
+    }
+
+    /// SYNC grid points left out so far because a cycle came a period or more late.
+    pub fn sync_skipped(&self) -> u64 {
+        self.sync.skipped()
+    }
+
     /// The latest feedback of every axis.
     pub fn feedback(&self) -> &[AxisFeedback] {
         &self.fb
