@@ -121,6 +121,25 @@ fn load_hardware(file: &RunFile, dir: &Path, ov: &Overrides) -> Result<(Hardware
     Ok((hardware, sil))
 }
 
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cyclic_bus_load_of_six_drives() {
+        // worst-case stuffing: a 6-byte frame 115 bits, the empty SYNC 55 bits
+        assert_eq!(
+            (frame_bits(6), frame_bits(0), frame_bits(8)),
+            (115, 55, 135)
+        );
+        // 55 + 12 * 115 = 1435 bits: 1.435 ms per SYNC at 1 Mbit/s
+        assert!((cyclic_bus_load(6, 10) - 0.1435).abs() < 1e-12);
+        assert!((cyclic_bus_load(6, 1) - 1.435).abs() < 1e-12);
+        assert!(cyclic_bus_load(6, 2) > 0.5 && cyclic_bus_load(6, 3) <= 0.5);
+        assert!((cyclic_bus_load(1, 1) - 0.285).abs() < 1e-12);
+    }
+}
+
 /// How the control sample sits on the SYNC grid.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct Timing {
@@ -150,6 +169,7 @@ impl Timing {
             );
         }
         let syncs_per_sample = ratio.round() as u32;
+        check_bus_load(hardware, hw_file)?;
         if hardware.mode == OperationMode::Ppm && syncs_per_sample < 2 {
             // set point on one SYNC, acknowledge cleared on the next: a target every second SYNC
             tracing::warn!(
@@ -272,6 +292,68 @@ impl RunConfig {
             Reference::Waypoints(w) => w.position(t),
         }
     }
+}
+
+/// Worst-case length on the wire of a classic CAN frame with an 11-bit id and `bytes` data
+/// bytes, in bits: 44 bits of frame around the data, the most stuff bits the stuffed part can
+/// need, and the 3-bit interframe space.
+fn frame_bits(bytes: u32) -> u32 {
+    44 + 8 * bytes + (34 + 8 * bytes - 1) / 4 + 3
+}
+
+/// The share of one SYNC period that the cyclic frames of `n_axes` drives take on a 1 Mbit/s
+/// bus (the most classic CAN carries, the EPOS4's default): the SYNC, and per axis its RPDO1
+/// (controlword + target, 6 bytes) and its TPDO1 (statusword + position, 6 bytes).
+pub fn cyclic_bus_load(n_axes: usize, sync_period_ms: u32) -> f64 {
+    let bits = f64::from(frame_bits(0)) + 2.0 * n_axes as f64 * f64::from(frame_bits(6));
+    bits * 1e-6 / (f64::from(sync_period_ms) * 1e-3)
+}
+
+/// The cyclic bus load of the SYNC period: a real bus (SocketCAN, socketcand) that cannot carry
+/// it is refused (frames would queue, the SYNC slip and feedback go missing); above half the
+/// period a warning (heartbeats, EMCY and SDO need the rest). The simulated network has no bus
+/// timing: a warning says what the same schedule needs on a real bus.
+fn check_bus_load(hardware: &HardwareConfig, hw_file: &Path) -> Result<()> {
+    let n = hardware.axes.len();
+    let load = cyclic_bus_load(n, hardware.sync_period_ms);
+    // the shortest SYNC period at half load
+    let shortest = (1..=1000)
+        .find(|&ms| cyclic_bus_load(n, ms) <= 0.5)
+        .unwrap_or(1000);
+    if hardware.interface == InterfaceConfig::Sim {
+        if load > 0.5 {
+            tracing::warn!(
+                sync_period_ms = hardware.sync_period_ms,
+                axes = n,
+                "the simulated drives have no bus timing; on a real 1 Mbit/s CAN bus this schedule's \
+                 SYNC and PDOs would take {:.0} % of every SYNC period: a robot PC with {n} drives on \
+                 one bus needs sync_period_ms >= {shortest} (50 %), or two buses",
+                load * 100.0
+            );
+        }
+        return Ok(());
+    }
+    if load > 1.0 {
+        bail!(
+            "sync_period_ms = {} in {}: the SYNC and the PDOs of {n} drives take {:.2} ms on a \
+             1 Mbit/s CAN bus, more than the period ({:.0} % load); use sync_period_ms >= {shortest} \
+             (50 % load) or split the drives over two buses",
+            hardware.sync_period_ms,
+            hw_file.display(),
+            load * f64::from(hardware.sync_period_ms),
+            load * 100.0
+        );
+    }
+    if load > 0.5 {
+        tracing::warn!(
+            sync_period_ms = hardware.sync_period_ms,
+            axes = n,
+            "the SYNC and PDOs take {:.0} % of the bus at 1 Mbit/s (heartbeats, EMCY and SDO share \
+             the rest); sync_period_ms >= {shortest} keeps it at 50 %",
+            load * 100.0
+        );
+    }
+    Ok(())
 }
 
 /// The SIL faults against the hardware file: every fault names a node of it, and faults only in
