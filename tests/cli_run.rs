@@ -104,7 +104,15 @@ fn sil_tracks_paper_circle_at_10_ms() {
     let v = summary(&js);
     let rmse = v["summary"]["rmse_mm"].as_f64().unwrap();
     assert!(rmse < 0.3, "RMSE {rmse} mm\n{}", o.stdout);
-    assert_eq!(v["samples"].as_u64(), Some(1200));
+    // the measurement trigger: a sample at every datagram, and one sample period after the last
+    // sample without one, so at least about one per 10 ms
+    assert_eq!(v["trigger"].as_str(), Some("measurement"), "{v}");
+    let samples = v["samples"].as_u64().unwrap();
+    let triggered = v["triggered_samples"].as_u64().unwrap();
+    assert!(
+        samples >= 1100 && triggered < samples,
+        "{samples} {triggered}"
+    );
     // The drives lag the plan: a planned first step outside the rate box around the new
     // measurement used to end in a safe hold on about one sample in five (242 of 1200).
     assert_eq!(v["summary"]["holds"].as_u64(), Some(0), "{}", o.stdout);
@@ -120,6 +128,27 @@ fn sil_tracks_paper_circle_at_10_ms() {
     let l = &v["latency_ms"];
     let n = l["n"].as_u64().unwrap();
     assert!((300..=370).contains(&n), "{l}");
+    // every datagram used started its own sample (give or take one that came in just as a
+    // sample without one began, and so was used by it)
+    assert!(
+        triggered.abs_diff(n) <= n / 20,
+        "triggered {triggered}, datagrams {n}"
+    );
+    // every command went out with the first SYNC after its post, or with the second when it
+    // was posted inside the first one's guard time; none later, none counted late
+    let carried = &v["commands_carried_after_syncs"];
+    let carried: Vec<u64> = (0..3).map(|i| carried[i].as_u64().unwrap()).collect();
+    assert_eq!(carried[2], 0, "{carried:?}");
+    assert!(carried[0] > carried[1], "{carried:?}");
+    // each sample posts one command: carried, or replaced by the next before a SYNC took it
+    // (the last may still be waiting when the run ends)
+    let accounted =
+        carried[0] + carried[1] + carried[2] + v["commands_superseded"].as_u64().unwrap();
+    assert!(
+        (samples - 1..=samples).contains(&accounted),
+        "{accounted} {samples}"
+    );
+    assert_eq!(v["late_commands"].as_u64(), Some(0), "{v}");
     assert!(l["min"].as_f64().unwrap() >= 0.0, "{l}");
     for part in [
         "arrival_to_feedback_start",
@@ -140,18 +169,20 @@ fn sil_tracks_paper_circle_at_10_ms() {
         "{}",
         o.stdout
     );
-    // the SYNC statistics: one interval per cycle after the first, judged against 10 ms (the
-    // mean of an absolute schedule is its period; no bound on the jitter here: timing belongs in
-    // the closing notes, not in a test on a shared machine)
+    // the SYNC statistics: one interval per cycle after the first, judged against 1 ms. An
+    // absolute schedule keeps its period on average: a left-out SYNC adds one period to one
+    // interval (a 1 % mean error would be 120 of them), sleeping relative to each wake would
+    // add the cycle's own time to every interval. No bound on the jitter here: timing belongs
+    // in the closing notes, not in a test on a shared machine.
     let y = &v["sync_interval_ms"];
-    assert_eq!(y["period"].as_f64(), Some(10.0), "{y}");
-    assert!(y["intervals"].as_u64().unwrap() >= 1199, "{y}");
+    assert_eq!(y["period"].as_f64(), Some(1.0), "{y}");
+    let intervals = y["intervals"].as_u64().unwrap();
+    assert!(intervals >= 11_900, "{y}");
     let mean = y["mean"].as_f64().unwrap();
-    assert!((mean - 10.0).abs() < 1.0, "{y}");
-    assert!(
-        y["std"].as_f64().unwrap().is_finite() && y["missed"].as_u64().is_some(),
-        "{y}"
-    );
+    assert!((mean - 1.0).abs() < 0.01, "{y}");
+    let missed = y["missed"].as_u64().unwrap();
+    assert!(missed < intervals / 100, "{y}");
+    assert!(y["std"].as_f64().unwrap().is_finite() && y["long_intervals"].as_u64().is_some());
     let csv = std::fs::read_to_string(tmp("circle10.csv")).unwrap();
     let header = csv.lines().next().unwrap();
     for col in [
@@ -172,12 +203,12 @@ fn sil_tracks_paper_circle_at_10_ms() {
             "missing column {col}: {header}"
         );
     }
-    assert_eq!(csv.lines().count(), 1201);
+    assert_eq!(csv.lines().count() as u64, samples + 1);
 }
 
-/// The paper's timing (150 ms, SQP to convergence within the 0.1 s deadline) through the
-/// socketcand hub on 127.0.0.1, so every frame goes through the CAN text path, on PPM drives as
-/// config/robot-pc.toml runs them.
+/// The paper's timing (150 ms, SQP to convergence within the 0.1 s deadline, on the fixed sample
+/// grid) through the socketcand hub on 127.0.0.1, so every frame goes through the CAN text path,
+/// on PPM drives as config/robot-pc.toml runs them.
 #[test]
 fn sil_tracks_paper_circle_at_150_ms_over_socketcand() {
     let js = tmp("circle150.json");
@@ -191,6 +222,8 @@ fn sil_tracks_paper_circle_at_150_ms_over_socketcand() {
             "0.15",
             "--mode",
             "converged",
+            "--trigger",
+            "period",
             "--duration",
             "12",
             "--summary-json",
@@ -200,8 +233,13 @@ fn sil_tracks_paper_circle_at_150_ms_over_socketcand() {
     );
     assert_eq!(o.code, 0, "{}\n{}", o.stdout, o.stderr);
     assert_drives_safe(&o);
-    let rmse = summary(&js)["summary"]["rmse_mm"].as_f64().unwrap();
+    let v = summary(&js);
+    let rmse = v["summary"]["rmse_mm"].as_f64().unwrap();
     assert!(rmse < 0.5, "RMSE {rmse} mm\n{}", o.stdout);
+    // the grid: exactly one sample per 150 ms, none started by a datagram
+    assert_eq!(v["trigger"].as_str(), Some("period"), "{v}");
+    assert_eq!(v["samples"].as_u64(), Some(80), "{v}");
+    assert_eq!(v["triggered_samples"].as_u64(), Some(0), "{v}");
 }
 
 fn fault(spec: &str, name: &str) -> Out {
@@ -590,6 +628,50 @@ fn variant(
     p
 }
 
+/// A real bus that cannot carry the SYNC schedule is refused at the check; the simulated drives
+/// only warn (they have no bus timing); a period the bus carries passes.
+#[test]
+fn a_sync_schedule_the_bus_cannot_carry_is_refused() {
+    let on_can = |ms: u32| {
+        move |h: String| {
+            h.replacen("sync_period_ms = 1 ", &format!("sync_period_ms = {ms} "), 1)
+                .replacen("kind = \"sim\"", "kind = \"socketcan\"\nname = \"can0\"", 1)
+        }
+    };
+    let check = |cfg: &Path| {
+        let o = bin()
+            .args(["run", "--check", "--config"])
+            .arg(cfg)
+            .output()
+            .unwrap();
+        (
+            o.status.code(),
+            String::from_utf8_lossy(&o.stderr).into_owned(),
+        )
+    };
+    // 1 ms: 1.435 ms of frames per SYNC for six drives at 1 Mbit/s
+    let (code, err) = check(&variant("busload1", |s| s, on_can(1)));
+    assert_eq!(code, Some(1), "{err}");
+    assert!(
+        err.contains("more than the period (143 % load)") && err.contains(">= 3"),
+        "{err}"
+    );
+    // 2 ms: carried, with a warning; 10 ms: quiet
+    let (code, err) = check(&variant("busload2", |s| s, on_can(2)));
+    assert_eq!(code, Some(0), "{err}");
+    assert!(err.contains("72 % of the bus"), "{err}");
+    let (code, err) = check(&variant("busload10", |s| s, on_can(10)));
+    assert_eq!(code, Some(0), "{err}");
+    assert!(!err.contains("of the bus"), "{err}");
+    // the simulated drives at 1 ms: a warning that names what a real bus needs
+    let (code, err) = check(&variant("busloadsim", |s| s, |h| h));
+    assert_eq!(code, Some(0), "{err}");
+    assert!(
+        err.contains("have no bus timing") && err.contains("143 %"),
+        "{err}"
+    );
+}
+
 #[test]
 fn config_errors_are_refused_before_anything_moves() {
     refused(
@@ -643,7 +725,7 @@ fn config_errors_are_refused_before_anything_moves() {
     refused(&slow, "below the robot's rate limit");
     let period = variant(
         "period",
-        |s| s.replace("sample_time_s = 0.01 ", "sample_time_s = 0.015 "),
+        |s| s.replace("sample_time_s = 0.01 ", "sample_time_s = 0.0105 "),
         |h| h,
     );
     refused(&period, "not a whole multiple");

@@ -1,9 +1,14 @@
-//! The controller thread: one sample every `Ts`. At the start of sample `k` (the SYNC of cycle
-//! `k * syncs_per_sample`) the I/O thread has taken the measurement (joint feedback sampled by
-//! the drives at that SYNC, the newest tip sample); this thread runs the controller's feedback
-//! step, the safety check, posts the command (due for the next SYNC, or later for converged
-//! NMPC), waits until the command is out and then runs the preparation step for the next
-//! sample.
+//! The controller thread. A sample runs the controller's feedback step on the joints of a SYNC
+//! and the newest tip sample, the safety check, posts the command, and then runs the
+//! preparation step for the next sample. What starts a sample ([`Trigger`]):
+//!
+//! - `measurement` (the default): a validated tip sample arriving (this thread sleeps on the
+//!   receiver's slot), or one sample period `Ts` without one; the joints are those of the last
+//!   SYNC, and the command goes out with the next SYNC.
+//! - `period`: sample `k` starts at the SYNC of cycle `k * syncs_per_sample`, when the I/O
+//!   thread has taken the measurement (joint feedback sampled by the drives at that SYNC, the
+//!   newest tip sample); the command is due for the next SYNC (or later for converged NMPC),
+//!   and the preparation waits until it is out.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::SyncSender;
@@ -14,7 +19,9 @@ use ctr_model::MAX_JOINTS;
 use ctr_mpc::{Controller, StepStatus};
 use nalgebra::Vector3;
 
-use super::config::{FaultKind, JointMap, RunConfig};
+use ctr_hw::udp::TipSlot;
+
+use super::config::{FaultKind, JointMap, RunConfig, Trigger};
 use super::io::{Command, Exchange, IoEnd, MAX_AXES};
 use super::log::{Event, LogMsg, Row, RunStatus};
 use super::safety::Safety;
@@ -55,6 +62,8 @@ pub enum LoopEnd {
 pub struct LoopStats {
     /// Samples run.
     pub samples: u64,
+    /// Samples started by the arrival of a tip sample (measurement trigger).
+    pub triggered: u64,
     /// Missed deadlines (command posted after its SYNC deadline).
     pub misses: u64,
     /// Samples held because the tracker was stale.
@@ -77,6 +86,8 @@ pub struct LoopCtx<'a> {
     pub safety: &'a Safety,
     /// Exchange with the I/O thread.
     pub ex: &'a Exchange,
+    /// The tip receiver's newest-sample slot (the measurement trigger sleeps on it).
+    pub slot: &'a TipSlot,
     /// Log channel.
     pub log: &'a SyncSender<LogMsg>,
     /// Signal flags (SIGINT, SIGTERM).
@@ -124,7 +135,10 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
     let n = u64::from(cfg.syncs_per_sample);
     let d = u64::from(cfg.command_syncs);
     let sync = Duration::from_millis(u64::from(cfg.hardware.sync_period_ms));
-    let guard = Duration::from_micros(500);
+    let measurement = cfg.file.trigger == Trigger::Measurement;
+    let guard = super::io::guard(measurement);
+    let ts_dur = Duration::from_secs_f64(ts);
+    let end_t = cfg.n_samples as f64 * ts;
     let s = &cfg.file.safety;
     let nan_at = cfg
         .file
@@ -163,9 +177,43 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
         .truth
         .as_ref()
         .map_or(0, |t| t.lock().unwrap_or_else(|p| p.into_inner()).snaps);
-    for k in 0..cfg.n_samples as u64 {
-        let (snap, io_end) = c.ex.wait_cycle(k * n, wait);
+    // measurement trigger: the I/O thread's first snapshot, then samples on arrivals
+    let mut seen = c.slot.published();
+    let mut last_start: Option<Instant> = None;
+    if measurement {
+        let _ = c.ex.wait_cycle(0, wait);
+    }
+    for k in 0.. {
+        let (snap, io_end, triggered, slot_tip) = if measurement {
+            let due = last_start.map_or_else(Instant::now, |t| t + ts_dur);
+            c.slot.wait_newer(seen, due);
+            // the count and the sample together: a datagram arriving after this read wakes
+            // the next sample, one before it is this sample's
+            let (count, tip) = c.slot.newest();
+            let triggered = count > seen;
+            seen = count;
+            let (snap, end) = c.ex.latest();
+            (snap, end, triggered, tip)
+        } else {
+            if k >= cfg.n_samples as u64 {
+                break;
+            }
+            let (snap, end) = c.ex.wait_cycle(k * n, wait);
+            (snap, end, false, None)
+        };
         let feedback_start = Instant::now();
+        last_start = Some(feedback_start);
+        // the sample's time on the reference: its start (measurement) or its grid point
+        let t = if measurement {
+            feedback_start
+                .saturating_duration_since(start)
+                .as_secs_f64()
+        } else {
+            k as f64 * ts
+        };
+        if measurement && t >= end_t {
+            break;
+        }
         if k >= STEADY {
             (c.probe)(k, None);
         }
@@ -182,7 +230,7 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
             return LoopEnd::DriveStop(format!("axis {} (node {}): {}", e.axis, e.node, e.cause));
         }
         stats.samples = k + 1;
-        let t = k as f64 * ts;
+        stats.triggered += u64::from(triggered);
         if t >= panic_at {
             panic!("SIL fault controller-panic: the controller thread panics (injected)");
         }
@@ -190,18 +238,25 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
         // (joints are finite: the I/O thread checked them)
         let _ = estimator.predict(clock(snap.sync_at), &q_meas[..nj]);
         // The tip: its age at the sample's SYNC (receive age plus the estimated latency).
-        let (x_meas, age_ms, arrival, captured) = match snap.tip {
+        // The measurement trigger reads the slot itself (the datagram that woke it); the
+        // sample grid the I/O thread's copy at the SYNC.
+        let (tip_now, at) = if measurement {
+            (slot_tip, feedback_start)
+        } else {
+            (snap.tip, snap.sync_at)
+        };
+        let (x_meas, age_ms, arrival, captured) = match tip_now {
             Some(tip) => {
                 let rx_at = c.rx_origin + tip.received;
                 // The latency figure counts each datagram once: at the first sample that uses it.
                 let new = last_seq != Some(tip.sequence);
                 last_seq = Some(tip.sequence);
-                let age = snap.sync_at.saturating_duration_since(rx_at) + tip.latency;
+                let age = at.saturating_duration_since(rx_at) + tip.latency;
                 (
                     Vector3::from(tip.position_m),
                     age.as_secs_f64() * 1e3,
                     new.then_some(rx_at),
-                    snap.sync_at.checked_sub(age),
+                    at.checked_sub(age),
                 )
             }
             None => (Vector3::repeat(f64::NAN), f64::INFINITY, None, None),
@@ -249,7 +304,7 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
                 });
             }
             // a new datagram into the estimator (each once), then the tip of now
-            if let (Some(at), Some(tip)) = (captured, snap.tip.as_ref())
+            if let (Some(at), Some(tip)) = (captured, tip_now.as_ref())
                 && arrival.is_some()
             {
                 let std_m = tip.covariance_m2.map(|c| {
@@ -316,13 +371,24 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
         for j in 0..nj {
             axis_target[map.axis[j]] = map.axis_pos(j, q_cmd[j]);
         }
-        // Deadline: posted before the SYNC it is due for (minus the I/O thread's guard).
-        let deadline = snap.sync_at + sync * (d as u32) - guard;
+        // Deadline: posted before the SYNC it is due for (minus the I/O thread's guard). The
+        // measurement trigger has none: the command goes out with the first SYNC whose guard
+        // time it still makes (the slack is the time left to it).
         let posted = Instant::now();
+        let deadline = if measurement {
+            let mut dl = snap.sync_at + sync - guard;
+            while dl < posted {
+                dl += sync;
+            }
+            dl
+        } else {
+            snap.sync_at + sync * (d as u32) - guard
+        };
         c.ex.post(Command {
             sample: k,
             axis_target,
-            tip_arrival: if stale { None } else { arrival },
+            // (a datagram from the start-up checks, before the loop, is not a latency figure)
+            tip_arrival: arrival.filter(|a| !stale && *a >= start),
             feedback_start,
             posted,
         });
@@ -374,8 +440,10 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
                 "{consecutive} consecutive samples without a usable command (last status {status})"
             ));
         }
-        // Commands out, then the preparation step for the next sample.
-        c.ex.wait_applied(k, wait);
+        // Commands out (on the grid), then the preparation step for the next sample.
+        if !measurement {
+            c.ex.wait_applied(k, wait);
+        }
         let tp = Instant::now();
         if !stale && c.ctrl.prepare().is_err() {
             consecutive += 1;

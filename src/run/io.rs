@@ -88,6 +88,14 @@ impl<T: CanTransport> CanTransport for Timed<T> {
     }
 }
 
+/// How long before a SYNC a command must be posted to go out with it: the I/O thread takes the
+/// command then, validates it, sets the ramps and sends the RPDOs before the SYNC. The sample
+/// grid keeps 0.5 ms; the measurement trigger, which posts at any time and whose latency
+/// includes this time, 0.2 ms.
+pub fn guard(measurement: bool) -> Duration {
+    Duration::from_micros(if measurement { 100 } else { 500 })
+}
+
 /// The drive driver as the loop uses it.
 pub type TimedDrives = Drives<Timed<Box<dyn CanTransport + Send>>>;
 
@@ -156,6 +164,8 @@ struct Shared {
     finish: Option<Finish>,
     done: Option<IoEnd>,
     last_post: Instant,
+    /// Commands replaced by a newer one before a cycle took them.
+    superseded: u64,
     /// The I/O thread published its first snapshot.
     started: bool,
 }
@@ -190,6 +200,7 @@ impl Exchange {
                 finish: None,
                 done: None,
                 last_post: now,
+                superseded: 0,
                 started: false,
             }),
             cv: Condvar::new(),
@@ -228,10 +239,26 @@ impl Exchange {
     pub fn post(&self, mut c: Command) {
         let mut g = lock(&self.m);
         c.posted = Instant::now();
+        if g.cmd.is_some() {
+            g.superseded += 1;
+        }
         g.cmd = Some(c);
         g.last_post = c.posted;
         drop(g);
         self.cv.notify_all();
+    }
+
+    /// The newest snapshot at once (the joints of the last SYNC), and the I/O thread's end, if
+    /// it ended. Does not allocate.
+    pub fn latest(&self) -> (Snapshot, Option<IoEnd>) {
+        let g = lock(&self.m);
+        (g.snap, g.done.clone())
+    }
+
+    /// Commands replaced by a newer one before a SYNC cycle took them (two samples within one
+    /// SYNC period: the newer command goes out).
+    pub fn superseded(&self) -> u64 {
+        lock(&self.m).superseded
     }
 
     /// Waits until a cycle carried the command of `sample` or later (or `timeout`).
@@ -272,6 +299,10 @@ pub struct IoParams {
     pub command_syncs: u32,
     /// Commands must be posted this long before the SYNC they are due for.
     pub guard: Duration,
+    /// Measurement-triggered loop: commands come at any time, and each goes out with the next
+    /// SYNC (this thread waits on the exchange until `guard` before every SYNC and takes the
+    /// newest). Otherwise commands are due on the sample grid (`command_syncs`).
+    pub immediate: bool,
     /// Controller watchdog.
     pub watchdog: Duration,
     /// Quick-stop ramp time before disabling.
@@ -298,7 +329,12 @@ pub struct SyncStats {
     m2: f64,
     /// Largest deviation of an interval from the period (s).
     pub max_deviation_s: f64,
-    /// SYNCs missing: an interval of about `k` periods (`k >= 2`, rounded) counts `k - 1`.
+    /// Intervals longer than one and a half periods (a SYNC more than half a period late, or
+    /// one left out).
+    pub long_intervals: u64,
+    /// SYNCs missing: grid points of the schedule for which no SYNC was sent (the cycle came a
+    /// period or more late), counted by the SYNC producer
+    /// ([`ctr_hw::Drives::sync_skipped`]).
     pub missed: u64,
 }
 
@@ -319,11 +355,8 @@ impl SyncStats {
         self.mean_s += d / self.intervals as f64;
         self.m2 += d * (x - self.mean_s);
         self.max_deviation_s = self.max_deviation_s.max((x - self.period_s).abs());
-        if self.period_s > 0.0 {
-            let k = (x / self.period_s).round();
-            if k >= 2.0 {
-                self.missed += k as u64 - 1;
-            }
+        if x > 1.5 * self.period_s {
+            self.long_intervals += 1;
         }
     }
 
@@ -350,6 +383,11 @@ pub struct IoReport {
     pub stop: Option<StopEvent>,
     /// The SYNC intervals of the cyclic phase.
     pub sync: SyncStats,
+    /// Commands by the SYNC that carried them, counted from their post: `[0]` the first SYNC
+    /// sent after the post, `[1]` the second (posted after that first SYNC's cycle had taken
+    /// its command, inside its guard time), `[2]` later (posted before a take that left it:
+    /// late).
+    pub carried_after: [u64; 3],
 }
 
 /// Owns the drives; on drop (also on a panic) quick-stops and disables them if that was not
@@ -429,6 +467,12 @@ pub fn io_main(
     let mut end = IoEnd::Finished;
     let mut sync_stats = SyncStats::new(p.sync);
     let mut last_sync: Option<Instant> = None;
+    let mut carried_after = [0u64; 3];
+    // the previous cycle's take of the command and its SYNC sent
+    let (mut prev_take, mut prev_sync) = (Instant::now(), Instant::now());
+    // SYNCs left out from the end of the first cycle on (the first comes after the start-up
+    // checks, later than the schedule of the bring-up, like its interval, which is not counted)
+    let mut skipped_base: Option<u64> = None;
     {
         let mut s = lock(&ex.m);
         s.snap = snapshot(&g.robot, 0, &slot);
@@ -444,14 +488,27 @@ pub fn io_main(
         if steady {
             (p.probe)(next, true);
         }
-        let deadline = g.robot.bus().last_sync() + p.sync;
+        // the next SYNC of the absolute schedule (not the last SYNC sent plus a period)
+        let deadline = Instant::now() + g.robot.until_next_sync();
+        let take_at = deadline.checked_sub(p.guard).unwrap_or(deadline);
         let mut s = lock(&ex.m);
-        if let Some((_, due)) = s.awaiting
+        if p.immediate {
+            // the newest command posted before the pre-send instant goes out with this SYNC
+            while s.finish.is_none() {
+                let left = take_at.saturating_duration_since(Instant::now());
+                if left.is_zero() {
+                    break;
+                }
+                s = ex
+                    .cv
+                    .wait_timeout(s, left)
+                    .map_or_else(|e| e.into_inner().0, |r| r.0);
+            }
+        } else if let Some((_, due)) = s.awaiting
             && due == next
         {
             while s.cmd.is_none() && s.finish.is_none() {
-                let left = (deadline.checked_sub(p.guard).unwrap_or(deadline))
-                    .saturating_duration_since(Instant::now());
+                let left = take_at.saturating_duration_since(Instant::now());
                 if left.is_zero() {
                     break;
                 }
@@ -465,14 +522,30 @@ pub fn io_main(
             break f;
         }
         let cmd = s.cmd.take();
-        if let Some(c) = &cmd
-            && let Some((k, due)) = s.awaiting
-            && c.sample >= k
-        {
-            if next > due {
-                late += 1;
+        let take = Instant::now();
+        if let Some(c) = &cmd {
+            let after = if c.posted >= prev_sync {
+                0
+            } else if c.posted >= prev_take {
+                1
+            } else {
+                2
+            };
+            carried_after[after] += 1;
+            if p.immediate {
+                // on the first SYNC after its post, or on the second when it was posted in the
+                // guard time before the first
+                if after > 1 {
+                    late += 1;
+                }
+            } else if let Some((k, due)) = s.awaiting
+                && c.sample >= k
+            {
+                if next > due {
+                    late += 1;
+                }
+                s.awaiting = None;
             }
-            s.awaiting = None;
         }
         let silent = s.last_post.elapsed();
         drop(s);
@@ -501,7 +574,9 @@ pub fn io_main(
             in_flight = Some(c);
         }
         let st = g.robot.cycle();
+        skipped_base.get_or_insert(g.robot.sync_skipped());
         let sync_at = g.robot.bus().last_sync();
+        (prev_take, prev_sync) = (take, sync_at);
         if let Some(prev) = last_sync
             && sync_at > prev
         {
@@ -541,6 +616,8 @@ pub fn io_main(
         }
     };
     let stop = g.robot.stop_event();
+    let skipped = g.robot.sync_skipped();
+    sync_stats.missed = skipped - skipped_base.unwrap_or(skipped);
     g.shutdown(finish == Finish::QuickStop);
     let mut s = lock(&ex.m);
     s.done = Some(end.clone());
@@ -552,6 +629,7 @@ pub fn io_main(
         late_commands: late,
         stop: stop.or(g.robot.stop_event()),
         sync: sync_stats,
+        carried_after,
     }
 }
 
@@ -571,7 +649,8 @@ mod sync_stats_tests {
         let expect = ((36.0 + 16.0 + 25.0 + 225.0) / 3.0f64).sqrt() * 1e-3;
         assert!((s.std_s() - expect).abs() < 1e-12, "{}", s.std_s());
         assert!((s.max_deviation_s - 0.020).abs() < 1e-12);
-        assert_eq!(s.missed, 2, "a 30 ms gap is two missing 10 ms SYNCs");
+        assert_eq!(s.long_intervals, 1, "only the 30 ms interval exceeds 15 ms");
+        assert_eq!(s.missed, 0, "the producer counts the missing SYNCs");
         assert_eq!(SyncStats::new(Duration::from_millis(10)).std_s(), 0.0);
     }
 }

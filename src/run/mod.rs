@@ -95,6 +95,10 @@ pub struct RunArgs {
     /// Sample period in s (a whole multiple of the SYNC period).
     #[arg(long)]
     pub sample_time: Option<f64>,
+    /// What starts a sample (overrides the file's `trigger`): `measurement` (a new tip sample at
+    /// once, or one sample period without one) or `period` (the fixed SYNC grid).
+    #[arg(long, value_enum)]
+    pub trigger: Option<config::Trigger>,
     /// Run only this many seconds of the reference.
     #[arg(long)]
     pub duration: Option<f64>,
@@ -291,6 +295,7 @@ pub fn main(args: &RunArgs) -> ExitCode {
         mode: args.mode,
         drive_mode: args.drive_mode,
         sample_time_s: args.sample_time,
+        trigger: args.trigger,
         duration_s: args.duration,
         log_csv: args.log.clone(),
         reference_csv: args.reference.clone(),
@@ -553,7 +558,8 @@ fn run_with_probe(
         sync,
         syncs_per_sample: cfg.syncs_per_sample,
         command_syncs: cfg.command_syncs,
-        guard: Duration::from_micros(500),
+        guard: io::guard(cfg.file.trigger == config::Trigger::Measurement),
+        immediate: cfg.file.trigger == config::Trigger::Measurement,
         watchdog: Duration::from_secs_f64(
             (cfg.file.safety.controller_watchdog_ms * 1e-3).max(4.0 * cfg.ts),
         ),
@@ -597,6 +603,7 @@ fn run_with_probe(
             ctrl: ctrl.as_mut(),
             safety: &safety,
             ex: &ex,
+            slot: &slot,
             log: &log_tx,
             sigint: &flags.sigint,
             sigterm: &flags.sigterm,
@@ -715,16 +722,30 @@ fn run_with_probe(
             Spread::of(rep.latencies.iter().map(|l| l.to_frame_s)),
         ),
     ];
-    println!(
-        "run: {} of {} samples, {:?}; {} / {} (Ts {} s, {} SYNC/sample)",
-        stats.samples,
-        cfg.n_samples,
-        end,
-        summary.controller,
-        summary.scenario,
-        cfg.ts,
-        cfg.syncs_per_sample
-    );
+    match cfg.file.trigger {
+        config::Trigger::Period => println!(
+            "run: {} of {} samples, {:?}; {} / {} (Ts {} s, {} SYNC/sample)",
+            stats.samples,
+            cfg.n_samples,
+            end,
+            summary.controller,
+            summary.scenario,
+            cfg.ts,
+            cfg.syncs_per_sample
+        ),
+        config::Trigger::Measurement => println!(
+            "run: {} samples ({} started by a tip sample, {} after Ts without one) over {:.1} s, {:?}; {} / {} (measurement trigger, Ts {} s, SYNC {} ms)",
+            stats.samples,
+            stats.triggered,
+            stats.samples - stats.triggered,
+            cfg.n_samples as f64 * cfg.ts,
+            end,
+            summary.controller,
+            summary.scenario,
+            cfg.ts,
+            cfg.hardware.sync_period_ms
+        ),
+    }
     println!(
         "tip error ({}): mean {:.4} mm, RMSE {:.4} mm, max {:.4} mm; measured-tip RMSE {:.4} mm",
         if cfg.sil {
@@ -782,13 +803,24 @@ fn run_with_probe(
                 p.p50, p.p99, p.max, p.min
             );
         }
+        if let Ok(r) = &io {
+            let c = r.carried_after;
+            println!(
+                "commands carried by the SYNC after their post: the first {}, the second (posted in the first's guard time) {}, later {}; superseded before a SYNC {}",
+                c[0],
+                c[1],
+                c[2],
+                ex.superseded()
+            );
+        }
         if let Some(y) = &sync {
             println!(
-                "SYNC interval (period {:.3} ms): mean {:.3} ms, std {:.3} ms, max deviation {:.3} ms, missed {} over {} intervals",
+                "SYNC interval (period {:.3} ms): mean {:.3} ms, std {:.3} ms, max deviation {:.3} ms, {} longer than 1.5 periods, missed {} over {} intervals",
                 y.period_s * 1e3,
                 y.mean_s * 1e3,
                 y.std_s() * 1e3,
                 y.max_deviation_s * 1e3,
+                y.long_intervals,
                 y.missed,
                 y.intervals
             );
@@ -799,6 +831,11 @@ fn run_with_probe(
             "end": format!("{end:?}"),
             "exit_code": code,
             "samples": stats.samples,
+            "trigger": cfg.file.trigger,
+            "triggered_samples": stats.triggered,
+            "late_commands": io.as_ref().map_or(0, |r| r.late_commands),
+            "commands_carried_after_syncs": io.as_ref().ok().map(|r| r.carried_after),
+            "commands_superseded": ex.superseded(),
             "deadline_misses": stats.misses,
             "tracker_holds": stats.tracker_holds,
             "failed_steps": stats.failed_steps,
@@ -812,6 +849,7 @@ fn run_with_probe(
                 "mean": y.mean_s * 1e3,
                 "std": y.std_s() * 1e3,
                 "max_deviation": y.max_deviation_s * 1e3,
+                "long_intervals": y.long_intervals,
                 "missed": y.missed,
                 "intervals": y.intervals,
             })),

@@ -20,6 +20,24 @@ pub enum SilTransport {
     Socketcand,
 }
 
+/// What starts a controller sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Trigger {
+    /// A validated tip sample starts the feedback step as soon as it arrives (the RTI
+    /// preparation was done after the previous command), on the joints of the last SYNC; its
+    /// command goes out with the next SYNC. Without a new sample for one sample period, a
+    /// sample starts anyway (on the estimator's tip of now), so the joints are commanded at least
+    /// every `sample_time_s`. The SYNC period is independent of the tracker's rate. The default:
+    /// the stack adds the feedback step and at most one SYNC period to the tracker's own delay.
+    #[default]
+    Measurement,
+    /// A fixed grid: sample `k` starts at the SYNC of cycle `k * syncs_per_sample` with the
+    /// newest tip sample then, which waits up to one sample period for it (the earlier
+    /// behaviour; the converged NMPC's deadline bookkeeping is defined on this grid).
+    Period,
+}
+
 /// One joint of `q = [beta_1..beta_N, theta_1..theta_N]` and the axis that moves it:
 /// `q_j = offset + (invert ? -1 : 1) * axis_position`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -210,6 +228,10 @@ pub struct RunFile {
     /// scenario's.
     #[serde(default)]
     pub sample_time_s: Option<f64>,
+    /// What starts a sample: `measurement` (default: a new tip sample, or one sample period
+    /// without one) or `period` (the fixed SYNC grid).
+    #[serde(default)]
+    pub trigger: Trigger,
     /// CSV of timed tip waypoints (`t_s,x_m,y_m,z_m`, robot base frame) replacing the
     /// scenario's trajectory. Optional.
     #[serde(default)]
@@ -272,6 +294,8 @@ pub struct Overrides {
     pub drive_mode: Option<OperationMode>,
     /// Sample period (s).
     pub sample_time_s: Option<f64>,
+    /// What starts a sample.
+    pub trigger: Option<Trigger>,
     /// Run length (s).
     pub duration_s: Option<f64>,
     /// CSV log path.
@@ -439,6 +463,9 @@ impl RunFile {
         }
         if let Some(t) = ov.sample_time_s {
             self.sample_time_s = Some(t);
+        }
+        if let Some(t) = ov.trigger {
+            self.trigger = t;
         }
         if let Some(d) = ov.duration_s {
             self.duration_s = Some(d);

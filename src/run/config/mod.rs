@@ -14,6 +14,6 @@ pub mod file;
 pub mod joint_map;
 pub mod load;
 
-pub use file::{FaultConfig, FaultKind, Overrides, SilTransport};
+pub use file::{FaultConfig, FaultKind, Overrides, SilTransport, Trigger};
 pub use joint_map::JointMap;
 pub use load::RunConfig;
