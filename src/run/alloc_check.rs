@@ -1,8 +1,8 @@
 //! The steady-state loop does not allocate: a counting global allocator (this test binary
 //! only) counts the allocations of the controller thread within each warm sample and of the
 //! I/O thread within each warm SYNC cycle, during a software-in-the-loop run of the shipped
-//! `config/sim-pc.toml` (10 ms real-time-iteration NMPC, in-process simulated drives and
-//! tracker). Clarabel 0.11 allocates exactly one profiling-timer entry per QP solve (its
+//! `config/sim-pc.toml` (10 ms real-time-iteration NMPC, 1 ms SYNC, in-process simulated
+//! drives and tracker), with either trigger. Clarabel 0.11 allocates exactly one profiling-timer entry per QP solve (its
 //! `Timers::reset`), as ctr-mpc's own no_alloc test documents: the controller thread's count is
 //! reduced by one per SQP iteration (one QP each), and must then be zero.
 
@@ -39,14 +39,21 @@ fn io_probe(_c: u64, start: bool) {
     }
 }
 
-#[test]
-fn steady_state_loop_does_not_allocate() {
+/// One 3 s SIL run of `config/sim-pc.toml` with `trigger`, its counters reset first.
+fn counted_run(trigger: super::config::Trigger) {
+    for a in [&CTRL_EXCESS, &IO_ALLOCS] {
+        a.store(0, Ordering::Relaxed);
+    }
+    for a in [&CTRL_SAMPLES, &IO_CYCLES] {
+        a.store(0, Ordering::Relaxed);
+    }
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let log = std::env::temp_dir().join(format!("ctr-alloc-{}.csv", std::process::id()));
     let ov = super::config::Overrides {
         sil: true,
         duration_s: Some(3.0),
         log_csv: Some(log),
+        trigger: Some(trigger),
         ..Default::default()
     };
     let cfg = super::config::RunConfig::load(&root.join("config/sim-pc.toml"), &ov).unwrap();
@@ -67,21 +74,29 @@ fn steady_state_loop_does_not_allocate() {
         &mut startup_end,
     )
     .unwrap();
-    assert_eq!(code, super::EXIT_COMPLETED);
+    assert_eq!(code, super::EXIT_COMPLETED, "{trigger:?}");
     let samples = CTRL_SAMPLES.load(Ordering::Relaxed);
     let cycles = IO_CYCLES.load(Ordering::Relaxed);
     assert!(
-        samples > 200 && cycles > 150,
-        "samples {samples}, cycles {cycles}"
+        samples > 200 && cycles > 1500,
+        "{trigger:?}: samples {samples}, cycles {cycles}"
     );
     assert_eq!(
         CTRL_EXCESS.load(Ordering::Relaxed),
         0,
-        "controller thread allocations beyond one per QP solve over {samples} samples"
+        "{trigger:?}: controller thread allocations beyond one per QP solve over {samples} samples"
     );
     assert_eq!(
         IO_ALLOCS.load(Ordering::Relaxed),
         0,
-        "I/O thread allocations over {cycles} cycles"
+        "{trigger:?}: I/O thread allocations over {cycles} cycles"
     );
+}
+
+#[test]
+fn steady_state_loop_does_not_allocate() {
+    // the measurement trigger (the default) and the fixed grid, one after the other (the
+    // counters are global)
+    counted_run(super::config::Trigger::Measurement);
+    counted_run(super::config::Trigger::Period);
 }

@@ -180,8 +180,20 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
     // measurement trigger: the I/O thread's first snapshot, then samples on arrivals
     let mut seen = c.slot.published();
     let mut last_start: Option<Instant> = None;
+    // the joints of a sample are at most this old (else it waits for the next cycle)
+    let fresh_joints = sync * 3;
+    let mut last_cycle: Option<u64> = None;
     if measurement {
-        let _ = c.ex.wait_cycle(0, wait);
+        let (_, end) = c.ex.wait_cycle(0, wait);
+        if let Some(e) = end {
+            return LoopEnd::Io(e);
+        }
+        if !c.ex.started() {
+            return LoopEnd::ControllerFailed(format!(
+                "the I/O thread published no joint feedback within {:.1} s",
+                wait.as_secs_f64()
+            ));
+        }
     }
     for k in 0.. {
         let (snap, io_end, triggered, slot_tip) = if measurement {
@@ -192,7 +204,11 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
             let (count, tip) = c.slot.newest();
             let triggered = count > seen;
             seen = count;
-            let (snap, end) = c.ex.latest();
+            let (mut snap, mut end) = c.ex.latest();
+            if end.is_none() && snap.sync_at.elapsed() > fresh_joints {
+                // the I/O thread is behind: the joints of its next cycle, not old ones
+                (snap, end) = c.ex.wait_cycle(snap.cycle + 1, wait);
+            }
             (snap, end, triggered, tip)
         } else {
             if k >= cfg.n_samples as u64 {
@@ -211,12 +227,6 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
         } else {
             k as f64 * ts
         };
-        if measurement && t >= end_t {
-            break;
-        }
-        if k >= STEADY {
-            (c.probe)(k, None);
-        }
         if c.sigint.load(Ordering::Relaxed) {
             return LoopEnd::Interrupted("SIGINT");
         }
@@ -229,14 +239,25 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
         if let Some(e) = snap.stop {
             return LoopEnd::DriveStop(format!("axis {} (node {}): {}", e.axis, e.node, e.cause));
         }
+        // (after the checks: a stop in the last sample is a stop, not the end of the run)
+        if measurement && t >= end_t {
+            break;
+        }
+        if k >= STEADY {
+            (c.probe)(k, None);
+        }
         stats.samples = k + 1;
         stats.triggered += u64::from(triggered);
         if t >= panic_at {
             panic!("SIL fault controller-panic: the controller thread panics (injected)");
         }
         to_joints(map, &snap.axis_pos, &mut q_meas);
-        // (joints are finite: the I/O thread checked them)
-        let _ = estimator.predict(clock(snap.sync_at), &q_meas[..nj]);
+        // (joints are finite: the I/O thread checked them; each cycle's once: two samples on
+        // one cycle's joints would add the same instant to the estimator's history twice)
+        if last_cycle != Some(snap.cycle) {
+            last_cycle = Some(snap.cycle);
+            let _ = estimator.predict(clock(snap.sync_at), &q_meas[..nj]);
+        }
         // The tip: its age at the sample's SYNC (receive age plus the estimated latency).
         // The measurement trigger reads the slot itself (the datagram that woke it); the
         // sample grid the I/O thread's copy at the SYNC.
@@ -372,15 +393,11 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
             axis_target[map.axis[j]] = map.axis_pos(j, q_cmd[j]);
         }
         // Deadline: posted before the SYNC it is due for (minus the I/O thread's guard). The
-        // measurement trigger has none: the command goes out with the first SYNC whose guard
-        // time it still makes (the slack is the time left to it).
+        // measurement trigger's command goes out with the next SYNC whenever it comes; its
+        // deadline is the next sample's at the latest, one sample period after the start.
         let posted = Instant::now();
         let deadline = if measurement {
-            let mut dl = snap.sync_at + sync - guard;
-            while dl < posted {
-                dl += sync;
-            }
-            dl
+            feedback_start + ts_dur
         } else {
             snap.sync_at + sync * (d as u32) - guard
         };

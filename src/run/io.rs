@@ -91,7 +91,7 @@ impl<T: CanTransport> CanTransport for Timed<T> {
 /// How long before a SYNC a command must be posted to go out with it: the I/O thread takes the
 /// command then, validates it, sets the ramps and sends the RPDOs before the SYNC. The sample
 /// grid keeps 0.5 ms; the measurement trigger, which posts at any time and whose latency
-/// includes this time, 0.2 ms.
+/// includes this time, 0.1 ms.
 pub fn guard(measurement: bool) -> Duration {
     Duration::from_micros(if measurement { 100 } else { 500 })
 }
@@ -255,6 +255,11 @@ impl Exchange {
         (g.snap, g.done.clone())
     }
 
+    /// True once the I/O thread published its first snapshot.
+    pub fn started(&self) -> bool {
+        lock(&self.m).started
+    }
+
     /// Commands replaced by a newer one before a SYNC cycle took them (two samples within one
     /// SYNC period: the newer command goes out).
     pub fn superseded(&self) -> u64 {
@@ -385,9 +390,9 @@ pub struct IoReport {
     pub sync: SyncStats,
     /// Commands by the SYNC that carried them, counted from their post: `[0]` the first SYNC
     /// sent after the post, `[1]` the second (posted after that first SYNC's cycle had taken
-    /// its command, inside its guard time), `[2]` later (posted before a take that left it:
-    /// late).
-    pub carried_after: [u64; 3],
+    /// its command, inside its guard time). Every cycle takes the newest command, so none waits
+    /// longer.
+    pub carried_after: [u64; 2],
 }
 
 /// Owns the drives; on drop (also on a panic) quick-stops and disables them if that was not
@@ -467,9 +472,9 @@ pub fn io_main(
     let mut end = IoEnd::Finished;
     let mut sync_stats = SyncStats::new(p.sync);
     let mut last_sync: Option<Instant> = None;
-    let mut carried_after = [0u64; 3];
-    // the previous cycle's take of the command and its SYNC sent
-    let (mut prev_take, mut prev_sync) = (Instant::now(), Instant::now());
+    let mut carried_after = [0u64; 2];
+    // the previous cycle's SYNC sent
+    let mut prev_sync = Instant::now();
     // SYNCs left out from the end of the first cycle on (the first comes after the start-up
     // checks, later than the schedule of the bring-up, like its interval, which is not counted)
     let mut skipped_base: Option<u64> = None;
@@ -522,23 +527,11 @@ pub fn io_main(
             break f;
         }
         let cmd = s.cmd.take();
-        let take = Instant::now();
         if let Some(c) = &cmd {
-            let after = if c.posted >= prev_sync {
-                0
-            } else if c.posted >= prev_take {
-                1
-            } else {
-                2
-            };
-            carried_after[after] += 1;
-            if p.immediate {
-                // on the first SYNC after its post, or on the second when it was posted in the
-                // guard time before the first
-                if after > 1 {
-                    late += 1;
-                }
-            } else if let Some((k, due)) = s.awaiting
+            // (posted after the previous take: the mutex orders the two)
+            carried_after[usize::from(c.posted < prev_sync)] += 1;
+            if !p.immediate
+                && let Some((k, due)) = s.awaiting
                 && c.sample >= k
             {
                 if next > due {
@@ -576,7 +569,7 @@ pub fn io_main(
         let st = g.robot.cycle();
         skipped_base.get_or_insert(g.robot.sync_skipped());
         let sync_at = g.robot.bus().last_sync();
-        (prev_take, prev_sync) = (take, sync_at);
+        prev_sync = sync_at;
         if let Some(prev) = last_sync
             && sync_at > prev
         {

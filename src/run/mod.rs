@@ -734,7 +734,7 @@ fn run_with_probe(
             cfg.syncs_per_sample
         ),
         config::Trigger::Measurement => println!(
-            "run: {} samples ({} started by a tip sample, {} after Ts without one) over {:.1} s, {:?}; {} / {} (measurement trigger, Ts {} s, SYNC {} ms)",
+            "run: {} samples ({} started by a tip sample, {} after Ts without one) over the {:.1} s run, {:?}; {} / {} (measurement trigger, Ts {} s, SYNC {} ms)",
             stats.samples,
             stats.triggered,
             stats.samples - stats.triggered,
@@ -806,10 +806,9 @@ fn run_with_probe(
         if let Ok(r) = &io {
             let c = r.carried_after;
             println!(
-                "commands carried by the SYNC after their post: the first {}, the second (posted in the first's guard time) {}, later {}; superseded before a SYNC {}",
+                "commands carried by the SYNC after their post: the first {}, the second (posted in the first's guard time) {}; superseded before a SYNC {}",
                 c[0],
                 c[1],
-                c[2],
                 ex.superseded()
             );
         }

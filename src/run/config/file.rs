@@ -29,7 +29,10 @@ pub enum Trigger {
     /// command goes out with the next SYNC. Without a new sample for one sample period, a
     /// sample starts anyway (on the estimator's tip of now), so the joints are commanded at least
     /// every `sample_time_s`. The SYNC period is independent of the tracker's rate. The default:
-    /// the stack adds the feedback step and at most one SYNC period to the tracker's own delay.
+    /// the stack adds the feedback step and the wait for the next SYNC (under one SYNC period)
+    /// to the tracker's own delay, plus the rest of a sample that was running when the datagram
+    /// came (a sample without one, or a preparation step). The command then ramps over one
+    /// sample period, as on the grid.
     #[default]
     Measurement,
     /// A fixed grid: sample `k` starts at the SYNC of cycle `k * syncs_per_sample` with the

@@ -244,6 +244,21 @@ impl RunConfig {
         )?;
         // The CTRP v2 key, read once here so that a bad key file is refused before anything
         // moves; the SIL's simulated tracker signs with it.
+        if file.trigger == super::file::Trigger::Measurement
+            && scenario.mpc.mode == SolveMode::Converged
+            && matches!(
+                controller,
+                ControllerKind::Mpc { .. } | ControllerKind::MpcStable { .. }
+            )
+        {
+            tracing::warn!(
+                deadline_s = scenario.mpc.deadline_s,
+                "the converged NMPC with trigger = \"measurement\": a solve of up to the deadline \
+                 at every tip datagram (and after each sample period without one); the \
+                 deadline is then one sample period from the sample's start. trigger = \"period\" \
+                 keeps the paper's grid (config/robot-pc.toml)"
+            );
+        }
         let tip_key = match &file.tracker.key_file {
             Some(k) => Some(
                 ctr_hw::udp::TipKey::from_file(file.tracker.key_id, k)
