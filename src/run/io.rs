@@ -217,21 +217,9 @@ impl Exchange {
     /// Waits until cycle `cycle` was published (or the I/O thread ended, or `timeout`); returns
     /// the newest snapshot and the I/O thread's end, if it ended. Does not allocate.
     pub fn wait_cycle(&self, cycle: u64, timeout: Duration) -> (Snapshot, Option<IoEnd>) {
-        let end = Instant::now() + timeout;
-        let mut g = lock(&self.m);
-        loop {
-            if (g.started && g.snap.cycle >= cycle) || g.done.is_some() {
-                break;
-            }
-            let left = end.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                break;
-            }
-            g = self
-                .cv
-                .wait_timeout(g, left)
-                .map_or_else(|p| p.into_inner().0, |r| r.0);
-        }
+        let g = self.wait_while(Instant::now() + timeout, |g| {
+            !((g.started && g.snap.cycle >= cycle) || g.done.is_some())
+        });
         (g.snap, g.done.clone())
     }
 
@@ -268,18 +256,22 @@ impl Exchange {
 
     /// Waits until a cycle carried the command of `sample` or later (or `timeout`).
     pub fn wait_applied(&self, sample: u64, timeout: Duration) {
-        let end = Instant::now() + timeout;
-        let mut g = lock(&self.m);
-        while g.applied.is_none_or(|(s, _)| s < sample) && g.done.is_none() {
-            let left = end.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                break;
-            }
-            g = self
-                .cv
-                .wait_timeout(g, left)
-                .map_or_else(|p| p.into_inner().0, |r| r.0);
-        }
+        drop(self.wait_while(Instant::now() + timeout, |g| {
+            g.applied.is_none_or(|(s, _)| s < sample) && g.done.is_none()
+        }));
+    }
+
+    /// Locks the exchange and waits on it while `pending` holds, until `until` at the latest
+    /// (every post, publication and end wakes it). Does not allocate.
+    fn wait_while(
+        &self,
+        until: Instant,
+        pending: impl FnMut(&mut Shared) -> bool,
+    ) -> MutexGuard<'_, Shared> {
+        let left = until.saturating_duration_since(Instant::now());
+        self.cv
+            .wait_timeout_while(lock(&self.m), left, pending)
+            .map_or_else(|p| p.into_inner().0, |r| r.0)
     }
 
     /// Asks the I/O thread to end the run.
@@ -496,33 +488,13 @@ pub fn io_main(
         // the next SYNC of the absolute schedule (not the last SYNC sent plus a period)
         let deadline = Instant::now() + g.robot.until_next_sync();
         let take_at = deadline.checked_sub(p.guard).unwrap_or(deadline);
-        let mut s = lock(&ex.m);
-        if p.immediate {
-            // the newest command posted before the pre-send instant goes out with this SYNC
-            while s.finish.is_none() {
-                let left = take_at.saturating_duration_since(Instant::now());
-                if left.is_zero() {
-                    break;
-                }
-                s = ex
-                    .cv
-                    .wait_timeout(s, left)
-                    .map_or_else(|e| e.into_inner().0, |r| r.0);
-            }
-        } else if let Some((_, due)) = s.awaiting
-            && due == next
-        {
-            while s.cmd.is_none() && s.finish.is_none() {
-                let left = take_at.saturating_duration_since(Instant::now());
-                if left.is_zero() {
-                    break;
-                }
-                s = ex
-                    .cv
-                    .wait_timeout(s, left)
-                    .map_or_else(|e| e.into_inner().0, |r| r.0);
-            }
-        }
+        // the newest command posted before the pre-send instant goes out with this SYNC: the
+        // measurement trigger waits for that instant, the grid only for a command due now
+        let mut s = ex.wait_while(take_at, |s| {
+            s.finish.is_none()
+                && (p.immediate
+                    || (s.cmd.is_none() && s.awaiting.is_some_and(|(_, due)| due == next)))
+        });
         if let Some(f) = s.finish {
             break f;
         }

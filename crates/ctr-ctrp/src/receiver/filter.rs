@@ -456,18 +456,11 @@ impl TipSlot {
     /// Sleeps until more than `seen` samples were published or until `until`, whichever comes
     /// first; returns the count of published samples then (above `seen` when one arrived).
     pub fn wait_newer(&self, seen: u64, until: Instant) -> u64 {
-        let mut g = self.lock();
-        while g.published <= seen {
-            let left = until.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                break;
-            }
-            g = self
-                .cv
-                .wait_timeout(g, left)
-                .map_or_else(|p| p.into_inner().0, |r| r.0);
-        }
-        g.published
+        let left = until.saturating_duration_since(Instant::now());
+        self.cv
+            .wait_timeout_while(self.lock(), left, |g| g.published <= seen)
+            .map_or_else(|p| p.into_inner().0, |r| r.0)
+            .published
     }
 }
 
