@@ -188,6 +188,9 @@ impl Sil {
             SilTransport::Socketcand => {
                 let mut hub = SocketcandHub::bind("127.0.0.1:0", "can0")?;
                 hub.attach_sim(net);
+                // (more clients may connect: python-can's socketcand interface, for one, sees
+                // every frame of the bus, for an independent trace)
+                tracing::info!(address = %hub.addr(), bus = "can0", "SIL: socketcand hub listening");
                 let bus = SocketcandBus::connect(hub.addr(), "can0", Duration::from_secs(5))?;
                 (SimAccess::Hub(Arc::new(hub)), Box::new(bus))
             }
