@@ -64,7 +64,8 @@ pub struct LoopStats {
     pub samples: u64,
     /// Samples started by the arrival of a tip sample (measurement trigger).
     pub triggered: u64,
-    /// Missed deadlines (command posted after its SYNC deadline).
+    /// Missed deadlines: on the grid a command posted after its SYNC deadline; with the
+    /// measurement trigger a feedback step longer than one sample period.
     pub misses: u64,
     /// Samples held because the tracker was stale.
     pub tracker_holds: u64,
