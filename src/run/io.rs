@@ -294,11 +294,10 @@ pub struct IoParams {
     pub syncs_per_sample: u32,
     /// The command of a sample is due for the SYNC this many cycles after the sample's.
     pub command_syncs: u32,
-    /// Commands must be posted this long before the SYNC they are due for.
-    pub guard: Duration,
     /// Measurement-triggered loop: commands come at any time, and each goes out with the next
     /// SYNC (this thread waits on the exchange until `guard` before every SYNC and takes the
-    /// newest). Otherwise commands are due on the sample grid (`command_syncs`).
+    /// newest). Otherwise commands are due on the sample grid (`command_syncs`). Commands must
+    /// be posted [`guard`] before the SYNC they are due for.
     pub immediate: bool,
     /// Controller watchdog.
     pub watchdog: Duration,
@@ -487,7 +486,7 @@ pub fn io_main(
         }
         // the next SYNC of the absolute schedule (not the last SYNC sent plus a period)
         let deadline = Instant::now() + g.robot.until_next_sync();
-        let take_at = deadline.checked_sub(p.guard).unwrap_or(deadline);
+        let take_at = deadline.checked_sub(guard(p.immediate)).unwrap_or(deadline);
         // the newest command posted before the pre-send instant goes out with this SYNC: the
         // measurement trigger waits for that instant, the grid only for a command due now
         let mut s = ex.wait_while(take_at, |s| {

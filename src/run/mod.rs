@@ -558,7 +558,6 @@ fn run_with_probe(
         sync,
         syncs_per_sample: cfg.syncs_per_sample,
         command_syncs: cfg.command_syncs,
-        guard: io::guard(cfg.file.trigger == config::Trigger::Measurement),
         immediate: cfg.file.trigger == config::Trigger::Measurement,
         watchdog: Duration::from_secs_f64(
             (cfg.file.safety.controller_watchdog_ms * 1e-3).max(4.0 * cfg.ts),
