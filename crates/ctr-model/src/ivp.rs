@@ -299,6 +299,71 @@ pub fn residual(
     Ok(())
 }
 
+/// The distal residuals `e(q, psi)` and their Jacobian with respect to the base torsions alone,
+/// `de/dpsi` (N x N, written to `jacobian[(i, j)]` for `i, j < N`, the rest left untouched):
+/// the columns 2N..3N of [`ivp_derivatives`]'s `dresidual` from the twist and torsion only (no
+/// frame or position, N derivative directions instead of 3N), a fraction of its cost. What the
+/// elastic stability measure needs (`de/dpsi` is its matrix). Does not allocate.
+///
+/// # Errors
+/// As [`ivp`], and [`ModelError::Dimension`] when `residual` is not N long.
+pub fn residual_psi_jacobian(
+    robot: &Robot,
+    settings: &ModelSettings,
+    q: &[f64],
+    psi: &[f64],
+    residual: &mut [f64],
+    jacobian: &mut SMatrix<f64, MAX_TUBES, MAX_TUBES>,
+) -> Result<()> {
+    robot.check_joints(q)?;
+    check_psi(robot, psi)?;
+    let n = robot.n_tubes();
+    if residual.len() != n {
+        return Err(ModelError::Dimension {
+            argument: "residual",
+            expected: n,
+            actual: residual.len(),
+        });
+    }
+    by_n!(
+        n,
+        psi_jacobian_n,
+        robot,
+        settings,
+        q,
+        psi,
+        residual,
+        jacobian
+    );
+    let jac_finite = (0..n).all(|i| (0..n).all(|j| jacobian[(i, j)].is_finite()));
+    if !jac_finite || residual.iter().any(|e| !e.is_finite()) {
+        return Err(ModelError::Overflow {
+            quantity: "residual",
+            q: q.to_vec(),
+            psi: psi.to_vec(),
+        });
+    }
+    Ok(())
+}
+
+fn psi_jacobian_n<const N: usize>(
+    robot: &Robot,
+    settings: &ModelSettings,
+    q: &[f64],
+    psi: &[f64],
+    residual: &mut [f64],
+    jacobian: &mut SMatrix<f64, MAX_TUBES, MAX_TUBES>,
+) {
+    let x = inputs(N, q, psi).lift::<N>(N, [None, None, Some(0), None, None, None]);
+    let y = integrate_torsion::<_, _, N>(&robot.consts, &controls(settings), &x);
+    for i in 0..N {
+        residual[i] = y.uz[i].re;
+        for j in 0..N {
+            jacobian[(i, j)] = y.uz[i].eps[j];
+        }
+    }
+}
+
 fn derivs_dim<const D: usize, const N: usize>(
     robot: &Robot,
     settings: &ModelSettings,
@@ -342,6 +407,70 @@ macro_rules! by_3n {
     };
 }
 pub(crate) use by_3n;
+
+/// The distal residuals `e(q, psi)` and their whole Jacobian `de/d[beta, theta, psi]` (N x 3N,
+/// written to `jacobian[(i, j)]` for `i < N, j < 3N`, the rest left untouched), from the twist
+/// and torsion only: [`ivp_derivatives`]'s `dresidual` without the frame, position and tip
+/// derivatives. Does not allocate.
+///
+/// # Errors
+/// As [`residual_psi_jacobian`].
+pub fn residual_jacobian(
+    robot: &Robot,
+    settings: &ModelSettings,
+    q: &[f64],
+    psi: &[f64],
+    residual: &mut [f64],
+    jacobian: &mut SMatrix<f64, MAX_TUBES, MAX_IVP_INPUTS>,
+) -> Result<()> {
+    robot.check_joints(q)?;
+    check_psi(robot, psi)?;
+    let n = robot.n_tubes();
+    if residual.len() != n {
+        return Err(ModelError::Dimension {
+            argument: "residual",
+            expected: n,
+            actual: residual.len(),
+        });
+    }
+    by_3n!(
+        n,
+        residual_jacobian_dim,
+        robot,
+        settings,
+        q,
+        psi,
+        residual,
+        jacobian
+    );
+    let jac_finite = (0..n).all(|i| (0..3 * n).all(|j| jacobian[(i, j)].is_finite()));
+    if !jac_finite || residual.iter().any(|e| !e.is_finite()) {
+        return Err(ModelError::Overflow {
+            quantity: "residual",
+            q: q.to_vec(),
+            psi: psi.to_vec(),
+        });
+    }
+    Ok(())
+}
+
+fn residual_jacobian_dim<const D: usize, const N: usize>(
+    robot: &Robot,
+    settings: &ModelSettings,
+    q: &[f64],
+    psi: &[f64],
+    residual: &mut [f64],
+    jacobian: &mut SMatrix<f64, MAX_TUBES, MAX_IVP_INPUTS>,
+) {
+    let x = inputs(N, q, psi).lift::<D>(N, [Some(0), Some(N), Some(2 * N), None, None, None]);
+    let y = integrate_torsion::<_, _, N>(&robot.consts, &controls(settings), &x);
+    for i in 0..N {
+        residual[i] = y.uz[i].re;
+        for j in 0..D {
+            jacobian[(i, j)] = y.uz[i].eps[j];
+        }
+    }
+}
 
 /// IVP with exact first derivatives of the tip position and the distal residuals with respect to
 /// `[beta, theta, psi]` (forward-mode automatic differentiation through the integrator, which

@@ -89,7 +89,8 @@ pub use config::{LimitsConfig, RobotConfig, TubeConfig};
 pub use error::{ModelError, Result, SourceLocation};
 pub use ivp::{
     BackbonePoint, IvpDerivatives, IvpSolution, MAX_BACKBONE_POINTS, MAX_IVP_INPUTS, MAX_JOINTS,
-    Wrench, backbone, backbone_step_limit, ivp, ivp_derivatives, residual,
+    Wrench, backbone, backbone_step_limit, ivp, ivp_derivatives, residual, residual_jacobian,
+    residual_psi_jacobian,
 };
 pub use robot::{JointLimits, Limit, LimitViolation, MAX_TUBES, Robot, Tube};
 pub use settings::ModelSettings;

@@ -62,6 +62,79 @@ fn ivp_derivatives_match_finite_differences() {
     }
 }
 
+/// `residual_psi_jacobian` is the psi block of `ivp_derivatives` and `residual_jacobian` its whole
+/// `dresidual` (the same discrete integration of the torsions: equal to round-off), with its residual, for 1 to 4 tubes, with
+/// default and fine steps; and bad input is refused with the argument named.
+#[test]
+fn residual_psi_jacobian_is_the_psi_block_of_ivp_derivatives() {
+    let mut r = rng(13);
+    let robots = [
+        Robot::khadem2020(),
+        random_robot(1, &mut r),
+        random_robot(2, &mut r),
+        random_robot(4, &mut r),
+    ];
+    let mut checked = 0;
+    for robot in &robots {
+        let n = robot.n_tubes();
+        for s in [ModelSettings::default(), fd_settings()] {
+            for _ in 0..8 {
+                let q = random_q(robot, &mut r);
+                let psi: Vec<f64> = (0..n).map(|_| r.random_range(-4.0..4.0)).collect();
+                let mut d = IvpDerivatives::default();
+                ivp_derivatives(robot, &s, &q, &psi, &mut d).unwrap();
+                let mut e = vec![0.0; n];
+                let mut m = nalgebra::SMatrix::<f64, MAX_TUBES, MAX_TUBES>::from_element(7.0);
+                residual_psi_jacobian(robot, &s, &q, &psi, &mut e, &mut m).unwrap();
+                for i in 0..n {
+                    let v = d.value.residual[i];
+                    assert!(
+                        (e[i] - v).abs() <= 1e-12 * (1.0 + v.abs()),
+                        "e[{i}]: {} vs {v}",
+                        e[i]
+                    );
+                    for j in 0..n {
+                        let a = d.dresidual[(i, 2 * n + j)];
+                        assert!(
+                            (m[(i, j)] - a).abs() <= 1e-10 * (1.0 + a.abs()),
+                            "de/dpsi[{i},{j}]: {} vs {a}",
+                            m[(i, j)]
+                        );
+                    }
+                }
+                // the rest of the matrix is left as it was
+                assert_eq!(m[(n, 0)], 7.0);
+                // and the whole residual Jacobian is ivp_derivatives' dresidual
+                let mut full = nalgebra::SMatrix::<f64, MAX_TUBES, MAX_IVP_INPUTS>::zeros();
+                residual_jacobian(robot, &s, &q, &psi, &mut e, &mut full).unwrap();
+                for i in 0..n {
+                    for j in 0..3 * n {
+                        let a = d.dresidual[(i, j)];
+                        assert!(
+                            (full[(i, j)] - a).abs() <= 1e-10 * (1.0 + a.abs()),
+                            "de/dz[{i},{j}]: {} vs {a}",
+                            full[(i, j)]
+                        );
+                    }
+                }
+                checked += 1;
+            }
+        }
+    }
+    assert_eq!(checked, 64);
+    let robot = &robots[0];
+    let q = random_q(robot, &mut r);
+    let mut m = nalgebra::SMatrix::<f64, MAX_TUBES, MAX_TUBES>::zeros();
+    let s = ModelSettings::default();
+    let err = residual_psi_jacobian(robot, &s, &q, &[0.0; 3], &mut [0.0; 2], &mut m).unwrap_err();
+    assert!(err.to_string().contains("residual"), "{err}");
+    let err = residual_psi_jacobian(robot, &s, &q, &[0.0; 2], &mut [0.0; 3], &mut m).unwrap_err();
+    assert!(err.to_string().contains("psi"), "{err}");
+    let err = residual_psi_jacobian(robot, &s, &q, &[f64::NAN, 0.0, 0.0], &mut [0.0; 3], &mut m)
+        .unwrap_err();
+    assert!(err.to_string().contains("psi"), "{err}");
+}
+
 #[test]
 fn tip_jacobian_matches_finite_differences_of_bvp() {
     let robot = Robot::khadem2020();

@@ -23,6 +23,10 @@ fn ivp_bvp_jacobian_and_following_do_not_allocate() {
             q[0] -= 1e-4 * k as f64;
             let sol = ivp(&robot, &s, &q, eq.psi()).unwrap();
             std::hint::black_box(sol);
+            let mut e = [0.0; 3];
+            let mut m = nalgebra::SMatrix::<f64, MAX_TUBES, MAX_TUBES>::zeros();
+            residual_psi_jacobian(&robot, &s, &q, eq.psi(), &mut e, &mut m).unwrap();
+            std::hint::black_box((e, m));
             ivp_derivatives(&robot, &s, &q, eq.psi(), &mut d).unwrap();
             eq = follow(&robot, &s, &eq, &q, None).unwrap();
             let warm = solve_from(&robot, &s, &q, eq.psi(), None).unwrap();
