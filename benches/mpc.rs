@@ -133,6 +133,19 @@ fn benches(c: &mut Criterion) {
     bench_controller(c, "mpc_k5_rti", mpc(5, SolveMode::Rti));
     bench_loop(c, "mpc_k5_rti_with_estimator", mpc(5, SolveMode::Rti), true);
     bench_controller(c, "mpc_k5_converged", mpc(5, SolveMode::Converged));
+    // the stability-margin variant (sim's mpc-stable, the default margin) on the same workload
+    let stable = MpcSettings {
+        horizon: 5,
+        mode: SolveMode::Converged,
+        deadline_s: 10.0,
+        stability_margin: ctr_mpc::DEFAULT_STABILITY_MARGIN,
+        ..MpcSettings::default()
+    };
+    bench_controller(
+        c,
+        "mpc_k5_stable_converged",
+        Box::new(Mpc::new(Robot::khadem2020(), ModelSettings::default(), stable).unwrap()),
+    );
     bench_controller(c, "mpc_k10_converged", mpc(10, SolveMode::Converged));
     bench_controller(c, "mpc_k20_converged", mpc(20, SolveMode::Converged));
     let model = ModelSettings::default();

@@ -67,7 +67,7 @@ pub use constraints::{JointConstraints, RowKind, Violation};
 pub use controller::{ControlStep, Controller, HoldReason, StepStatus};
 pub use error::{MpcError, Result};
 pub use estimator::{Estimator, EstimatorSettings, EstimatorStats, Update};
-pub use mpc::{Mpc, stability_measure};
+pub use mpc::{Mpc, stability_measure, stability_measure_psi};
 pub use plant::{Measurement, Perturbation, Plant, PlantConfig, Tracker, TrackerConfig};
 pub use reach::{ReachConfig, ReachEnv, ReachObservation, RewardKind, StepOutcome};
 pub use scenario::{Origin, RandomSteps, Scenario, ScenarioConfig, ScenarioParts};

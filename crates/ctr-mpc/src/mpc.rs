@@ -19,7 +19,7 @@ use std::time::Instant;
 use clarabel::solver::SolverStatus;
 use ctr_model::{
     Equilibrium, IvpDerivatives, MAX_IVP_INPUTS, MAX_JOINTS, MAX_TUBES, ModelSettings, Robot,
-    follow, ivp, ivp_derivatives, solve,
+    follow, ivp, ivp_derivatives, residual_jacobian, residual_psi_jacobian, solve,
 };
 use nalgebra::{SMatrix, Vector3};
 
@@ -32,12 +32,58 @@ use crate::settings::{MpcSettings, SolveMode};
 /// Signed elastic stability measure of `de/dpsi` (the N x N block of `de` at columns 2N..3N):
 /// `sign(det) * sigma_min`, as [`ctr_model::Stability::measure`]. Does not allocate.
 pub fn stability_measure(de: &SMatrix<f64, MAX_TUBES, MAX_IVP_INPUTS>, n: usize) -> f64 {
+    let mut m = SMatrix::<f64, MAX_TUBES, MAX_TUBES>::zeros();
+    for i in 0..n {
+        for j in 0..n {
+            m[(i, j)] = de[(i, 2 * n + j)];
+        }
+    }
+    stability_measure_psi(&m, n)
+}
+
+/// Step (1/m) along the unit singular vector `v` of the base torsions for the second derivatives
+/// in the stability measure's gradient: a forward difference of exact first derivatives.
+const STAB_GRADIENT_EPS: f64 = 1e-6;
+
+/// `(sign(det M), u, v)` of `M = de/dpsi` (the N x N block of `de` at columns 2N..3N): the left
+/// and right singular vectors of its smallest singular value, so that the measure is
+/// `sign * u^T M v`. None when the decomposition fails (non-finite entries). Does not allocate.
+fn stability_vectors(
+    de: &SMatrix<f64, MAX_TUBES, MAX_IVP_INPUTS>,
+    n: usize,
+) -> Option<(f64, [f64; MAX_TUBES], [f64; MAX_TUBES])> {
+    let mut m = SMatrix::<f64, MAX_TUBES, MAX_TUBES>::identity() * 1e12;
+    for i in 0..n {
+        for j in 0..n {
+            m[(i, j)] = de[(i, 2 * n + j)];
+        }
+    }
+    if m.iter().any(|x| !x.is_finite()) {
+        return None;
+    }
+    let det = m.determinant();
+    let svd = m.svd(true, true);
+    let (u_all, vt) = (svd.u?, svd.v_t?);
+    let imin = (0..MAX_TUBES)
+        .min_by(|&a, &b| svd.singular_values[a].total_cmp(&svd.singular_values[b]))?;
+    let mut u = [0.0; MAX_TUBES];
+    let mut v = [0.0; MAX_TUBES];
+    for i in 0..n {
+        u[i] = u_all[(i, imin)];
+        v[i] = vt[(imin, i)];
+    }
+    Some((det.signum(), u, v))
+}
+
+/// [`stability_measure`] of `de/dpsi` itself (its N x N block at the top left, as
+/// [`ctr_model::residual_psi_jacobian`] writes it). Does not allocate.
+pub fn stability_measure_psi(de_dpsi: &SMatrix<f64, MAX_TUBES, MAX_TUBES>, n: usize) -> f64 {
     // pad the unused dimensions with a large diagonal: it changes neither the sign of the
     // determinant nor the smallest singular value
     let mut m = SMatrix::<f64, MAX_TUBES, MAX_TUBES>::identity() * 1e12;
     for i in 0..n {
         for j in 0..n {
-            m[(i, j)] = de[(i, 2 * n + j)];
+            m[(i, j)] = de_dpsi[(i, j)];
         }
     }
     let det = m.determinant();
@@ -291,29 +337,38 @@ impl Mpc {
             }
             st.stab = stability_measure(&d.dresidual, n);
             if self.layout.stability {
-                // gradient of the measure: forward differences of the exact de/dpsi
-                let base = st.stab;
+                // Gradient of the measure s = sign(det M) sigma_min(M), M = de/dpsi: with u, v
+                // the singular vectors of sigma_min, ds/dz_j = sign(det M) u^T (dM/dz_j) v, and
+                // (dM/dz_j) v = d/dz_j (M v) is the derivative along z of e's derivative in the
+                // direction (0, 0, v): the exact de/dz at z + eps (0, 0, v) minus the one at z,
+                // over eps. One torsion pass with the 3N directions (the old forward differences
+                // of s took 3N passes of the whole derivative integration).
+                let Some((sign, u, v)) = stability_vectors(&st.de, n) else {
+                    st.dstab[..nz].fill(0.0);
+                    continue;
+                };
                 let mut zp = [0.0; MAX_IVP_INPUTS];
                 zp[..nz].copy_from_slice(zk);
+                for i in 0..n {
+                    zp[2 * n + i] += STAB_GRADIENT_EPS * v[i];
+                }
+                let mut e = [0.0; MAX_TUBES];
+                let mut jac = SMatrix::<f64, MAX_TUBES, MAX_IVP_INPUTS>::zeros();
+                residual_jacobian(
+                    &self.robot,
+                    &self.model,
+                    &zp[..2 * n],
+                    &zp[2 * n..nz],
+                    &mut e[..n],
+                    &mut jac,
+                )?;
+                let st = &mut self.stages[k];
                 for j in 0..nz {
-                    let h = if j < n {
-                        1e-7
-                    } else if j < 2 * n {
-                        1e-6
-                    } else {
-                        1e-5
-                    };
-                    zp[j] += h;
-                    ivp_derivatives(
-                        &self.robot,
-                        &self.model,
-                        &zp[..2 * n],
-                        &zp[2 * n..nz],
-                        &mut self.scratch,
-                    )?;
-                    zp[j] -= h;
-                    self.stages[k].dstab[j] =
-                        (stability_measure(&self.scratch.dresidual, n) - base) / h;
+                    let mut g = 0.0;
+                    for i in 0..n {
+                        g += u[i] * (jac[(i, j)] - st.de[(i, j)]);
+                    }
+                    st.dstab[j] = sign * g / STAB_GRADIENT_EPS;
                 }
             }
         }
@@ -395,18 +450,22 @@ impl Mpc {
         for k in 0..kk {
             let zk = &self.z_trial[k * nz..(k + 1) * nz];
             let (tip, res) = if self.layout.stability {
-                ivp_derivatives(
+                let v = ivp(&self.robot, &self.model, &zk[..2 * n], &zk[2 * n..]).ok()?;
+                let mut e = [0.0; MAX_TUBES];
+                let mut m = SMatrix::<f64, MAX_TUBES, MAX_TUBES>::zeros();
+                residual_psi_jacobian(
                     &self.robot,
                     &self.model,
                     &zk[..2 * n],
                     &zk[2 * n..],
-                    &mut self.scratch,
+                    &mut e[..n],
+                    &mut m,
                 )
                 .ok()?;
-                let s = stability_measure(&self.scratch.dresidual, n);
+                let s = stability_measure_psi(&m, n);
                 pen +=
                     self.settings.stability_penalty * (self.settings.stability_margin - s).max(0.0);
-                (self.scratch.value.position, self.scratch.value.residual)
+                (v.position, v.residual)
             } else {
                 let v = ivp(&self.robot, &self.model, &zk[..2 * n], &zk[2 * n..]).ok()?;
                 (v.position, v.residual)
@@ -854,6 +913,82 @@ mod tests {
             outside >= 3,
             "the lag left the plan inside the box ({outside})"
         );
+    }
+
+    /// The stability rows' gradient (exact de/dz along the measure's singular vectors) equals
+    /// central finite differences of the measure itself at every stage of the plan, on the
+    /// Table I robot and on the snapping-prone pair, at its start and followed along its branch
+    /// close to the fold, where the plan rides on the margin (the rows bind).
+    #[test]
+    fn the_stability_gradient_matches_finite_differences_of_the_measure() {
+        let snapper = Robot::from_toml_file(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../config/robots/snapper.toml"
+        ))
+        .unwrap();
+        // (robot, start, joints reached from the start by following the branch, step)
+        let start = vec![-0.098, -0.050, 0.0, 2.51];
+        let cases: [(Robot, Vec<f64>, Vec<f64>, f64); 3] = [
+            (
+                Robot::khadem2020(),
+                vec![-0.33, -0.25, -0.12, 0.3, -0.2, 0.1],
+                vec![-0.33, -0.25, -0.12, 0.3, -0.2, 0.1],
+                2e-3,
+            ),
+            (snapper.clone(), start.clone(), start.clone(), 3e-3),
+            (snapper, start, vec![-0.0978, -0.0491, 0.134, 4.18], 1e-3),
+        ];
+        let model = ModelSettings::default();
+        let mut smallest = f64::INFINITY;
+        for (robot, q_start, q, step) in cases {
+            let n = robot.n_tubes();
+            let settings = MpcSettings {
+                stability_margin: crate::DEFAULT_STABILITY_MARGIN,
+                ..MpcSettings::default()
+            };
+            let mut mpc = Mpc::new(robot.clone(), model, settings).unwrap();
+            let eq0 = solve(&robot, &model, &q_start, None).unwrap();
+            let mut eq = follow(&robot, &model, &eq0, &q, None).unwrap();
+            let mut q = q;
+            if n == 2 && q != q_start {
+                // on along the relative rotation until the branch comes close to its fold
+                while eq.stability.measure() > 0.2 {
+                    q[3] += 0.01;
+                    eq = follow(&robot, &model, &eq, &q, None).unwrap();
+                    assert!(q[3] < 6.0, "no fold met");
+                }
+            }
+            let x0 = eq.tip.position;
+            let reference = vec![x0 + Vector3::new(step, -step, 0.0); mpc.layout.k + 1];
+            Controller::offer_equilibrium(&mut mpc, &eq);
+            Controller::step(&mut mpc, &q, &x0, &reference).unwrap();
+            mpc.linearise().unwrap();
+            let nz = mpc.layout.nz();
+            let measure = |z: &[f64]| {
+                let mut d = IvpDerivatives::default();
+                ivp_derivatives(&robot, &model, &z[..2 * n], &z[2 * n..], &mut d).unwrap();
+                stability_measure(&d.dresidual, n)
+            };
+            for k in 0..mpc.layout.k {
+                let zk = mpc.z[k * nz..(k + 1) * nz].to_vec();
+                smallest = smallest.min(measure(&zk).abs());
+                for j in 0..nz {
+                    let h = if j < n { 1e-6 } else { 1e-5 };
+                    let mut zp = zk.clone();
+                    zp[j] += h;
+                    let mut zm = zk.clone();
+                    zm[j] -= h;
+                    let fd = (measure(&zp) - measure(&zm)) / (2.0 * h);
+                    let g = mpc.stages[k].dstab[j];
+                    assert!(
+                        (g - fd).abs() <= 1e-4 * (1.0 + fd.abs()),
+                        "n = {n}, stage {k}, z[{j}]: gradient {g}, finite differences {fd}"
+                    );
+                }
+            }
+        }
+        // the last case's plan rides on the margin (0.3): the rows bind there
+        assert!(smallest < 0.35, "smallest |measure| {smallest}");
     }
 
     /// The plan's predicted tips through the trait: one per horizon step, the model's tips plus
