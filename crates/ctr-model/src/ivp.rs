@@ -315,6 +315,24 @@ pub fn residual_psi_jacobian(
     residual: &mut [f64],
     jacobian: &mut SMatrix<f64, MAX_TUBES, MAX_TUBES>,
 ) -> Result<()> {
+    let n = check_residual_args(robot, q, psi, residual)?;
+    by_n!(
+        n,
+        torsion_jacobian_n,
+        robot,
+        settings,
+        q,
+        psi,
+        residual,
+        &mut |i, j, v| { jacobian[(i, j)] = v }
+    );
+    let finite = (0..n).all(|i| (0..n).all(|j| jacobian[(i, j)].is_finite()));
+    check_residual_out(finite, residual, q, psi)
+}
+
+/// The checks before a residual-and-Jacobian call: joints, torsions and the residual's length
+/// (N, returned).
+fn check_residual_args(robot: &Robot, q: &[f64], psi: &[f64], residual: &[f64]) -> Result<usize> {
     robot.check_joints(q)?;
     check_psi(robot, psi)?;
     let n = robot.n_tubes();
@@ -325,18 +343,17 @@ pub fn residual_psi_jacobian(
             actual: residual.len(),
         });
     }
-    by_n!(
-        n,
-        psi_jacobian_n,
-        robot,
-        settings,
-        q,
-        psi,
-        residual,
-        jacobian
-    );
-    let jac_finite = (0..n).all(|i| (0..n).all(|j| jacobian[(i, j)].is_finite()));
-    if !jac_finite || residual.iter().any(|e| !e.is_finite()) {
+    Ok(n)
+}
+
+/// The residual and its Jacobian (`jacobian_finite`) came out finite, or an overflow.
+fn check_residual_out(
+    jacobian_finite: bool,
+    residual: &[f64],
+    q: &[f64],
+    psi: &[f64],
+) -> Result<()> {
+    if !jacobian_finite || residual.iter().any(|e| !e.is_finite()) {
         return Err(ModelError::Overflow {
             quantity: "residual",
             q: q.to_vec(),
@@ -346,20 +363,44 @@ pub fn residual_psi_jacobian(
     Ok(())
 }
 
-fn psi_jacobian_n<const N: usize>(
+/// The torsion integration with psi's N derivative directions.
+fn torsion_jacobian_n<const N: usize>(
     robot: &Robot,
     settings: &ModelSettings,
     q: &[f64],
     psi: &[f64],
     residual: &mut [f64],
-    jacobian: &mut SMatrix<f64, MAX_TUBES, MAX_TUBES>,
+    set: &mut dyn FnMut(usize, usize, f64),
 ) {
-    let x = inputs(N, q, psi).lift::<N>(N, [None, None, Some(0), None, None, None]);
+    torsion_jacobian::<N, N>(
+        robot,
+        settings,
+        q,
+        psi,
+        [None, None, Some(0)],
+        residual,
+        set,
+    );
+}
+
+/// The torsion integration with `D` derivative directions, those of beta, theta and psi starting
+/// at `offsets` (None: no derivatives): the residual, and `set(i, j, de_i/dx_j)` for `j < D`.
+fn torsion_jacobian<const D: usize, const N: usize>(
+    robot: &Robot,
+    settings: &ModelSettings,
+    q: &[f64],
+    psi: &[f64],
+    offsets: [Option<usize>; 3],
+    residual: &mut [f64],
+    set: &mut dyn FnMut(usize, usize, f64),
+) {
+    let [b, t, p] = offsets;
+    let x = inputs(N, q, psi).lift::<D>(N, [b, t, p, None, None, None]);
     let y = integrate_torsion::<_, _, N>(&robot.consts, &controls(settings), &x);
     for i in 0..N {
         residual[i] = y.uz[i].re;
-        for j in 0..N {
-            jacobian[(i, j)] = y.uz[i].eps[j];
+        for j in 0..D {
+            set(i, j, y.uz[i].eps[j]);
         }
     }
 }
@@ -423,16 +464,7 @@ pub fn residual_jacobian(
     residual: &mut [f64],
     jacobian: &mut SMatrix<f64, MAX_TUBES, MAX_IVP_INPUTS>,
 ) -> Result<()> {
-    robot.check_joints(q)?;
-    check_psi(robot, psi)?;
-    let n = robot.n_tubes();
-    if residual.len() != n {
-        return Err(ModelError::Dimension {
-            argument: "residual",
-            expected: n,
-            actual: residual.len(),
-        });
-    }
+    let n = check_residual_args(robot, q, psi, residual)?;
     by_3n!(
         n,
         residual_jacobian_dim,
@@ -441,35 +473,23 @@ pub fn residual_jacobian(
         q,
         psi,
         residual,
-        jacobian
+        &mut |i, j, v| { jacobian[(i, j)] = v }
     );
-    let jac_finite = (0..n).all(|i| (0..3 * n).all(|j| jacobian[(i, j)].is_finite()));
-    if !jac_finite || residual.iter().any(|e| !e.is_finite()) {
-        return Err(ModelError::Overflow {
-            quantity: "residual",
-            q: q.to_vec(),
-            psi: psi.to_vec(),
-        });
-    }
-    Ok(())
+    let finite = (0..n).all(|i| (0..3 * n).all(|j| jacobian[(i, j)].is_finite()));
+    check_residual_out(finite, residual, q, psi)
 }
 
+/// The torsion integration with the 3N directions of beta, theta and psi.
 fn residual_jacobian_dim<const D: usize, const N: usize>(
     robot: &Robot,
     settings: &ModelSettings,
     q: &[f64],
     psi: &[f64],
     residual: &mut [f64],
-    jacobian: &mut SMatrix<f64, MAX_TUBES, MAX_IVP_INPUTS>,
+    set: &mut dyn FnMut(usize, usize, f64),
 ) {
-    let x = inputs(N, q, psi).lift::<D>(N, [Some(0), Some(N), Some(2 * N), None, None, None]);
-    let y = integrate_torsion::<_, _, N>(&robot.consts, &controls(settings), &x);
-    for i in 0..N {
-        residual[i] = y.uz[i].re;
-        for j in 0..D {
-            jacobian[(i, j)] = y.uz[i].eps[j];
-        }
-    }
+    let offsets = [Some(0), Some(N), Some(2 * N)];
+    torsion_jacobian::<D, N>(robot, settings, q, psi, offsets, residual, set);
 }
 
 /// IVP with exact first derivatives of the tip position and the distal residuals with respect to
