@@ -32,13 +32,26 @@ use crate::settings::{MpcSettings, SolveMode};
 /// Signed elastic stability measure of `de/dpsi` (the N x N block of `de` at columns 2N..3N):
 /// `sign(det) * sigma_min`, as [`ctr_model::Stability::measure`]. Does not allocate.
 pub fn stability_measure(de: &SMatrix<f64, MAX_TUBES, MAX_IVP_INPUTS>, n: usize) -> f64 {
-    let mut m = SMatrix::<f64, MAX_TUBES, MAX_TUBES>::zeros();
+    measure_of(&padded(n, |i, j| de[(i, 2 * n + j)]))
+}
+
+/// [`stability_measure`] of `de/dpsi` itself (its N x N block at the top left, as
+/// [`ctr_model::residual_psi_jacobian`] writes it). Does not allocate.
+pub fn stability_measure_psi(de_dpsi: &SMatrix<f64, MAX_TUBES, MAX_TUBES>, n: usize) -> f64 {
+    measure_of(&padded(n, |i, j| de_dpsi[(i, j)]))
+}
+
+/// The N x N matrix `entry(i, j)` in a `MAX_TUBES` square whose unused dimensions are padded
+/// with a large diagonal: it changes neither the sign of the determinant nor the smallest
+/// singular value.
+fn padded(n: usize, entry: impl Fn(usize, usize) -> f64) -> SMatrix<f64, MAX_TUBES, MAX_TUBES> {
+    let mut m = SMatrix::<f64, MAX_TUBES, MAX_TUBES>::identity() * 1e12;
     for i in 0..n {
         for j in 0..n {
-            m[(i, j)] = de[(i, 2 * n + j)];
+            m[(i, j)] = entry(i, j);
         }
     }
-    stability_measure_psi(&m, n)
+    m
 }
 
 /// Step (1/m) along the unit singular vector `v` of the base torsions for the second derivatives
@@ -52,12 +65,7 @@ fn stability_vectors(
     de: &SMatrix<f64, MAX_TUBES, MAX_IVP_INPUTS>,
     n: usize,
 ) -> Option<(f64, [f64; MAX_TUBES], [f64; MAX_TUBES])> {
-    let mut m = SMatrix::<f64, MAX_TUBES, MAX_TUBES>::identity() * 1e12;
-    for i in 0..n {
-        for j in 0..n {
-            m[(i, j)] = de[(i, 2 * n + j)];
-        }
-    }
+    let m = padded(n, |i, j| de[(i, 2 * n + j)]);
     if m.iter().any(|x| !x.is_finite()) {
         return None;
     }
@@ -75,17 +83,8 @@ fn stability_vectors(
     Some((det.signum(), u, v))
 }
 
-/// [`stability_measure`] of `de/dpsi` itself (its N x N block at the top left, as
-/// [`ctr_model::residual_psi_jacobian`] writes it). Does not allocate.
-pub fn stability_measure_psi(de_dpsi: &SMatrix<f64, MAX_TUBES, MAX_TUBES>, n: usize) -> f64 {
-    // pad the unused dimensions with a large diagonal: it changes neither the sign of the
-    // determinant nor the smallest singular value
-    let mut m = SMatrix::<f64, MAX_TUBES, MAX_TUBES>::identity() * 1e12;
-    for i in 0..n {
-        for j in 0..n {
-            m[(i, j)] = de_dpsi[(i, j)];
-        }
-    }
+/// `sign(det m) * sigma_min(m)` of a padded matrix; NaN when either is.
+fn measure_of(m: &SMatrix<f64, MAX_TUBES, MAX_TUBES>) -> f64 {
     let det = m.determinant();
     let sv = m.singular_values();
     let smin = sv.iter().cloned().fold(f64::INFINITY, f64::min);
