@@ -448,8 +448,9 @@ impl Mpc {
         let mut e_max = 0.0f64;
         for k in 0..kk {
             let zk = &self.z_trial[k * nz..(k + 1) * nz];
-            let (tip, res) = if self.layout.stability {
-                let v = ivp(&self.robot, &self.model, &zk[..2 * n], &zk[2 * n..]).ok()?;
+            let v = ivp(&self.robot, &self.model, &zk[..2 * n], &zk[2 * n..]).ok()?;
+            let (tip, res) = (v.position, v.residual);
+            if self.layout.stability {
                 let mut e = [0.0; MAX_TUBES];
                 let mut m = SMatrix::<f64, MAX_TUBES, MAX_TUBES>::zeros();
                 residual_psi_jacobian(
@@ -464,11 +465,7 @@ impl Mpc {
                 let s = stability_measure_psi(&m, n);
                 pen +=
                     self.settings.stability_penalty * (self.settings.stability_margin - s).max(0.0);
-                (v.position, v.residual)
-            } else {
-                let v = ivp(&self.robot, &self.model, &zk[..2 * n], &zk[2 * n..]).ok()?;
-                (v.position, v.residual)
-            };
+            }
             let err = tip + self.disturbance - self.reference[k];
             for r in 0..3 {
                 let w = self.w_sqrt[r] * err[r];
