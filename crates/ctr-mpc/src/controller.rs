@@ -165,7 +165,8 @@ pub struct ControlStep {
     pub status: StepStatus,
     /// SQP iterations (0 for the baselines).
     pub iterations: usize,
-    /// Interior-point iterations of all QPs of the step.
+    /// Interior-point iterations of all QPs of the step (a first QP solved from the
+    /// preparation's predicted active set counts 0: see [`crate::MpcSettings::predicted_feedback`]).
     pub qp_iterations: u32,
     /// KKT residual of the last SQP iterate: max of the stationarity and the boundary-condition
     /// residuals (0 for the baselines).

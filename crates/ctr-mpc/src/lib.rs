@@ -44,6 +44,7 @@
 //! ```
 #![warn(missing_docs)]
 
+mod active_set;
 pub mod baseline;
 pub mod closed_loop;
 pub mod constraints;

@@ -274,6 +274,19 @@ impl Mpc {
         self.disturbance
     }
 
+    /// Interior-point (Clarabel) QP solves since the controller was made: every SQP
+    /// iteration's, the robust retries and the preparation's predictions
+    /// ([`MpcSettings::predicted_feedback`]).
+    pub fn qp_solves(&self) -> u64 {
+        self.qp.solves
+    }
+
+    /// Feedback QPs solved from the preparation's predicted active set, without an
+    /// interior-point solve, since the controller was made.
+    pub fn predicted_feedbacks(&self) -> u64 {
+        self.qp.predicted_solves
+    }
+
     /// Assembles the QP from the stages: matrices and vectors, or the vectors only.
     fn fill_qp(&mut self, matrices: bool) {
         let Mpc {
@@ -384,6 +397,12 @@ impl Mpc {
     /// # Errors
     /// The model rejected the plan (does not happen for plans this controller made).
     pub fn prepare(&mut self) -> Result<()> {
+        self.prepare_inner(self.settings.predicted_feedback && self.settings.mode == SolveMode::Rti)
+    }
+
+    /// [`Mpc::prepare`], with the next feedback's QP solved for the predicted measurement when
+    /// `predict` (see [`MpcSettings::predicted_feedback`]).
+    fn prepare_inner(&mut self, predict: bool) -> Result<()> {
         if !self.has_plan || self.prepared {
             return Ok(());
         }
@@ -401,6 +420,9 @@ impl Mpc {
             self.extrapolate_last_stage(&sent[..nz]);
             if self.linearise().is_ok() {
                 self.prepared = true;
+                if predict {
+                    self.predict_feedback(&sent[..2 * self.layout.n]);
+                }
                 self.prepare_time = t0.elapsed().as_secs_f64();
                 return Ok(());
             }
@@ -409,8 +431,34 @@ impl Mpc {
         }
         let r = self.linearise();
         self.prepared = r.is_ok();
+        if predict && self.prepared {
+            let q0 = self.q0;
+            self.predict_feedback(&q0[..2 * self.layout.n]);
+        }
         self.prepare_time = t0.elapsed().as_secs_f64();
         r
+    }
+
+    /// Solves the next feedback's QP for a predicted measurement: the joints `q_pred` (the
+    /// command that went out), the current disturbance and the reference one sample on (its
+    /// last point held), and keeps the solution's active set factorised for the feedback
+    /// ([`crate::active_set`]). A prediction that cannot be made only means that the feedback
+    /// solves with Clarabel.
+    fn predict_feedback(&mut self, q_pred: &[f64]) {
+        let kk = self.layout.k;
+        for k in 0..kk {
+            let target = self.reference[(k + 1).min(kk - 1)];
+            let err = self.tips[k] + self.disturbance - target;
+            for r in 0..3 {
+                self.stages[k].r[r] = self.w_sqrt[r] * err[r];
+            }
+        }
+        let measured = self.q0;
+        self.q0[..q_pred.len()].copy_from_slice(q_pred);
+        self.fill_qp(false);
+        self.q0 = measured;
+        // (an error here is a solver failure; the feedback meets it again and holds)
+        let _ = self.qp.predict();
     }
 
     /// Warm start of the last stage after the shift: linear extrapolation from the two stages
@@ -620,7 +668,7 @@ impl Mpc {
             self.shift_pending = false;
             self.prepare_time = 0.0;
         }
-        if !self.prepared && self.prepare().is_err() {
+        if !self.prepared && self.prepare_inner(false).is_err() {
             return Ok(self.hold(HoldReason::ModelFailed, t0, 0));
         }
         let max_iter = match self.settings.mode {
@@ -673,9 +721,14 @@ impl Mpc {
                 }
             }
             self.fill_qp(false);
-            let qp_status = match self.qp.solve() {
-                Ok(s) => s,
-                Err(_) => SolverStatus::NumericalError,
+            // the first QP from the preparation's predicted active set when it still holds
+            let qp_status = if it == 0 && self.qp.solve_predicted() {
+                SolverStatus::Solved
+            } else {
+                match self.qp.solve() {
+                    Ok(s) => s,
+                    Err(_) => SolverStatus::NumericalError,
+                }
             };
             qp_iterations += self.qp.iterations();
             iterations += 1;
@@ -909,6 +962,68 @@ mod tests {
             outside >= 3,
             "the lag left the plan inside the box ({outside})"
         );
+    }
+
+    /// The feedback from the preparation's predicted active set gives the interior point's
+    /// commands: two RTI controllers, one predicting and one solving every feedback QP with
+    /// Clarabel (to a tighter tolerance), fed the same measurements (drives that get 60% of the
+    /// way, a tip offset that changes every sample, a circle and then a 12 mm step, where the
+    /// rate rows start to bind and the prediction must be refused), agree on every command.
+    /// Both paths are taken (54 of 60 feedbacks predicted when written).
+    #[test]
+    fn the_predicted_active_set_feedback_gives_the_interior_point_commands() {
+        let robot = Robot::khadem2020();
+        let model = ModelSettings::default();
+        let make = |predicted_feedback| {
+            let settings = MpcSettings {
+                mode: SolveMode::Rti,
+                predicted_feedback,
+                // the interior point at 1e-12: at the default 1e-9 its commands differ from the
+                // predicted path's by 2.3e-7, at 1e-11 by 1.9e-8, at 1e-12 by 1.8e-8 (the
+                // predicted path meets the KKT conditions to rounding error)
+                qp_tolerance: if predicted_feedback { 1e-9 } else { 1e-12 },
+                ..MpcSettings::default()
+            };
+            Mpc::new(robot.clone(), model, settings).unwrap()
+        };
+        let (mut fast, mut ipm) = (make(true), make(false));
+        let mut q = vec![-0.33, -0.25, -0.12, 0.3, -0.2, 0.1];
+        let x0 = solve(&robot, &model, &q, None).unwrap().tip.position;
+        let target = |t: usize| {
+            if t < 40 {
+                let a = 0.3 * t as f64;
+                x0 + Vector3::new(3e-3 * a.cos() - 3e-3, 3e-3 * a.sin(), 0.0)
+            } else {
+                x0 + Vector3::new(8e-3, -9e-3, 0.0)
+            }
+        };
+        let (mut predicted, mut solved) = (0, 0);
+        let mut worst = 0.0f64;
+        for j in 0..60 {
+            let offset = Vector3::new(1e-4 * (j as f64).sin(), -5e-5, 2e-5 * (j % 3) as f64);
+            let x = solve(&robot, &model, &q, None).unwrap().tip.position + offset;
+            let reference: Vec<_> = (j..=j + 5).map(target).collect();
+            let a = fast.feedback(&q, &x, &reference).unwrap();
+            let b = ipm.feedback(&q, &x, &reference).unwrap();
+            assert!(!a.status.is_hold() && !b.status.is_hold(), "sample {j}");
+            assert!(b.qp_iterations > 0);
+            if a.qp_iterations == 0 {
+                predicted += 1;
+            } else {
+                solved += 1;
+            }
+            for (ca, cb) in a.command().iter().zip(b.command()) {
+                worst = worst.max((ca - cb).abs());
+            }
+            fast.prepare().unwrap();
+            ipm.prepare().unwrap();
+            for (qi, ci) in q.iter_mut().zip(a.command()) {
+                *qi += 0.6 * (ci - *qi);
+            }
+        }
+        assert!(worst < 1e-7, "commands differ by {worst:e}");
+        assert!(predicted >= 30, "predicted {predicted}, solved {solved}");
+        assert!(solved >= 1, "the step never changed the active set");
     }
 
     /// The stability rows' gradient (exact de/dz along the measure's singular vectors) equals

@@ -12,6 +12,7 @@ use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
 use nalgebra::SMatrix;
 
+use crate::active_set::ActiveSet;
 use crate::constraints::JointConstraints;
 use crate::error::{MpcError, Result};
 use ctr_model::{MAX_IVP_INPUTS, MAX_TUBES};
@@ -315,6 +316,15 @@ pub(crate) struct Qp {
     robust_settings: DefaultSettings<f64>,
     /// Whether the last solution came from `robust`.
     used_robust: bool,
+    /// The predicted active set's factorisation ([`Qp::predict`]); `None` for QPs too large for
+    /// its dense buffers.
+    predicted: Option<ActiveSet>,
+    /// Whether the last solution came from the predicted active set.
+    used_predicted: bool,
+    /// Interior-point solves so far (each solver run, the robust retries and the predictions
+    /// included), and QPs solved from the predicted active set.
+    pub solves: u64,
+    pub predicted_solves: u64,
 }
 
 /// CSC matrix with the pattern of `entries` (order of first appearance kept in the map).
@@ -394,11 +404,18 @@ impl Qp {
             solver: None,
             robust: None,
             used_robust: false,
+            predicted: ActiveSet::new(l.n_vars(), l.n_eq() + l.n_ineq(), l.n_eq()),
+            used_predicted: false,
+            solves: 0,
+            predicted_solves: 0,
         }
     }
 
     /// Fills all data from the stages (P, A, q, b). Does not allocate.
     pub fn fill(&mut self, inp: &Inputs, stages: &[Stage]) {
+        if let Some(a) = &mut self.predicted {
+            a.invalidate();
+        }
         self.p.nzval.iter_mut().for_each(|v| *v = 0.0);
         let mut w = Writer {
             map: &self.p_map,
@@ -435,11 +452,14 @@ impl Qp {
             // does not allocate
             self.robust = Some(Self::build(&self.robust_settings, data)?);
         }
+        self.solves += 1;
         let first = Self::run(&mut self.solver, &self.settings, data)?;
         self.used_robust = false;
+        self.used_predicted = false;
         if first == SolverStatus::Solved {
             return Ok(first);
         }
+        self.solves += 1;
         let second = Self::run(&mut self.robust, &self.robust_settings, data)?;
         match second {
             SolverStatus::Solved => {
@@ -485,6 +505,41 @@ impl Qp {
         Ok(s.solution.status)
     }
 
+    /// Solves the QP for the current (predicted) vectors and keeps the factorisation of its
+    /// solution's active set for [`Qp::solve_predicted`] with the same matrices. True when a
+    /// prediction is held. Does not allocate (after the first solve).
+    pub fn predict(&mut self) -> Result<bool> {
+        if self.predicted.is_none() {
+            return Ok(false);
+        }
+        if self.solve()? != SolverStatus::Solved {
+            return Ok(false);
+        }
+        let last = if self.used_robust {
+            self.robust.as_ref()
+        } else {
+            self.solver.as_ref()
+        };
+        let (Some(sol), Some(pred)) = (last.map(|s| &s.solution), self.predicted.as_mut()) else {
+            return Ok(false);
+        };
+        Ok(pred.factor(&self.p, &self.a, &sol.s, &sol.z))
+    }
+
+    /// The QP's solution for the current vectors from the predicted active set, when it is
+    /// still the solution's (see [`crate::active_set`]); false otherwise (then call
+    /// [`Qp::solve`]). The prediction is used once. Does not allocate.
+    pub fn solve_predicted(&mut self) -> bool {
+        let Some(pred) = self.predicted.as_mut() else {
+            return false;
+        };
+        let ok = pred.solve(&self.p, &self.q, &self.a, &self.b);
+        pred.invalidate();
+        self.used_predicted = ok;
+        self.predicted_solves += u64::from(ok);
+        ok
+    }
+
     fn last(&self) -> Option<&DefaultSolver<f64>> {
         if self.used_robust {
             self.robust.as_ref()
@@ -495,11 +550,20 @@ impl Qp {
 
     /// Primal solution of the last solve.
     pub fn x(&self) -> &[f64] {
+        if self.used_predicted
+            && let Some(p) = &self.predicted
+        {
+            return &p.x;
+        }
         self.last().map(|s| &s.solution.x[..]).unwrap_or(&[])
     }
 
-    /// Interior-point iterations of the last solve.
+    /// Interior-point iterations of the last solve (0 when it came from the predicted active
+    /// set).
     pub fn iterations(&self) -> u32 {
+        if self.used_predicted {
+            return 0;
+        }
         self.last().map(|s| s.solution.iterations).unwrap_or(0)
     }
 }

@@ -68,6 +68,15 @@ pub struct MpcSettings {
     pub qp_tolerance: f64,
     /// Interior-point iterations of one QP, 5..=500. Default 100.
     pub qp_max_iterations: u32,
+    /// Beyond the paper, in `rti` mode: the preparation also solves the next feedback's QP for the predicted
+    /// measurement (the command that went out, the current disturbance, the reference one
+    /// sample on) and keeps its active set factorised; the feedback then solves the QP of that
+    /// active set for the real measurement and checks it against every row, falling back to
+    /// the interior-point solve when a limit started or stopped binding. The same solution
+    /// (to the QP's tolerance), with the interior-point work moved from the measurement's path
+    /// to the preparation. (`converged` mode, whose feedback runs several QPs, always solves
+    /// its first QP at the feedback.) Default true.
+    pub predicted_feedback: bool,
 }
 
 impl Default for MpcSettings {
@@ -91,6 +100,7 @@ impl Default for MpcSettings {
             stability_penalty: 1e3,
             qp_tolerance: 1e-9,
             qp_max_iterations: 100,
+            predicted_feedback: true,
         }
     }
 }

@@ -1,7 +1,9 @@
 //! Warm NMPC steps (feedback and preparation) and baseline steps do not allocate, except for
 //! one small allocation per QP solve inside Clarabel 0.11 (its profiling timers insert their
 //! sub-timers into a hash map that `solve()` clears first: `timers.rs`, `Timers::reset`); the
-//! test pins that count exactly so that any allocation of ours fails it.
+//! test pins that count exactly (by [`Mpc::qp_solves`], the preparation's predictions of the
+//! real-time iteration included) so that any allocation of ours fails it. The RTI feedback
+//! from the predicted active set makes no solve and no allocation at all.
 
 use ctr_model::{ModelSettings, Robot, solve};
 use ctr_mpc::{Controller, JacobianController, JacobianSettings, Mpc, MpcSettings, SolveMode};
@@ -12,8 +14,9 @@ use nalgebra::Vector3;
 static A: ctr_alloc_count::CountingAllocator = ctr_alloc_count::CountingAllocator;
 
 /// Runs `steps` samples of a moving reference with the plant = the nominal model; counts the
-/// allocations of samples after the first `warm` ones, minus one per QP solve (SQP iteration).
-fn count(c: &mut dyn Controller, warm: usize, steps: usize) -> isize {
+/// allocations of samples after the first `warm` ones, minus one per interior-point solve
+/// (`solves` of the controller, 0 for the baselines).
+fn count<C: Controller>(c: &mut C, solves: impl Fn(&C) -> u64, warm: usize, steps: usize) -> isize {
     let robot = Robot::khadem2020();
     let model = ModelSettings::default();
     let mut q = [-0.33, -0.25, -0.12, 0.3, -0.2, 0.1];
@@ -28,16 +31,23 @@ fn count(c: &mut dyn Controller, warm: usize, steps: usize) -> isize {
             let t = (j + k) as f64 * 0.15;
             *r = x0 + Vector3::new(1e-3 * t.sin(), 0.5e-3 * t, -0.3e-3 * t);
         }
+        let s0 = solves(c);
         if j >= warm {
             ctr_alloc_count::start();
         }
         let step = c.step(&q, &eq.tip.position, &reference).unwrap();
         let in_step = ctr_alloc_count::so_far();
+        let s1 = solves(c);
         c.prepare().unwrap();
         let in_both = ctr_alloc_count::stop();
+        let s2 = solves(c);
         if j >= warm {
-            assert_eq!(in_both, in_step, "the preparation step allocated");
-            allocs += in_step as isize - step.iterations as isize;
+            assert_eq!(
+                (in_both - in_step) as u64,
+                s2 - s1,
+                "the preparation step allocated (beyond its QP solves)"
+            );
+            allocs += in_step as isize - (s1 - s0) as isize;
         }
         eq = ctr_model::follow(&robot, &model, &eq, step.command(), None).unwrap();
         assert!(!step.status.is_hold(), "{:?}", step.status);
@@ -57,11 +67,18 @@ fn warm_steps_do_not_allocate() {
             ..MpcSettings::default()
         };
         let mut mpc = Mpc::new(robot.clone(), model, settings).unwrap();
-        assert_eq!(count(&mut mpc, 3, 20), 0, "NMPC {mode:?}");
+        assert_eq!(count(&mut mpc, Mpc::qp_solves, 3, 20), 0, "NMPC {mode:?}");
+        if mode == SolveMode::Rti {
+            assert!(
+                mpc.predicted_feedbacks() >= 10,
+                "the predicted feedback was not exercised: {}",
+                mpc.predicted_feedbacks()
+            );
+        }
     }
     for s in [JacobianSettings::default(), JacobianSettings::dls()] {
         let mut c = JacobianController::new(robot.clone(), model, s).unwrap();
-        assert_eq!(count(&mut c, 2, 20), 0, "baseline");
+        assert_eq!(count(&mut c, |_| 0, 2, 20), 0, "baseline");
     }
     estimator_steps_do_not_allocate();
 }
