@@ -1,7 +1,10 @@
 //! Criterion benches of the controller step the control loop runs: the NMPC (real-time
 //! iteration and converged, K = 5, 10, 20) and the baselines, on the Table I robot following a
 //! moving reference. Each measured step is `step` (feedback) plus `prepare`; the plant's motion
-//! between samples is not timed. And the tip estimator's work per sample.
+//! between samples is not timed. The `_feedback` benches time the feedback alone (the
+//! measurement-to-command path of the robot PC's loop, whose preparation runs while the
+//! command waits for its SYNC), with and without the preparation's predicted active set. And the
+//! tip estimator's work per sample.
 #![allow(missing_docs)] // criterion_group! generates an undocumented function
 
 use std::time::{Duration, Instant};
@@ -22,6 +25,8 @@ struct Loop {
     x0: Vector3<f64>,
     j: usize,
     reference: Vec<Vector3<f64>>,
+    /// Time the feedback (`step`) only, not `prepare`.
+    feedback_only: bool,
 }
 
 impl Loop {
@@ -38,6 +43,7 @@ impl Loop {
             q,
             j: 0,
             reference: vec![Vector3::zeros(); h + 1],
+            feedback_only: false,
         }
     }
 
@@ -71,8 +77,13 @@ impl Loop {
             }
         }
         let step = c.step(&self.q, &x, &self.reference).unwrap();
+        let feedback = t0.elapsed();
         c.prepare().unwrap();
-        let dt = t0.elapsed();
+        let dt = if self.feedback_only {
+            feedback
+        } else {
+            t0.elapsed()
+        };
         self.eq = follow(&self.robot, &self.model, &self.eq, step.command(), None).unwrap();
         self.q.copy_from_slice(step.command());
         self.j += 1;
@@ -81,12 +92,18 @@ impl Loop {
 }
 
 fn bench_controller(cr: &mut Criterion, name: &str, c: Box<dyn Controller>) {
-    bench_loop(cr, name, c, false);
+    bench_loop(cr, name, c, false, false);
 }
 
 /// The controller's step with the estimator in front of it (what the simulator and the robot
 /// PC's loop run): the difference to the step alone is what the estimator adds.
-fn bench_loop(cr: &mut Criterion, name: &str, mut c: Box<dyn Controller>, with_estimator: bool) {
+fn bench_loop(
+    cr: &mut Criterion,
+    name: &str,
+    mut c: Box<dyn Controller>,
+    with_estimator: bool,
+    feedback_only: bool,
+) {
     let new_estimator = || {
         Estimator::new(
             Robot::khadem2020(),
@@ -97,6 +114,7 @@ fn bench_loop(cr: &mut Criterion, name: &str, mut c: Box<dyn Controller>, with_e
     };
     let mut est = new_estimator();
     let mut l = Loop::new(c.horizon());
+    l.feedback_only = feedback_only;
     for _ in 0..5 {
         l.sample_with(c.as_mut(), with_estimator.then_some(&mut est));
     }
@@ -108,6 +126,7 @@ fn bench_loop(cr: &mut Criterion, name: &str, mut c: Box<dyn Controller>, with_e
                     // restart the circle from the start (warm controller, new plant)
                     let fresh = Loop::new(c.horizon());
                     l = fresh;
+                    l.feedback_only = feedback_only;
                     c.reset();
                     est = new_estimator();
                     l.sample_with(c.as_mut(), with_estimator.then_some(&mut est));
@@ -120,10 +139,15 @@ fn bench_loop(cr: &mut Criterion, name: &str, mut c: Box<dyn Controller>, with_e
 }
 
 fn mpc(k: usize, mode: SolveMode) -> Box<dyn Controller> {
+    mpc_with(k, mode, true)
+}
+
+fn mpc_with(k: usize, mode: SolveMode, predicted_feedback: bool) -> Box<dyn Controller> {
     let settings = MpcSettings {
         horizon: k,
         mode,
         deadline_s: 10.0,
+        predicted_feedback,
         ..MpcSettings::default()
     };
     Box::new(Mpc::new(Robot::khadem2020(), ModelSettings::default(), settings).unwrap())
@@ -131,7 +155,34 @@ fn mpc(k: usize, mode: SolveMode) -> Box<dyn Controller> {
 
 fn benches(c: &mut Criterion) {
     bench_controller(c, "mpc_k5_rti", mpc(5, SolveMode::Rti));
-    bench_loop(c, "mpc_k5_rti_with_estimator", mpc(5, SolveMode::Rti), true);
+    bench_loop(
+        c,
+        "mpc_k5_rti_with_estimator",
+        mpc(5, SolveMode::Rti),
+        true,
+        false,
+    );
+    bench_loop(
+        c,
+        "mpc_k5_rti_feedback",
+        mpc(5, SolveMode::Rti),
+        false,
+        true,
+    );
+    bench_loop(
+        c,
+        "mpc_k5_rti_feedback_interior_point",
+        mpc_with(5, SolveMode::Rti, false),
+        false,
+        true,
+    );
+    bench_loop(
+        c,
+        "mpc_k5_rti_interior_point",
+        mpc_with(5, SolveMode::Rti, false),
+        false,
+        false,
+    );
     bench_controller(c, "mpc_k5_converged", mpc(5, SolveMode::Converged));
     // the stability-margin variant (sim's mpc-stable, the default margin) on the same workload
     let stable = MpcSettings {
