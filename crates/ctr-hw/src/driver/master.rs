@@ -260,7 +260,7 @@ impl<T: CanTransport> Master<T> {
         self.transfer(i, f)
     }
 
-    /// Reads an integer object of `n` bytes (1, 2 or 4), sign-extended when `signed`.
+    /// Reads an integer object of `n` bytes (1 to 8), sign-extended when `signed`.
     pub fn read_int(
         &mut self,
         node: u8,
@@ -269,6 +269,14 @@ impl<T: CanTransport> Master<T> {
         n: usize,
         signed: bool,
     ) -> Result<i64, HwError> {
+        if !(1..=8).contains(&n) {
+            return Err(HwError::SdoProtocol {
+                node,
+                index,
+                sub,
+                detail: "an integer object has 1 to 8 bytes",
+            });
+        }
         let d = self.sdo_read(node, index, sub)?;
         if d.len() != n {
             return Err(HwError::SdoProtocol {
