@@ -4,7 +4,9 @@
 //! `config/sim-pc.toml` (10 ms real-time-iteration NMPC, 1 ms SYNC, in-process simulated
 //! drives and tracker), with either trigger. Clarabel 0.11 allocates exactly one profiling-timer entry per QP solve (its
 //! `Timers::reset`), as ctr-mpc's own no_alloc test documents: the controller thread's count is
-//! reduced by one per SQP iteration (one QP each), and must then be zero. The measurement-
+//! reduced by one per interior-point solve of the sample (`Controller::qp_solves`: the
+//! feedback's, and the preparation's prediction of the next feedback's QP, which the feedback
+//! then does not solve while its active set holds), and must then be zero. The measurement-
 //! triggered run has the live view and the MCAP log on (`--viz 127.0.0.1:0 --mcap FILE`): their
 //! queue is fed from the logger thread, and neither loop thread may allocate for them.
 
@@ -24,9 +26,9 @@ static IO_CYCLES: AtomicU64 = AtomicU64::new(0);
 fn ctrl_probe(_k: u64, iterations: Option<usize>) {
     match iterations {
         None => ctr_alloc_count::start(),
-        Some(it) => {
+        Some(solves) => {
             let n = ctr_alloc_count::stop() as i64;
-            CTRL_EXCESS.fetch_add(n - it as i64, Ordering::Relaxed);
+            CTRL_EXCESS.fetch_add(n - solves as i64, Ordering::Relaxed);
             CTRL_SAMPLES.fetch_add(1, Ordering::Relaxed);
         }
     }

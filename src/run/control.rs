@@ -100,8 +100,8 @@ pub struct LoopCtx<'a> {
     /// SIL truth.
     pub truth: Option<Arc<Mutex<Truth>>>,
     /// Allocation probe (tests): called with `None` at the start of every steady-state sample
-    /// and with the SQP iterations of its step at its end (Clarabel allocates one timer entry
-    /// per QP solve).
+    /// and with the interior-point QP solves of the sample at its end (its step's and its
+    /// preparation's, [`Controller::qp_solves`]: Clarabel allocates one timer entry per solve).
     pub probe: fn(u64, Option<usize>),
 }
 
@@ -169,6 +169,8 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
     };
     let clock = |at: Instant| at.saturating_duration_since(c.rx_origin).as_secs_f64();
     let mut consecutive = 0u32;
+    // the controller's QP solves at the start of a steady sample (the allocation probe)
+    let mut solves_at_start = 0u64;
     let mut was_stale = false;
     let mut prepare_ms = 0.0;
     let mut last_seq: Option<u32> = None;
@@ -245,6 +247,7 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
             break;
         }
         if k >= STEADY {
+            solves_at_start = c.ctrl.qp_solves();
             (c.probe)(k, None);
         }
         stats.samples = k + 1;
@@ -476,7 +479,7 @@ pub fn run_loop(c: LoopCtx<'_>, stats: &mut LoopStats) -> LoopEnd {
         }
         prepare_ms = tp.elapsed().as_secs_f64() * 1e3;
         if k >= STEADY {
-            (c.probe)(k, Some(iterations));
+            (c.probe)(k, Some((c.ctrl.qp_solves() - solves_at_start) as usize));
         }
     }
     LoopEnd::Completed

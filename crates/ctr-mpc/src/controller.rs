@@ -231,6 +231,12 @@ pub trait Controller {
         let _ = out;
         0
     }
+
+    /// Interior-point QP solves since the controller was made, in its steps and preparations
+    /// (the NMPC's [`crate::Mpc::qp_solves`]; 0 for controllers without a QP, the default).
+    fn qp_solves(&self) -> u64 {
+        0
+    }
 }
 
 pub(crate) fn check_inputs(

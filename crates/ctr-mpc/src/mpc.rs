@@ -910,6 +910,10 @@ impl Controller for Mpc {
     fn offer_equilibrium(&mut self, eq: &Equilibrium) {
         self.offered = Some(*eq);
     }
+
+    fn qp_solves(&self) -> u64 {
+        Mpc::qp_solves(self)
+    }
 }
 
 #[cfg(test)]
