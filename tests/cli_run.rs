@@ -173,20 +173,31 @@ fn sil_tracks_paper_circle_at_10_ms() {
         "{}",
         o.stdout
     );
-    // the SYNC statistics: one interval per cycle after the first, judged against 1 ms. An
-    // absolute schedule keeps its period on average: a left-out SYNC adds one period to one
-    // interval (a 2 % mean error would be 240 of them), sleeping relative to each wake would
-    // add the cycle's own time to every interval (a wake computed from the last SYNC sent
-    // drifted by 2.2 %). No bound on the jitter here: timing belongs
-    // in the closing notes, not in a test on a shared machine.
+    // The SYNC statistics: one interval per cycle after the first, judged against 1 ms. No
+    // bound on the jitter nor on the SYNCs left out here: on a loaded 2-core machine (CI runs
+    // the tests in parallel with a debug build) a cycle can come many periods late. What holds
+    // under any load is the accounting of the absolute schedule (ctr-hw's SyncProducer): a
+    // SYNC is never sent before its grid point, a call less than a period late stays on the
+    // grid, and a call a period or more late sends one SYNC, counts the grid points it passed
+    // as missed and restarts the grid a period later. Summed over the run, the span from the
+    // first SYNC to the last (mean x intervals) then lies between (intervals + missed - 1) and
+    // (intervals + 2 missed + 1) periods, up to the time between the producer's clock reading
+    // and the send at the two ends (a slack of two periods plus the largest deviation). A
+    // wake computed relative to the last SYNC sent adds its own cycle time to every interval
+    // and counts nothing missed (it drifted by 2.2 %, 260 ms over these 12 s): it breaks the
+    // upper bound; a producer that overcounts missed SYNCs breaks the lower one.
     let y = &v["sync_interval_ms"];
     assert_eq!(y["period"].as_f64(), Some(1.0), "{y}");
-    let intervals = y["intervals"].as_u64().unwrap();
-    assert!(intervals >= 11_700, "{y}");
-    let mean = y["mean"].as_f64().unwrap();
-    assert!((mean - 1.0).abs() < 0.02, "{y}");
-    let missed = y["missed"].as_u64().unwrap();
-    assert!(missed < intervals / 50, "{y}");
+    let intervals = y["intervals"].as_u64().unwrap() as f64;
+    let missed = y["missed"].as_u64().unwrap() as f64;
+    let span = y["mean"].as_f64().unwrap() * intervals;
+    let slack = 2.0 + y["max_deviation"].as_f64().unwrap();
+    assert!(
+        span > intervals + missed - 1.0 - slack && span < intervals + 2.0 * missed + 1.0 + slack,
+        "SYNC span {span} ms against {intervals} intervals and {missed} missed: {y}"
+    );
+    // the run lasted its 12 s on the wall clock (the measurement trigger ends on it)
+    assert!((10_000.0..14_000.0).contains(&span), "{y}");
     assert!(y["std"].as_f64().unwrap().is_finite() && y["long_intervals"].as_u64().is_some());
     let csv = std::fs::read_to_string(tmp("circle10.csv")).unwrap();
     let header = csv.lines().next().unwrap();

@@ -363,3 +363,60 @@ fn csp_command_over_five_syncs_ramps_from_the_last_position_sent() {
     r.run_for(Duration::from_millis(100)).unwrap();
     assert_eq!(target_inc(&r, 0) - i1, full);
 }
+
+/// The SYNC schedule is absolute (the simulator's virtual clock, so the property is exact): a
+/// caller that comes up to 0.9 of a period after the SYNC is due (a loaded machine) sends every
+/// SYNC for its own grid point, never before it, and leaves none out, whatever the lateness of
+/// the cycles before; a cycle 2.5 periods late sends one SYNC and counts the two grid points it
+/// passed; the schedule then goes on one period after that SYNC.
+#[test]
+fn sync_schedule_is_absolute_and_counts_the_grid_points_left_out() {
+    let mut r = robot(OperationMode::Csp);
+    r.bring_up().unwrap();
+    r.run_for(Duration::from_millis(50)).unwrap();
+    let period = Duration::from_millis(10); // six_axis_example
+    let mut lcg = 0x2545_f491_4f6c_dd1d_u64;
+    let mut unit = move || {
+        lcg = lcg
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        (lcg >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let sent_syncs = |r: &Drives<SimNetwork>, from: usize| -> Vec<Duration> {
+        r.bus().captured()[from..]
+            .iter()
+            .filter(|(_, f)| ctr_hw::canopen::sync::is_sync(f))
+            .map(|(t, _)| *t)
+            .collect()
+    };
+    r.bus_mut().set_capture(true);
+    let from = r.bus().captured().len();
+    let skipped = r.sync_skipped();
+    let first_due = r.bus().now() + r.until_next_sync();
+    let cycles = 500;
+    for _ in 0..cycles {
+        let due = r.bus().now() + r.until_next_sync();
+        let late = period.mul_f64(0.9 * unit());
+        r.bus_mut().advance_to(due + late);
+        assert_eq!(r.cycle().unwrap(), CycleStatus::Running);
+    }
+    let syncs = sent_syncs(&r, from);
+    assert_eq!(syncs.len(), cycles, "one SYNC per cycle");
+    assert_eq!(r.sync_skipped(), skipped, "none left out");
+    for (k, &t) in syncs.iter().enumerate() {
+        let grid = first_due + period * k as u32;
+        assert!(
+            t >= grid && t < grid + period,
+            "SYNC {k} at {t:?}, its grid point {grid:?}"
+        );
+    }
+    // 2.5 periods late: one SYNC, two grid points left out, the next due a period later
+    let from = r.bus().captured().len();
+    let due = r.bus().now() + r.until_next_sync();
+    let at = due + period.mul_f64(2.5);
+    r.bus_mut().advance_to(at);
+    r.cycle().unwrap();
+    assert_eq!(sent_syncs(&r, from), vec![at]);
+    assert_eq!(r.sync_skipped(), skipped + 2);
+    assert_eq!(r.bus().now() + r.until_next_sync(), at + period);
+}
