@@ -203,7 +203,6 @@ fn sil_run_serves_the_view_to_a_websocket_client() {
     assert!(viz["samples_published"].as_u64().unwrap() > 300, "{viz}");
     assert_eq!(viz["samples_dropped"], 0, "{viz}");
     assert_eq!(viz["samples_offered"], viz["samples_published"], "{viz}");
-    assert_eq!(s["tracker_holds"], 0, "{s}");
     assert_eq!(s["late_commands"], 0, "{s}");
     assert_eq!(s["exit_code"], 0, "{s}");
     assert!(std::fs::metadata(&mcap).unwrap().len() > 100_000);

@@ -122,7 +122,12 @@ fn csv_replay_reaches_the_receiver_thread() {
     )
     .unwrap();
     assert_eq!((rep.sent, rep.no_measurement), (12, 2));
-    std::thread::sleep(Duration::from_millis(50));
+    // The last of the 12 datagrams (sequence 11) is valid: wait (bounded) until the receiver
+    // thread has taken it, then stop it (a fixed wait lost datagrams on a loaded machine).
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    while slot.latest().map(|s| s.sequence) != Some(11) && std::time::Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(2));
+    }
     stop.store(true, Ordering::Relaxed);
     let c = h.join().unwrap();
     assert_eq!(c.no_measurement, 2);

@@ -65,10 +65,12 @@ def main():
     report["abort_range"] = abort_code(lambda: first.sdo.download(0x6060, 0, b"\x63"))
     first.sdo[0x1017].raw = 50
     first.nmt.wait_for_heartbeat(0.5)
+    # the mean over 10 intervals: one beat delivered late on a loaded machine lengthens one
+    # interval and shortens the next
     t0 = time.monotonic()
-    first.nmt.wait_for_heartbeat(0.5)
-    first.nmt.wait_for_heartbeat(0.5)
-    report["heartbeat_interval_s"] = (time.monotonic() - t0) / 2
+    for _ in range(10):
+        first.nmt.wait_for_heartbeat(0.5)
+    report["heartbeat_interval_s"] = (time.monotonic() - t0) / 10
     for node in nodes:
         node.tpdo.read()
         node.rpdo.read()

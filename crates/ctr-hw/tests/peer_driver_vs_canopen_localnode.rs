@@ -104,7 +104,7 @@ fn sdo_nmt_and_heartbeat_against_python_canopen() {
     // Heartbeat: 0x1017 = 100 ms gives beats ~100 ms apart, state pre-operational, then operational after start.
     m.write_int(2, 0x1017, 0, 2, 100).unwrap();
     let mut beats = Vec::new();
-    let end = m.now() + ms(650);
+    let end = m.now() + ms(1500);
     while m.now() < end {
         if let Some(f) = m.bus_mut().recv(ms(50)).unwrap()
             && f.id() == 0x702
@@ -112,14 +112,19 @@ fn sdo_nmt_and_heartbeat_against_python_canopen() {
             beats.push((m.now(), f.data()[0]));
         }
     }
-    assert!(beats.len() >= 5, "{beats:?}");
     assert!(beats.iter().all(|b| b.1 == 0x7F));
-    for w in beats.windows(2).skip(1) {
-        let dt = w[1].0 - w[0].0;
-        assert!(dt > ms(60) && dt < ms(160), "interval {dt:?}");
-    }
+    // The period from the mean interval after the first beat (the peer's thread and the hub
+    // share a loaded machine: one late beat lengthens one interval and shortens the next, so
+    // single intervals are not judged). 0x1017 read back gives the value itself.
+    assert!(beats.len() >= 8, "{beats:?}");
+    let mean = (beats[beats.len() - 1].0 - beats[1].0) / (beats.len() - 2) as u32;
+    assert!(
+        mean > ms(80) && mean < ms(130),
+        "mean interval {mean:?}: {beats:?}"
+    );
+    assert_eq!(m.read_int(2, 0x1017, 0, 2, false).unwrap(), 100);
     m.nmt(NmtCommand::Start, 2).unwrap();
-    let end = m.now() + ms(400);
+    let end = m.now() + ms(2000);
     let mut operational = false;
     while m.now() < end && !operational {
         if let Some(f) = m.bus_mut().recv(ms(50)).unwrap() {
