@@ -124,6 +124,8 @@ pub struct Mpc {
     /// Plan, K x 3N.
     z: Vec<f64>,
     z_trial: Vec<f64>,
+    /// Boundary conditions of every stage at `z_trial` (from [`Mpc::merit_trial`]).
+    e_trial: Vec<[f64; MAX_TUBES]>,
     stages: Vec<Stage>,
     /// Model tips at the plan (no disturbance).
     tips: Vec<Vector3<f64>>,
@@ -145,6 +147,8 @@ pub struct Mpc {
     /// Converged mode stops at `deadline_s` of wall-clock time (see
     /// [`Mpc::set_wall_clock_deadline`]).
     wall_clock_deadline: bool,
+    /// Second-order corrections accepted by the line search.
+    corrections: u64,
 }
 
 impl std::fmt::Debug for Mpc {
@@ -205,6 +209,8 @@ impl Mpc {
             r_weight,
             w_sqrt,
             z_trial: z.clone(),
+            e_trial: vec![[0.0; MAX_TUBES]; settings.horizon],
+            corrections: 0,
             z,
             stages: vec![Stage::default(); settings.horizon],
             tips: vec![Vector3::zeros(); settings.horizon],
@@ -279,6 +285,12 @@ impl Mpc {
     /// ([`MpcSettings::predicted_feedback`]).
     pub fn qp_solves(&self) -> u64 {
         self.qp.solves
+    }
+
+    /// Full SQP steps taken with a second-order correction since the controller was made (see
+    /// [`MpcSettings::second_order_correction`]).
+    pub fn second_order_corrections(&self) -> u64 {
+        self.corrections
     }
 
     /// Feedback QPs solved from the preparation's predicted active set, without an
@@ -524,6 +536,7 @@ impl Mpc {
                 pen += self.settings.bc_penalty * res[i].abs();
                 emax = emax.max(res[i].abs());
             }
+            self.e_trial[k][..n].copy_from_slice(&res[..n]);
             if k == 0 {
                 e_first = emax;
             }
@@ -545,6 +558,37 @@ impl Mpc {
             e_max,
             e_first,
         })
+    }
+
+    /// Second-order correction of a full step that the merit test refused (the Maratos
+    /// effect: the boundary conditions' curvature, which the QP's linearisation lacks, raises
+    /// the l1 penalty at `z + d`): one Newton step on every stage's base torsions from `z + d`
+    /// with the linearisation's `de/dpsi`, `psi += -(de/dpsi)^-1 e(z + d)`, applied to
+    /// `z_trial`. The boundary conditions are then met to third order in the step, the joints
+    /// (and so every limit row) unchanged. False, with `z_trial` as it may be, when a stage's
+    /// `de/dpsi` is singular (a fold) or its correction moves a base torsion by more than
+    /// `max_move` (1/m: a correction is second order in the step, a larger one is a jump
+    /// towards another branch). Does not allocate.
+    fn second_order_correction(&mut self, max_move: f64) -> bool {
+        let (n, nz) = (self.layout.n, self.layout.nz());
+        for k in 0..self.layout.k {
+            let st = &self.stages[k];
+            let m = padded(n, |i, j| st.de[(i, 2 * n + j)]);
+            let e = &self.e_trial[k];
+            let rhs = nalgebra::SVector::<f64, MAX_TUBES>::from_fn(
+                |i, _| if i < n { -e[i] } else { 0.0 },
+            );
+            let Some(d) = m.lu().solve(&rhs) else {
+                return false;
+            };
+            if !d.iter().all(|v| v.is_finite() && v.abs() <= max_move) {
+                return false;
+            }
+            for i in 0..n {
+                self.z_trial[k * nz + 2 * n + i] += d[i];
+            }
+        }
+        true
     }
 
     fn merit_at_plan(&mut self) -> Option<Merit> {
@@ -706,6 +750,11 @@ impl Mpc {
             }
             self.z[..nj].copy_from_slice(&first[..nj]);
         }
+        // a refused full step gets a second-order correction (MpcSettings::
+        // second_order_correction)
+        let second_order = self.settings.second_order_correction
+            && self.settings.mode == SolveMode::Converged
+            && !self.layout.stability;
         let Some(mut merit) = self.merit_at_plan() else {
             return Ok(self.hold(HoldReason::ModelFailed, t0, 0));
         };
@@ -759,21 +808,34 @@ impl Mpc {
                 for j in 0..kk * nz {
                     self.z_trial[j] = self.z[j] + alpha * self.qp.x()[j];
                 }
-                match self.merit_trial() {
+                let trial = self.merit_trial();
+                let accepts = |m: &Merit, alpha: f64, s: &MpcSettings| {
                     // Armijo on the l1 merit, or (to avoid the Maratos effect near the
                     // solution) a lower cost without a larger boundary-condition residual
-                    Some(m)
-                        if !self.settings.line_search
-                            || m.phi <= merit.phi + 1e-4 * alpha * pred.min(0.0)
-                            || (m.cost < merit.cost
-                                && m.e_max <= merit.e_max.max(self.settings.bc_tolerance_1_m))
-                            || step_inf * alpha < self.settings.step_tolerance =>
-                    {
-                        accepted = Some(m);
-                        break;
-                    }
-                    _ => alpha *= 0.5,
+                    !s.line_search
+                        || m.phi <= merit.phi + 1e-4 * alpha * pred.min(0.0)
+                        || (m.cost < merit.cost && m.e_max <= merit.e_max.max(s.bc_tolerance_1_m))
+                        || step_inf * alpha < s.step_tolerance
+                };
+                if let Some(m) = trial
+                    && accepts(&m, alpha, &self.settings)
+                {
+                    accepted = Some(m);
+                    break;
                 }
+                if alpha == 1.0
+                    && trial.is_some()
+                    && self.settings.line_search
+                    && second_order
+                    && self.second_order_correction(0.25 * step_inf)
+                    && let Some(m) = self.merit_trial()
+                    && m.phi <= merit.phi + 1e-4 * pred.min(0.0)
+                {
+                    self.corrections += 1;
+                    accepted = Some(m);
+                    break;
+                }
+                alpha *= 0.5;
             }
             let Some(m) = accepted else {
                 status = StepStatus::NoProgress;

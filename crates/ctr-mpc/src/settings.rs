@@ -77,6 +77,16 @@ pub struct MpcSettings {
     /// to the preparation. (`converged` mode, whose feedback runs several QPs, always solves
     /// its first QP at the feedback.) Default true.
     pub predicted_feedback: bool,
+    /// Beyond the paper, in `converged` mode without a stability margin: a full SQP step that
+    /// the line search refuses gets a second-order correction first (one Newton step on each
+    /// stage's base torsions from the trial plan, with the linearisation's `de/dpsi`), taken
+    /// when it passes the Armijo test. Without it the Maratos effect (the boundary conditions'
+    /// curvature raising the l1 penalty at the full step) cut every second step to 1/16 and
+    /// the SQP crept: on the lab scenarios 67-76 % of lab-drives' samples and 14-20 % of
+    /// lab-noise-0.3's ended at the iteration cap, 0-3 % with it. Off with a stability margin:
+    /// there the converged plan drove snap-steps' seed-4 plant through its fold (3 snaps, 0
+    /// without). Default true.
+    pub second_order_correction: bool,
 }
 
 impl Default for MpcSettings {
@@ -101,6 +111,7 @@ impl Default for MpcSettings {
             qp_tolerance: 1e-9,
             qp_max_iterations: 100,
             predicted_feedback: true,
+            second_order_correction: true,
         }
     }
 }

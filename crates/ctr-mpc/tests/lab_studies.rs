@@ -102,3 +102,44 @@ fn the_idealised_study_is_unchanged_by_the_lab_machinery() {
     clean(&k5);
     assert!(k5.rmse_mm <= 0.0080, "{k5:?}");
 }
+
+/// Drive lag and backlash on the paper's steps (lab-drives, its seed 4): without the
+/// second-order correction every second full SQP step was cut to 1/16 by the Maratos effect
+/// and 112 of the 160 samples ended at the iteration cap (20); with it the converged mode
+/// converges (0 at the cap) in a fifth of the iterations (429 against 2381), and tracks as
+/// well (RMSE 0.443 against 0.432 mm here; 0.38-0.44 against 0.38-0.66 mm over seeds 1-5).
+#[test]
+fn the_second_order_correction_lets_the_converged_sqp_converge() {
+    let sc = scenario("lab-drives");
+    let cap = sc.mpc.max_iterations;
+    let at_cap = |r: &SimResult| r.samples.iter().filter(|s| s.iterations >= cap).count();
+    let iterations = |r: &SimResult| r.samples.iter().map(|s| s.iterations).sum::<usize>();
+    let with = run(&sc, K5);
+    let mut off = sc.clone();
+    off.mpc.second_order_correction = false;
+    let without = run(&off, K5);
+    clean(&with.summary);
+    let n = with.samples.len();
+    assert!(
+        at_cap(&with) * 20 < n,
+        "{} of {n} at the cap",
+        at_cap(&with)
+    );
+    assert!(
+        at_cap(&without) * 2 > n,
+        "{} of {n} at the cap",
+        at_cap(&without)
+    );
+    assert!(
+        5 * iterations(&with) < 2 * iterations(&without),
+        "{} vs {} iterations",
+        iterations(&with),
+        iterations(&without)
+    );
+    assert!(
+        with.summary.rmse_mm <= 1.05 * without.summary.rmse_mm,
+        "{:?} vs {:?}",
+        with.summary,
+        without.summary
+    );
+}

@@ -28,8 +28,8 @@ fn paper_linear_mpc_tracks_within_the_papers_error_and_beats_the_baselines() {
     // The paper: K=2 tracks worse than K=5 (0.123 vs 0.080 mm). Here, wherever no limit binds,
     // both horizons track the model exactly and the error is what the disturbance estimate's
     // one-sample lag leaves (3.7 um on this line), so on this plant they tie within 10%
-    // (K=2 0.0068, K=5 0.0071 mm). The horizon pays where the rate limits bind: see
-    // `k2_tracks_worse_than_k5_where_the_rate_limits_bind`.
+    // (K=2 0.0068, K=5 0.0071 mm). Where the rate limits bind they tie too, once the SQP
+    // converges: see `k2_recovers_like_k5_where_the_rate_limits_bind_once_the_sqp_converges`.
     let k2 = run(&sc, ControllerKind::Mpc { horizon: 2 }).summary;
     let ratio = k5.mean_error_mm / k2.mean_error_mm;
     assert!((0.9..1.1).contains(&ratio), "{k2:?} vs {k5:?}");
@@ -47,10 +47,13 @@ fn paper_linear_mpc_tracks_within_the_papers_error_and_beats_the_baselines() {
 }
 
 /// The plant of seed 4 starts 0.5 mm away from the model's tip, more than one sample's rate
-/// limits can take back: K=5 plans the recovery over its horizon and is on the line after three
-/// samples, K=2 creeps (mean error 0.013 vs 0.028 mm).
+/// limits can take back. Converged, both horizons take it back at the rate limits and are on the
+/// line after three samples: a rate-limited recovery is greedy, and the horizon pays only where
+/// it previews the reference (`paper_circle`: K=2 0.0081 against K=5 0.0073 mm RMSE on seed 1).
+/// Before the SQP's second-order correction, K=2 crept (mean error 0.028 against 0.013 mm): its
+/// SQP stalled at the iteration cap, a solver artefact rather than the horizon's.
 #[test]
-fn k2_tracks_worse_than_k5_where_the_rate_limits_bind() {
+fn k2_recovers_like_k5_where_the_rate_limits_bind_once_the_sqp_converges() {
     let mut sc = scenario("paper-linear");
     let mut cfg = sc.config.clone();
     cfg.plant.seed = 4;
@@ -59,15 +62,32 @@ fn k2_tracks_worse_than_k5_where_the_rate_limits_bind() {
     let k5 = run(&sc, ControllerKind::Mpc { horizon: 5 });
     let k2 = run(&sc, ControllerKind::Mpc { horizon: 2 });
     assert!(k5.samples[0].error_m > 3e-4, "{:?}", k5.samples[0]);
+    // the recovery: both within 10 um after three samples
     assert!(
-        k2.summary.mean_error_mm > 1.5 * k5.summary.mean_error_mm,
+        k5.samples[3].error_m < 1e-5 && k2.samples[3].error_m < 1e-5,
+        "{} {}",
+        k5.samples[3].error_m,
+        k2.samples[3].error_m
+    );
+    let ratio = k2.summary.mean_error_mm / k5.summary.mean_error_mm;
+    assert!(
+        (0.9..1.1).contains(&ratio),
         "{:?} vs {:?}",
         k2.summary,
         k5.summary
     );
-    // the recovery: K=5 is within 10 um after three samples, K=2 is not
-    assert!(k5.samples[3].error_m < 1e-5 && k2.samples[3].error_m > 5e-5);
     assert_eq!((k5.summary.violations, k2.summary.violations), (0, 0));
+    // without the correction K=2 stalls at the cap and creeps
+    let mut off = sc.clone();
+    off.mpc.second_order_correction = false;
+    let k2_off = run(&off, ControllerKind::Mpc { horizon: 2 });
+    assert!(
+        k2_off.summary.mean_error_mm > 1.5 * k2.summary.mean_error_mm
+            && k2_off.samples[3].error_m > 5e-5,
+        "{:?} vs {:?}",
+        k2_off.summary,
+        k2.summary
+    );
 }
 
 #[test]
