@@ -171,8 +171,8 @@ fn noise_and_delay_reach_the_controller() {
 /// Beyond the paper: the stability margin. The snapping-prone pair of config/robots/snapper.toml
 /// is stepped along its model's tip path towards the fold where its relative rotation makes it
 /// snap (config/scenarios/snap-steps.toml, plant seed 4, whose fold lies before the model's).
-/// The plain NMPC drives the plant through its fold: it snaps (11 times; mean error 24 mm), the
-/// NMPC with the margin on the model's stability measure stops short and never snaps (0.55 mm).
+/// The plain NMPC drives the plant through its fold: it snaps (3 times; mean error 14.4 mm), the
+/// NMPC with the margin on the model's stability measure stops short and never snaps (0.70 mm).
 #[test]
 fn the_stability_margin_keeps_the_plant_from_snapping() {
     let sc = scenario("snap-steps");
