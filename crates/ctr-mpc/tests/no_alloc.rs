@@ -17,6 +17,17 @@ static A: ctr_alloc_count::CountingAllocator = ctr_alloc_count::CountingAllocato
 /// allocations of samples after the first `warm` ones, minus one per interior-point solve
 /// (`solves` of the controller, 0 for the baselines).
 fn count<C: Controller>(c: &mut C, solves: impl Fn(&C) -> u64, warm: usize, steps: usize) -> isize {
+    count_scaled(c, solves, warm, steps, 1.0)
+}
+
+/// [`count`] with the reference's motion scaled by `scale`.
+fn count_scaled<C: Controller>(
+    c: &mut C,
+    solves: impl Fn(&C) -> u64,
+    warm: usize,
+    steps: usize,
+    scale: f64,
+) -> isize {
     let robot = Robot::khadem2020();
     let model = ModelSettings::default();
     let mut q = [-0.33, -0.25, -0.12, 0.3, -0.2, 0.1];
@@ -29,7 +40,7 @@ fn count<C: Controller>(c: &mut C, solves: impl Fn(&C) -> u64, warm: usize, step
     for j in 0..warm + steps {
         for (k, r) in reference.iter_mut().enumerate() {
             let t = (j + k) as f64 * 0.15;
-            *r = x0 + Vector3::new(1e-3 * t.sin(), 0.5e-3 * t, -0.3e-3 * t);
+            *r = x0 + Vector3::new(1e-3 * t.sin(), 0.5e-3 * t, -0.3e-3 * t) * scale;
         }
         let s0 = solves(c);
         if j >= warm {
@@ -73,6 +84,19 @@ fn warm_steps_do_not_allocate() {
                 mpc.predicted_feedbacks() >= 10,
                 "the predicted feedback was not exercised: {}",
                 mpc.predicted_feedbacks()
+            );
+        } else {
+            // a reference 8 times as fast, where the rate limits bind and the SQP's
+            // second-order correction (no allocation either) is exercised
+            let before = mpc.second_order_corrections();
+            assert_eq!(
+                count_scaled(&mut mpc, Mpc::qp_solves, 3, 20, 8.0),
+                0,
+                "NMPC {mode:?}, fast"
+            );
+            assert!(
+                mpc.second_order_corrections() > before,
+                "the second-order correction was not exercised"
             );
         }
     }
