@@ -6,7 +6,9 @@
 //! integrator it cost about twice as much per derivative direction (branches on every
 //! operation, no vectorisation), which put the BVP and the NMPC linearisation over their time
 //! budgets. The operations here are exactly the ones the model uses, each with its textbook
-//! derivative rule; the derivative tests (finite differences) cover all of them.
+//! derivative rule; the derivative tests (finite differences) cover all of them. The loops over
+//! the derivative array vectorise: on x86-64 the integrator runs them with AVX2 when the CPU has
+//! it (`integrator::drive`), which gives the same bits as the baseline SSE2 code.
 
 use std::ops::{Add, AddAssign, Div, Mul, MulAssign, Neg, Sub, SubAssign};
 

@@ -948,7 +948,48 @@ fn rk4_step<C, T: Num, O: Ode<T, C>>(o: &O, seg: &Segment<T, C>, y: &O::S, h: T)
     out
 }
 
+/// Integrates `o` over `segs` from `y`: [`drive_portable`]'s code, compiled for AVX2 when the
+/// CPU has it (checked once by the standard library, then a cached flag).
+///
+/// The dual numbers' derivative arrays (`[f64; D]`, D = 3..26) are the integrator's bulk work;
+/// the baseline x86-64 target has 2-wide SSE2 vectors, AVX2 4-wide ones. Only AVX2 is enabled,
+/// not FMA: the same IEEE operations in the same order, so both paths give the same bits (a
+/// test checks it), and results do not depend on the machine.
+#[inline(always)]
 fn drive<C, T: Num, O: Ode<T, C>>(
+    o: &O,
+    ctl: &Controls,
+    segs: &[Segment<T, C>],
+    y: O::S,
+    sample_step: Option<f64>,
+    sample: impl FnMut(T, &O::S),
+) -> O::S {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above (the only unsafe code of the
+        // crate: calling a `target_feature` function).
+        #[allow(unsafe_code)]
+        return unsafe { drive_avx2(o, ctl, segs, y, sample_step, sample) };
+    }
+    drive_portable(o, ctl, segs, y, sample_step, sample)
+}
+
+/// [`drive_portable`] compiled with AVX2 (everything it calls is inlined into it).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn drive_avx2<C, T: Num, O: Ode<T, C>>(
+    o: &O,
+    ctl: &Controls,
+    segs: &[Segment<T, C>],
+    y: O::S,
+    sample_step: Option<f64>,
+    sample: impl FnMut(T, &O::S),
+) -> O::S {
+    drive_portable(o, ctl, segs, y, sample_step, sample)
+}
+
+#[inline(always)]
+fn drive_portable<C, T: Num, O: Ode<T, C>>(
     o: &O,
     ctl: &Controls,
     segs: &[Segment<T, C>],
@@ -1081,4 +1122,126 @@ pub(crate) fn integrate_torsion<C: Num, T: Scalar<C>, const N: usize>(
         None,
         |_, _| {},
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::Robot;
+
+    /// The loaded state integrated by both code paths of [`drive`], with 5 derivative
+    /// directions (the loaded Newton iteration's), `(path, derivatives)` flattened.
+    #[cfg(target_arch = "x86_64")]
+    #[allow(unsafe_code)]
+    fn both_paths(
+        c: &Consts,
+        mode: Mode,
+        x: &Inputs<Dual<5>>,
+        sample_step: Option<f64>,
+    ) -> (Vec<f64>, Vec<f64>) {
+        let ctl = crate::ivp::controls(&crate::ModelSettings::default());
+        let mut segs = empty_segments();
+        let ns = segments(c, &x.beta, &mut segs);
+        let o = FullOde::<Dual<5>, f64, MAX_TUBES> {
+            c,
+            x,
+            loaded: mode != Mode::Full,
+            position: mode != Mode::LoadedResidual,
+            closed_form: ctl.closed_form,
+            angle_steps: ctl.max_step_angle.is_finite(),
+        };
+        let flat = |y: &State<Dual<5>>, out: &mut Vec<f64>| {
+            let all =
+                y.uz.iter()
+                    .chain(&y.rc)
+                    .chain(&y.rs)
+                    .chain(y.r.iter().flatten());
+            for v in all.chain(&y.p).chain(&y.m) {
+                out.push(v.re);
+                out.extend(v.eps);
+            }
+            out.extend(y.theta);
+            out.push(y.energy);
+        };
+        let y0 = initial_state::<f64, Dual<5>, MAX_TUBES>(c, mode, x);
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        let ya = drive_portable(&o, &ctl, &segs[..ns], y0, sample_step, |s, y| {
+            a.push(s.re);
+            flat(y, &mut a);
+        });
+        flat(&ya, &mut a);
+        // SAFETY: only called when the CPU has AVX2
+        let yb = unsafe {
+            drive_avx2(&o, &ctl, &segs[..ns], y0, sample_step, |s, y| {
+                b.push(s.re);
+                flat(y, &mut b);
+            })
+        };
+        flat(&yb, &mut b);
+        (a, b)
+    }
+
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    #[allow(unsafe_code)]
+    fn the_avx2_path_gives_the_portable_paths_bits() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("this CPU has no AVX2: only the portable path exists here");
+            return;
+        }
+        let robot = Robot::khadem2020();
+        let c = &robot.consts;
+        let mut x = Inputs::zeros();
+        x.beta[..3].copy_from_slice(&[-0.25, -0.2, -0.1]);
+        x.theta[..3].copy_from_slice(&[0.3, -0.5, 1.0]);
+        x.psi[..3].copy_from_slice(&[0.7, -1.3, 2.1]);
+        x.m0 = [0.8, -2.5];
+        x.force = [0.2, -0.35, 0.1];
+        x.moment = [0.004, 0.01, -0.006];
+        let xd = x.lift::<5>(3, [None, None, Some(0), Some(3), None, None]);
+        let mut compared = 0;
+        for (mode, sample_step) in [
+            (Mode::LoadedResidual, None),
+            (Mode::Loaded, None),
+            (Mode::Loaded, Some(0.01)),
+            (Mode::Full, None),
+            (Mode::Full, Some(0.005)),
+        ] {
+            let (a, b) = both_paths(c, mode, &xd, sample_step);
+            assert!(a.len() > 100 && a.iter().all(|v| v.is_finite()), "{mode:?}");
+            let same = a.iter().zip(&b).all(|(u, v)| u.to_bits() == v.to_bits());
+            assert!(
+                same && a.len() == b.len(),
+                "{mode:?} {sample_step:?}: the paths differ"
+            );
+            compared += a.len();
+        }
+        // the load-free torsion-only integration (the load-free Newton iteration's)
+        let xd = x.lift::<3>(3, [None, None, Some(0), None, None, None]);
+        let ctl = crate::ivp::controls(&crate::ModelSettings::default());
+        let mut segs = empty_segments();
+        let ns = segments(c, &xd.beta, &mut segs);
+        let o = TorsionOde::<f64, MAX_TUBES> {
+            c,
+            closed_form: true,
+        };
+        let y0 = initial_torsion::<f64, Dual<3>, MAX_TUBES>(c, &xd);
+        let ya = drive_portable(&o, &ctl, &segs[..ns], y0, None, |_, _| {});
+        // SAFETY: the CPU has AVX2 (checked above)
+        let yb = unsafe { drive_avx2(&o, &ctl, &segs[..ns], y0, None, |_, _| {}) };
+        for (u, v) in ya
+            .uz
+            .iter()
+            .chain(&ya.rc)
+            .chain(&ya.rs)
+            .zip(yb.uz.iter().chain(&yb.rc).chain(&yb.rs))
+        {
+            assert_eq!(u.re.to_bits(), v.re.to_bits());
+            for (p, q) in u.eps.iter().zip(&v.eps) {
+                assert_eq!(p.to_bits(), q.to_bits());
+            }
+            compared += 4;
+        }
+        assert!(compared > 2000, "{compared} values compared");
+    }
 }
