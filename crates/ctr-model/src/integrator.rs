@@ -311,6 +311,20 @@ struct FullOde<'a, T, C, const N: usize> {
     angle_steps: bool,
 }
 
+impl<'a, T, C, const N: usize> FullOde<'a, T, C, N> {
+    /// The equation of `mode` with the closed forms and step rule of `ctl`.
+    fn new(c: &'a Consts<C>, ctl: &Controls, mode: Mode, x: &'a Inputs<T>) -> Self {
+        FullOde {
+            c,
+            x,
+            loaded: mode != Mode::Full,
+            position: mode != Mode::LoadedResidual,
+            closed_form: ctl.closed_form,
+            angle_steps: ctl.max_step_angle.is_finite(),
+        }
+    }
+}
+
 impl<C: Num, T: Scalar<C>, const N: usize> Ode<T, C> for FullOde<'_, T, C, N> {
     type S = State<T, N>;
     #[inline(always)]
@@ -1083,14 +1097,7 @@ pub(crate) fn integrate_n<C: Num, T: Scalar<C>, const N: usize>(
 ) -> State<T, N> {
     let mut segs = empty_segments();
     let ns = segments(c, &x.beta, &mut segs);
-    let o = FullOde::<T, C, N> {
-        c,
-        x,
-        loaded: mode != Mode::Full,
-        position: mode != Mode::LoadedResidual,
-        closed_form: ctl.closed_form,
-        angle_steps: ctl.max_step_angle.is_finite(),
-    };
+    let o = FullOde::<T, C, N>::new(c, ctl, mode, x);
     drive(
         &o,
         ctl,
@@ -1142,14 +1149,7 @@ mod tests {
         let ctl = crate::ivp::controls(&crate::ModelSettings::default());
         let mut segs = empty_segments();
         let ns = segments(c, &x.beta, &mut segs);
-        let o = FullOde::<Dual<5>, f64, MAX_TUBES> {
-            c,
-            x,
-            loaded: mode != Mode::Full,
-            position: mode != Mode::LoadedResidual,
-            closed_form: ctl.closed_form,
-            angle_steps: ctl.max_step_angle.is_finite(),
-        };
+        let o = FullOde::<Dual<5>, f64, MAX_TUBES>::new(c, &ctl, mode, x);
         let flat = |y: &State<Dual<5>>, out: &mut Vec<f64>| {
             let all =
                 y.uz.iter()
