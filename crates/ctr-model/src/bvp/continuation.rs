@@ -8,6 +8,7 @@ use super::newton::{
     NewtonOut, Point, Problem, lin_solve, newton, newton_monitored, pad, stability_det,
 };
 use super::status::Equilibrium;
+use crate::ivp::IvpSolution;
 
 pub(super) struct ContOut<const D: usize> {
     pub(super) z: SVector<f64, D>,
@@ -16,6 +17,9 @@ pub(super) struct ContOut<const D: usize> {
     pub(super) iterations: usize,
     pub(super) snaps: usize,
     pub(super) reached: bool,
+    /// The tip state at `z` when the last corrector ended on a loaded chord step at exactly the
+    /// path's end (see [`NewtonOut::tip`]).
+    pub(super) tip: Option<IvpSolution>,
 }
 
 /// The cold solve at a point that [`land`] falls back on when no Newton start lands: the
@@ -59,6 +63,7 @@ pub(super) fn continuation<const D: usize, const N: usize>(
             iterations,
             snaps: 0,
             reached: false,
+            tip: None,
         };
     }
     let sign0 = stability_det(&jac, n, p.loaded).signum();
@@ -66,6 +71,7 @@ pub(super) fn continuation<const D: usize, const N: usize>(
     let mut dl = st.max_continuation_step;
     let mut tangent: Option<SVector<f64, D>> = None;
     let mut snaps = 0;
+    let mut tip = None;
     while lam < 1.0 {
         dl = dl.min(1.0 - lam);
         let last = dl >= 1.0 - lam;
@@ -111,6 +117,9 @@ pub(super) fn continuation<const D: usize, const N: usize>(
             z = out.z;
             r = out.r;
             jac = out.jac;
+            // (the end interpolated is `b` itself, to the bit, on a load ramp at fixed joints)
+            let at_b = last && target.q == b.q && target.wrench == b.wrench;
+            tip = if at_b { out.tip } else { None };
             lam = if last { 1.0 } else { lam + dl };
             let used = dl;
             if out.iterations <= 3 {
@@ -136,6 +145,7 @@ pub(super) fn continuation<const D: usize, const N: usize>(
                 iterations,
                 snaps: snaps + 1,
                 reached: false,
+                tip: None,
             };
         };
         let lam_land = (lam + 2.0 * st.min_continuation_step).min(1.0);
@@ -147,6 +157,7 @@ pub(super) fn continuation<const D: usize, const N: usize>(
                 z = l.z;
                 r = l.r;
                 jac = l.jac;
+                tip = None;
                 lam = lam_land;
                 tangent = None;
                 dl = st.max_continuation_step;
@@ -159,6 +170,7 @@ pub(super) fn continuation<const D: usize, const N: usize>(
                     iterations,
                     snaps,
                     reached: false,
+                    tip: None,
                 };
             }
         }
@@ -170,6 +182,7 @@ pub(super) fn continuation<const D: usize, const N: usize>(
         iterations,
         snaps,
         reached: true,
+        tip,
     }
 }
 

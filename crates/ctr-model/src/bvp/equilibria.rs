@@ -43,6 +43,7 @@ fn multi_dim<const D: usize, const N: usize>(
                     out.iterations,
                     0,
                 ),
+                out.tip.as_ref(),
             ));
         }
     }

@@ -57,6 +57,7 @@ fn follow_dim<const D: usize, const N: usize>(
                 &out.r,
                 &out.jac,
                 (status, ColdStart::Continuation, out.iterations, out.snaps),
+                None,
             );
             (e, out.jac)
         }
@@ -189,6 +190,7 @@ fn one_step<const D: usize, const N: usize>(
                 out.iterations,
                 0,
             ),
+            out.tip.as_ref(),
         );
         (e, out.jac)
     })

@@ -7,7 +7,7 @@ use nalgebra::{SMatrix, SVector};
 
 use super::status::Stability;
 use crate::integrator::{Dual, Inputs, Mode, Num, Scalar, integrate_n, integrate_torsion};
-use crate::ivp::{MAX_JOINTS, Wrench, controls};
+use crate::ivp::{IvpSolution, MAX_JOINTS, Wrench, controls, solution_of};
 use crate::robot::{MAX_TUBES, Robot};
 use crate::settings::ModelSettings;
 
@@ -132,6 +132,35 @@ impl Problem<'_> {
         let xd = self.inputs_at(pt, z).lift::<0>(self.n(), [None; 6]);
         let res = self.residual_lifted::<D, 0, N>(&xd);
         SVector::<f64, D>::from_fn(|i, _| res[i].re)
+    }
+
+    /// The residual at `z` as [`Problem::residual`] (the same bits), and for a loaded problem
+    /// the whole tip state of that integration (what [`finish`](super::solve::finish) would
+    /// integrate again at a solution).
+    fn residual_and_tip<const D: usize, const N: usize>(
+        &self,
+        pt: &Point,
+        z: &SVector<f64, D>,
+    ) -> (SVector<f64, D>, Option<IvpSolution>) {
+        if !self.loaded {
+            return (self.residual::<D, N>(pt, z), None);
+        }
+        let n = self.n();
+        let c = &self.robot.consts;
+        let x = self.inputs_at(pt, z);
+        let y = integrate_n::<_, _, N>(
+            c,
+            &controls(self.settings),
+            Mode::Loaded,
+            &x,
+            None,
+            |_, _| {},
+        );
+        let res = loaded_residual(&y, &x, n, c.kb_total);
+        (
+            SVector::<f64, D>::from_fn(|i, _| res[i]),
+            Some(solution_of(n, &y)),
+        )
     }
 
     /// The derivative of the residual along the straight path `a -> b` (per unit of the path
@@ -276,6 +305,8 @@ pub(super) struct NewtonOut<const D: usize> {
     pub(super) jac: SMatrix<f64, D, D>,
     pub(super) iterations: usize,
     pub(super) converged: bool,
+    /// The tip state at `z` when the solve ended on a loaded final step (which integrated it).
+    pub(super) tip: Option<IvpSolution>,
 }
 
 pub(super) fn newton<const D: usize, const N: usize>(
@@ -366,6 +397,7 @@ pub(super) fn newton_monitored<const D: usize, const N: usize>(
                 jac,
                 iterations,
                 converged: true,
+                tip: None,
             };
         }
         if iterations >= max_iter || !rn.is_finite() {
@@ -375,6 +407,7 @@ pub(super) fn newton_monitored<const D: usize, const N: usize>(
                 jac,
                 iterations,
                 converged: false,
+                tip: None,
             };
         }
         iterations += 1;
@@ -385,6 +418,7 @@ pub(super) fn newton_monitored<const D: usize, const N: usize>(
                 jac,
                 iterations,
                 converged: false,
+                tip: None,
             };
         };
         let step = dz.amax();
@@ -395,11 +429,12 @@ pub(super) fn newton_monitored<const D: usize, const N: usize>(
                 jac,
                 iterations,
                 converged: false,
+                tip: None,
             };
         }
         if fresh && step <= p.settings.max_newton_step && final_step(rn, prev_residual, step, tol) {
             let zt = z + dz;
-            let rt = p.residual::<D, N>(pt, &zt);
+            let (rt, tip) = p.residual_and_tip::<D, N>(pt, &zt);
             if rt.iter().all(|v| v.is_finite()) && rt.amax() < tol {
                 return NewtonOut {
                     z: zt,
@@ -407,6 +442,7 @@ pub(super) fn newton_monitored<const D: usize, const N: usize>(
                     jac,
                     iterations,
                     converged: true,
+                    tip,
                 };
             }
         }
@@ -441,6 +477,7 @@ pub(super) fn newton_monitored<const D: usize, const N: usize>(
                 jac,
                 iterations,
                 converged: false,
+                tip: None,
             };
         }
     }
@@ -521,6 +558,8 @@ pub(super) fn stability_det<const D: usize>(
 
 #[cfg(test)]
 pub(super) mod tests {
+    use super::super::solve::finish;
+    use super::super::status::{ColdStart, SolveStatus};
     use super::*;
     use crate::solve;
 
@@ -642,6 +681,35 @@ pub(super) mod tests {
             let err = (fd - jac.column(k)).amax();
             assert!(err < 1e-5 * (1.0 + fd.amax()), "column {k}: {err}");
         }
+    }
+
+    #[test]
+    fn a_loaded_final_step_hands_on_the_tip_state_finish_would_integrate() {
+        let robot = Robot::khadem2020();
+        let settings = ModelSettings::default();
+        let w = Wrench::force(nalgebra::Vector3::new(0.3, -0.2, 0.1));
+        let eq = solve(&robot, &settings, &Q0, Some(&w)).unwrap();
+        assert!(eq.status.is_solution());
+        let exact = SVector::<f64, 5>::from_iterator(eq.psi().iter().chain(&eq.moment0).copied());
+        let p = problem(&robot, &settings, true);
+        let pt = point(&Q0, w);
+        let mut handed_on = 0;
+        for offset in [1e-2, 1e-3, 3e-5] {
+            let start = exact + SVector::<f64, 5>::new(offset, -offset, 0.5 * offset, 0.0, 0.0);
+            let out = newton::<5, 3>(&p, &pt, start, settings.max_newton_iterations);
+            assert!(out.converged && out.r.amax() < settings.bvp_tolerance);
+            let (r, tip) = p.residual_and_tip::<5, 3>(&pt, &out.z);
+            assert_eq!(r, p.residual::<5, 3>(&pt, &out.z));
+            if out.tip.is_some() {
+                handed_on += 1;
+                assert_eq!(out.tip, tip);
+            }
+            let meta = (SolveStatus::Converged, ColdStart::Warm, 1, 0);
+            let by_finish = finish::<5, 3>(&p, &pt, &out.z, &out.r, &out.jac, meta, None);
+            let reused = finish::<5, 3>(&p, &pt, &out.z, &out.r, &out.jac, meta, tip.as_ref());
+            assert_eq!(by_finish, reused);
+        }
+        assert!(handed_on > 0);
     }
 
     #[test]

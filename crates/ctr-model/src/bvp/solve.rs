@@ -11,7 +11,7 @@ use super::newton::{Point, Problem, newton, stability_of};
 use super::status::{ColdStart, Equilibrium, SolveStatus, Stability};
 use crate::error::{ModelError, Result};
 use crate::integrator::{Mode, integrate_n};
-use crate::ivp::{MAX_JOINTS, Wrench, controls, solution_of};
+use crate::ivp::{IvpSolution, MAX_JOINTS, Wrench, controls, solution_of};
 use crate::robot::{MAX_TUBES, Robot};
 use crate::settings::ModelSettings;
 
@@ -38,23 +38,30 @@ pub(super) fn finish<const D: usize, const N: usize>(
     r: &SVector<f64, D>,
     jac: &SMatrix<f64, D, D>,
     meta: (SolveStatus, ColdStart, usize, usize),
+    tip: Option<&IvpSolution>,
 ) -> Equilibrium {
     let n = p.n();
     let c = &p.robot.consts;
-    let mut x = pt.inputs(n);
-    x.psi[..n].copy_from_slice(&z.as_slice()[..n]);
-    let mode = if p.loaded {
-        x.m0 = [z[n], z[n + 1]];
-        Mode::Loaded
-    } else {
-        Mode::Full
+    // the tip state at `z`: integrated here unless Newton's last step did (the same bits)
+    let mut tip = match tip {
+        Some(t) => *t,
+        None => {
+            let mut x = pt.inputs(n);
+            x.psi[..n].copy_from_slice(&z.as_slice()[..n]);
+            let mode = if p.loaded {
+                x.m0 = [z[n], z[n + 1]];
+                Mode::Loaded
+            } else {
+                Mode::Full
+            };
+            let y = integrate_n::<_, _, N>(c, &controls(p.settings), mode, &x, None, |_, _| {});
+            solution_of(n, &y)
+        }
     };
-    let y = integrate_n::<_, _, N>(c, &controls(p.settings), mode, &x, None, |_, _| {});
-    let mut tip = solution_of(n, &y);
     if p.loaded {
         // e_1 of the loaded problem: tube 1's torsion against the tip moment's twisting part
         let mt = tip.rotation.column(2).dot(&pt.wrench.moment);
-        tip.residual[0] = y.uz[0] - mt / c.kt[0];
+        tip.residual[0] -= mt / c.kt[0];
     }
     let mut psi = [0.0; MAX_TUBES];
     psi[..n].copy_from_slice(&z.as_slice()[..n]);
@@ -220,6 +227,7 @@ pub(super) fn solve_dim<const D: usize, const N: usize>(
                     &out.r,
                     &out.jac,
                     (SolveStatus::Converged, ColdStart::Warm, out.iterations, 0),
+                    out.tip.as_ref(),
                 );
             }
             // fall back to a cold solve, and say so in `start`
@@ -244,6 +252,7 @@ pub(super) fn solve_dim<const D: usize, const N: usize>(
                 &out.r,
                 &out.jac,
                 (status, how, out.iterations, 0),
+                None,
             )
         }
         Start::Cold => {
@@ -284,6 +293,7 @@ pub(super) fn solve_dim<const D: usize, const N: usize>(
                 &out.r,
                 &out.jac,
                 (status, e0.start, e0.iterations + out.iterations, out.snaps),
+                out.tip.as_ref(),
             )
         }
     }
@@ -511,6 +521,7 @@ mod tests {
             &SVector::zeros(),
             &SMatrix::identity(),
             (SolveStatus::Converged, ColdStart::Warm, 4, 0),
+            None,
         );
         assert_eq!(e.status, SolveStatus::NotConverged);
         assert_eq!(e.residual_norm, f64::INFINITY);
