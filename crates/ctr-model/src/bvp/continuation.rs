@@ -17,7 +17,7 @@ pub(super) struct ContOut<const D: usize> {
     pub(super) iterations: usize,
     pub(super) snaps: usize,
     pub(super) reached: bool,
-    /// The tip state at `z` when the last corrector ended on a loaded chord step at exactly the
+    /// The tip state at `z` when the last corrector ended on a loaded final step at exactly the
     /// path's end (see [`NewtonOut::tip`]).
     pub(super) tip: Option<IvpSolution>,
 }

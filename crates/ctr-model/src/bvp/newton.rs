@@ -92,7 +92,7 @@ impl Problem<'_> {
     }
 
     /// The plain inputs at `pt` with the unknowns `z`.
-    fn inputs_at<const D: usize>(&self, pt: &Point, z: &SVector<f64, D>) -> Inputs<f64> {
+    pub(super) fn inputs_at<const D: usize>(&self, pt: &Point, z: &SVector<f64, D>) -> Inputs<f64> {
         let n = self.n();
         let mut x = pt.inputs(n);
         x.psi[..n].copy_from_slice(&z.as_slice()[..n]);

@@ -46,14 +46,8 @@ pub(super) fn finish<const D: usize, const N: usize>(
     let mut tip = match tip {
         Some(t) => *t,
         None => {
-            let mut x = pt.inputs(n);
-            x.psi[..n].copy_from_slice(&z.as_slice()[..n]);
-            let mode = if p.loaded {
-                x.m0 = [z[n], z[n + 1]];
-                Mode::Loaded
-            } else {
-                Mode::Full
-            };
+            let mode = if p.loaded { Mode::Loaded } else { Mode::Full };
+            let x = p.inputs_at(pt, z);
             let y = integrate_n::<_, _, N>(c, &controls(p.settings), mode, &x, None, |_, _| {});
             solution_of(n, &y)
         }
