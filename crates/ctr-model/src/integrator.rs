@@ -963,7 +963,8 @@ fn rk4_step<C, T: Num, O: Ode<T, C>>(o: &O, seg: &Segment<T, C>, y: &O::S, h: T)
 }
 
 /// Integrates `o` over `segs` from `y`: [`drive_portable`]'s code, compiled for AVX2 when the
-/// CPU has it (checked once by the standard library, then a cached flag).
+/// CPU has it (checked once by the standard library, then a cached flag) and the crate's
+/// `portable` feature (for profilers that cannot decode AVX2) is off.
 ///
 /// The dual numbers' derivative arrays (`[f64; D]`, D = 3..26) are the integrator's bulk work;
 /// the baseline x86-64 target has 2-wide SSE2 vectors, AVX2 4-wide ones. Only AVX2 is enabled,
@@ -978,7 +979,7 @@ fn drive<C, T: Num, O: Ode<T, C>>(
     sample_step: Option<f64>,
     sample: impl FnMut(T, &O::S),
 ) -> O::S {
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(all(target_arch = "x86_64", not(feature = "portable")))]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU supports AVX2, checked just above (the only unsafe code of the
         // crate: calling a `target_feature` function).
@@ -990,6 +991,7 @@ fn drive<C, T: Num, O: Ode<T, C>>(
 
 /// [`drive_portable`] compiled with AVX2 (everything it calls is inlined into it).
 #[cfg(target_arch = "x86_64")]
+#[cfg_attr(feature = "portable", allow(dead_code))]
 #[target_feature(enable = "avx2")]
 fn drive_avx2<C, T: Num, O: Ode<T, C>>(
     o: &O,

@@ -25,6 +25,11 @@
 //! Nothing in them allocates except [`backbone`] (into a caller's `Vec`) and [`equilibria`]
 //! (its result list).
 //!
+//! On x86-64 the integrator runs with AVX2 where the CPU has it, with the same bits as the
+//! baseline code. The `portable` feature keeps to the baseline code: for profilers that cannot
+//! decode AVX2 (valgrind 3.19's callgrind, whose instruction counts are the one timing figure
+//! that does not move with the load of a shared machine).
+//!
 //! [`calibrate()`] (module [`calibrate`](mod@calibrate)) fits tube parameters to measured tips and backbone
 //! points, with exact Jacobians, standard errors and an identifiability check.
 //!
