@@ -37,6 +37,9 @@ pub(crate) trait Num:
     fn sqrt(self) -> Self;
     /// True when the value and every derivative are zero.
     fn is_zero(self) -> bool;
+    /// True when every derivative is zero (a constant: products with it can be taken with its
+    /// value alone, the same numbers up to the sign of zero derivatives).
+    fn is_const(self) -> bool;
 }
 
 /// A scalar that combines with coefficients of type `C`: `f64` (the robot's constants), or the
@@ -77,6 +80,10 @@ impl Num for f64 {
     #[inline(always)]
     fn is_zero(self) -> bool {
         self == 0.0
+    }
+    #[inline(always)]
+    fn is_const(self) -> bool {
+        true
     }
 }
 
@@ -255,7 +262,11 @@ impl<const D: usize> Num for Dual<D> {
     }
     #[inline(always)]
     fn is_zero(self) -> bool {
-        self.re == 0.0 && self.eps.iter().all(|e| *e == 0.0)
+        self.re == 0.0 && self.is_const()
+    }
+    #[inline(always)]
+    fn is_const(self) -> bool {
+        self.eps.iter().all(|e| *e == 0.0)
     }
 }
 

@@ -304,6 +304,9 @@ struct FullOde<'a, T, C, const N: usize> {
     c: &'a Consts<C>,
     x: &'a Inputs<T>,
     loaded: bool,
+    /// The tip force's value when it carries no derivatives (then its products are taken with
+    /// the value alone).
+    force_re: Option<[f64; 3]>,
     /// Position, twist angles and energy are integrated (all modes but `LoadedResidual`).
     position: bool,
     closed_form: bool,
@@ -311,13 +314,18 @@ struct FullOde<'a, T, C, const N: usize> {
     angle_steps: bool,
 }
 
-impl<'a, T, C, const N: usize> FullOde<'a, T, C, N> {
+impl<'a, T: Num, C, const N: usize> FullOde<'a, T, C, N> {
     /// The equation of `mode` with the closed forms and step rule of `ctl`.
     fn new(c: &'a Consts<C>, ctl: &Controls, mode: Mode, x: &'a Inputs<T>) -> Self {
         FullOde {
             c,
             x,
             loaded: mode != Mode::Full,
+            force_re: x
+                .force
+                .iter()
+                .all(|f| f.is_const())
+                .then(|| x.force.map(re)),
             position: mode != Mode::LoadedResidual,
             closed_form: ctl.closed_form,
             angle_steps: ctl.max_step_angle.is_finite(),
@@ -329,7 +337,15 @@ impl<C: Num, T: Scalar<C>, const N: usize> Ode<T, C> for FullOde<'_, T, C, N> {
     type S = State<T, N>;
     #[inline(always)]
     fn rhs(&self, seg: &Segment<T, C>, y: &State<T, N>) -> State<T, N> {
-        rhs_full(self.c, seg, self.loaded, self.position, self.x, y)
+        rhs_full(
+            self.c,
+            seg,
+            self.loaded,
+            self.position,
+            self.x,
+            self.force_re,
+            y,
+        )
     }
     #[inline(always)]
     fn axpy(&self, y: &mut State<T, N>, a: T, k: &State<T, N>) {
@@ -661,6 +677,7 @@ fn rhs_full<C: Num, T: Scalar<C>, const N: usize>(
     loaded: bool,
     position: bool,
     x: &Inputs<T>,
+    force_re: Option<[f64; 3]>,
     y: &State<T, N>,
 ) -> State<T, N> {
     let k = seg.n_present;
@@ -693,10 +710,16 @@ fn rhs_full<C: Num, T: Scalar<C>, const N: usize>(
     if loaded {
         // m' = -p' x F
         let (t0, t1, t2) = (r[2][0], r[2][1], r[2][2]);
-        let f = &x.force;
-        d.m[0] = -(t1 * f[2] - t2 * f[1]);
-        d.m[1] = -(t2 * f[0] - t0 * f[2]);
-        d.m[2] = -(t0 * f[1] - t1 * f[0]);
+        if let Some(f) = force_re {
+            d.m[0] = -(t1 * f[2] - t2 * f[1]);
+            d.m[1] = -(t2 * f[0] - t0 * f[2]);
+            d.m[2] = -(t0 * f[1] - t1 * f[0]);
+        } else {
+            let f = &x.force;
+            d.m[0] = -(t1 * f[2] - t2 * f[1]);
+            d.m[1] = -(t2 * f[0] - t0 * f[2]);
+            d.m[2] = -(t0 * f[1] - t1 * f[0]);
+        }
     }
     if !position {
         return d;
@@ -915,21 +938,31 @@ fn gbs_step<C, T: Num, O: Ode<T, C>>(
 ) -> O::S {
     let f0 = o.rhs(seg, y);
     let mut out = *y;
+    // a step without derivatives (segment ends that do not move with the directions): its
+    // products are taken with the value alone, the same numbers at a fraction of the work
+    let real = h.is_const();
+    let axpy = |y: &mut O::S, a: T, k: &O::S| {
+        if real {
+            o.axpy_f(y, re(a), k);
+        } else {
+            o.axpy(y, a, k);
+        }
+    };
     for (j, &nj) in GBS_SEQ.iter().enumerate().take(cols) {
         let hs = h * (1.0 / nj as f64);
         let h2 = hs * 2.0;
         // modified midpoint with nj substeps: `a` holds the even, `b` the odd points
         let mut a = *y;
         let mut b = *y;
-        o.axpy(&mut b, hs, &f0);
+        axpy(&mut b, hs, &f0);
         for _ in 1..nj / 2 {
             let f = o.rhs(seg, &b);
-            o.axpy(&mut a, h2, &f);
+            axpy(&mut a, h2, &f);
             let f = o.rhs(seg, &a);
-            o.axpy(&mut b, h2, &f);
+            axpy(&mut b, h2, &f);
         }
         let f = o.rhs(seg, &b);
-        o.axpy(&mut a, h2, &f);
+        axpy(&mut a, h2, &f);
         if j == 0 {
             out = a;
             o.scale_f(&mut out, w[0]);
@@ -1181,6 +1214,59 @@ mod tests {
         };
         flat(&yb, &mut b);
         (a, b)
+    }
+
+    /// Steps and a tip force without derivatives are multiplied by their values alone
+    /// ([`Num::is_const`]); with derivatives in other directions (the lengths and the force
+    /// lifted too) the full dual products run. Both give the same values and the same
+    /// derivatives in the shared directions, in every mode.
+    #[test]
+    fn constant_steps_and_forces_give_what_the_dual_products_give() {
+        let robot = Robot::khadem2020();
+        let c = &robot.consts;
+        let ctl = crate::ivp::controls(&crate::ModelSettings::default());
+        let mut x = Inputs::zeros();
+        x.beta[..3].copy_from_slice(&[-0.25, -0.2, -0.1]);
+        x.theta[..3].copy_from_slice(&[0.3, -0.5, 1.0]);
+        x.psi[..3].copy_from_slice(&[0.7, -1.3, 2.1]);
+        x.m0 = [0.8, -2.5];
+        x.force = [0.2, -0.35, 0.1];
+        x.moment = [0.004, 0.01, -0.006];
+        // psi and m0 only: constant steps and force
+        let narrow = x.lift::<5>(3, [None, None, Some(0), Some(3), None, None]);
+        // the same, then beta and the force: steps and force carry derivatives
+        let wide = x.lift::<11>(3, [Some(5), None, Some(0), Some(3), Some(8), None]);
+        assert!(narrow.beta[0].is_const() && !wide.beta[0].is_const());
+        let mut compared = 0;
+        for mode in [Mode::LoadedResidual, Mode::Loaded, Mode::Full] {
+            let a = integrate_n::<_, _, 3>(c, &ctl, mode, &narrow, None, |_, _| {});
+            let b = integrate_n::<_, _, 3>(c, &ctl, mode, &wide, None, |_, _| {});
+            let pairs =
+                a.uz.iter()
+                    .chain(&a.rc)
+                    .chain(&a.rs)
+                    .chain(a.r.iter().flatten())
+                    .chain(&a.p)
+                    .chain(&a.m)
+                    .zip(
+                        b.uz.iter()
+                            .chain(&b.rc)
+                            .chain(&b.rs)
+                            .chain(b.r.iter().flatten())
+                            .chain(&b.p)
+                            .chain(&b.m),
+                    );
+            for (u, v) in pairs {
+                assert_eq!(u.re.to_bits(), v.re.to_bits(), "{mode:?}");
+                // equal as numbers: a zero derivative may differ in its sign
+                assert_eq!(u.eps[..], v.eps[..5], "{mode:?}");
+                compared += 1;
+            }
+            assert_eq!(a.energy.to_bits(), b.energy.to_bits());
+            // the wide pass's own directions are there (the tube ends move the torsions)
+            assert!(b.uz.iter().any(|v| v.eps[5..].iter().any(|e| *e != 0.0)));
+        }
+        assert!(compared > 60, "{compared}");
     }
 
     #[test]
