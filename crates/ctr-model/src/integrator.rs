@@ -1171,6 +1171,18 @@ mod tests {
     use super::*;
     use crate::robot::Robot;
 
+    /// Inputs of a loaded integration of the Table I robot, tip force and moment included.
+    fn loaded_inputs() -> Inputs<f64> {
+        let mut x = Inputs::zeros();
+        x.beta[..3].copy_from_slice(&[-0.25, -0.2, -0.1]);
+        x.theta[..3].copy_from_slice(&[0.3, -0.5, 1.0]);
+        x.psi[..3].copy_from_slice(&[0.7, -1.3, 2.1]);
+        x.m0 = [0.8, -2.5];
+        x.force = [0.2, -0.35, 0.1];
+        x.moment = [0.004, 0.01, -0.006];
+        x
+    }
+
     /// The loaded state integrated by both code paths of [`drive`], with 5 derivative
     /// directions (the loaded Newton iteration's), `(path, derivatives)` flattened.
     #[cfg(target_arch = "x86_64")]
@@ -1225,13 +1237,7 @@ mod tests {
         let robot = Robot::khadem2020();
         let c = &robot.consts;
         let ctl = crate::ivp::controls(&crate::ModelSettings::default());
-        let mut x = Inputs::zeros();
-        x.beta[..3].copy_from_slice(&[-0.25, -0.2, -0.1]);
-        x.theta[..3].copy_from_slice(&[0.3, -0.5, 1.0]);
-        x.psi[..3].copy_from_slice(&[0.7, -1.3, 2.1]);
-        x.m0 = [0.8, -2.5];
-        x.force = [0.2, -0.35, 0.1];
-        x.moment = [0.004, 0.01, -0.006];
+        let x = loaded_inputs();
         // psi and m0 only: constant steps and force
         let narrow = x.lift::<5>(3, [None, None, Some(0), Some(3), None, None]);
         // the same, then beta and the force: steps and force carry derivatives
@@ -1279,13 +1285,7 @@ mod tests {
         }
         let robot = Robot::khadem2020();
         let c = &robot.consts;
-        let mut x = Inputs::zeros();
-        x.beta[..3].copy_from_slice(&[-0.25, -0.2, -0.1]);
-        x.theta[..3].copy_from_slice(&[0.3, -0.5, 1.0]);
-        x.psi[..3].copy_from_slice(&[0.7, -1.3, 2.1]);
-        x.m0 = [0.8, -2.5];
-        x.force = [0.2, -0.35, 0.1];
-        x.moment = [0.004, 0.01, -0.006];
+        let x = loaded_inputs();
         let xd = x.lift::<5>(3, [None, None, Some(0), Some(3), None, None]);
         let mut compared = 0;
         for (mode, sample_step) in [
