@@ -5,6 +5,8 @@
 
 pub(crate) use crate::dual::{Dual, Num, Scalar};
 
+use std::ops::Mul;
+
 use crate::robot::{MAX_TUBES, Tube};
 
 /// Real part of a scalar.
@@ -709,17 +711,10 @@ fn rhs_full<C: Num, T: Scalar<C>, const N: usize>(
     }
     if loaded {
         // m' = -p' x F
-        let (t0, t1, t2) = (r[2][0], r[2][1], r[2][2]);
-        if let Some(f) = force_re {
-            d.m[0] = -(t1 * f[2] - t2 * f[1]);
-            d.m[1] = -(t2 * f[0] - t0 * f[2]);
-            d.m[2] = -(t0 * f[1] - t1 * f[0]);
-        } else {
-            let f = &x.force;
-            d.m[0] = -(t1 * f[2] - t2 * f[1]);
-            d.m[1] = -(t2 * f[0] - t0 * f[2]);
-            d.m[2] = -(t0 * f[1] - t1 * f[0]);
-        }
+        d.m = match force_re {
+            Some(f) => moment_rate(&r[2], &f),
+            None => moment_rate(&r[2], &x.force),
+        };
     }
     if !position {
         return d;
@@ -746,6 +741,17 @@ fn rhs_full<C: Num, T: Scalar<C>, const N: usize>(
     }
     d.energy = e;
     d
+}
+
+/// `m' = -t x F` for the tangent `t`, with a force of values or of duals.
+#[inline(always)]
+fn moment_rate<T: Num + Mul<F, Output = T>, F: Copy>(t: &[T; 3], f: &[F; 3]) -> [T; 3] {
+    let (t0, t1, t2) = (t[0], t[1], t[2]);
+    [
+        -(t1 * f[2] - t2 * f[1]),
+        -(t2 * f[0] - t0 * f[2]),
+        -(t0 * f[1] - t1 * f[0]),
+    ]
 }
 
 /// Initial state at s = 0.
