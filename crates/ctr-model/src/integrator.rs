@@ -1189,6 +1189,18 @@ mod tests {
         x
     }
 
+    /// The dual entries of a state: torsions, relative rotations, frame, position, moment.
+    fn dual_fields<const D: usize, const N: usize>(
+        y: &State<Dual<D>, N>,
+    ) -> impl Iterator<Item = &Dual<D>> {
+        y.uz.iter()
+            .chain(&y.rc)
+            .chain(&y.rs)
+            .chain(y.r.iter().flatten())
+            .chain(&y.p)
+            .chain(&y.m)
+    }
+
     /// The loaded state integrated by both code paths of [`drive`], with 5 derivative
     /// directions (the loaded Newton iteration's), `(path, derivatives)` flattened.
     #[cfg(target_arch = "x86_64")]
@@ -1204,12 +1216,7 @@ mod tests {
         let ns = segments(c, &x.beta, &mut segs);
         let o = FullOde::<Dual<5>, f64, MAX_TUBES>::new(c, &ctl, mode, x);
         let flat = |y: &State<Dual<5>>, out: &mut Vec<f64>| {
-            let all =
-                y.uz.iter()
-                    .chain(&y.rc)
-                    .chain(&y.rs)
-                    .chain(y.r.iter().flatten());
-            for v in all.chain(&y.p).chain(&y.m) {
+            for v in dual_fields(y) {
                 out.push(v.re);
                 out.extend(v.eps);
             }
@@ -1253,22 +1260,7 @@ mod tests {
         for mode in [Mode::LoadedResidual, Mode::Loaded, Mode::Full] {
             let a = integrate_n::<_, _, 3>(c, &ctl, mode, &narrow, None, |_, _| {});
             let b = integrate_n::<_, _, 3>(c, &ctl, mode, &wide, None, |_, _| {});
-            let pairs =
-                a.uz.iter()
-                    .chain(&a.rc)
-                    .chain(&a.rs)
-                    .chain(a.r.iter().flatten())
-                    .chain(&a.p)
-                    .chain(&a.m)
-                    .zip(
-                        b.uz.iter()
-                            .chain(&b.rc)
-                            .chain(&b.rs)
-                            .chain(b.r.iter().flatten())
-                            .chain(&b.p)
-                            .chain(&b.m),
-                    );
-            for (u, v) in pairs {
+            for (u, v) in dual_fields(&a).zip(dual_fields(&b)) {
                 assert_eq!(u.re.to_bits(), v.re.to_bits(), "{mode:?}");
                 // equal as numbers: a zero derivative may differ in its sign
                 assert_eq!(u.eps[..], v.eps[..5], "{mode:?}");
